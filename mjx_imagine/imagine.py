@@ -1,0 +1,207 @@
+"""The batched imagination: p copies of the robot, started from the real world's state, each holding
+its own motor rates for one second.
+
+    imagination = Imagination(terrain, backend="cpu")
+    result = imagination.imagine(world.capture(data), rates)   # rates: (p, 4) -> result.fitness: (p,)
+
+Two backends share that signature:
+- mjx: jit(vmap(scan(mjx.step))) with the mjx.Model passed as an argument, so one compilation serves
+  every call with the same model structure and population size;
+- cpu: the same population through mujoco.rollout's thread pool on the float64 C engine.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import rollout as mj_rollout
+
+from mjx_imagine import constants, world
+from mjx_imagine.terrain import Terrain
+
+BACKENDS = ("auto", "mjx", "cpu")
+STEPS_PER_SECOND = constants.FRAME_RATE  # frames recorded per imagined second
+
+
+class Imagined(NamedTuple):
+    """What one imagination call returns (numpy arrays; p = population)."""
+
+    fitness: np.ndarray  # (p,) chassis dx; WORST_FITNESS where flagged
+    dx: np.ndarray  # (p,) raw chassis dx (m), NaN where non-finite
+    final: np.ndarray  # (p, 3) final chassis (x, z, pitch) in world coordinates
+    flagged: np.ndarray  # (p,) bool: non-finite or exploded
+    frames: np.ndarray | None = None  # (p, 50, nq) qpos at each 50 Hz frame, when record=True
+
+
+def resolve_backend(backend: str) -> str:
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r} (choose from {', '.join(BACKENDS)})")
+    if backend == "auto":
+        return "mjx" if jax.default_backend() != "cpu" else "cpu"
+    return backend
+
+
+def check_rates(rates) -> np.ndarray:
+    """(p, 4) rates within [-6, 6]; raises ValueError otherwise."""
+    rates = np.asarray(rates, dtype=np.float64)
+    if rates.ndim != 2 or rates.shape[1] != constants.N_MOTORS or rates.shape[0] < 1:
+        raise ValueError(f"rates must have shape (p, {constants.N_MOTORS}) with p >= 1, got {rates.shape}")
+    if not np.all(np.isfinite(rates)) or np.any(np.abs(rates) > constants.RATE_LIMIT):
+        raise ValueError(f"rates must lie in [-{constants.RATE_LIMIT}, {constants.RATE_LIMIT}]")
+    return rates
+
+
+def chassis_offset(model: mujoco.MjModel) -> np.ndarray:
+    """Adds to qpos[:3] to give the chassis (x, z, pitch) in world coordinates."""
+    b = model.body("chassis").pos
+    return np.array([b[0], b[2], 0.0])
+
+
+def fitness_of(dx, flagged):
+    """The paper's fitness: chassis dx in +x; a flagged robot gets the worst."""
+    return jnp.where(flagged | ~jnp.isfinite(dx), constants.WORST_FITNESS, dx)
+
+
+# ------------------------------------------------------------------------------------------------
+# mjx backend
+
+
+def _rollout_one(mx, d0, rates, steps_per_frame: int, record: bool):
+    """One imagined robot for one second: (50 frames x steps_per_frame) mjx steps."""
+    mjx = world.import_mjx()
+    d = d0.replace(ctrl=rates.astype(d0.ctrl.dtype))
+
+    def step(carry, _):
+        d, peak = carry
+        d = mjx.step(mx, d)
+        speed = jnp.max(jnp.abs(d.qvel))
+        peak = jnp.where(jnp.isfinite(speed), jnp.maximum(peak, speed), jnp.inf)
+        return (d, peak), None
+
+    def frame(carry, _):
+        carry, _ = jax.lax.scan(step, carry, None, length=steps_per_frame)
+        return carry, (carry[0].qpos if record else None)
+
+    (d, peak), frames = jax.lax.scan(frame, (d, jnp.zeros((), d.qvel.dtype)), None,
+                                     length=STEPS_PER_SECOND)
+    finite = jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
+    flagged = ~finite | (peak > constants.MAX_SPEED)
+    return d.qpos, flagged, frames
+
+
+@functools.partial(jax.jit, static_argnames=("steps_per_frame", "record"))
+def imagine_mjx(mx, d0, rates, steps_per_frame: int, record: bool = False):
+    """rates: (p, 4) -> (final qpos (p, nq), flagged (p,), frames (p, 50, nq) or None).
+
+    d0 is an mjx.Data holding the start state, shared (not batched) by the whole population."""
+    return jax.vmap(_rollout_one, in_axes=(None, None, 0, None, None))(
+        mx, d0, rates, steps_per_frame, record)
+
+
+def mjx_start(mx, template, state: world.State):
+    """The real state copied into an mjx.Data (the template fixes shapes and dtypes)."""
+    dtype = template.qpos.dtype
+    return template.replace(
+        time=jnp.asarray(state.time, dtype),
+        qpos=jnp.asarray(state.qpos, dtype),
+        qvel=jnp.asarray(state.qvel, dtype),
+        act=jnp.asarray(state.act, dtype),
+        qacc_warmstart=jnp.asarray(state.qacc_warmstart, dtype),
+    )
+
+
+# ------------------------------------------------------------------------------------------------
+# cpu backend
+
+
+_FULL = mujoco.mjtState.mjSTATE_FULLPHYSICS
+
+
+def full_state(model: mujoco.MjModel, data: mujoco.MjData, state: world.State) -> np.ndarray:
+    world.restore(model, data, state)
+    out = np.empty(mujoco.mj_stateSize(model, _FULL))
+    mujoco.mj_getState(model, data, out, _FULL)
+    return out
+
+
+# ------------------------------------------------------------------------------------------------
+
+
+class Imagination:
+    """The robot's imagination of one terrain: a model per backend and a batched `imagine`."""
+
+    def __init__(self, terrain: Terrain, physics: world.Physics = world.IMAGINED,
+                 backend: str = "auto", nthread: int | None = None):
+        self.terrain = terrain
+        self.physics = physics
+        self.backend = resolve_backend(backend)
+        self.model = world.imagination_model(terrain, physics)
+        self.offset = chassis_offset(self.model)
+        self.steps_per_frame = physics.steps_per_frame
+        self.nstep = self.steps_per_frame * STEPS_PER_SECOND
+        if self.backend == "mjx":
+            mjx = world.import_mjx()
+            self.mx = mjx.put_model(self.model)
+            self.template = mjx.make_data(self.mx)
+        else:
+            self.nthread = nthread or os.cpu_count() or 1
+            self._pool = mj_rollout.Rollout(nthread=self.nthread)
+            self._datas = [mujoco.MjData(self.model) for _ in range(self.nthread)]
+            self._scratch = mujoco.MjData(self.model)
+            # Offsets of qpos and qvel inside a full physics state vector (time comes first).
+            self._qpos = slice(1, 1 + self.model.nq)
+            self._qvel = slice(1 + self.model.nq, 1 + self.model.nq + self.model.nv)
+
+    @property
+    def device(self) -> str:
+        if self.backend == "mjx":
+            return str(jax.devices()[0].device_kind)
+        return f"cpu ({self.nthread} threads)"
+
+    def close(self):
+        if self.backend == "cpu" and self._pool is not None:
+            self._pool.close()
+            self._pool = None
+
+    def imagine(self, state: world.State, rates, record: bool = False) -> Imagined:
+        """rates: (p, 4) in [-6, 6], held for one second from `state`."""
+        rates = check_rates(rates)
+        if self.backend == "mjx":
+            d0 = mjx_start(self.mx, self.template, state)
+            qpos, flagged, frames = imagine_mjx(self.mx, d0, jnp.asarray(rates),
+                                                self.steps_per_frame, record)
+            qpos = np.asarray(qpos, np.float64)
+            flagged = np.asarray(flagged)
+            frames = None if frames is None else np.asarray(frames, np.float64)
+        else:
+            qpos, flagged, frames = self._imagine_cpu(state, rates, record)
+        dx = qpos[:, 0] - state.qpos[0]
+        flagged = flagged | ~np.isfinite(dx)
+        fitness = np.asarray(fitness_of(jnp.asarray(dx), jnp.asarray(flagged)), np.float64)
+        final = qpos[:, :3] + self.offset
+        return Imagined(fitness, dx, final, flagged, frames)
+
+    def _imagine_cpu(self, state, rates, record):
+        p = rates.shape[0]
+        init = full_state(self.model, self._scratch, state)
+        control = np.ascontiguousarray(rates[:, None, :])
+        states, _ = self._pool.rollout(
+            self.model, self._datas, init[None], control, nstep=self.nstep,
+            initial_warmstart=state.qacc_warmstart[None])
+        qpos = states[:, -1, self._qpos]
+        qvel = states[:, :, self._qvel]
+        # C MuJoCo resets a diverging simulation (time jumps back); count that as an explosion too.
+        times = states[:, :, 0]
+        reset = np.any(np.diff(times, axis=1) <= 0, axis=1) | (times[:, 0] <= state.time)
+        with np.errstate(invalid="ignore"):
+            peak = np.max(np.abs(qvel), axis=(1, 2))
+        flagged = reset | ~np.isfinite(peak) | (peak > constants.MAX_SPEED) | \
+            ~np.all(np.isfinite(qpos), axis=1)
+        frames = states[:, self.steps_per_frame - 1::self.steps_per_frame, self._qpos] if record else None
+        return qpos, flagged, frames

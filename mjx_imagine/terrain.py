@@ -1,0 +1,312 @@
+"""Terrains: seeded generators, a small JSON file format, validation and a command line.
+
+A terrain is a frozen description (kind, seed, course length L_x, static obstacles in the x-z plane).
+The same description builds the MJCF of both worlds (see world.py). Obstacles are boxes (half sizes in
+x and z) and spheres (centred on the plane, so they act as circles).
+
+    python -m mjx_imagine.terrain generate --kind rectangles --seed 3 --out terrains/x.json
+    python -m mjx_imagine.terrain list
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import pathlib
+import sys
+from typing import Callable
+
+import numpy as np
+
+KINDS = ("flat", "rectangles", "spheres", "staircase", "alternator")
+SHAPES = {"box": 2, "sphere": 1}  # shape -> number of size values (box: half x, half z; sphere: radius)
+FORMAT = "mjx_imagine.terrain/1"
+TERRAIN_DIR = pathlib.Path(__file__).resolve().parent.parent / "terrains"
+
+MAX_OBSTACLES = 2000
+MAX_LENGTH = 1000.0
+MAX_SIZE = 20.0
+START_CLEARANCE = 1.0  # no obstacle starts within this distance of the robot's start at x = 0
+
+
+class TerrainError(ValueError):
+    """A terrain file or request that cannot be used; the message names the problem."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Obstacle:
+    shape: str  # "box" or "sphere"
+    x: float
+    z: float
+    size: tuple[float, ...]  # box: (half_x, half_z); sphere: (radius,)
+
+    @property
+    def x_extent(self) -> tuple[float, float]:
+        return self.x - self.size[0], self.x + self.size[0]
+
+
+@dataclasses.dataclass(frozen=True)
+class Terrain:
+    kind: str
+    seed: int
+    length: float  # L_x: the finish line's x (m)
+    obstacles: tuple[Obstacle, ...] = ()
+    name: str = ""
+
+    def to_dict(self) -> dict:
+        return {
+            "format": FORMAT,
+            "name": self.name,
+            "kind": self.kind,
+            "seed": self.seed,
+            "length": self.length,
+            "obstacles": [
+                {"shape": o.shape, "x": o.x, "z": o.z, "size": list(o.size)} for o in self.obstacles
+            ],
+        }
+
+
+# ----------------------------------------------------------------------------------------------
+# Generators: pure functions of (seed, parameters).
+
+
+def _r(v: float) -> float:
+    return round(float(v), 4)  # millimetre-scale values keep the files short and readable
+
+
+def flat(seed: int = 0, length: float = 8.0) -> Terrain:
+    return Terrain("flat", seed, length)
+
+
+def rectangles(seed: int = 0, length: float = 8.0, count: int = 14) -> Terrain:
+    """Random boxes; overlapping boxes make notches, steps and concave traps."""
+    rng = np.random.default_rng(seed)
+    obstacles = []
+    for _ in range(count):
+        hx = rng.uniform(0.05, 0.3)
+        hz = rng.uniform(0.03, 0.2)
+        x = rng.uniform(START_CLEARANCE + hx, length - 0.3)
+        obstacles.append(Obstacle("box", _r(x), _r(hz), (_r(hx), _r(hz))))
+    return Terrain("rectangles", seed, length, tuple(sorted(obstacles, key=lambda o: o.x)))
+
+
+def spheres(seed: int = 0, length: float = 8.0, count: int = 12) -> Terrain:
+    """Random circles of varying size, some half buried."""
+    rng = np.random.default_rng(seed)
+    obstacles = []
+    for _ in range(count):
+        r = rng.uniform(0.08, 0.35)
+        x = rng.uniform(START_CLEARANCE + r, length - 0.3)
+        z = rng.uniform(-0.5 * r, 0.6 * r)
+        obstacles.append(Obstacle("sphere", _r(x), _r(z), (_r(r),)))
+    return Terrain("spheres", seed, length, tuple(sorted(obstacles, key=lambda o: o.x)))
+
+
+def staircase(seed: int = 0, length: float = 8.0, steps: int = 5) -> Terrain:
+    """A staircase up to a landing and down again; the seed varies rise and run slightly."""
+    rng = np.random.default_rng(seed)
+    rise = rng.uniform(0.07, 0.1)
+    run = rng.uniform(0.35, 0.5)
+    landing = 0.8
+    x0 = START_CLEARANCE + 0.5
+    obstacles = []
+    # Each step is a box from the ground up to its tread, so there are no gaps beneath.
+    for i in range(steps):
+        hz = 0.5 * rise * (i + 1)
+        xs = x0 + run * (i + 0.5)
+        obstacles.append(Obstacle("box", _r(xs), _r(hz), (_r(0.5 * run), _r(hz))))
+    top = x0 + run * steps + 0.5 * landing
+    obstacles.append(Obstacle("box", _r(top), _r(0.5 * rise * steps), (_r(0.5 * landing), _r(0.5 * rise * steps))))
+    down0 = x0 + run * steps + landing
+    for i in range(steps):
+        hz = 0.5 * rise * (steps - i)
+        xs = down0 + run * (i + 0.5)
+        obstacles.append(Obstacle("box", _r(xs), _r(hz), (_r(0.5 * run), _r(hz))))
+    end = down0 + run * steps
+    return Terrain("staircase", seed, max(length, _r(end + 1.0)), tuple(obstacles))
+
+
+def alternator(seed: int = 0, length: float = 8.0, pairs: int = 2) -> Terrain:
+    """High obstacles to climb, alternating with tunnels (a low ceiling) to squeeze through."""
+    rng = np.random.default_rng(seed)
+    obstacles = []
+    x = START_CLEARANCE + 0.4
+    span = (length - 0.5 - x) / pairs
+    for _ in range(pairs):
+        # The wall: about as tall as the chassis is long (0.5 m), so the robot must tumble over it.
+        hx, hz = rng.uniform(0.15, 0.25), rng.uniform(0.2, 0.25)
+        obstacles.append(Obstacle("box", _r(x + hx), _r(hz), (_r(hx), _r(hz))))
+        # The tunnel: a ceiling slab whose underside is lower than the robot standing on its legs
+        # (0.73 m) but above the chassis lying on folded legs.
+        gap = rng.uniform(0.45, 0.55)
+        cx, chz = 0.5, 0.1
+        tx = x + 0.5 * span + 0.3 + cx
+        obstacles.append(Obstacle("box", _r(tx), _r(gap + chz), (_r(cx), _r(chz))))
+        x += span
+    return Terrain("alternator", seed, length, tuple(obstacles))
+
+
+GENERATORS: dict[str, Callable[..., Terrain]] = {
+    "flat": flat,
+    "rectangles": rectangles,
+    "spheres": spheres,
+    "staircase": staircase,
+    "alternator": alternator,
+}
+
+
+def generate(kind: str, seed: int = 0, **params) -> Terrain:
+    if kind not in GENERATORS:
+        raise TerrainError(f"unknown terrain kind {kind!r} (choose from {', '.join(KINDS)})")
+    return dataclasses.replace(GENERATORS[kind](seed, **params), name=f"{kind}-{seed}")
+
+
+# ----------------------------------------------------------------------------------------------
+# Files.
+
+
+def _number(value, what: str, lo: float, hi: float) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise TerrainError(f"{what} must be a finite number, got {value!r}")
+    if not lo <= value <= hi:
+        raise TerrainError(f"{what} = {value} is out of range [{lo}, {hi}]")
+    return float(value)
+
+
+def from_dict(d) -> Terrain:
+    """Validates a parsed terrain file; raises TerrainError naming the first problem."""
+    if not isinstance(d, dict):
+        raise TerrainError("a terrain file must hold a JSON object")
+    if d.get("format", FORMAT) != FORMAT:
+        raise TerrainError(f"unknown terrain format {d.get('format')!r} (expected {FORMAT!r})")
+    missing = [k for k in ("kind", "seed", "length", "obstacles") if k not in d]
+    if missing:
+        raise TerrainError(f"terrain is missing {', '.join(missing)}")
+    if d["kind"] not in KINDS:
+        raise TerrainError(f"unknown terrain kind {d['kind']!r} (choose from {', '.join(KINDS)})")
+    if isinstance(d["seed"], bool) or not isinstance(d["seed"], int):
+        raise TerrainError(f"seed must be an integer, got {d['seed']!r}")
+    length = _number(d["length"], "length", 1.0, MAX_LENGTH)
+    obs = d["obstacles"]
+    if not isinstance(obs, list) or len(obs) > MAX_OBSTACLES:
+        raise TerrainError(f"obstacles must be a list of at most {MAX_OBSTACLES}")
+    obstacles = []
+    for i, o in enumerate(obs):
+        if not isinstance(o, dict) or o.get("shape") not in SHAPES:
+            raise TerrainError(f"obstacle {i}: shape must be one of {', '.join(SHAPES)}")
+        size = o.get("size")
+        if not isinstance(size, list) or len(size) != SHAPES[o["shape"]]:
+            raise TerrainError(f"obstacle {i}: a {o['shape']} needs {SHAPES[o['shape']]} size values")
+        size = tuple(_number(s, f"obstacle {i} size", 1e-3, MAX_SIZE) for s in size)
+        x = _number(o.get("x"), f"obstacle {i} x", -MAX_SIZE, length + MAX_SIZE)
+        z = _number(o.get("z"), f"obstacle {i} z", -MAX_SIZE, MAX_SIZE)
+        obstacles.append(Obstacle(o["shape"], x, z, size))
+    name = d.get("name", "")
+    if not isinstance(name, str):
+        raise TerrainError("name must be a string")
+    return Terrain(d["kind"], d["seed"], length, tuple(obstacles), name)
+
+
+def dumps(terrain: Terrain) -> str:
+    return json.dumps(terrain.to_dict(), indent=1) + "\n"
+
+
+def save(terrain: Terrain, path) -> pathlib.Path:
+    """Writes atomically, so an interrupted save never leaves a truncated terrain behind."""
+    path = pathlib.Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(dumps(terrain))
+    os.replace(tmp, path)
+    return path
+
+
+def load(path) -> Terrain:
+    path = pathlib.Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise TerrainError(f"terrain file {str(path)!r} does not exist") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise TerrainError(f"cannot read terrain file {str(path)!r}: {e}") from None
+    try:
+        d = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise TerrainError(f"terrain file {str(path)!r} is not valid JSON: {e}") from None
+    try:
+        return from_dict(d)
+    except TerrainError as e:
+        raise TerrainError(f"terrain file {str(path)!r}: {e}") from None
+
+
+def available() -> list[str]:
+    """Names of the shipped terrains under terrains/."""
+    return sorted(p.stem for p in TERRAIN_DIR.glob("*.json"))
+
+
+def resolve(name_or_path: str) -> Terrain:
+    """A shipped terrain by name (e.g. "spheres"), or a terrain file by path."""
+    candidate = TERRAIN_DIR / f"{name_or_path}.json"
+    looks_like_path = os.sep in name_or_path or name_or_path.endswith(".json")
+    if not looks_like_path and candidate.exists():
+        return load(candidate)
+    if looks_like_path or os.path.exists(name_or_path):
+        return load(name_or_path)
+    raise TerrainError(
+        f"unknown terrain {name_or_path!r}: not a shipped terrain ({', '.join(available())}) nor a file"
+    )
+
+
+# ----------------------------------------------------------------------------------------------
+# Command line.
+
+
+def main(argv=None) -> int:
+    from mjx_imagine import cli
+
+    parser = cli.Parser(prog="python -m mjx_imagine.terrain", description=__doc__.split("\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=cli.Parser)
+    g = sub.add_parser("generate", help="generate a terrain file from a kind and a seed")
+    g.add_argument("--kind", required=True, choices=KINDS)
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--length", type=cli.positive_float, default=None, help="course length L_x (m)")
+    g.add_argument("--out", required=True, help="terrain file to write (.json)")
+    g.add_argument("--force", action="store_true", help="overwrite an existing file")
+    sub.add_parser("list", help="list the shipped terrains")
+    s = sub.add_parser("show", help="draw a terrain (or --all five kinds) to a PNG")
+    s.add_argument("terrain", nargs="?", help="shipped terrain name or terrain file")
+    s.add_argument("--all", action="store_true", help="draw the five shipped kinds side by side")
+    s.add_argument("--out", required=True, help="PNG file to write")
+    args = parser.parse_args(argv)
+
+    with cli.bad_input():
+        if args.command == "generate":
+            out = pathlib.Path(args.out)
+            if out.exists() and not args.force:
+                raise cli.BadInput(f"{out} exists; pass --force to overwrite it")
+            if not out.parent.is_dir():
+                raise cli.BadInput(f"directory {str(out.parent)!r} does not exist")
+            params = {} if args.length is None else {"length": args.length}
+            t = generate(args.kind, args.seed, **params)
+            save(t, out)
+            print(f"{out}: {t.kind}, seed {t.seed}, L_x = {t.length} m, {len(t.obstacles)} obstacles")
+        elif args.command == "list":
+            for name in available():
+                t = load(TERRAIN_DIR / f"{name}.json")
+                print(f"{name:12s} {t.kind:11s} seed {t.seed:<4d} L_x {t.length:6.2f} m  "
+                      f"{len(t.obstacles):3d} obstacles")
+        else:
+            from mjx_imagine import render
+
+            if args.all == bool(args.terrain):
+                raise cli.BadInput("give either a terrain or --all")
+            terrains = [resolve(k) for k in KINDS] if args.all else [resolve(args.terrain)]
+            render.terrain_figure(terrains, args.out)
+            print(args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

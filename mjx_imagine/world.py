@@ -1,0 +1,169 @@
+"""The two worlds: robot + terrain + physics knobs -> MjSpec -> the real MjModel and the imagination.
+
+One place builds both, so the imagination is a replica of the real world that differs only where the
+knobs ask it to (gravity, viscosity, traction, timestep, solver effort).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import io
+import math
+import pathlib
+from typing import NamedTuple
+
+import mujoco
+import numpy as np
+
+from mjx_imagine import constants
+from mjx_imagine.terrain import Terrain
+
+MODEL_PATH = pathlib.Path(__file__).resolve().parent.parent / "models" / "tumblebot.xml"
+SETTLE_SECONDS = 1.0  # the robot drops onto its legs and comes to rest before the first move
+MOTORS = ("front_hip", "front_knee", "rear_hip", "rear_knee")
+LIMBS = ("front_L1", "front_L2", "rear_L1", "rear_L2")
+FINISH_RGBA = (1.0, 0.85, 0.0, 1.0)
+OBSTACLE_RGBA = (0.45, 0.42, 0.38, 1.0)
+
+
+def import_mjx():
+    """mujoco.mjx without the "Failed to import warp" lines it prints when warp-lang is absent."""
+    with contextlib.redirect_stdout(io.StringIO()):
+        from mujoco import mjx
+    return mjx
+
+
+@dataclasses.dataclass(frozen=True)
+class Physics:
+    """The knobs of one world. The paper changes gravity, viscosity and traction "merely by adjusting
+    parameters"; timestep and solver effort are how cheap an approximation the imagination is."""
+
+    gravity: float = 9.0  # m/s^2, downwards
+    viscosity: float = 0.0  # Pa s of the medium (MuJoCo's fluid model; 0 = none)
+    friction: float = 2.0  # traction: sliding friction of every surface (see models/tumblebot.xml)
+    timestep: float = 0.005  # s
+    iterations: int = 100  # constraint solver iterations
+    ls_iterations: int = 50  # line-search iterations
+
+    def __post_init__(self):
+        checks = {
+            "gravity": (self.gravity, 0.0, 100.0),
+            "viscosity": (self.viscosity, 0.0, 1000.0),
+            "friction": (self.friction, 1e-6, 100.0),
+            "timestep": (self.timestep, 1e-5, 0.02),
+        }
+        for name, (v, lo, hi) in checks.items():
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi):
+                raise ValueError(f"{name} = {v!r} is out of range [{lo}, {hi}]")
+            if name == "friction" and v <= 0:
+                raise ValueError("friction must be positive")
+        if round(constants.MOVE_SECONDS / self.timestep) % constants.FRAME_RATE:
+            raise ValueError(
+                f"timestep {self.timestep} must divide one {constants.FRAME_RATE} Hz frame evenly"
+            )
+        if self.iterations < 1 or self.ls_iterations < 1:
+            raise ValueError("solver iterations must be >= 1")
+
+    @property
+    def steps_per_frame(self) -> int:
+        return round(constants.MOVE_SECONDS / self.timestep) // constants.FRAME_RATE
+
+
+# The real world stands for reality: full solver effort. The imagination is a cheaper approximation.
+REAL = Physics()
+IMAGINED = Physics(iterations=8, ls_iterations=8)
+
+
+def build_spec(terrain: Terrain, physics: Physics) -> mujoco.MjSpec:
+    spec = mujoco.MjSpec.from_file(str(MODEL_PATH))
+    spec.option.gravity = [0.0, 0.0, -physics.gravity]
+    spec.option.viscosity = physics.viscosity
+    spec.option.timestep = physics.timestep
+    spec.option.iterations = physics.iterations
+    spec.option.ls_iterations = physics.ls_iterations
+    for g in spec.geoms:
+        g.friction = [physics.friction, g.friction[1], g.friction[2]]
+
+    world = spec.worldbody
+    extent = terrain.length + 10.0
+
+    def static(name, **kw):
+        g = world.add_geom(name=name, contype=0, conaffinity=1, condim=3, **kw)
+        g.friction = [physics.friction, 0.005, 0.0001]
+        return g
+
+    static("floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[extent, 1.0, 0.1],
+           pos=[0.5 * terrain.length, 0, 0], rgba=[0.8, 0.8, 0.78, 1])
+    for i, o in enumerate(terrain.obstacles):
+        if o.shape == "box":
+            static(f"obstacle{i}", type=mujoco.mjtGeom.mjGEOM_BOX, size=[o.size[0], 0.4, o.size[1]],
+                   pos=[o.x, 0, o.z], rgba=list(OBSTACLE_RGBA))
+        else:
+            static(f"obstacle{i}", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[o.size[0], 0, 0],
+                   pos=[o.x, 0, o.z], rgba=list(OBSTACLE_RGBA))
+    # The finish line: yellow, seen but never touched.
+    world.add_geom(name="finish", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.01, 0.5, 1.5],
+                   pos=[terrain.length, 0, 1.5], contype=0, conaffinity=0, rgba=list(FINISH_RGBA))
+    return spec
+
+
+def real_world(terrain: Terrain, physics: Physics = REAL) -> mujoco.MjModel:
+    """The real world: float64 C MuJoCo on the CPU."""
+    return build_spec(terrain, physics).compile()
+
+
+def imagination_model(terrain: Terrain, physics: Physics = IMAGINED) -> mujoco.MjModel:
+    """The imagination's MjModel (for the cpu backend, and the source of its mjx.Model)."""
+    return build_spec(terrain, physics).compile()
+
+
+def put_model(model: mujoco.MjModel):
+    """The imagination on the accelerator: mjx.Model (float32 unless jax_enable_x64)."""
+    mjx = import_mjx()
+    return mjx.put_model(model)
+
+
+class State(NamedTuple):
+    """A world's full physics state, enough to start an identical copy (time, qpos, qvel, act and the
+    solver's warm start)."""
+
+    time: float
+    qpos: np.ndarray  # (nq,)
+    qvel: np.ndarray  # (nv,)
+    act: np.ndarray  # (na,)
+    qacc_warmstart: np.ndarray  # (nv,)
+
+    @property
+    def chassis(self) -> np.ndarray:
+        """(x, z, pitch) of the chassis."""
+        return np.asarray(self.qpos[:3])
+
+
+def capture(data: mujoco.MjData) -> State:
+    return State(float(data.time), data.qpos.copy(), data.qvel.copy(), data.act.copy(),
+                 data.qacc_warmstart.copy())
+
+
+def restore(model: mujoco.MjModel, data: mujoco.MjData, state: State) -> None:
+    mujoco.mj_resetData(model, data)
+    data.time = state.time
+    data.qpos[:] = state.qpos
+    data.qvel[:] = state.qvel
+    data.act[:] = state.act
+    data.qacc_warmstart[:] = state.qacc_warmstart
+    mujoco.mj_forward(model, data)
+
+
+def start(model: mujoco.MjModel) -> mujoco.MjData:
+    """The robot at the start line, settled on its legs with its motors holding still."""
+    data = mujoco.MjData(model)
+    data.ctrl[:] = 0.0
+    for _ in range(round(SETTLE_SECONDS / model.opt.timestep)):
+        mujoco.mj_step(model, data)
+    data.time = 0.0
+    return data
+
+
+def describe(physics: Physics) -> dict:
+    return dataclasses.asdict(physics) | {"integrator": "euler", "cone": "pyramidal"}
