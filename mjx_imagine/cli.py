@@ -14,16 +14,20 @@ class BadInput(ValueError):
     """Input the user can fix; the message is shown as is."""
 
 
+_PROG = ["mjx_imagine"]  # the running command's name, for error lines
+
+
 def fail(message: str):
-    prog = os.path.basename(sys.argv[0]) if sys.argv and sys.argv[0] else "mjx_imagine"
-    if prog in ("__main__.py", "-c", "-m"):
-        prog = "mjx_imagine"
-    print(f"{prog}: error: {message}", file=sys.stderr)
+    print(f"{_PROG[0]}: error: {message}", file=sys.stderr)
     sys.exit(2)
 
 
 class Parser(argparse.ArgumentParser):
     """argparse, but its usage errors are one line too."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        _PROG[0] = " ".join(self.prog.split()[:3])  # subcommand parsers keep the command's name
 
     def error(self, message):
         print(f"{self.prog}: error: {message}", file=sys.stderr)

@@ -71,7 +71,7 @@ class Physics:
 
 
 # The real world stands for reality: full solver effort. The imagination is a cheaper approximation.
-REAL = Physics()
+REAL = Physics(timestep=0.0025)
 IMAGINED = Physics(iterations=8, ls_iterations=8)
 
 
@@ -82,16 +82,12 @@ def build_spec(terrain: Terrain, physics: Physics) -> mujoco.MjSpec:
     spec.option.timestep = physics.timestep
     spec.option.iterations = physics.iterations
     spec.option.ls_iterations = physics.ls_iterations
-    for g in spec.geoms:
-        g.friction = [physics.friction, g.friction[1], g.friction[2]]
 
     world = spec.worldbody
     extent = terrain.length + 10.0
 
     def static(name, **kw):
-        g = world.add_geom(name=name, contype=0, conaffinity=1, condim=3, **kw)
-        g.friction = [physics.friction, 0.005, 0.0001]
-        return g
+        return world.add_geom(name=name, contype=0, conaffinity=1, condim=3, **kw)
 
     static("floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[extent, 1.0, 0.1],
            pos=[0.5 * terrain.length, 0, 0], rgba=[0.8, 0.8, 0.78, 1])
@@ -108,14 +104,21 @@ def build_spec(terrain: Terrain, physics: Physics) -> mujoco.MjSpec:
     return spec
 
 
+def compile_world(terrain: Terrain, physics: Physics) -> mujoco.MjModel:
+    model = build_spec(terrain, physics).compile()
+    # Traction: MuJoCo takes the larger of two geoms' friction, so every surface gets the knob's value.
+    model.geom_friction[:, 0] = physics.friction
+    return model
+
+
 def real_world(terrain: Terrain, physics: Physics = REAL) -> mujoco.MjModel:
     """The real world: float64 C MuJoCo on the CPU."""
-    return build_spec(terrain, physics).compile()
+    return compile_world(terrain, physics)
 
 
 def imagination_model(terrain: Terrain, physics: Physics = IMAGINED) -> mujoco.MjModel:
     """The imagination's MjModel (for the cpu backend, and the source of its mjx.Model)."""
-    return build_spec(terrain, physics).compile()
+    return compile_world(terrain, physics)
 
 
 def put_model(model: mujoco.MjModel):

@@ -1,0 +1,165 @@
+"""Checks and balances every physics step: the paper's answer to explosive motion (Sect. IV).
+
+A world is *unstable* at a step when any of these holds:
+
+1. ``nonfinite``: a NaN or infinity in qpos or qvel, or C MuJoCo reset a diverging simulation
+   (its BADQACC / BADQPOS / BADQVEL / BADCTRL warnings; the reset state itself looks finite);
+2. ``speed``: a generalised velocity beyond constants.MAX_SPEED (50 m/s or rad/s; motors turn at most
+   6 rad/s and a tumbling chassis a few rad/s);
+3. ``penetration``: a contact deeper than PENETRATION_LIMIT = -0.05 m. Contacts here are stiff
+   (solref 0.01 s); in the repeatability study (results/consistency/summary.md) the deepest contact
+   over 2,000 one-second moves among obstacles was about 3 mm. 5 cm is more than a limb's diameter
+   (capsule radius 0.03 m): a limb that deep has gone through the obstacle, which is how an explosive
+   push starts;
+4. ``saturation``: a motor pinned at its force limit (within SATURATION_TOLERANCE) for more than
+   SATURATION_SECONDS = 0.5 s without a break: half of every one-second move spent pushing against
+   something that does not yield, or being back-driven.
+
+The motors' force range (the paper's proposed mitigation)
+--------------------------------------------------------
+models/tumblebot.xml gives every motor a velocity servo with kv = 4 N m s/rad and forcerange
+[-30, 30] N m. With rates of at most 6 rad/s the servo asks for kv * (rate - qvel): 24 N m when a
+limb is stalled against an obstacle, more only when a limb is back-driven against its command. So
+30 N m never caps the robot's own push (it can lift the 5 kg chassis, about 13 N m of gravity torque
+at a 0.3 m limb, with margin), and clips only the spikes when a limb is hit or back-driven. Measured
+with ``python -m mjx_imagine.consistency --forcerange-sweep`` (200 uniform random one-second moves from
+the study's start state among rectangles, real-world physics, float64 C MuJoCo; results/consistency/
+forcerange.json):
+
+FORCERANGE_TABLE
+
+Smaller ranges (below the 24 N m stall torque) take mobility away: the robot cannot push itself over
+obstacles; larger ones add nothing but let back-driven spikes through. 30 N m is the smallest range
+that leaves the robot's push untouched.
+
+Two forms of the same checks:
+- CPU (the real world, C MjData), per physics step:
+      ok, reason, saturated_steps = guards.check(model, data, saturated_steps)
+  with ``saturated_steps = guards.fresh(model)`` at the start of a move;
+- JAX (the imagination, inside the mjx scan; pure and jit/vmap friendly):
+      code, saturated_steps = guards.step_flags(m, d, saturated_steps)   # code 0 = fine
+  or the single checks nonfinite(d), overspeed(d), penetration(d), saturation(m, d).
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from mjx_imagine import constants
+
+PENETRATION_LIMIT = -0.05  # m: a contact deeper than this is a limb through an obstacle
+SATURATION_SECONDS = 0.5  # s: a motor at its force limit longer than this without a break
+SATURATION_TOLERANCE = 1e-4  # relative: |force| within this fraction of the limit counts as at it
+
+REASONS = ("ok", "nonfinite", "speed", "penetration", "saturation")  # index = step_flags code
+OK, NONFINITE, SPEED, PENETRATION, SATURATION = range(len(REASONS))
+
+_DIVERGENCE = (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPOS,
+               mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADCTRL)
+
+
+def saturation_limit(timestep) -> float:
+    """Steps at the force limit after which a motor counts as saturated for too long."""
+    return SATURATION_SECONDS / timestep
+
+
+def fresh(model) -> np.ndarray:
+    """(nu,) consecutive-step counters at the start of a move."""
+    return np.zeros(model.nu, np.int64)
+
+
+# ------------------------------------------------------------------------------------------------
+# CPU: C MuJoCo MjData
+
+
+def saturated(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
+    """(nu,) bool: motors whose force is at the limit of a force-limited range."""
+    lo, hi = model.actuator_forcerange[:, 0], model.actuator_forcerange[:, 1]
+    eps = SATURATION_TOLERANCE * np.maximum(np.abs(lo), np.abs(hi))
+    f = data.actuator_force
+    return model.actuator_forcelimited.astype(bool) & ((f >= hi - eps) | (f <= lo + eps))
+
+
+def deepest(data: mujoco.MjData) -> float:
+    """The deepest contact distance (m, <= 0), 0 when nothing touches."""
+    if data.ncon == 0:
+        return 0.0
+    return min(0.0, float(np.min(data.contact.dist[:data.ncon])))
+
+
+def check(model: mujoco.MjModel, data: mujoco.MjData, saturated_steps):
+    """One physics step's checks -> (ok, reason or None, saturated_steps).
+
+    saturated_steps: (nu,) ints, consecutive steps each motor has been at its force limit; pass the
+    returned array to the next call (guards.fresh(model) at the start of a move)."""
+    steps = np.where(saturated(model, data), np.asarray(saturated_steps) + 1, 0)
+    if any(data.warning[w].number for w in _DIVERGENCE):
+        return False, "nonfinite: MuJoCo reset a diverging simulation", steps
+    if not (np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.qvel))):
+        return False, "nonfinite: NaN or inf in qpos/qvel", steps
+    speed = float(np.max(np.abs(data.qvel)))
+    if speed > constants.MAX_SPEED:
+        return False, f"speed: |qvel| = {speed:.3g} > {constants.MAX_SPEED:g}", steps
+    depth = deepest(data)
+    if depth < PENETRATION_LIMIT:
+        return False, f"penetration: contact {depth:.3g} m < {PENETRATION_LIMIT:g} m", steps
+    limit = saturation_limit(model.opt.timestep)
+    if np.any(steps > limit):
+        motor = int(np.argmax(steps))
+        name = model.actuator(motor).name or str(motor)
+        return False, (f"saturation: motor {name} at its force limit for "
+                       f"{steps[motor] * model.opt.timestep:.2f} s > {SATURATION_SECONDS:g} s"), steps
+    return True, None, steps
+
+
+# ------------------------------------------------------------------------------------------------
+# JAX: mjx.Model / mjx.Data, inside jit, vmap and scan
+
+
+def _contact(d):
+    impl = getattr(d, "_impl", None)
+    return impl.contact if impl is not None and hasattr(impl, "contact") else d.contact
+
+
+def nonfinite(d):
+    """bool: NaN or inf anywhere in qpos or qvel."""
+    return ~(jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel)))
+
+
+def overspeed(d, limit: float = constants.MAX_SPEED):
+    """bool: a generalised velocity beyond `limit` (non-finite counts as beyond)."""
+    return ~(jnp.max(jnp.abs(d.qvel)) <= limit)
+
+
+def penetration(d):
+    """The deepest contact distance (<= 0, m); mjx keeps inactive candidates at dist > 0."""
+    dist = _contact(d).dist
+    return jnp.min(jnp.where(dist < 0, dist, 0.0), initial=0.0)
+
+
+def saturation(m, d):
+    """(nu,) bool: motors at the limit of a force-limited range."""
+    lo, hi = m.actuator_forcerange[:, 0], m.actuator_forcerange[:, 1]
+    eps = SATURATION_TOLERANCE * jnp.maximum(jnp.abs(lo), jnp.abs(hi))
+    f = d.actuator_force
+    return jnp.asarray(m.actuator_forcelimited, bool) & ((f >= hi - eps) | (f <= lo + eps))
+
+
+def step_flags(m, d, saturated_steps):
+    """One mjx step's checks -> (code, saturated_steps): code is an index into REASONS, 0 = fine.
+
+    saturated_steps: (nu,) int32 consecutive steps at the force limit, zeros at the start of a move.
+    The first failing check in REASONS order gives the code."""
+    steps = jnp.where(saturation(m, d), saturated_steps + 1, 0)
+    too_long = jnp.any(steps * m.opt.timestep > SATURATION_SECONDS)
+    code = jnp.select(
+        [nonfinite(d), overspeed(d), penetration(d) < PENETRATION_LIMIT, too_long],
+        [NONFINITE, SPEED, PENETRATION, SATURATION], OK)
+    return code.astype(jnp.int32), steps.astype(saturated_steps.dtype)
+
+
+def first_flag(code, new_code):
+    """Keeps the first non-zero code seen during a rollout (use in the scan carry)."""
+    return jnp.where(code != OK, code, new_code)

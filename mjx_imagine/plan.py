@@ -1,0 +1,109 @@
+"""python -m mjx_imagine.plan: plan by imagination and move the robot to the finish line.
+
+    python -m mjx_imagine.plan --terrain spheres
+    python -m mjx_imagine.plan --terrain terrains/rectangles.json --algo de -g 30 -p 5 --out runs/x
+
+Writes DIR/run.json (atomically, at the end) and, with --video, an animation of the real robot with
+its imagined population. Progress goes to stderr, one line per move.
+"""
+
+from __future__ import annotations
+
+import pathlib
+import sys
+
+from mjx_imagine import cli, imagine, search
+
+DEFAULT_OUT = "runs/{terrain}-{algo}-seed{seed}"
+
+
+def physics_arguments(parser) -> None:
+    k = parser.add_argument_group("physics knobs (both worlds; --imagined-* override the imagination)")
+    k.add_argument("--gravity", type=cli.positive_float, help="m/s^2 (default 9)")
+    k.add_argument("--viscosity", type=cli.nonnegative_float, help="Pa s of the medium (default 0)")
+    k.add_argument("--friction", type=cli.positive_float, help="traction of every surface (default 2)")
+    k.add_argument("--imagined-gravity", type=cli.positive_float)
+    k.add_argument("--imagined-viscosity", type=cli.nonnegative_float)
+    k.add_argument("--imagined-friction", type=cli.positive_float)
+
+
+def physics_from(args):
+    """(real, imagined) Physics from the knobs; raises BadInput naming a knob out of range."""
+    import dataclasses
+
+    from mjx_imagine import world
+
+    both = {k: getattr(args, k) for k in ("gravity", "viscosity", "friction")
+            if getattr(args, k) is not None}
+    imagined = dict(both)
+    imagined.update({k: getattr(args, f"imagined_{k}") for k in ("gravity", "viscosity", "friction")
+                     if getattr(args, f"imagined_{k}") is not None})
+    try:
+        return (dataclasses.replace(world.REAL, **both),
+                dataclasses.replace(world.IMAGINED, **imagined))
+    except ValueError as e:
+        raise cli.BadInput(str(e)) from None
+
+
+def build_parser():
+    p = cli.Parser(prog="python -m mjx_imagine.plan", description=__doc__.split("\n")[0])
+    p.add_argument("--terrain", default="flat", help="shipped terrain name or terrain file (default flat)")
+    p.add_argument("--algo", default="random", choices=tuple(search.SEARCHES))
+    p.add_argument("-g", "--generations", type=cli.positive_int, default=4)
+    p.add_argument("-p", "--population", type=cli.positive_int, default=32)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--backend", default="auto", choices=imagine.BACKENDS,
+                   help="mjx (batched JAX), cpu (mujoco.rollout threads), auto: mjx on an accelerator")
+    p.add_argument("--out", default=None, help=f"output directory (default {DEFAULT_OUT})")
+    p.add_argument("--max-seconds", type=cli.positive_float, default=300.0,
+                   help="time cap in real seconds (default 300)")
+    p.add_argument("--reverse-and-repeat", action="store_true",
+                   help="reverse a planned move that did not advance (the paper's early behaviour)")
+    p.add_argument("--video", action="store_true", help="write run.mp4 (or run.gif) beside run.json")
+    p.add_argument("--video-every", type=cli.positive_int, default=1,
+                   help="keep every N-th move in the video")
+    p.add_argument("--quiet", action="store_true", help="no per-move progress")
+    physics_arguments(p)
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    with cli.bad_input():
+        from mjx_imagine import planner, terrain
+
+        t = terrain.resolve(args.terrain)
+        real, imagined = physics_from(args)
+        out = cli.check_out_dir(args.out or DEFAULT_OUT.format(
+            terrain=t.name or t.kind, algo=args.algo, seed=args.seed))
+        config = planner.PlanConfig(
+            algo=args.algo, generations=args.generations, population=args.population,
+            seed=args.seed, backend=args.backend, max_seconds=args.max_seconds,
+            real_physics=real, imagined_physics=imagined,
+            reverse_and_repeat=args.reverse_and_repeat)
+    progress = None if args.quiet else planner.stderr_progress
+    im = imagine.Imagination(t, config.imagined_physics, config.backend)
+    print(f"planning on {t.name or t.kind} (L_x = {t.length} m) with {args.algo}, g = {args.generations}, "
+          f"p = {args.population}, backend {im.backend} on {im.device}", file=sys.stderr, flush=True)
+    recorder, on_move = None, None
+    if args.video:
+        from mjx_imagine import render, world
+
+        out.mkdir(parents=True, exist_ok=True)
+        recorder = render.VideoRecorder(world.real_world(t, real), im.model, out / "run.mp4",
+                                        every=args.video_every)
+        on_move = lambda move, frames, ghosts, fittest: recorder.add_move(  # noqa: E731
+            frames, ghosts, fittest, t0=move["t"] - 1.0)
+    record = planner.run_episode(t, config, progress=progress, on_move=on_move, imagination=im)
+    out.mkdir(parents=True, exist_ok=True)
+    if recorder is not None:
+        record["video"] = pathlib.Path(recorder.close()).name
+    cli.write_json(out / "run.json", record)
+    verdict = "finished" if record["finished"] else "did not finish (time cap)"
+    print(f"{verdict} in {record['real_seconds']:.2f} real s, {record['wall_seconds']:.1f} wall s, "
+          f"{record['stuck_events']} stuck events -> {out / 'run.json'}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

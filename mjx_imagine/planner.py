@@ -1,0 +1,254 @@
+"""Planning by imagination: the paper's Algorithm 1, the real-world loop.
+
+Before every one-second move the robot copies its real state into the imagination, searches motor
+rates over g generations of p imagined robots, and executes the fittest rates in the real world (C
+MuJoCo, float64). When it is stuck it moves randomly to get free. `run_episode` returns the record
+that `python -m mjx_imagine.plan` writes as run.json.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import sys
+import time
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from mjx_imagine import __version__, constants, imagine, search, world
+from mjx_imagine.terrain import Terrain
+
+
+@dataclasses.dataclass(frozen=True)
+class PlanConfig:
+    algo: str = "random"
+    generations: int = 4
+    population: int = 32
+    seed: int = 0
+    backend: str = "auto"
+    max_seconds: float = 300.0  # the time cap in real seconds
+    real_physics: world.Physics = world.REAL
+    imagined_physics: world.Physics = world.IMAGINED
+    reverse_and_repeat: bool = False  # the paper's early behaviour, off for its trials
+
+    def __post_init__(self):
+        if self.algo not in search.SEARCHES:
+            raise ValueError(f"unknown algo {self.algo!r} (choose from {', '.join(search.SEARCHES)})")
+        if self.generations < 1 or self.population < 1:
+            raise ValueError("generations and population must be >= 1")
+        if self.backend not in imagine.BACKENDS:
+            raise ValueError(f"unknown backend {self.backend!r} (choose from {', '.join(imagine.BACKENDS)})")
+        if not (self.max_seconds > 0 and math.isfinite(self.max_seconds)):
+            raise ValueError("max_seconds must be a positive number")
+
+
+class Cycle(NamedTuple):
+    """One planning cycle's outcome."""
+
+    rates: np.ndarray  # (4,) the fittest rates I_F
+    fitness: float  # their imagined dx
+    history: np.ndarray  # (g,) best fitness after each generation
+    last_rates: np.ndarray  # (p, 4) the final generation (for drawing the imagined population)
+
+
+# ------------------------------------------------------------------------------------------------
+# One planning cycle
+
+
+@functools.partial(jax.jit, static_argnames=("algo", "generations", "population", "steps_per_frame"))
+def plan_cycle_mjx(mx, d0, key, algo: str, generations: int, population: int, steps_per_frame: int):
+    """All g generations of one planning cycle as one jitted function on the mjx backend."""
+    s = search.make(algo)
+    k_init, key = jax.random.split(key)
+    state = s.init(k_init, population)
+    rollout = jax.vmap(imagine._rollout_one, in_axes=(None, None, 0, None, None))
+
+    def generation(state, k):
+        k_ask, k_tell = jax.random.split(k)
+        rates, state = s.ask(k_ask, state)
+        qpos, flagged, _ = rollout(mx, d0, rates, steps_per_frame, False)
+        fitness = imagine.fitness_of(qpos[:, 0] - d0.qpos[0], flagged)
+        state = s.tell(k_tell, rates, fitness, state)
+        return state, state.best_fitness
+
+    state, history = jax.lax.scan(generation, state, jax.random.split(key, generations))
+    return state.best_rates, state.best_fitness, history, state.population
+
+
+@functools.lru_cache(maxsize=None)
+def _jitted(algo: str):
+    s = search.make(algo)
+    return jax.jit(s.init, static_argnums=1), jax.jit(s.ask), jax.jit(s.tell)
+
+
+def plan_cycle(imagination: imagine.Imagination, state: world.State, key, algo: str,
+               generations: int, population: int) -> Cycle:
+    """Search g generations of p imagined robots from `state`; returns the fittest."""
+    if imagination.backend == "mjx":
+        d0 = imagine.mjx_start(imagination.mx, imagination.template, state)
+        rates, fitness, history, last = plan_cycle_mjx(
+            imagination.mx, d0, key, algo, generations, population, imagination.steps_per_frame)
+        return Cycle(np.asarray(rates, np.float64), float(fitness), np.asarray(history, np.float64),
+                     np.asarray(last, np.float64))
+    init, ask, tell = _jitted(algo)
+    k_init, key = jax.random.split(key)
+    s = init(k_init, population)
+    history = []
+    for k in jax.random.split(key, generations):
+        k_ask, k_tell = jax.random.split(k)
+        rates, s = ask(k_ask, s)
+        # float32 rates from JAX can round a hair past 6 when widened; clip to the exact bounds.
+        rates_np = np.clip(np.asarray(rates, np.float64), -constants.RATE_LIMIT, constants.RATE_LIMIT)
+        fitness = imagination.imagine(state, rates_np).fitness
+        s = tell(k_tell, rates, jnp.asarray(fitness, jnp.float32), s)
+        history.append(float(s.best_fitness))
+    return Cycle(np.asarray(s.best_rates, np.float64), float(s.best_fitness), np.array(history),
+                 np.asarray(s.population, np.float64))
+
+
+# ------------------------------------------------------------------------------------------------
+# The real world
+
+
+def sector(dx: float, dz: float) -> str:
+    """Fig. 2: the direction of a move; the rightward sector is the widest."""
+    angle = math.degrees(math.atan2(dz, dx)) % 360.0
+    if angle <= constants.RIGHT_HALF_ANGLE or angle >= 360.0 - constants.RIGHT_HALF_ANGLE:
+        return "right"
+    if angle <= constants.UP_LEFT_BOUNDARY:
+        return "up"
+    if angle <= 360.0 - constants.UP_LEFT_BOUNDARY:
+        return "left"
+    return "down"
+
+
+def execute(model: mujoco.MjModel, data: mujoco.MjData, rates) -> np.ndarray:
+    """Runs the real world for one second with `rates`; returns qpos at each 50 Hz frame (50, nq)."""
+    steps_per_frame = round(constants.MOVE_SECONDS / model.opt.timestep) // constants.FRAME_RATE
+    data.ctrl[:] = rates
+    frames = np.empty((constants.FRAME_RATE, model.nq))
+    for f in range(constants.FRAME_RATE):
+        for _ in range(steps_per_frame):
+            mujoco.mj_step(model, data)
+        frames[f] = data.qpos
+    return frames
+
+
+def run_episode(terrain: Terrain, config: PlanConfig = PlanConfig(),
+                progress: Callable[[str], None] | None = None,
+                on_move: Callable[..., None] | None = None,
+                imagination: imagine.Imagination | None = None) -> dict:
+    """Algorithm 1 from the start line to the finish line (or the time cap); returns the run record.
+
+    on_move(move, real_frames (50, nq), ghost_frames (p, 50, nq) | None, fittest_index | None) is
+    called after every real move (the video recorder uses it); ghosts are imagined only then.
+    """
+    wall0 = time.perf_counter()
+    real_model = world.real_world(terrain, config.real_physics)
+    data = world.start(real_model)
+    offset = imagine.chassis_offset(real_model)
+    imagination = imagination or imagine.Imagination(terrain, config.imagined_physics, config.backend)
+    key = jax.random.key(config.seed)
+    moves: list[dict] = []
+    stuck, stuck_events, recovery_left = 0, 0, 0
+    finished, real_seconds = False, 0.0
+    planning_wall = 0.0
+    pending_reverse = None
+
+    while data.time < config.max_seconds - 1e-9 and not finished:
+        key, k_cycle = jax.random.split(key)
+        before = world.capture(data)
+        ghosts, fittest = None, None
+        if pending_reverse is not None:
+            kind, rates, imagined_dx = "reverse", pending_reverse, None
+            pending_reverse = None
+        elif recovery_left > 0:
+            kind, imagined_dx = "recovery", None
+            rates = np.asarray(search.uniform_rates(k_cycle, 1)[0], np.float64)
+            recovery_left -= 1
+        else:
+            kind = "plan"
+            t0 = time.perf_counter()
+            cycle = plan_cycle(imagination, before, k_cycle, config.algo, config.generations,
+                               config.population)
+            planning_wall += time.perf_counter() - t0
+            rates, imagined_dx = cycle.rates, cycle.fitness
+            if on_move is not None:
+                pool = np.vstack([cycle.rates[None], cycle.last_rates])
+                ghosts = imagination.imagine(before, np.clip(pool, -6, 6), record=True).frames
+                fittest = 0
+        rates = np.clip(rates, -constants.RATE_LIMIT, constants.RATE_LIMIT)
+        frames = execute(real_model, data, rates)
+
+        x0, z0 = before.qpos[0], before.qpos[1]
+        dx, dz = float(data.qpos[0] - x0), float(data.qpos[1] - z0)
+        pose = data.qpos[:3] + offset
+        crossed = np.nonzero(frames[:, 0] + offset[0] > terrain.length)[0]
+        if crossed.size:
+            finished = True
+            real_seconds = before.time + (crossed[0] + 1) / constants.FRAME_RATE
+        moved_px = math.hypot(dx, dz) * constants.PIXELS_PER_METRE
+        move = {
+            "index": len(moves), "t": round(float(data.time), 6), "kind": kind,
+            "rates": [float(r) for r in rates],
+            "imagined_dx": None if imagined_dx is None else float(imagined_dx),
+            "real_dx": dx, "real_dz": dz,
+            "x": float(pose[0]), "z": float(pose[1]), "pitch": float(pose[2]),
+            "sector": sector(dx, dz), "stuck": False,
+        }
+        if kind == "plan":
+            stuck = stuck + 1 if moved_px < constants.STUCK_PIXELS else 0
+            if stuck >= constants.STUCK_MOVES and not finished:
+                move["stuck"] = True
+                stuck_events += 1
+                stuck, recovery_left = 0, constants.RECOVERY_MOVES
+            elif config.reverse_and_repeat and dx <= 0 and not finished:
+                pending_reverse = -rates
+        moves.append(move)
+        if on_move is not None:
+            on_move(move, frames, ghosts, fittest)
+        if progress is not None:
+            idx = f"{imagined_dx:+.2f}" if imagined_dx is not None else "  -  "
+            progress(f"move {len(moves):3d} {kind:8s} t={data.time:6.1f}s  x={pose[0]:6.2f}/"
+                     f"{terrain.length:.2f} m  imagined dx {idx}  real dx {dx:+.2f}  "
+                     f"stuck events {stuck_events}")
+    if not finished:
+        real_seconds = float(data.time)
+
+    wall = time.perf_counter() - wall0
+    return {
+        "version": __version__,
+        "terrain": terrain.name or terrain.kind,
+        "terrain_kind": terrain.kind,
+        "terrain_seed": terrain.seed,
+        "course_length": terrain.length,
+        "algo": config.algo,
+        "generations": config.generations,
+        "population": config.population,
+        "seed": config.seed,
+        "backend": imagination.backend,
+        "device": imagination.device,
+        "finished": finished,
+        "real_seconds": round(float(real_seconds), 6),
+        "wall_seconds": wall,
+        "planning_wall_seconds": planning_wall,
+        "stuck_events": stuck_events,
+        "reverse_and_repeat": config.reverse_and_repeat,
+        "max_seconds": config.max_seconds,
+        "physics": {"real": world.describe(config.real_physics),
+                    "imagined": world.describe(config.imagined_physics)},
+        "pixels_per_metre": constants.PIXELS_PER_METRE,
+        "moves": moves,
+    }
+
+
+WALL_CLOCK_FIELDS = ("wall_seconds", "planning_wall_seconds")
+
+
+def stderr_progress(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
