@@ -60,11 +60,6 @@ _DIVERGENCE = (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPO
                mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADCTRL)
 
 
-def saturation_limit(timestep) -> float:
-    """Steps at the force limit after which a motor counts as saturated for too long."""
-    return SATURATION_SECONDS / timestep
-
-
 def fresh(model) -> np.ndarray:
     """(nu,) consecutive-step counters at the start of a move."""
     return np.zeros(model.nu, np.int64)
@@ -105,8 +100,7 @@ def check(model: mujoco.MjModel, data: mujoco.MjData, saturated_steps):
     depth = deepest(data)
     if depth < PENETRATION_LIMIT:
         return False, f"penetration: contact {depth:.3g} m < {PENETRATION_LIMIT:g} m", steps
-    limit = saturation_limit(model.opt.timestep)
-    if np.any(steps > limit):
+    if np.any(steps * model.opt.timestep > SATURATION_SECONDS):
         motor = int(np.argmax(steps))
         name = model.actuator(motor).name or str(motor)
         return False, (f"saturation: motor {name} at its force limit for "

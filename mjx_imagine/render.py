@@ -39,6 +39,7 @@ FOLLOW_AT = 0.4  # the followed x sits at this fraction of the frame's width
 WINDOW_WIDTH = 4.0  # m of world across a frame, unless an x-range is given
 GROUND_AT = 0.15  # z = 0 sits at this fraction of the frame's height, from the bottom
 DRAWN_GROUPS = (0, 1, 2)  # geom groups drawn (MuJoCo's viewer shows these by default)
+MIN_HALF_WIDTH = 1.0  # px: thinner geoms are drawn this thick
 TILE = 256  # px: background tiles of the static geoms
 MAX_TILES = 48
 
@@ -53,48 +54,73 @@ _PLANE, _HFIELD, _SPHERE, _CAPSULE, _ELLIPSOID, _CYLINDER, _BOX = (
 # Rasterising one geom.
 
 
-def _half_extent(gtype: int, mat: np.ndarray, size: np.ndarray) -> tuple[float, float]:
-    """Half extents (x, z) of the geom's world-aligned bounding box. mat: (3, 3), size: (3,)."""
+def _half_extent(gtype: int, mat: np.ndarray, size: np.ndarray):
+    """Half extents (x, z) of the geom's world-aligned bounding box. mat: (..., 3, 3), size: (3,)."""
     if gtype == _SPHERE:
-        return size[0], size[0]
+        return size[0] + 0 * mat[..., 0, 0], size[0] + 0 * mat[..., 0, 0]
     if gtype in (_CAPSULE, _CYLINDER):
         r, h = size[0], size[1]
-        return abs(mat[0, 2]) * h + r, abs(mat[2, 2]) * h + r
+        return np.abs(mat[..., 0, 2]) * h + r, np.abs(mat[..., 2, 2]) * h + r
     # box and ellipsoid (and the box fallback of meshes and height fields)
-    return float(np.abs(mat[0]) @ size), float(np.abs(mat[2]) @ size)
+    return np.abs(mat[..., 0, :]) @ size, np.abs(mat[..., 2, :]) @ size
+
+
+def _thickness(gtype: int, size) -> float:
+    """The geom's smallest half width (m) in a planar slice (planes: unbounded)."""
+    if gtype == _PLANE:
+        return math.inf
+    if gtype in (_SPHERE, _CAPSULE, _CYLINDER):
+        return float(size[0])
+    return float(min(size[0], size[2]))
 
 
 def _sdf(gtype: int, pos, mat, size, X, Z) -> np.ndarray:
-    """Signed distance (m) from pixel centres (X: (1, w), Z: (h, 1)) to the geom, in its x-z slice."""
-    dx = X - pos[0]
-    dz = Z - pos[2]
+    """Signed distance (m) from pixel centres to the geom, in its x-z slice through the geom's centre.
+
+    One geom: pos (3,), mat (3, 3), X (1, w), Z (h, 1) -> (h, w). A batch of n poses of one geom:
+    pos (n, 3), mat (n, 3, 3), X (n, 1, w), Z (n, h, 1) -> (n, h, w). size: (3,).
+    """
+    def per_pose(v):  # a per-pose value, broadcast over the pixels
+        return v[..., None, None] if np.ndim(v) else v
+
+    dx = X - per_pose(pos[..., 0])
+    dz = Z - per_pose(pos[..., 2])
     if gtype == _SPHERE:
         return np.sqrt(dx * dx + dz * dz) - size[0]
     # Local coordinates: local_j = sum_i d_i R[i, j] (the slice has d_y = 0).
-    lx = dx * mat[0, 0] + dz * mat[2, 0]
-    ly = dx * mat[0, 1] + dz * mat[2, 1]
-    lz = dx * mat[0, 2] + dz * mat[2, 2]
+    lx = dx * per_pose(mat[..., 0, 0]) + dz * per_pose(mat[..., 2, 0])
+    lz = dx * per_pose(mat[..., 0, 2]) + dz * per_pose(mat[..., 2, 2])
+    # Planar poses (rotations about y only, the usual case here) have no local y in the slice.
+    planar = max(np.max(np.abs(mat[..., 0, 1])), np.max(np.abs(mat[..., 2, 1]))) < 1e-6
+    ly = 0.0 if planar else dx * per_pose(mat[..., 0, 1]) + dz * per_pose(mat[..., 2, 1])
     if gtype == _CAPSULE:
         t = np.clip(lz, -size[1], size[1])
-        return np.sqrt(lx * lx + ly * ly + (lz - t) ** 2) - size[0]
+        t -= lz
+        return np.sqrt(lx * lx + ly * ly + t * t) - size[0]
     if gtype == _CYLINDER:
         dr = np.sqrt(lx * lx + ly * ly) - size[0]
         da = np.abs(lz) - size[1]
         return (np.sqrt(np.maximum(dr, 0) ** 2 + np.maximum(da, 0) ** 2)
                 + np.minimum(np.maximum(dr, da), 0))
     if gtype == _ELLIPSOID:
-        a, b, c = np.maximum(size, 1e-9)
-        k0 = np.sqrt((lx / a) ** 2 + (ly / b) ** 2 + (lz / c) ** 2)
-        k1 = np.sqrt((lx / a ** 2) ** 2 + (ly / b ** 2) ** 2 + (lz / c ** 2) ** 2)
+        sx, sy, sz = np.maximum(size, 1e-9)
+        k0 = np.sqrt((lx / sx) ** 2 + (ly / sy) ** 2 + (lz / sz) ** 2)
+        k1 = np.sqrt((lx / sx ** 2) ** 2 + (ly / sy ** 2) ** 2 + (lz / sz ** 2) ** 2)
         return k0 * (k0 - 1.0) / np.maximum(k1, 1e-9)
     if gtype == _PLANE:  # the half space below the plane, cut to the plane's finite size if it has one
         d = lz + 0 * lx
         if size[0] > 0:
             d = np.maximum(d, np.abs(lx) - size[0])
         return d
+    # Boxes: a planar slice is the rectangle (size x, size z); otherwise the 3D distance in the slice.
     qx = np.abs(lx) - size[0]
-    qy = np.abs(ly) - size[1]
     qz = np.abs(lz) - size[2]
+    if planar:
+        inside = np.minimum(np.maximum(qx, qz), 0)
+        np.maximum(qx, 0, out=qx)
+        np.maximum(qz, 0, out=qz)
+        return np.sqrt(qx * qx + qz * qz) + inside
+    qy = np.abs(ly) - size[1]
     outside = np.sqrt(np.maximum(qx, 0) ** 2 + np.maximum(qy, 0) ** 2 + np.maximum(qz, 0) ** 2)
     return outside + np.minimum(np.maximum(np.maximum(qx, qy), qz), 0)
 
@@ -107,7 +133,7 @@ def _paint(img, x0: float, z1: float, scale: float, shape, rgb, alpha: float,
     if gtype == _PLANE:
         c0, c1, r0, r1 = 0, w, 0, h
     else:
-        hx, hz = _half_extent(gtype, mat, size)
+        hx, hz = (float(v) for v in _half_extent(gtype, mat, size))
         pad = 1.5 / scale
         c0 = max(0, math.floor((pos[0] - hx - pad - x0) * scale))
         c1 = min(w, math.ceil((pos[0] + hx + pad - x0) * scale))
@@ -118,6 +144,11 @@ def _paint(img, x0: float, z1: float, scale: float, shape, rgb, alpha: float,
     X = (x0 + (np.arange(c0, c1, dtype=np.float32) + 0.5) / scale)[None, :]
     Z = (z1 - (np.arange(r0, r1, dtype=np.float32) + 0.5) / scale)[:, None]
     d = _sdf(gtype, pos, mat, size, X, Z) * scale  # px
+    thickness = _thickness(gtype, size) * scale  # px: the geom's smallest half width in the slice
+    if thickness < MIN_HALF_WIDTH:  # keep thin geoms (a finish line seen from afar) visible
+        d -= MIN_HALF_WIDTH - thickness
+    if thickness < 3 * outline:
+        outline = 0.0  # a thin geom is all fill, no outline
     cover = np.clip(0.5 - d, 0.0, 1.0)
     if not cover.any():
         return
@@ -130,12 +161,6 @@ def _paint(img, x0: float, z1: float, scale: float, shape, rgb, alpha: float,
         colour = rgb
     region = img[r0:r1, c0:c1]
     region += (colour - region) * (cover * alpha)[..., None]
-
-
-def _box_fallback(model, g: int, pos, mat):
-    """Meshes, height fields and SDF geoms are drawn as their local bounding box."""
-    centre, half = model.geom_aabb[g, :3], model.geom_aabb[g, 3:]
-    return _BOX, pos + mat @ centre, mat, half
 
 
 # ------------------------------------------------------------------------------------------------
@@ -238,6 +263,19 @@ class Renderer:
         visible = (model.geom_rgba[:, 3] > 0) & np.isin(model.geom_group, groups)
         self._static = np.flatnonzero(visible & static & ~mocap)
         self._moving = np.flatnonzero(visible & ~(static & ~mocap))
+        # Per geom: the primitive drawn, its size and its centre's offset in the geom frame (meshes,
+        # height fields and SDF geoms are drawn as their local bounding box).
+        self._table = {}
+        for g in np.concatenate([self._static, self._moving]):
+            gtype = int(model.geom_type[g])
+            if gtype in (_PLANE, _SPHERE, _CAPSULE, _ELLIPSOID, _CYLINDER, _BOX):
+                self._table[g] = (gtype, model.geom_size[g].astype(np.float64), np.zeros(3))
+            else:
+                self._table[g] = (_BOX, model.geom_aabb[g, 3:].copy(), model.geom_aabb[g, :3].copy())
+        # Colour classes of the moving geoms, for the translucent population.
+        rgbs = [tuple(np.round(model.geom_rgba[g, :3], 4)) for g in self._moving]
+        self._palette = np.array(sorted(set(rgbs)) or [(0.0, 0.0, 0.0)], np.float32)
+        self._colour_class = {g: sorted(set(rgbs)).index(c) for g, c in zip(self._moving, rgbs)}
         try:
             self.chassis = model.body("chassis").id
         except KeyError:
@@ -245,27 +283,24 @@ class Renderer:
 
         # Static geoms never move: take their poses once, planes first, each with its world bounds.
         mujoco.mj_kinematics(model, self._data)
-        order = sorted(self._static, key=lambda g: model.geom_type[g] != _PLANE)
-        self._static_shapes = []
+        # Planes last: the ground hides what lies below it (half-buried spheres show as bumps).
+        order = sorted(self._static, key=lambda g: model.geom_type[g] == _PLANE)
+        self._static_shapes = []  # (shape, (rgb, alpha), world bounds (x0, x1, z0, z1))
         for g in order:
             shape = self._shape(g)
             if shape[0] == _PLANE:
                 bounds = (-np.inf, np.inf, -np.inf, np.inf)
             else:
-                hx, hz = _half_extent(shape[0], shape[2], shape[3])
+                hx, hz = (float(v) for v in _half_extent(shape[0], shape[2], shape[3]))
                 bounds = (shape[1][0] - hx, shape[1][0] + hx, shape[1][2] - hz, shape[1][2] + hz)
             self._static_shapes.append((shape, self._rgba(g), bounds))
 
     # -- geometry ------------------------------------------------------------------------------
 
     def _shape(self, g: int):
-        d, m = self._data, self.model
-        pos = d.geom_xpos[g].copy()
-        mat = d.geom_xmat[g].reshape(3, 3).copy()
-        gtype = int(m.geom_type[g])
-        if gtype in (_PLANE, _SPHERE, _CAPSULE, _ELLIPSOID, _CYLINDER, _BOX):
-            return gtype, pos, mat, m.geom_size[g].copy()
-        return _box_fallback(m, g, pos, mat)
+        gtype, size, offset = self._table[g]
+        mat = self._data.geom_xmat[g].reshape(3, 3).copy()
+        return gtype, self._data.geom_xpos[g] + mat @ offset, mat, size
 
     def _rgba(self, g: int):
         rgba = self.model.geom_rgba[g]
@@ -341,6 +376,74 @@ class Renderer:
             _paint(img, x0, z1, self.scale, shape, rgb if colour is None else colour, a * alpha)
         return True
 
+    def _population(self, img, col, row, ghosts, alpha: float) -> None:
+        """Blends a population of translucent robots (ghosts: (p, nq)) into img.
+
+        Order-independent ("weighted blended") transparency: per pixel, the background shows through
+        by prod(1 - a_k) and the rest takes the coverage-weighted mean of the ghosts' colours. Each
+        geom's signed distance is evaluated for the whole population at once.
+        """
+        ghosts = np.asarray(ghosts, np.float64)
+        ghosts = ghosts[np.all(np.isfinite(ghosts), axis=1)]
+        n, G = len(ghosts), len(self._moving)
+        if n == 0 or G == 0:
+            return
+        pos = np.empty((n, G, 3))
+        mat = np.empty((n, G, 3, 3))
+        for k, q in enumerate(ghosts):
+            self._data.qpos[:] = q
+            mujoco.mj_kinematics(self.model, self._data)
+            pos[k] = self._data.geom_xpos[self._moving]
+            mat[k] = self._data.geom_xmat[self._moving].reshape(G, 3, 3)
+        H, W = img.shape[:2]
+        s = self.scale
+        x0, z1, pad = col / s, -row / s, 1.5 / s
+        layers = []
+        for j, g in enumerate(self._moving):
+            gtype, size, offset = self._table[g]
+            M = mat[:, j]
+            P = pos[:, j] + M @ offset
+            hx, hz = _half_extent(gtype, M, size)
+            c0 = np.floor((P[:, 0] - hx - pad - x0) * s).astype(np.int64)
+            c1 = np.ceil((P[:, 0] + hx + pad - x0) * s).astype(np.int64)
+            r0 = np.floor((z1 - P[:, 2] - hz - pad) * s).astype(np.int64)
+            r1 = np.ceil((z1 - P[:, 2] + hz + pad) * s).astype(np.int64)
+            seen = (c1 > 0) & (c0 < W) & (r1 > 0) & (r0 < H) & (c1 - c0 < 4 * W) & (r1 - r0 < 4 * H)
+            if seen.any():
+                layers.append((g, gtype, size, P[seen], M[seen], c0[seen], r0[seen],
+                               int((c1 - c0)[seen].max()), int((r1 - r0)[seen].max())))
+        if not layers:
+            return
+        # Accumulate over the union of the ghosts' boxes only.
+        R0 = max(0, min(int(l[6].min()) for l in layers))
+        C0 = max(0, min(int(l[5].min()) for l in layers))
+        R1 = min(H, max(int(l[6].max()) + l[8] for l in layers))
+        C1 = min(W, max(int(l[5].max()) + l[7] for l in layers))
+        trans = np.ones((R1 - R0, C1 - C0), np.float32)
+        weight = np.zeros((len(self._palette), R1 - R0, C1 - C0), np.float32)
+        for g, gtype, size, P, M, c0, r0, wb, hb in layers:
+            X = (x0 + (c0[:, None, None] + np.arange(wb)[None, None, :] + 0.5) / s).astype(np.float32)
+            Z = (z1 - (r0[:, None, None] + np.arange(hb)[None, :, None] + 0.5) / s).astype(np.float32)
+            a = _sdf(gtype, P.astype(np.float32), M.astype(np.float32), size.astype(np.float32), X, Z)
+            a *= -s
+            a += 0.5
+            np.clip(a, 0.0, 1.0, out=a)
+            a *= np.float32(alpha * self.model.geom_rgba[g, 3])
+            w = weight[self._colour_class[g]]
+            for k in range(len(P)):
+                ra, ca = max(int(r0[k]), R0), max(int(c0[k]), C0)
+                rb, cb = min(int(r0[k]) + hb, R1), min(int(c0[k]) + wb, C1)
+                if ra >= rb or ca >= cb:
+                    continue
+                ak = a[k, ra - r0[k]:rb - r0[k], ca - c0[k]:cb - c0[k]]
+                trans[ra - R0:rb - R0, ca - C0:cb - C0] *= 1.0 - ak
+                w[ra - R0:rb - R0, ca - C0:cb - C0] += ak
+        total = weight.sum(axis=0)
+        mean = np.tensordot(weight, self._palette, axes=(0, 0)) / np.maximum(total, 1e-6)[..., None]
+        region = img[R0:R1, C0:C1]
+        region *= trans[..., None]
+        region += mean * (1.0 - trans)[..., None]
+
     def draw(self, qpos=None, *, camera_x: float | None = None, ghosts=None, fittest: int | None = None,
              ghost_alpha: float = GHOST_ALPHA) -> np.ndarray:
         """The world as (H, W, 3) float32 in [0, 1]: terrain, then ghosts, then the robot at qpos.
@@ -357,9 +460,11 @@ class Renderer:
         col, row = self.window(camera_x)
         img = self.background(col, row)
         if ghosts is not None:
-            for k, q in enumerate(ghosts):
-                if k != fittest:
-                    self._robot(img, col, row, q, alpha=ghost_alpha)
+            ghosts = np.asarray(ghosts)
+            rest = np.ones(len(ghosts), bool)
+            if fittest is not None:
+                rest[fittest] = False
+            self._population(img, col, row, ghosts[rest], ghost_alpha)
             if fittest is not None:
                 self._robot(img, col, row, ghosts[fittest], colour=FITTEST_RGB)
         if qpos is not None:
@@ -372,7 +477,7 @@ class Renderer:
         W, H = self.size
         px = px or max(9, min(16, H // 18))
         pad = max(4, px // 2)
-        line = " ".join(s for s in (label, "" if time is None else f"t = {time:.2f} s") if s)
+        line = "   ".join(s for s in (label, "" if time is None else f"t = {time:.2f} s") if s)
         _text(img, line, pad, pad, px)
         if scale_bar:
             length = nice_length(0.15 * W / self.scale)
@@ -399,7 +504,11 @@ class Renderer:
 
 
 def to_uint8(img: np.ndarray) -> np.ndarray:
-    return (np.clip(img, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+    """(H, W, 3) float in [0, 1] -> uint8 (img is used as scratch space)."""
+    img *= 255.0
+    img += 0.5
+    np.clip(img, 0.0, 255.0, out=img)
+    return img.astype(np.uint8)
 
 
 def render_frame(model: mujoco.MjModel, qpos, size: tuple[int, int] = (640, 360), *,
@@ -456,7 +565,7 @@ class _GifWriter:
     def append(self, frame: np.ndarray) -> None:
         from PIL import GifImagePlugin, Image
 
-        im = Image.fromarray(frame).quantize(256, method=Image.Quantize.MEDIANCUT,
+        im = Image.fromarray(frame).quantize(256, method=Image.Quantize.FASTOCTREE,
                                              dither=Image.Dither.NONE)
         if self._first:
             header, _ = GifImagePlugin.getheader(im, info={"loop": 0, "duration": self._duration})
@@ -763,7 +872,8 @@ def run_plot(run_record: dict, out_path, *, dpi: int = 110) -> dict:
     ax_x.set_xlabel("real time (s)")
     ax_x.set_ylabel("chassis x (m)")
     ax_x.grid(alpha=0.3)
-    ax_x.legend(loc="upper left", fontsize=8)
+    if ax_x.get_legend_handles_labels()[0]:
+        ax_x.legend(loc="upper left", fontsize=8)
 
     # Imagined vs real dx of the winner, per planned move.
     err = np.abs(imagined[planned] - real_dx[planned])
@@ -787,12 +897,15 @@ def run_plot(run_record: dict, out_path, *, dpi: int = 110) -> dict:
     ax_s.set_aspect("equal", adjustable="datalim")
 
     index = np.arange(1, len(moves) + 1)
-    ax_m.bar(index, real_dx, width=0.8, color=["tab:orange" if k == "recovery" else "0.65" for k in kinds],
-             label="real dx")
+    recovery = np.array([k == "recovery" for k in kinds], bool)
+    ax_m.bar(index[~recovery], real_dx[~recovery], width=0.8, color="0.65", label="real dx")
+    if recovery.any():
+        ax_m.bar(index[recovery], real_dx[recovery], width=0.8, color="tab:orange",
+                 label="real dx (recovery move)")
     ax_m.plot(index[planned], imagined[planned], "_", color="tab:purple", ms=10, mew=2,
               label="winner's imagined dx")
     ax_m.axhline(constants.STUCK_PIXELS / constants.PIXELS_PER_METRE, color="tab:red", lw=0.8, ls=":",
-                 label="stuck threshold")
+                 label=f"stuck threshold ({constants.STUCK_PIXELS:g} px of displacement)")
     ax_m.axhline(0, color="0.3", lw=0.8)
     ax_m.set_xlabel("move")
     ax_m.set_ylabel("dx (m)")

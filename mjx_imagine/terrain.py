@@ -81,15 +81,20 @@ def flat(seed: int = 0, length: float = 8.0) -> Terrain:
     return Terrain("flat", seed, length)
 
 
-def rectangles(seed: int = 0, length: float = 8.0, count: int = 14) -> Terrain:
-    """Random boxes; overlapping boxes make notches, steps and concave traps."""
+def rectangles(seed: int = 0, length: float = 8.0, count: int = 16) -> Terrain:
+    """Random boxes; overlapping boxes make notches and steps, and pairs of tall posts make pits and
+    concave traps the robot can fall into."""
     rng = np.random.default_rng(seed)
     obstacles = []
     for _ in range(count):
-        hx = rng.uniform(0.05, 0.3)
-        hz = rng.uniform(0.03, 0.2)
+        hx = rng.uniform(0.05, 0.35)
+        hz = rng.uniform(0.04, 0.3)
         x = rng.uniform(START_CLEARANCE + hx, length - 0.3)
         obstacles.append(Obstacle("box", _r(x), _r(hz), (_r(hx), _r(hz))))
+        if rng.uniform() < 0.2:  # a pit: a second post a little further on
+            gap, hz2 = rng.uniform(0.3, 0.6), rng.uniform(0.15, 0.3)
+            x2 = min(x + hx + gap + 0.05, length - 0.3)
+            obstacles.append(Obstacle("box", _r(x2), _r(hz2), (0.05, _r(hz2))))
     return Terrain("rectangles", seed, length, tuple(sorted(obstacles, key=lambda o: o.x)))
 
 
@@ -98,7 +103,7 @@ def spheres(seed: int = 0, length: float = 8.0, count: int = 12) -> Terrain:
     rng = np.random.default_rng(seed)
     obstacles = []
     for _ in range(count):
-        r = rng.uniform(0.08, 0.35)
+        r = rng.uniform(0.1, 0.45)
         x = rng.uniform(START_CLEARANCE + r, length - 0.3)
         z = rng.uniform(-0.5 * r, 0.6 * r)
         obstacles.append(Obstacle("sphere", _r(x), _r(z), (_r(r),)))

@@ -1,0 +1,943 @@
+"""Sect. IV, "physics inconsistency", rebuilt: do the same motor rates from the same state move the
+robot the same way every time?
+
+    python -m mjx_imagine.consistency --out results/consistency [--trials 20 --repeats 100
+        --backends cpu,mjx --modes full,partial,perturbed --seed 0 --terrain rectangles]
+
+The paper's experiment: `trials` rate vectors (uniform in [-6, 6]^4), each repeated `repeats` times
+for one second (50 frames) from one start state, recording per frame the chassis pose (x, z, pitch),
+the four limb angles and, per limb, the number of contact points. The start state is the robot settled
+in front of the terrain's first obstacle and then moved by random one-second moves until a limb
+touches an obstacle, so contacts matter.
+
+Reset modes, i.e. what is restored before each repeat:
+- full: the complete integration state (mj_setState with mjSTATE_INTEGRATION: time, qpos, qvel, act,
+  the solver's warm start, ctrl, applied forces), as the project's imagination does;
+- partial: only qpos and qvel, written into a data object that keeps running, so the solver's warm
+  start (qacc_warmstart) and every other internal stay as the previous repeat left them: MuJoCo's
+  analogue of PyMunk's retained caches;
+- perturbed: the full state with every qpos nudged by up to 1e-7 (about float32 round-off of the
+  robot's coordinates): how strongly one second of contact dynamics amplifies a tiny difference.
+In every mode repeat 0 starts from the exact full state, so repeat 0 is the same simulation in all.
+
+Backends: cpu (float64 C MuJoCo, stepped here one step at a time) and mjx (float32 JAX, the repeats
+of all trials as one vmapped batch per repeat); on an accelerator mjx runs twice to compare run to
+run. The same inputs on both give the imagination's numerical gap to the C engine.
+
+Also measured (--sweep-moves): how the motors' force range changes mobility and stability (see
+guards.py, which documents the chosen 30 N m).
+
+Files written to DIR (only these): summary.json, summary.md, fig4_boxplots.png,
+fig4_spread_vs_rates.png, fig4_limb_angles.png, fig4_contacts.png, fig_gap.png.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import os
+import pathlib
+import sys
+import time
+from typing import NamedTuple
+
+import mujoco
+import numpy as np
+
+from mjx_imagine import cli, constants, guards, world
+from mjx_imagine import terrain as terrain_mod
+from mjx_imagine.terrain import Terrain, TerrainError
+
+FORMAT = "mjx_imagine.consistency/1"
+BACKENDS = ("cpu", "mjx")
+MODES = ("full", "partial", "perturbed")
+PHYSICS = {"real": world.REAL, "imagined": world.IMAGINED}
+FRAMES = constants.FRAME_RATE  # frames per one-second repeat (frame 0 is the start, so 51 points)
+PERTURBATION = 1e-7  # m or rad: the perturbed mode's nudge of each qpos
+WINDOW = 2.0  # m: obstacles further than this from the start cannot be reached in the study
+WARMUP_MAX_SECONDS = 10  # random one-second moves tried until a limb touches an obstacle
+FORCERANGES = (5.0, 10.0, 20.0, 24.0, 30.0, 60.0, 1000.0)  # N m, the sweep's motor force limits
+OUTPUTS = ("summary.json", "summary.md", "fig4_boxplots.png", "fig4_spread_vs_rates.png",
+           "fig4_limb_angles.png", "fig4_contacts.png", "fig_gap.png")
+PX = constants.PIXELS_PER_METRE
+
+
+def progress(message: str) -> None:
+    print(f"consistency: {message}", file=sys.stderr, flush=True)
+
+
+# ------------------------------------------------------------------------------------------------
+# The set-up: terrain, model, start state, rates
+
+
+def study_terrain(name: str) -> Terrain:
+    """A shipped terrain or file, or else a terrain kind generated with seed 0."""
+    try:
+        return terrain_mod.resolve(name)
+    except TerrainError:
+        if name in terrain_mod.KINDS:
+            return terrain_mod.generate(name, 0)
+        raise
+
+
+def start_x(terrain: Terrain) -> float:
+    """Where the robot stands: its front leg (0.2 m ahead of the chassis) just short of the first
+    obstacle, or the start line on a terrain without obstacles."""
+    if not terrain.obstacles:
+        return 0.0
+    first = min(terrain.obstacles, key=lambda o: o.x_extent[0])
+    return round(first.x_extent[0] - 0.3, 4)
+
+
+def crop(terrain: Terrain, x0: float, window: float = WINDOW) -> Terrain:
+    """Only the obstacles within `window` of x0: the robot cannot reach the others in a few seconds,
+    and MJX computes every robot-obstacle pair every step."""
+    keep = tuple(o for o in terrain.obstacles
+                 if o.x_extent[1] > x0 - window and o.x_extent[0] < x0 + window)
+    return dataclasses.replace(terrain, obstacles=keep)
+
+
+def limb_ids(model) -> np.ndarray:
+    return np.array([model.geom(n).id for n in world.LIMBS])
+
+
+def limb_qpos(model) -> np.ndarray:
+    """qpos addresses of the limbs' hinges, in world.LIMBS order."""
+    return np.array([model.jnt_qposadr[model.joint(n).id] for n in world.MOTORS])
+
+
+def obstacle_ids(model) -> np.ndarray:
+    return np.array([i for i in range(model.ngeom) if model.geom(i).name.startswith("obstacle")], int)
+
+
+def limb_contacts(model, data) -> np.ndarray:
+    """(4,) number of contact points of each limb (any partner)."""
+    g = data.contact.geom[:data.ncon]
+    return np.array([int(np.sum(np.any(g == i, axis=1))) for i in limb_ids(model)])
+
+
+def touches_obstacle(model, data) -> bool:
+    g = data.contact.geom[:data.ncon]
+    return bool(np.any(np.isin(g, limb_ids(model)).any(1) & np.isin(g, obstacle_ids(model)).any(1)))
+
+
+class Start(NamedTuple):
+    data: mujoco.MjData  # the start state (mj_forward done)
+    x0: float  # where the robot was set down (m)
+    warmup_seconds: int  # random seconds moved before the start state
+    touches_obstacle: bool  # a limb touches an obstacle in the start state
+
+
+def start_state(model: mujoco.MjModel, x0: float, seed: int) -> Start:
+    """Settles the robot at x0, then moves it by random one-second moves until a limb touches an
+    obstacle (at most WARMUP_MAX_SECONDS; one move on a terrain without obstacles)."""
+    rng = np.random.default_rng([seed, 1])
+    data = mujoco.MjData(model)
+    data.qpos[0] = x0
+    for _ in range(round(world.SETTLE_SECONDS / model.opt.timestep)):
+        mujoco.mj_step(model, data)
+    steps = round(constants.MOVE_SECONDS / model.opt.timestep)
+    seconds, touching = 0, False
+    while seconds < (WARMUP_MAX_SECONDS if len(obstacle_ids(model)) else 1):
+        data.ctrl[:] = rng.uniform(-constants.RATE_LIMIT, constants.RATE_LIMIT, model.nu)
+        for _ in range(steps):
+            mujoco.mj_step(model, data)
+        seconds += 1
+        mujoco.mj_forward(model, data)
+        touching = touches_obstacle(model, data)
+        if touching:
+            break
+    data.time = 0.0
+    mujoco.mj_forward(model, data)
+    return Start(data, x0, seconds, touching)
+
+
+def trial_rates(seed: int, trials: int) -> np.ndarray:
+    """(trials, 4) uniform rates in [-6, 6]."""
+    rng = np.random.default_rng([seed, 2])
+    return rng.uniform(-constants.RATE_LIMIT, constants.RATE_LIMIT, (trials, constants.N_MOTORS))
+
+
+# ------------------------------------------------------------------------------------------------
+# Recordings
+
+
+class Recording(NamedTuple):
+    """One trial's repeats (R repeats, F = 50 frames; index 0 of the frame axis is the start)."""
+
+    pose: np.ndarray  # (R, F + 1, 3) chassis x, z, pitch (m, m, rad), world coordinates
+    angles: np.ndarray  # (R, F + 1, 4) limb hinge angles (rad), world.LIMBS order
+    contacts: np.ndarray  # (R, F + 1, 4) contact points per limb
+    guard: np.ndarray  # (R,) int: guards.REASONS index of the first failed check, 0 = none
+    deepest: np.ndarray  # (R,) deepest contact distance in the repeat (m, <= 0)
+
+    @property
+    def dx(self) -> np.ndarray:
+        return self.pose[:, -1, 0] - self.pose[:, 0, 0]
+
+    @property
+    def dy(self) -> np.ndarray:
+        return self.pose[:, -1, 1] - self.pose[:, 0, 1]
+
+
+def _frame0(model, start: Start, offset, qadr, repeats):
+    d = start.data
+    pose = np.broadcast_to(d.qpos[:3] + offset, (repeats, 3))
+    angles = np.broadcast_to(d.qpos[qadr], (repeats, 4))
+    contacts = np.broadcast_to(limb_contacts(model, d), (repeats, 4))
+    return pose, angles, contacts
+
+
+def _nudge(rng, nq) -> np.ndarray:
+    return rng.uniform(-PERTURBATION, PERTURBATION, nq)
+
+
+def run_cpu(model: mujoco.MjModel, start: Start, rates, repeats: int, mode: str,
+            seed: int = 0) -> Recording:
+    """`repeats` one-second moves with `rates` (4,) on float64 C MuJoCo, reset by `mode` between
+    repeats. One data object runs all repeats, as a real engine instance would."""
+    from mjx_imagine.imagine import chassis_offset
+
+    if mode not in MODES:
+        raise ValueError(f"unknown mode {mode!r}")
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION
+    state = np.empty(mujoco.mj_stateSize(model, spec))
+    mujoco.mj_getState(model, start.data, state, spec)
+    qpos0, qvel0 = start.data.qpos.copy(), start.data.qvel.copy()
+    offset, qadr, limbs = chassis_offset(model), limb_qpos(model), limb_ids(model)
+    spf = round(constants.MOVE_SECONDS / model.opt.timestep) // FRAMES
+    rng = np.random.default_rng([seed, 3])
+
+    pose = np.empty((repeats, FRAMES + 1, 3))
+    angles = np.empty((repeats, FRAMES + 1, 4))
+    contacts = np.empty((repeats, FRAMES + 1, 4), np.int64)
+    pose[:, 0], angles[:, 0], contacts[:, 0] = _frame0(model, start, offset, qadr, repeats)
+    guard = np.zeros(repeats, np.int64)
+    deepest = np.zeros(repeats)
+
+    d = copy.copy(start.data)
+    for r in range(repeats):
+        if r == 0 or mode in ("full", "perturbed"):
+            mujoco.mj_setState(model, d, state, spec)
+            if mode == "perturbed" and r > 0:
+                d.qpos[:] += _nudge(rng, model.nq)
+        else:  # partial: positions and velocities only; everything else is left from repeat r - 1
+            d.qpos[:] = qpos0
+            d.qvel[:] = qvel0
+        d.ctrl[:] = rates
+        for w in range(mujoco.mjtWarning.mjNWARNING):
+            d.warning[w].number = 0
+        saturated = guards.fresh(model)
+        for f in range(1, FRAMES + 1):
+            for _ in range(spf):
+                mujoco.mj_step(model, d)
+                ok, reason, saturated = guards.check(model, d, saturated)
+                if not ok and not guard[r]:
+                    guard[r] = guards.REASONS.index(reason.split(":")[0])
+                deepest[r] = min(deepest[r], guards.deepest(d))
+            pose[r, f] = d.qpos[:3] + offset
+            angles[r, f] = d.qpos[qadr]
+            g = d.contact.geom[:d.ncon]
+            contacts[r, f] = [np.sum(np.any(g == i, axis=1)) for i in limbs]
+    return Recording(pose, angles, contacts, guard, deepest)
+
+
+# ------------------------------------------------------------------------------------------------
+# mjx: one vmapped batch of robots (one per trial) per repeat
+
+
+def _mjx_second(mx, d, rates, limbs, steps_per_frame: int):
+    """One robot for one second -> (final data, pose qpos (F, nq), contacts (F, 4), guard, deepest)."""
+    import jax
+    import jax.numpy as jnp
+
+    mjx = world.import_mjx()
+    d = d.replace(ctrl=rates.astype(d.ctrl.dtype))
+
+    def step(carry, _):
+        d, code, saturated, deep = carry
+        d = mjx.step(mx, d)
+        new, saturated = guards.step_flags(mx, d, saturated)
+        return (d, guards.first_flag(code, new), saturated, jnp.minimum(deep, guards.penetration(d))), None
+
+    def frame(carry, _):
+        carry, _ = jax.lax.scan(step, carry, None, length=steps_per_frame)
+        c = guards._contact(carry[0])
+        hit = (c.dist < 0)[None, :] & jnp.any(c.geom[None, :, :] == limbs[:, None, None], axis=-1)
+        return carry, (carry[0].qpos, jnp.sum(hit, axis=1))
+
+    init = (d, jnp.zeros((), jnp.int32), jnp.zeros(mx.nu, jnp.int32), jnp.zeros((), d.qpos.dtype))
+    (d, code, _, deep), (qpos, counts) = jax.lax.scan(frame, init, None, length=FRAMES)
+    return d, qpos, counts, code, deep
+
+
+class MjxStudy:
+    """Compiles the batched second once per (model structure, number of trials)."""
+
+    def __init__(self, model: mujoco.MjModel, start: Start):
+        import jax
+
+        mjx = world.import_mjx()
+        self.model = model
+        self.mx = mjx.put_model(model)
+        self.d0 = mjx.put_data(model, start.data)
+        self.start = start
+        self.limbs = jax.numpy.asarray(limb_ids(model))
+        self.spf = round(constants.MOVE_SECONDS / model.opt.timestep) // FRAMES
+        self._batch = jax.jit(jax.vmap(_mjx_second, in_axes=(None, 0, 0, None, None)),
+                              static_argnums=(4,))
+        self._compiled: set[int] = set()  # batch sizes compiled so far
+
+    def run(self, rates, repeats: int, mode: str, seed: int = 0, label: str = "mjx") -> list[Recording]:
+        """rates: (T, 4) -> T recordings of `repeats` repeats each."""
+        import jax
+        import jax.numpy as jnp
+        from mjx_imagine.imagine import chassis_offset
+
+        if mode not in MODES:
+            raise ValueError(f"unknown mode {mode!r}")
+        model, start = self.model, self.start
+        T = len(rates)
+        offset, qadr = chassis_offset(model), limb_qpos(model)
+        rng = np.random.default_rng([seed, 3])
+        fresh = jax.vmap(lambda _: self.d0)(jnp.arange(T))  # T copies of the full start state
+        q0 = jnp.broadcast_to(self.d0.qpos, (T, model.nq))
+        v0 = jnp.broadcast_to(self.d0.qvel, (T, model.nv))
+        jr = jnp.asarray(rates, self.d0.qpos.dtype)
+        qpos = np.empty((T, repeats, FRAMES, model.nq))
+        counts = np.empty((T, repeats, FRAMES, 4), np.int64)
+        guard = np.zeros((T, repeats), np.int64)
+        deepest = np.zeros((T, repeats))
+        d = fresh
+        for r in range(repeats):
+            t0 = time.perf_counter()
+            if r == 0 or mode == "full":
+                d = fresh
+            elif mode == "perturbed":
+                nudge = np.stack([_nudge(rng, model.nq) for _ in range(T)])
+                d = fresh.replace(qpos=q0 + jnp.asarray(nudge, q0.dtype))
+            else:  # partial: the previous repeat's data, positions and velocities put back
+                d = d.replace(qpos=q0, qvel=v0)
+            d, q, c, g, deep = self._batch(self.mx, d, jr, self.limbs, self.spf)
+            qpos[:, r], counts[:, r] = np.asarray(q, np.float64), np.asarray(c)
+            guard[:, r], deepest[:, r] = np.asarray(g), np.asarray(deep, np.float64)
+            note = "" if T in self._compiled else " (includes compilation)"
+            self._compiled.add(T)
+            if note or (r + 1) % max(1, repeats // 5) == 0 or r + 1 == repeats:
+                progress(f"{label} {mode}: repeat {r + 1}/{repeats}, {T} robots, "
+                         f"{time.perf_counter() - t0:.1f} s{note}")
+        out = []
+        p0, a0, c0 = _frame0(model, start, offset, qadr, repeats)
+        for t in range(T):
+            pose = np.concatenate([p0[:, None], qpos[t, :, :, :3] + offset], axis=1)
+            angles = np.concatenate([a0[:, None], qpos[t][:, :, qadr]], axis=1)
+            contacts = np.concatenate([c0[:, None], counts[t]], axis=1)
+            out.append(Recording(pose, angles, contacts, guard[t], deepest[t]))
+        return out
+
+
+# ------------------------------------------------------------------------------------------------
+# Analysis
+
+
+def _identical_rows(a: np.ndarray) -> bool:
+    return bool(np.all(a == a[:1]))
+
+
+def trial_stats(rec: Recording, rates) -> dict:
+    """Spread of one trial's repeats, in pixels, with what might explain it."""
+    dx, dy = rec.dx * PX, rec.dy * PX
+    traj = np.concatenate([rec.pose, rec.angles], axis=2)  # (R, F + 1, 7)
+    differs = np.any(traj != traj[:1], axis=(0, 2))  # (F + 1,) frames where some repeat differs
+    first = int(np.argmax(differs)) if differs.any() else None
+    finals = {traj[r, -1].tobytes() for r in range(len(traj))}
+    total = rec.contacts.sum(axis=2)  # (R, F + 1)
+    travel = np.abs(np.diff(rec.angles, axis=1)).sum(axis=(1, 2))  # (R,) rad swept by all limbs
+    return {
+        "rate_norm": float(np.linalg.norm(rates)),
+        "repeats": int(len(dx)),
+        "dx_mean_px": float(np.mean(dx)),
+        "dx_std_px": float(np.std(dx)),
+        "dx_range_px": float(np.ptp(dx)),
+        "dy_mean_px": float(np.mean(dy)),
+        "dy_std_px": float(np.std(dy)),
+        "dy_range_px": float(np.ptp(dy)),
+        "identical": not differs.any(),
+        "distinct_outcomes": len(finals),
+        "first_divergence_frame": first,
+        "contacts_at_divergence": None if first is None else float(np.mean(total[:, first])),
+        "mean_limb_contacts": float(np.mean(total[:, 1:])),
+        "angle_travel_rad": float(np.mean(travel)),
+        "final_angle_std_rad": float(np.max(np.std(rec.angles[:, -1], axis=0))),
+        "guard_trips": int(np.count_nonzero(rec.guard)),
+        "guard_reasons": {guards.REASONS[k]: int(np.sum(rec.guard == k))
+                          for k in np.unique(rec.guard) if k},
+        "deepest_contact_m": float(np.min(rec.deepest)),
+    }
+
+
+def correlate(y, x) -> dict:
+    """Spearman and Pearson correlation of y with x across trials; None where undefined."""
+    from scipy import stats
+
+    y, x = np.asarray(y, float), np.asarray(x, float)
+    if len(y) < 3:
+        return {"note": "fewer than 3 trials"}
+    if np.ptp(y) == 0:
+        return {"note": "the spread is the same in every trial"}
+    if np.ptp(x) == 0:
+        return {"note": "the variable is the same in every trial"}
+    s, p = stats.spearmanr(y, x)
+    r, q = stats.pearsonr(y, x)
+    return {"spearman_r": float(s), "spearman_p": float(p), "pearson_r": float(r), "pearson_p": float(q)}
+
+
+def run_stats(recs: list[Recording], rates) -> dict:
+    trials = [trial_stats(rec, r) | {"trial": i} for i, (rec, r) in enumerate(zip(recs, rates))]
+    std = [t["dx_std_px"] for t in trials]
+    return {
+        "simulations": int(sum(t["repeats"] for t in trials)),
+        "trials_identical": int(sum(t["identical"] for t in trials)),
+        "max_dx_std_px": float(max(std)),
+        "median_dx_std_px": float(np.median(std)),
+        "max_dx_range_px": float(max(t["dx_range_px"] for t in trials)),
+        "max_dy_std_px": float(max(t["dy_std_px"] for t in trials)),
+        "max_dy_range_px": float(max(t["dy_range_px"] for t in trials)),
+        "guard_trips": int(sum(t["guard_trips"] for t in trials)),
+        "deepest_contact_m": float(min(t["deepest_contact_m"] for t in trials)),
+        "correlations": {
+            "rate_norm": correlate(std, [t["rate_norm"] for t in trials]),
+            "limb_contacts": correlate(std, [t["mean_limb_contacts"] for t in trials]),
+            "angle_travel": correlate(std, [t["angle_travel_rad"] for t in trials]),
+        },
+        "trials": trials,
+    }
+
+
+def gap_stats(cpu: list[Recording], mjx: list[Recording]) -> dict:
+    """The imagination's numerical gap: float32 MJX against float64 C, identical inputs (repeat 0)."""
+    rows, per_frame = [], []
+    for i, (a, b) in enumerate(zip(cpu, mjx)):
+        pos = np.linalg.norm(a.pose[0, :, :2] - b.pose[0, :, :2], axis=1) * PX  # (F + 1,)
+        per_frame.append(pos)
+        rows.append({
+            "trial": i,
+            "dx_cpu_px": float(a.dx[0] * PX),
+            "dx_mjx_px": float(b.dx[0] * PX),
+            "dx_diff_px": float((b.dx[0] - a.dx[0]) * PX),
+            "dy_diff_px": float((b.dy[0] - a.dy[0]) * PX),
+            "max_position_diff_px": float(np.max(pos)),
+            "max_angle_diff_rad": float(np.max(np.abs(a.angles[0] - b.angles[0]))),
+            "frame_over_1px": int(np.argmax(pos > 1.0)) if np.any(pos > 1.0) else None,
+        })
+    diff = np.abs([r["dx_diff_px"] for r in rows])
+    return {
+        "median_abs_dx_diff_px": float(np.median(diff)),
+        "mean_abs_dx_diff_px": float(np.mean(diff)),
+        "max_abs_dx_diff_px": float(np.max(diff)),
+        "median_position_diff_px_per_frame": np.median(per_frame, axis=0).round(6).tolist(),
+        "trials": rows,
+    }
+
+
+def run_to_run(a: list[Recording], b: list[Recording]) -> dict:
+    same = [bool(np.array_equal(x.pose, y.pose) and np.array_equal(x.angles, y.angles))
+            for x, y in zip(a, b)]
+    diff = np.concatenate([np.abs(x.dx - y.dx) * PX for x, y in zip(a, b)])
+    return {"trials_identical": int(sum(same)), "trials": len(same), "max_abs_dx_diff_px": float(diff.max())}
+
+
+# ------------------------------------------------------------------------------------------------
+# The force range sweep (documents guards.py's choice of 30 N m)
+
+
+def forcerange_sweep(model: mujoco.MjModel, start: Start, moves: int, seed: int,
+                     values=FORCERANGES) -> list[dict]:
+    """For each motor force limit: `moves` uniform random one-second moves from the start state."""
+    from mjx_imagine.imagine import chassis_offset
+
+    rates = np.random.default_rng([seed, 4]).uniform(
+        -constants.RATE_LIMIT, constants.RATE_LIMIT, (moves, constants.N_MOTORS))
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION
+    state = np.empty(mujoco.mj_stateSize(model, spec))
+    mujoco.mj_getState(model, start.data, state, spec)
+    steps = round(constants.MOVE_SECONDS / model.opt.timestep)
+    x0 = start.data.qpos[0]
+    rows = []
+    for f in values:
+        m = copy.copy(model)
+        m.actuator_forcerange[:] = [-f, f]
+        d = mujoco.MjData(m)
+        dx, peak, trips, sat_steps, deep, lift = [], [], 0, 0, 0.0, []
+        for r in rates:
+            mujoco.mj_resetData(m, d)
+            mujoco.mj_setState(m, d, state, spec)
+            d.ctrl[:] = r
+            saturated = guards.fresh(m)
+            tripped, top, high = False, 0.0, -np.inf
+            for _ in range(steps):
+                mujoco.mj_step(m, d)
+                ok, _, saturated = guards.check(m, d, saturated)
+                tripped |= not ok
+                sat_steps += int(np.count_nonzero(guards.saturated(m, d)))
+                top = max(top, float(np.max(np.abs(d.qvel))))
+                deep = min(deep, guards.deepest(d))
+                high = max(high, d.qpos[1])
+            trips += tripped
+            dx.append((d.qpos[0] - x0) * PX)
+            peak.append(top)
+            lift.append((high - start.data.qpos[1]) * PX)
+        dx = np.asarray(dx)
+        rows.append({
+            "forcerange_Nm": f,
+            "mean_dx_px": float(np.mean(dx)),
+            "mean_abs_dx_px": float(np.mean(np.abs(dx))),
+            "best_dx_px": float(np.max(dx)),
+            "moves_over_20px": int(np.sum(dx > constants.STUCK_PIXELS)),
+            "mean_lift_px": float(np.mean(lift)),
+            "saturated_fraction": sat_steps / (moves * steps * m.nu),
+            "peak_speed_p99": float(np.percentile(peak, 99)),
+            "peak_speed_max": float(np.max(peak)),
+            "deepest_contact_m": deep,
+            "guard_trips": int(trips),
+        })
+        progress(f"force range {f:g} N m: mean |dx| {rows[-1]['mean_abs_dx_px']:.1f} px, "
+                 f"{rows[-1]['guard_trips']} guard trips")
+    return rows
+
+
+# ------------------------------------------------------------------------------------------------
+# Figures (atomic PNG writes)
+
+
+def _save(fig, path: pathlib.Path) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight")
+    os.replace(tmp, path)
+
+
+def _runs_in_order(runs: dict) -> list[str]:
+    return sorted(runs, key=lambda k: (BACKENDS.index(k.split("/")[0]) if k.split("/")[0] in BACKENDS
+                                       else 9, k))
+
+
+def figures(out: pathlib.Path, recordings: dict, summary: dict) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = _runs_in_order(recordings)
+    T = len(summary["rates"])
+
+    # Box plots of dx and dy per trial: the deviation from each trial's repeat 0, so that spreads far
+    # smaller than the trials' differences stay visible (symlog axis; a flat line = identical).
+    fig, axes = plt.subplots(len(names), 2, figsize=(13, 2.3 * len(names)), squeeze=False)
+    for row, name in zip(axes, names):
+        for ax, key, what in zip(row, ("dx", "dy"), ("dx", "dy")):
+            dev = [(getattr(rec, key) - getattr(rec, key)[0]) * PX for rec in recordings[name]]
+            ax.boxplot(dev, whis=(0, 100), widths=0.6)
+            ax.set_yscale("symlog", linthresh=1e-3)
+            ax.axhline(0, color="0.7", lw=0.5)
+            ax.set_title(f"{name}: {what} - {what}[repeat 0] (px), {len(dev[0])} repeats", fontsize=9)
+            ax.set_xticks(range(1, T + 1), [str(i) for i in range(T)], fontsize=7)
+        row[0].set_ylabel("px")
+    axes[-1][0].set_xlabel("trial")
+    axes[-1][1].set_xlabel("trial")
+    fig.suptitle("Fig. 4 analogue: spread of one-second moves repeated from one state", fontsize=11)
+    _save(fig, out / "fig4_boxplots.png")
+    plt.close(fig)
+
+    # dx spread against rate magnitude.
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    floor = 1e-9
+    for name in names:
+        trials = summary["runs"][name]["trials"]
+        x = [t["rate_norm"] for t in trials]
+        y = [max(t["dx_std_px"], floor) for t in trials]
+        ax.scatter(x, y, label=name, s=18)
+    ax.set_yscale("log")
+    ax.set_xlabel("rate magnitude |rates| (rad/s)")
+    ax.set_ylabel(f"std of dx over repeats (px; {floor:g} = identical)")
+    ax.legend(fontsize=8)
+    ax.set_title("dx spread against the rates' magnitude")
+    _save(fig, out / "fig4_spread_vs_rates.png")
+    plt.close(fig)
+
+    # Limb angles and contact counts per frame, for the trial with the largest spread.
+    spread = {n: max(t["dx_std_px"] for t in summary["runs"][n]["trials"]) for n in names}
+    worst = max(names, key=lambda n: (spread[n], "partial" in n))
+    trial = max(summary["runs"][worst]["trials"], key=lambda t: t["dx_std_px"])["trial"]
+    frames = np.arange(FRAMES + 1)
+    shown = [n for n in names if n.split("/")[1].split("#")[0] in ("full", worst.split("/")[1])]
+    fig, axes = plt.subplots(2, 2, figsize=(12, 7), squeeze=False)
+    for k, ax in enumerate(axes.flat):
+        for j, name in enumerate(shown):
+            rec = recordings[name][trial]
+            for r in range(len(rec.angles)):
+                ax.plot(frames, np.degrees(rec.angles[r, :, k]), color=f"C{j}", lw=0.6, alpha=0.4,
+                        label=name if r == 0 else None)
+        ax.set_title(f"{world.LIMBS[k]}", fontsize=9)
+        ax.set_xlabel("frame (1/50 s)")
+        ax.set_ylabel("hinge angle (deg)")
+    axes[0][0].legend(fontsize=8)
+    fig.suptitle(f"Limb angles per frame, trial {trial} (largest spread: {worst}), every repeat",
+                 fontsize=11)
+    _save(fig, out / "fig4_limb_angles.png")
+    plt.close(fig)
+
+    fig, axes = plt.subplots(2, 2, figsize=(12, 7), squeeze=False)
+    for k, ax in enumerate(axes.flat):
+        for j, name in enumerate(shown):
+            c = recordings[name][trial].contacts[:, :, k]
+            ax.fill_between(frames, c.min(0), c.max(0), color=f"C{j}", alpha=0.2, step="mid")
+            ax.step(frames, c.mean(0), where="mid", color=f"C{j}", label=f"{name} (mean, min-max)")
+        ax.set_title(f"{world.LIMBS[k]}", fontsize=9)
+        ax.set_xlabel("frame (1/50 s)")
+        ax.set_ylabel("contact points")
+    axes[0][0].legend(fontsize=8)
+    fig.suptitle(f"Contact points per limb per frame, trial {trial}", fontsize=11)
+    _save(fig, out / "fig4_contacts.png")
+    plt.close(fig)
+
+    # The gap between float32 MJX and float64 C for identical inputs.
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    if "cpu/full" in recordings and "mjx/full" in recordings:
+        for a, b in zip(recordings["cpu/full"], recordings["mjx/full"]):
+            d = np.linalg.norm(a.pose[0, :, :2] - b.pose[0, :, :2], axis=1) * PX
+            ax.plot(frames, np.maximum(d, 1e-9), color="C0", lw=0.6, alpha=0.5)
+        med = summary["gap"]["median_position_diff_px_per_frame"]
+        ax.plot(frames, np.maximum(med, 1e-9), color="k", lw=2, label="median over trials")
+        ax.set_yscale("log")
+        ax.legend(fontsize=8)
+        ax.set_title("mjx (float32) - cpu (float64): chassis position difference, same inputs")
+    else:
+        ax.text(0.5, 0.5, "needs both backends (cpu and mjx)", ha="center", va="center")
+        ax.set_axis_off()
+    ax.set_xlabel("frame (1/50 s)")
+    ax.set_ylabel("|chassis position difference| (px)")
+    _save(fig, out / "fig_gap.png")
+    plt.close(fig)
+
+
+# ------------------------------------------------------------------------------------------------
+# Plain-words answers and summary.md
+
+
+def _px(v: float) -> str:
+    if v == 0:
+        return "0 px"
+    if abs(v) < 1e-3:
+        return f"{v:.1e} px"
+    return f"{v:.3g} px"
+
+
+def answers(summary: dict) -> dict:
+    runs, out = summary["runs"], {}
+    full = [n for n in runs if n.split("/")[1].split("#")[0] == "full"]
+    if full:
+        parts = []
+        for n in full:
+            r = runs[n]
+            T = len(r["trials"])
+            if r["trials_identical"] == T:
+                parts.append(f"{n}: all {r['simulations']} simulations bitwise identical within each "
+                             f"trial ({T} trials)")
+            else:
+                parts.append(f"{n}: {r['trials_identical']}/{T} trials bitwise identical; largest dx "
+                             f"spread {_px(r['max_dx_range_px'])} (max-min)")
+        same = all(runs[n]["trials_identical"] == len(runs[n]["trials"]) for n in full)
+        out["repeatable"] = (("Yes. " if same else "Not entirely. ") +
+                             "With the full physics state restored (warm start included), the same rates "
+                             "from the same state give the same motion: " + "; ".join(parts) + ".")
+    part = [n for n in runs if n.split("/")[1].split("#")[0] == "partial"]
+    if part:
+        parts = []
+        for n in part:
+            r = runs[n]
+            T = len(r["trials"])
+            parts.append(f"{n}: {T - r['trials_identical']}/{T} trials differ between repeats, dx "
+                         f"spread (std) median {_px(r['median_dx_std_px'])}, largest "
+                         f"{_px(r['max_dx_std_px'])} (max-min up to {_px(r['max_dx_range_px'])}), "
+                         f"dy max-min up to {_px(r['max_dy_range_px'])}")
+        pert = [n for n in runs if n.split("/")[1] == "perturbed"]
+        extra = ""
+        if pert:
+            p = runs[pert[0]]
+            extra = (f" For scale, nudging every coordinate by {PERTURBATION:g} ({pert[0]}) spreads dx "
+                     f"by a median {_px(p['median_dx_std_px'])} (largest std {_px(p['max_dx_std_px'])}): "
+                     "one second of contact dynamics amplifies round-off-sized differences by many "
+                     "orders of magnitude, so any state the reset leaves stale shows up in the motion.")
+        out["partial_reset"] = (
+            "Restoring only qpos and qvel leaves the solver's warm start (qacc_warmstart) from the end of "
+            "the previous repeat. The constraint solver then stops at its tolerance from a different "
+            "starting point, and the tiny difference grows through contacts: " + "; ".join(parts) +
+            "." + extra + " This is the MuJoCo analogue of the paper's inconsistency, and the fix is to "
+            "restore the whole integration state, as the imagination does.")
+    gap = summary.get("gap")
+    if gap:
+        out["float32_drift"] = (
+            f"For identical inputs, float32 MJX and float64 C MuJoCo end one second apart by a median "
+            f"{_px(gap['median_abs_dx_diff_px'])} in dx (mean {_px(gap['mean_abs_dx_diff_px'])}, "
+            f"largest {_px(gap['max_abs_dx_diff_px'])}, over {len(gap['trials'])} trials). The two engines "
+            "agree closely while the robot moves freely and part at contacts, where the difference is "
+            "amplified like any other tiny difference (see the perturbed mode).")
+    rr = summary.get("gpu_run_to_run")
+    if rr:
+        parts = [f"{k}: {v['trials_identical']}/{v['trials']} trials bitwise identical between two runs, "
+                 f"largest dx difference {_px(v['max_abs_dx_diff_px'])}" for k, v in rr.items()]
+        out["gpu_run_to_run"] = "; ".join(parts) + "."
+    else:
+        out["gpu_run_to_run"] = ("Not measured on this machine: JAX runs on the CPU here "
+                                 f"(jax.default_backend() = {summary['config']['jax_backend']!r}). "
+                                 "Run this command on a GPU to fill it in.")
+    return out
+
+
+def _fmt(v, digits=3):
+    if v is None:
+        return "-"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        if v == 0:
+            return "0"
+        return f"{v:.{digits}g}" if abs(v) >= 1e-3 else f"{v:.1e}"
+    return str(v)
+
+
+def summary_md(summary: dict) -> str:
+    c = summary["config"]
+    a = summary["answers"]
+    lines = [
+        "# Physics (in)consistency: the paper's Sect. IV in MuJoCo",
+        "",
+        f"Command: `{c['command']}`",
+        "",
+        f"Terrain {c['terrain']['name'] or c['terrain']['kind']} ({len(c['terrain']['obstacles'])} "
+        f"obstacles kept near the start), {c['physics_name']} physics ({c['physics']['timestep']} s step, "
+        f"{c['physics']['iterations']} solver iterations). Start: the robot settled at x = {c['start']['x0']} m "
+        f"and moved by {c['start']['warmup_seconds']} random second(s); a limb touches an obstacle: "
+        f"{_fmt(c['start']['limb_touches_obstacle'])}. {len(summary['rates'])} trials of uniform random "
+        f"rates; JAX backend {c['jax_backend']} ({c['device']}). Pixels: {PX:g} px = 1 m.",
+        "",
+        "## Answers",
+        "",
+    ]
+    titles = {"repeatable": "Is MuJoCo's motion repeatable?",
+              "partial_reset": "What did the partial reset change?",
+              "float32_drift": "How far does float32 MJX drift from float64 C in one second?",
+              "gpu_run_to_run": "Is the GPU run-to-run identical?"}
+    for k, title in titles.items():
+        if k in a:
+            lines += [f"**{title}** {a[k]}", ""]
+    lines += ["## Runs", "",
+              "| run | simulations | trials identical | median dx std | max dx std | max dx max-min | "
+              "max dy max-min | guard trips | deepest contact | wall s |",
+              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for n in _runs_in_order(summary["runs"]):
+        r = summary["runs"][n]
+        lines.append(f"| {n} | {r['simulations']} | {r['trials_identical']}/{len(r['trials'])} | "
+                     f"{_fmt(r['median_dx_std_px'])} px | {_fmt(r['max_dx_std_px'])} px | "
+                     f"{_fmt(r['max_dx_range_px'])} px | {_fmt(r['max_dy_range_px'])} px | "
+                     f"{r['guard_trips']} | {_fmt(r['deepest_contact_m'])} m | {_fmt(r['wall_seconds'])} |")
+    lines += ["", "## What goes with the spread (across trials, Spearman r, p)", "",
+              "| run | rate magnitude | limb contacts per frame | limb angle travel |",
+              "| --- | --- | --- | --- |"]
+    for n in _runs_in_order(summary["runs"]):
+        cells = []
+        for k in ("rate_norm", "limb_contacts", "angle_travel"):
+            v = summary["runs"][n]["correlations"][k]
+            cells.append(v["note"] if "note" in v else f"{v['spearman_r']:+.2f} (p {v['spearman_p']:.2g})")
+        lines.append(f"| {n} | " + " | ".join(cells) + " |")
+    for n in _runs_in_order(summary["runs"]):
+        r = summary["runs"][n]
+        lines += ["", f"### {n}", "",
+                  "| trial | rates | \\|rates\\| | dx mean | dx std | dx max-min | dy std | dy max-min | "
+                  "distinct | first diverging frame | contacts there | limb contacts/frame | angle travel | "
+                  "guard |",
+                  "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+        for t in r["trials"]:
+            rates = " ".join(f"{v:+.2f}" for v in summary["rates"][t["trial"]])
+            lines.append(
+                f"| {t['trial']} | {rates} | {t['rate_norm']:.2f} | {_fmt(t['dx_mean_px'])} | "
+                f"{_fmt(t['dx_std_px'])} | {_fmt(t['dx_range_px'])} | {_fmt(t['dy_std_px'])} | "
+                f"{_fmt(t['dy_range_px'])} | {t['distinct_outcomes']} | {_fmt(t['first_divergence_frame'])} | "
+                f"{_fmt(t['contacts_at_divergence'])} | {_fmt(t['mean_limb_contacts'])} | "
+                f"{_fmt(t['angle_travel_rad'])} | {t['guard_trips']} |")
+    gap = summary.get("gap")
+    if gap:
+        lines += ["", "## float32 MJX against float64 C, identical inputs (repeat 0 of each trial)", "",
+                  "| trial | dx cpu | dx mjx | dx diff | dy diff | max position diff | max angle diff | "
+                  "first frame > 1 px |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+        for t in gap["trials"]:
+            lines.append(f"| {t['trial']} | {_fmt(t['dx_cpu_px'])} | {_fmt(t['dx_mjx_px'])} | "
+                         f"{_fmt(t['dx_diff_px'])} | {_fmt(t['dy_diff_px'])} | "
+                         f"{_fmt(t['max_position_diff_px'])} | {_fmt(t['max_angle_diff_rad'])} rad | "
+                         f"{_fmt(t['frame_over_1px'])} |")
+    sweep = summary.get("forcerange_sweep")
+    if sweep:
+        lines += ["", "## The motors' force range (the paper's mitigation)", "",
+                  forcerange_table(sweep), "",
+                  "The servo (kv = 4) asks for at most 24 N m at a stall with rates up to 6 rad/s; "
+                  "the model's 30 N m leaves that push untouched and clips only back-driven spikes "
+                  "(see mjx_imagine/guards.py)."]
+    lines += ["", "## Figures", "",
+              "- `fig4_boxplots.png`: dx and dy of every repeat, per trial and run (deviation from repeat 0)",
+              "- `fig4_spread_vs_rates.png`: dx spread against the rate magnitude",
+              "- `fig4_limb_angles.png`: limb angles per frame, every repeat, of the trial with the largest "
+              "spread",
+              "- `fig4_contacts.png`: contact points per limb per frame, same trial",
+              "- `fig_gap.png`: float32 MJX against float64 C, chassis position difference per frame", ""]
+    return "\n".join(lines)
+
+
+def forcerange_table(rows: list[dict]) -> str:
+    head = ("| force range (N m) | mean dx (px) | mean \\|dx\\| (px) | best dx (px) | moves > 20 px | "
+            "mean lift (px) | motor-steps saturated | p99 peak speed | max peak speed | deepest contact (m) "
+            "| guard trips |")
+    lines = [head, "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in rows:
+        lines.append(
+            f"| {r['forcerange_Nm']:g} | {r['mean_dx_px']:.1f} | {r['mean_abs_dx_px']:.1f} | "
+            f"{r['best_dx_px']:.1f} | {r['moves_over_20px']} | {r['mean_lift_px']:.1f} | "
+            f"{100 * r['saturated_fraction']:.1f}% | {r['peak_speed_p99']:.1f} | "
+            f"{r['peak_speed_max']:.1f} | {r['deepest_contact_m']:.4f} | {r['guard_trips']} |")
+    return "\n".join(lines)
+
+
+def _write_text(path: pathlib.Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+# ------------------------------------------------------------------------------------------------
+# Command line
+
+
+def _choices(text: str, allowed: tuple, what: str) -> tuple:
+    items = tuple(s.strip() for s in text.split(",") if s.strip())
+    bad = [s for s in items if s not in allowed]
+    if bad or not items:
+        raise cli.BadInput(f"unknown {what} {', '.join(bad) or repr(text)} "
+                           f"(choose from {', '.join(allowed)}, comma-separated)")
+    return tuple(dict.fromkeys(items))
+
+
+def parse(argv=None):
+    p = cli.Parser(prog="python -m mjx_imagine.consistency", description=__doc__.split("\n")[0])
+    p.add_argument("--out", required=True, help="directory for summary.json, summary.md and the figures")
+    p.add_argument("--trials", type=cli.positive_int, default=20, help="rate vectors (default 20)")
+    p.add_argument("--repeats", type=cli.positive_int, default=100,
+                   help="repeats of each trial (default 100, at least 2)")
+    p.add_argument("--mjx-repeats", type=cli.positive_int, default=None,
+                   help="repeats on the mjx backend (default: --repeats)")
+    p.add_argument("--backends", default="cpu,mjx", help="comma-separated: cpu, mjx (default both)")
+    p.add_argument("--modes", default=",".join(MODES), help="comma-separated reset modes: "
+                   + ", ".join(MODES) + " (default all)")
+    p.add_argument("--physics", default="real", choices=tuple(PHYSICS),
+                   help="the real world's or the imagination's solver settings (default real)")
+    p.add_argument("--seed", type=int, default=0, help="seeds the rates and the start state")
+    p.add_argument("--terrain", default="rectangles", help="shipped terrain, terrain file or kind")
+    p.add_argument("--sweep-moves", type=int, default=200,
+                   help="random moves per force range in the force range sweep (0: no sweep)")
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse(argv)
+    with cli.bad_input():
+        out = cli.check_out_dir(args.out)
+        backends = _choices(args.backends, BACKENDS, "backend")
+        modes = _choices(args.modes, MODES, "mode")
+        if args.repeats < 2 or (args.mjx_repeats is not None and args.mjx_repeats < 2):
+            raise cli.BadInput("--repeats must be at least 2: a spread needs repeats")
+        if args.trials > 1000 or args.repeats > 100_000 or (args.mjx_repeats or 0) > 100_000:
+            raise cli.BadInput("--trials must be <= 1000 and --repeats <= 100000")
+        if not 0 <= args.sweep_moves <= 100_000:
+            raise cli.BadInput("--sweep-moves must lie in [0, 100000]")
+        if abs(args.seed) > 2**63 - 1:
+            raise cli.BadInput("--seed is out of range")
+        whole = study_terrain(args.terrain)
+        out.mkdir(parents=True, exist_ok=True)
+        summary = study(whole, PHYSICS[args.physics], args.physics, args.trials, args.repeats,
+                        args.mjx_repeats or args.repeats, backends, modes, args.seed, args.sweep_moves,
+                        out, command=" ".join(["python -m mjx_imagine.consistency"] + list(
+                            sys.argv[1:] if argv is None else argv)))
+    print(out / "summary.md")
+    for k, v in summary["answers"].items():
+        print(f"{k}: {v}")
+    return 0
+
+
+def study(whole: Terrain, physics: world.Physics, physics_name: str, trials: int, repeats: int,
+          mjx_repeats: int, backends, modes, seed: int, sweep_moves: int, out: pathlib.Path,
+          command: str = "") -> dict:
+    """Runs every (backend, mode), writes OUTPUTS into `out`, returns the summary."""
+    import jax
+
+    x0 = start_x(whole)
+    terrain = crop(whole, x0)
+    model = world.real_world(terrain, physics)
+    start = start_state(model, x0, seed)
+    rates = trial_rates(seed, trials)
+    progress(f"terrain {whole.name or whole.kind}: {len(terrain.obstacles)} obstacles near x = {x0} m; "
+             f"start after {start.warmup_seconds} random s, limb on an obstacle: {start.touches_obstacle}")
+    recordings, timing = {}, {}
+    if "cpu" in backends:
+        for mode in modes:
+            t0 = time.perf_counter()
+            recs = []
+            for i, r in enumerate(rates):
+                recs.append(run_cpu(model, start, r, repeats, mode, seed))
+                if (i + 1) % max(1, trials // 5) == 0 or i + 1 == trials:
+                    progress(f"cpu {mode}: trial {i + 1}/{trials}, {repeats} repeats, "
+                             f"{time.perf_counter() - t0:.1f} s")
+            recordings[f"cpu/{mode}"], timing[f"cpu/{mode}"] = recs, time.perf_counter() - t0
+    gpu = jax.default_backend() != "cpu"
+    device = str(jax.devices()[0].device_kind)
+    if "mjx" in backends:
+        engine = MjxStudy(model, start)
+        for run in (1, 2) if gpu else (1,):
+            for mode in modes:
+                name = f"mjx/{mode}" + ("" if run == 1 else "#2")
+                t0 = time.perf_counter()
+                recordings[name] = engine.run(rates, mjx_repeats, mode, seed, label=name.split("/")[0])
+                timing[name] = time.perf_counter() - t0
+    summary = {
+        "format": FORMAT,
+        "config": {
+            "command": command,
+            "trials": trials, "repeats": repeats, "mjx_repeats": mjx_repeats, "seed": seed,
+            "backends": list(backends), "modes": list(modes),
+            "physics_name": physics_name, "physics": world.describe(physics),
+            "terrain": terrain.to_dict(),
+            "start": {"x0": start.x0, "warmup_seconds": start.warmup_seconds,
+                      "limb_touches_obstacle": start.touches_obstacle,
+                      "chassis": (start.data.qpos[:3]).tolist(),
+                      "limb_contacts": limb_contacts(model, start.data).tolist()},
+            "frames": FRAMES, "perturbation": PERTURBATION, "pixels_per_metre": PX,
+            "jax_backend": jax.default_backend(), "device": device,
+            "mujoco": mujoco.__version__, "jax": jax.__version__,
+        },
+        "rates": rates.tolist(),
+        "runs": {n: run_stats(recs, rates) | {"wall_seconds": timing[n]} for n, recs in recordings.items()},
+    }
+    if "cpu/full" in recordings and "mjx/full" in recordings:
+        summary["gap"] = gap_stats(recordings["cpu/full"], recordings["mjx/full"])
+    if gpu and "mjx" in backends:
+        summary["gpu_run_to_run"] = {f"mjx/{m}": run_to_run(recordings[f"mjx/{m}"],
+                                                             recordings[f"mjx/{m}#2"]) for m in modes}
+    if sweep_moves:
+        summary["forcerange_sweep"] = forcerange_sweep(model, start, sweep_moves, seed)
+    summary["answers"] = answers(summary)
+    figures(out, recordings, summary)
+    cli.write_json(out / "summary.json", summary)
+    _write_text(out / "summary.md", summary_md(summary))
+    return summary
+
+
+if __name__ == "__main__":
+    sys.exit(main())

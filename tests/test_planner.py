@@ -1,0 +1,114 @@
+"""The real-world loop (Algorithm 1) and the plan command."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from mjx_imagine import planner, search, world
+from mjx_imagine.planner import PlanConfig
+
+FLAT_LIMIT = 15.0  # real seconds to cross 3 m of flat ground with g = 3, p = 8
+
+
+@pytest.mark.parametrize("algo", sorted(search.SEARCHES))
+def test_crosses_flat_ground(flat, algo):
+    rec = planner.run_episode(flat, PlanConfig(algo=algo, generations=3, population=8, backend="cpu",
+                                               max_seconds=FLAT_LIMIT))
+    assert rec["finished"], rec["real_seconds"]
+    assert rec["real_seconds"] <= FLAT_LIMIT
+    assert rec["moves"][-1]["x"] > flat.length
+    move = rec["moves"][0]
+    assert set(move) >= {"rates", "imagined_dx", "real_dx", "x", "z", "sector"}
+    assert all(abs(r) <= 6 for m in rec["moves"] for r in m["rates"])
+
+
+def test_stuck_rule_fires_in_a_trap(trap):
+    rec = planner.run_episode(trap, PlanConfig(generations=2, population=6, backend="cpu",
+                                               max_seconds=14))
+    assert not rec["finished"] and rec["real_seconds"] == pytest.approx(14.0)
+    assert rec["stuck_events"] >= 1
+    kinds = [m["kind"] for m in rec["moves"]]
+    i = next(i for i, m in enumerate(rec["moves"]) if m["stuck"])
+    assert i >= 4 and kinds[i - 4:i + 1] == ["plan"] * 5
+    assert kinds[i + 1:i + 6] == ["recovery"] * 5
+    assert all(m["imagined_dx"] is None for m in rec["moves"][i + 1:i + 6])
+
+
+def test_same_seed_same_record(flat):
+    cfg = PlanConfig(algo="de", generations=2, population=5, backend="cpu", max_seconds=6, seed=3)
+    a, b = planner.run_episode(flat, cfg), planner.run_episode(flat, cfg)
+    for r in (a, b):
+        for k in planner.WALL_CLOCK_FIELDS:
+            r.pop(k)
+    assert a == b
+    c = planner.run_episode(flat, PlanConfig(algo="de", generations=2, population=5, backend="cpu",
+                                             max_seconds=6, seed=4))
+    assert c["moves"][0]["rates"] != a["moves"][0]["rates"]
+
+
+def test_reverse_and_repeat_option(trap):
+    rec = planner.run_episode(trap, PlanConfig(generations=1, population=2, backend="cpu",
+                                               max_seconds=6, reverse_and_repeat=True))
+    kinds = [m["kind"] for m in rec["moves"]]
+    assert "reverse" in kinds
+    i = kinds.index("reverse")
+    assert rec["moves"][i]["rates"] == [-r for r in rec["moves"][i - 1]["rates"]]
+    assert rec["moves"][i - 1]["real_dx"] <= 0
+
+
+def test_sectors():
+    assert planner.sector(1, 0) == "right" and planner.sector(1, 1.5) == "right"
+    assert planner.sector(0, 1) == "up" and planner.sector(-1, 0) == "left"
+    assert planner.sector(0, -1) == "down" and planner.sector(1, -1.5) == "right"
+
+
+def plan(*args):
+    return subprocess.run([sys.executable, "-m", "mjx_imagine.plan", *args],
+                          capture_output=True, text=True)
+
+
+def test_cli_writes_run_json(tmp_path):
+    out = tmp_path / "run"
+    r = plan("--terrain", "flat", "-g", "2", "-p", "6", "--backend", "cpu", "--max-seconds", "4",
+             "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    rec = json.loads((out / "run.json").read_text())
+    for k in ("terrain", "algo", "generations", "population", "seed", "backend", "device", "finished",
+              "real_seconds", "wall_seconds", "stuck_events", "moves"):
+        assert k in rec
+    assert rec["generations"] == 2 and rec["population"] == 6 and len(rec["moves"]) == 4
+    assert "move   1" in r.stderr and "warp" not in r.stdout + r.stderr
+
+
+@pytest.mark.parametrize("args", [
+    ["--terrain", "lava"],
+    ["--terrain", "/nonexistent/t.json"],
+    ["--terrain", "BADFILE"],
+    ["--algo", "cmaes"],
+    ["-p", "0"],
+    ["-g", "-1"],
+    ["--backend", "tpu"],
+    ["--gravity", "-3"],
+    ["--imagined-friction", "0"],
+    ["--out", "FILE"],
+])
+def test_cli_bad_input(tmp_path, args):
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"kind": "flat", "seed": 0}')
+    afile = tmp_path / "afile"
+    afile.write_text("keep me")
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "run.json").write_text("previous")
+    args = [str(bad) if a == "BADFILE" else str(afile) if a == "FILE" else a for a in args]
+    if "--out" not in args:
+        args += ["--out", str(out)]
+    r = plan(*args, "--backend", "cpu") if "--backend" not in args else plan(*args)
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "error" in lines[0] and "Traceback" not in r.stderr
+    assert (out / "run.json").read_text() == "previous" and sorted(p.name for p in out.iterdir()) == ["run.json"]
+    assert afile.read_text() == "keep me"
