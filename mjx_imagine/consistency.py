@@ -341,13 +341,11 @@ class MjxStudy:
 # Analysis
 
 
-def _identical_rows(a: np.ndarray) -> bool:
-    return bool(np.all(a == a[:1]))
-
-
 def trial_stats(rec: Recording, rates) -> dict:
-    """Spread of one trial's repeats, in pixels, with what might explain it."""
+    """Spread of one trial's repeats, in pixels, with what might explain it. Spreads are taken of the
+    deviations from repeat 0, so that identical repeats give exactly 0 (no rounding in the mean)."""
     dx, dy = rec.dx * PX, rec.dy * PX
+    ddx, ddy = dx - dx[0], dy - dy[0]
     traj = np.concatenate([rec.pose, rec.angles], axis=2)  # (R, F + 1, 7)
     differs = np.any(traj != traj[:1], axis=(0, 2))  # (F + 1,) frames where some repeat differs
     first = int(np.argmax(differs)) if differs.any() else None
@@ -358,11 +356,11 @@ def trial_stats(rec: Recording, rates) -> dict:
         "rate_norm": float(np.linalg.norm(rates)),
         "repeats": int(len(dx)),
         "dx_mean_px": float(np.mean(dx)),
-        "dx_std_px": float(np.std(dx)),
-        "dx_range_px": float(np.ptp(dx)),
+        "dx_std_px": float(np.std(ddx)),
+        "dx_range_px": float(np.ptp(ddx)),
         "dy_mean_px": float(np.mean(dy)),
-        "dy_std_px": float(np.std(dy)),
-        "dy_range_px": float(np.ptp(dy)),
+        "dy_std_px": float(np.std(ddy)),
+        "dy_range_px": float(np.ptp(ddy)),
         "identical": not differs.any(),
         "distinct_outcomes": len(finals),
         "first_divergence_frame": first,
@@ -517,9 +515,13 @@ def _save(fig, path: pathlib.Path) -> None:
     os.replace(tmp, path)
 
 
-def _runs_in_order(runs: dict) -> list[str]:
-    return sorted(runs, key=lambda k: (BACKENDS.index(k.split("/")[0]) if k.split("/")[0] in BACKENDS
-                                       else 9, k))
+def _runs_in_order(runs) -> list[str]:
+    """cpu, cpu-pgs, mjx; full, partial, perturbed; a second run after the first."""
+    def key(n):
+        e, m = _engine(n), _mode(n)
+        return (BACKENDS.index(e.split("-")[0]) if e.split("-")[0] in BACKENDS else 9, e,
+                "#" in n, MODES.index(m) if m in MODES else 9)
+    return sorted(runs, key=key)
 
 
 def figures(out: pathlib.Path, recordings: dict, summary: dict) -> None:
@@ -531,21 +533,28 @@ def figures(out: pathlib.Path, recordings: dict, summary: dict) -> None:
     names = _runs_in_order(recordings)
     T = len(summary["rates"])
 
-    # Box plots of dx and dy per trial: the deviation from each trial's repeat 0, so that spreads far
-    # smaller than the trials' differences stay visible (symlog axis; a flat line = identical).
-    fig, axes = plt.subplots(len(names), 2, figsize=(13, 2.3 * len(names)), squeeze=False)
+    # Box plots of dx and dy per trial, as in the paper, and of dx's deviation from repeat 0 on a
+    # symlog axis, so that spreads far smaller than a pixel stay visible (a flat line = identical).
+    fig, axes = plt.subplots(len(names), 3, figsize=(16, 2.3 * len(names)), squeeze=False)
+    ticks = (range(1, T + 1), [str(i) for i in range(T)])
     for row, name in zip(axes, names):
-        for ax, key, what in zip(row, ("dx", "dy"), ("dx", "dy")):
-            dev = [(getattr(rec, key) - getattr(rec, key)[0]) * PX for rec in recordings[name]]
-            ax.boxplot(dev, whis=(0, 100), widths=0.6)
-            ax.set_yscale("symlog", linthresh=1e-3)
-            ax.axhline(0, color="0.7", lw=0.5)
-            ax.set_title(f"{name}: {what} - {what}[repeat 0] (px), {len(dev[0])} repeats", fontsize=9)
-            ax.set_xticks(range(1, T + 1), [str(i) for i in range(T)], fontsize=7)
+        recs = recordings[name]
+        for ax, key in zip(row[:2], ("dx", "dy")):
+            ax.boxplot([getattr(rec, key) * PX for rec in recs], whis=(0, 100), widths=0.6)
+            ax.set_title(f"{name}: {key} (px), {len(recs[0].dx)} repeats per trial", fontsize=9)
+            ax.set_xticks(*ticks, fontsize=7)
+        dev = [(rec.dx - rec.dx[0]) * PX for rec in recs]
+        ax = row[2]
+        ax.boxplot(dev, whis=(0, 100), widths=0.6)
+        ax.set_yscale("symlog", linthresh=1e-8)
+        ax.axhline(0, color="0.7", lw=0.5)
+        ax.set_title(f"{name}: dx - dx[repeat 0] (px, symlog)", fontsize=9)
+        ax.set_xticks(*ticks, fontsize=7)
         row[0].set_ylabel("px")
-    axes[-1][0].set_xlabel("trial")
-    axes[-1][1].set_xlabel("trial")
-    fig.suptitle("Fig. 4 analogue: spread of one-second moves repeated from one state", fontsize=11)
+    for ax in axes[-1]:
+        ax.set_xlabel("trial")
+    fig.suptitle("Fig. 4 analogue: one-second moves repeated from one state", fontsize=11)
+    fig.tight_layout()
     _save(fig, out / "fig4_boxplots.png")
     plt.close(fig)
 
@@ -566,11 +575,14 @@ def figures(out: pathlib.Path, recordings: dict, summary: dict) -> None:
     plt.close(fig)
 
     # Limb angles and contact counts per frame, for the trial with the largest spread.
+    # Shown: the runs of the reset mode with the largest spread (partial, unless none spreads) and
+    # the full resets, for the trial where that spread is largest.
     spread = {n: max(t["dx_std_px"] for t in summary["runs"][n]["trials"]) for n in names}
-    worst = max(names, key=lambda n: (spread[n], "partial" in n))
+    candidates = [n for n in names if _mode(n) != "full"] or names
+    worst = max(candidates, key=lambda n: (spread[n], _mode(n) == "partial"))
     trial = max(summary["runs"][worst]["trials"], key=lambda t: t["dx_std_px"])["trial"]
     frames = np.arange(FRAMES + 1)
-    shown = [n for n in names if n.split("/")[1].split("#")[0] in ("full", worst.split("/")[1])]
+    shown = [n for n in names if "#" not in n and (n == worst or _mode(n) == "full")]
     fig, axes = plt.subplots(2, 2, figsize=(12, 7), squeeze=False)
     for k, ax in enumerate(axes.flat):
         for j, name in enumerate(shown):
@@ -633,65 +645,110 @@ def _px(v: float) -> str:
     return f"{v:.3g} px"
 
 
+def _engine(name: str) -> str:
+    return name.split("/")[0]
+
+
+def _mode(name: str) -> str:
+    return name.split("/")[1].split("#")[0]
+
+
 def answers(summary: dict) -> dict:
+    """Plain-words answers to the issue's four questions, written from the numbers."""
     runs, out = summary["runs"], {}
-    full = [n for n in runs if n.split("/")[1].split("#")[0] == "full"]
+    first = [n for n in _runs_in_order(runs) if "#" not in n]
+
+    full = [n for n in first if _mode(n) == "full"]
     if full:
+        same = all(runs[n]["trials_identical"] == len(runs[n]["trials"]) for n in full)
         parts = []
         for n in full:
             r = runs[n]
-            T = len(r["trials"])
-            if r["trials_identical"] == T:
-                parts.append(f"{n}: all {r['simulations']} simulations bitwise identical within each "
-                             f"trial ({T} trials)")
-            else:
-                parts.append(f"{n}: {r['trials_identical']}/{T} trials bitwise identical; largest dx "
-                             f"spread {_px(r['max_dx_range_px'])} (max-min)")
-        same = all(runs[n]["trials_identical"] == len(runs[n]["trials"]) for n in full)
-        out["repeatable"] = (("Yes. " if same else "Not entirely. ") +
-                             "With the full physics state restored (warm start included), the same rates "
-                             "from the same state give the same motion: " + "; ".join(parts) + ".")
-    part = [n for n in runs if n.split("/")[1].split("#")[0] == "partial"]
-    if part:
-        parts = []
-        for n in part:
+            text = (f"{n}: {r['simulations']} simulations, {r['trials_identical']}/{len(r['trials'])} "
+                    "trials bitwise identical over every repeat and frame")
+            if r["trials_identical"] < len(r["trials"]):
+                text += f" (largest dx max-min {_px(r['max_dx_range_px'])})"
+            parts.append(text)
+        out["repeatable"] = (
+            ("Yes, exactly. " if same else "Not entirely. ") + "With the full integration state restored "
+            "(mj_setState with mjSTATE_INTEGRATION: positions, velocities, actuator state, warm start, "
+            "controls), the same rates from the same state gave the same motion: " + "; ".join(parts) + ".")
+
+    partial = [n for n in first if _mode(n) == "partial"]
+    if partial:
+        parts, unchanged, changed = [], [], []
+        for n in partial:
             r = runs[n]
-            T = len(r["trials"])
-            parts.append(f"{n}: {T - r['trials_identical']}/{T} trials differ between repeats, dx "
-                         f"spread (std) median {_px(r['median_dx_std_px'])}, largest "
-                         f"{_px(r['max_dx_std_px'])} (max-min up to {_px(r['max_dx_range_px'])}), "
-                         f"dy max-min up to {_px(r['max_dy_range_px'])}")
-        pert = [n for n in runs if n.split("/")[1] == "perturbed"]
-        extra = ""
+            k = len(r["trials"]) - r["trials_identical"]
+            if k == 0:
+                unchanged.append(n)
+                parts.append(f"{n}: no change, every repeat bitwise identical to repeat 0 (the full "
+                             "reset's simulation)")
+            else:
+                changed.append(n)
+                parts.append(f"{n}: {k}/{len(r['trials'])} trials vary between repeats, dx std median "
+                             f"{_px(r['median_dx_std_px'])} and largest {_px(r['max_dx_std_px'])}, dx "
+                             f"max-min up to {_px(r['max_dx_range_px'])}, dy max-min up to "
+                             f"{_px(r['max_dy_range_px'])}")
+        text = ("Restoring only qpos and qvel into a data object that keeps running leaves the solver's "
+                "warm start (qacc_warmstart) from the end of the previous repeat; nothing else in MjData "
+                "carries dynamics from one step to the next. " + "; ".join(parts) + ".")
+        newton = [n for n in unchanged if _engine(n) in ("cpu", "mjx")]
+        if newton:
+            text += (" The stale warm start seeds only the first constraint solve of a repeat (each step "
+                     "overwrites it), and the Newton solver (" + ", ".join(newton) + ") converges from "
+                     "wherever it starts, so that first step, and with it the whole second, came out the "
+                     "same to the last bit.")
+        iterative = [n for n in changed if _engine(n).endswith("pgs")]
+        if iterative:
+            worst = max(runs[n]["max_dx_range_px"] for n in iterative)
+            text += (" The projected Gauss-Seidel solver (PGS: iterative impulses, like PyMunk's "
+                     "Chipmunk) stops short of convergence, so there the stale warm start does change "
+                     f"the motion, by at most {_px(worst)} in a second: the mechanism behind the paper's "
+                     "inconsistency, far too small here to see.")
+        pert = [n for n in first if _mode(n) == "perturbed" and _engine(n) == "cpu"]
         if pert:
             p = runs[pert[0]]
-            extra = (f" For scale, nudging every coordinate by {PERTURBATION:g} ({pert[0]}) spreads dx "
-                     f"by a median {_px(p['median_dx_std_px'])} (largest std {_px(p['max_dx_std_px'])}): "
-                     "one second of contact dynamics amplifies round-off-sized differences by many "
-                     "orders of magnitude, so any state the reset leaves stale shows up in the motion.")
-        out["partial_reset"] = (
-            "Restoring only qpos and qvel leaves the solver's warm start (qacc_warmstart) from the end of "
-            "the previous repeat. The constraint solver then stops at its tolerance from a different "
-            "starting point, and the tiny difference grows through contacts: " + "; ".join(parts) +
-            "." + extra + " This is the MuJoCo analogue of the paper's inconsistency, and the fix is to "
-            "restore the whole integration state, as the imagination does.")
+            nudge = PERTURBATION * PX
+            growth = p["max_dx_std_px"] / nudge
+            text += (f" For scale ({pert[0]}): nudging every coordinate by up to {PERTURBATION:g} m "
+                     f"({nudge:g} px) spread dx by a median {_px(p['median_dx_std_px'])} and at most "
+                     f"{_px(p['max_dx_std_px'])} (std) after one second, "
+                     + (f"a growth of at most {growth:.2g} times: these one-second moves do not amplify "
+                        "tiny differences much." if growth < 100 else
+                        f"a growth of up to {growth:.2g} times: contacts amplify tiny differences."))
+        out["partial_reset"] = text
+
     gap = summary.get("gap")
     if gap:
-        out["float32_drift"] = (
-            f"For identical inputs, float32 MJX and float64 C MuJoCo end one second apart by a median "
-            f"{_px(gap['median_abs_dx_diff_px'])} in dx (mean {_px(gap['mean_abs_dx_diff_px'])}, "
-            f"largest {_px(gap['max_abs_dx_diff_px'])}, over {len(gap['trials'])} trials). The two engines "
-            "agree closely while the robot moves freely and part at contacts, where the difference is "
-            "amplified like any other tiny difference (see the perturbed mode).")
+        text = (f"For identical inputs (same model, start state and rates; repeat 0 of each of "
+                f"{len(gap['trials'])} trials), float32 MJX and float64 C MuJoCo end one second apart by a "
+                f"median {_px(gap['median_abs_dx_diff_px'])} in dx (mean {_px(gap['mean_abs_dx_diff_px'])}, "
+                f"largest {_px(gap['max_abs_dx_diff_px'])}); the chassis positions differ by a median "
+                f"{_px(gap['median_position_diff_px_per_frame'][-1])} at the last frame.")
+        pert = [n for n in first if _mode(n) == "perturbed" and _engine(n) == "cpu"]
+        if pert and runs[pert[0]]["median_dx_std_px"] > 0:
+            ratio = gap["median_abs_dx_diff_px"] / runs[pert[0]]["median_dx_std_px"]
+            if ratio > 10:
+                text += (f" That is about {ratio:.2g} times the spread a round-off-sized nudge of the start "
+                         "produces, so the gap comes from the engines themselves (float32 arithmetic with "
+                         "its looser solver convergence, MJX's own collision routines), accumulated step by "
+                         "step, rather than from chaotic growth of the first rounding.")
+        text += (f" Against the {constants.STUCK_PIXELS:g} px that counts as a move, the imagination "
+                 "predicts the real engine's outcome closely.") if gap["median_abs_dx_diff_px"] < 0.1 * \
+            constants.STUCK_PIXELS else ""
+        out["float32_drift"] = text
+
     rr = summary.get("gpu_run_to_run")
     if rr:
         parts = [f"{k}: {v['trials_identical']}/{v['trials']} trials bitwise identical between two runs, "
                  f"largest dx difference {_px(v['max_abs_dx_diff_px'])}" for k, v in rr.items()]
         out["gpu_run_to_run"] = "; ".join(parts) + "."
     else:
-        out["gpu_run_to_run"] = ("Not measured on this machine: JAX runs on the CPU here "
-                                 f"(jax.default_backend() = {summary['config']['jax_backend']!r}). "
-                                 "Run this command on a GPU to fill it in.")
+        out["gpu_run_to_run"] = (
+            "Not measured on this CPU machine (jax.default_backend() = "
+            f"{summary['config']['jax_backend']!r}); the same command on a GPU runs mjx twice and fills "
+            "this in.")
     return out
 
 
@@ -826,6 +883,10 @@ def _choices(text: str, allowed: tuple, what: str) -> tuple:
     return tuple(dict.fromkeys(items))
 
 
+SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG,
+           "pgs": mujoco.mjtSolver.mjSOL_PGS}
+
+
 def parse(argv=None):
     p = cli.Parser(prog="python -m mjx_imagine.consistency", description=__doc__.split("\n")[0])
     p.add_argument("--out", required=True, help="directory for summary.json, summary.md and the figures")
@@ -835,10 +896,14 @@ def parse(argv=None):
     p.add_argument("--mjx-repeats", type=cli.positive_int, default=None,
                    help="repeats on the mjx backend (default: --repeats)")
     p.add_argument("--backends", default="cpu,mjx", help="comma-separated: cpu, mjx (default both)")
-    p.add_argument("--modes", default=",".join(MODES), help="comma-separated reset modes: "
-                   + ", ".join(MODES) + " (default all)")
+    p.add_argument("--modes", default=",".join(MODES),
+                   help="comma-separated reset modes: " + ", ".join(MODES) + " (default all)")
+    p.add_argument("--mjx-modes", default=None, help="reset modes on the mjx backend (default: --modes)")
+    p.add_argument("--cpu-solvers", default="newton,pgs",
+                   help="constraint solvers run on the cpu backend: newton (the model's), cg, pgs "
+                        "(an iterative impulse solver like PyMunk's); default newton,pgs")
     p.add_argument("--physics", default="real", choices=tuple(PHYSICS),
-                   help="the real world's or the imagination's solver settings (default real)")
+                   help="the real world's or the imagination's settings (default real)")
     p.add_argument("--seed", type=int, default=0, help="seeds the rates and the start state")
     p.add_argument("--terrain", default="rectangles", help="shipped terrain, terrain file or kind")
     p.add_argument("--sweep-moves", type=int, default=200,
@@ -852,86 +917,111 @@ def main(argv=None) -> int:
         out = cli.check_out_dir(args.out)
         backends = _choices(args.backends, BACKENDS, "backend")
         modes = _choices(args.modes, MODES, "mode")
+        mjx_modes = modes if args.mjx_modes is None else _choices(args.mjx_modes, MODES, "mode")
+        solvers = _choices(args.cpu_solvers, tuple(SOLVERS), "solver")
+        if "newton" not in solvers:
+            raise cli.BadInput("--cpu-solvers must include newton (the model's own solver)")
         if args.repeats < 2 or (args.mjx_repeats is not None and args.mjx_repeats < 2):
             raise cli.BadInput("--repeats must be at least 2: a spread needs repeats")
         if args.trials > 1000 or args.repeats > 100_000 or (args.mjx_repeats or 0) > 100_000:
             raise cli.BadInput("--trials must be <= 1000 and --repeats <= 100000")
         if not 0 <= args.sweep_moves <= 100_000:
             raise cli.BadInput("--sweep-moves must lie in [0, 100000]")
-        if abs(args.seed) > 2**63 - 1:
-            raise cli.BadInput("--seed is out of range")
+        if not 0 <= args.seed < 2**63:
+            raise cli.BadInput("--seed must lie in [0, 2**63)")
         whole = study_terrain(args.terrain)
+        command = " ".join(["python -m mjx_imagine.consistency"] + list(sys.argv[1:] if argv is None
+                                                                         else argv))
+        config = StudyConfig(args.trials, args.repeats, args.mjx_repeats or args.repeats, backends,
+                             modes, mjx_modes, solvers, args.physics, args.seed, args.sweep_moves)
         out.mkdir(parents=True, exist_ok=True)
-        summary = study(whole, PHYSICS[args.physics], args.physics, args.trials, args.repeats,
-                        args.mjx_repeats or args.repeats, backends, modes, args.seed, args.sweep_moves,
-                        out, command=" ".join(["python -m mjx_imagine.consistency"] + list(
-                            sys.argv[1:] if argv is None else argv)))
+        summary = study(whole, config, out, command)
     print(out / "summary.md")
     for k, v in summary["answers"].items():
         print(f"{k}: {v}")
     return 0
 
 
-def study(whole: Terrain, physics: world.Physics, physics_name: str, trials: int, repeats: int,
-          mjx_repeats: int, backends, modes, seed: int, sweep_moves: int, out: pathlib.Path,
-          command: str = "") -> dict:
-    """Runs every (backend, mode), writes OUTPUTS into `out`, returns the summary."""
+@dataclasses.dataclass(frozen=True)
+class StudyConfig:
+    trials: int = 20
+    repeats: int = 100
+    mjx_repeats: int = 100
+    backends: tuple = BACKENDS
+    modes: tuple = MODES
+    mjx_modes: tuple = MODES
+    cpu_solvers: tuple = ("newton", "pgs")
+    physics: str = "real"
+    seed: int = 0
+    sweep_moves: int = 200
+
+
+def study(whole: Terrain, config: StudyConfig, out: pathlib.Path, command: str = "") -> dict:
+    """Runs every (engine, mode), writes OUTPUTS into `out`, returns the summary."""
     import jax
 
+    c = config
+    physics = PHYSICS[c.physics]
     x0 = start_x(whole)
     terrain = crop(whole, x0)
     model = world.real_world(terrain, physics)
-    start = start_state(model, x0, seed)
-    rates = trial_rates(seed, trials)
+    start = start_state(model, x0, c.seed)
+    rates = trial_rates(c.seed, c.trials)
     progress(f"terrain {whole.name or whole.kind}: {len(terrain.obstacles)} obstacles near x = {x0} m; "
              f"start after {start.warmup_seconds} random s, limb on an obstacle: {start.touches_obstacle}")
     recordings, timing = {}, {}
-    if "cpu" in backends:
-        for mode in modes:
-            t0 = time.perf_counter()
-            recs = []
-            for i, r in enumerate(rates):
-                recs.append(run_cpu(model, start, r, repeats, mode, seed))
-                if (i + 1) % max(1, trials // 5) == 0 or i + 1 == trials:
-                    progress(f"cpu {mode}: trial {i + 1}/{trials}, {repeats} repeats, "
-                             f"{time.perf_counter() - t0:.1f} s")
-            recordings[f"cpu/{mode}"], timing[f"cpu/{mode}"] = recs, time.perf_counter() - t0
+    if "cpu" in c.backends:
+        for solver in c.cpu_solvers:
+            m = copy.copy(model)
+            m.opt.solver = SOLVERS[solver]
+            engine = "cpu" if solver == "newton" else f"cpu-{solver}"
+            for mode in c.modes:
+                t0 = time.perf_counter()
+                recs = []
+                for i, r in enumerate(rates):
+                    recs.append(run_cpu(m, start, r, c.repeats, mode, c.seed))
+                    if (i + 1) % max(1, c.trials // 4) == 0 or i + 1 == c.trials:
+                        progress(f"{engine} {mode}: trial {i + 1}/{c.trials}, {c.repeats} repeats, "
+                                 f"{time.perf_counter() - t0:.1f} s")
+                name = f"{engine}/{mode}"
+                recordings[name], timing[name] = recs, time.perf_counter() - t0
     gpu = jax.default_backend() != "cpu"
     device = str(jax.devices()[0].device_kind)
-    if "mjx" in backends:
-        engine = MjxStudy(model, start)
+    if "mjx" in c.backends:
+        mjx_study = MjxStudy(model, start)
         for run in (1, 2) if gpu else (1,):
-            for mode in modes:
+            for mode in c.mjx_modes:
                 name = f"mjx/{mode}" + ("" if run == 1 else "#2")
                 t0 = time.perf_counter()
-                recordings[name] = engine.run(rates, mjx_repeats, mode, seed, label=name.split("/")[0])
+                recordings[name] = mjx_study.run(rates, c.mjx_repeats, mode, c.seed,
+                                                 label="mjx" if run == 1 else "mjx (second run)")
                 timing[name] = time.perf_counter() - t0
     summary = {
         "format": FORMAT,
-        "config": {
+        "config": dataclasses.asdict(c) | {
             "command": command,
-            "trials": trials, "repeats": repeats, "mjx_repeats": mjx_repeats, "seed": seed,
-            "backends": list(backends), "modes": list(modes),
-            "physics_name": physics_name, "physics": world.describe(physics),
+            "physics_name": c.physics, "physics": world.describe(physics),
             "terrain": terrain.to_dict(),
             "start": {"x0": start.x0, "warmup_seconds": start.warmup_seconds,
                       "limb_touches_obstacle": start.touches_obstacle,
-                      "chassis": (start.data.qpos[:3]).tolist(),
+                      "chassis_qpos": start.data.qpos[:3].tolist(),
                       "limb_contacts": limb_contacts(model, start.data).tolist()},
             "frames": FRAMES, "perturbation": PERTURBATION, "pixels_per_metre": PX,
             "jax_backend": jax.default_backend(), "device": device,
             "mujoco": mujoco.__version__, "jax": jax.__version__,
         },
         "rates": rates.tolist(),
-        "runs": {n: run_stats(recs, rates) | {"wall_seconds": timing[n]} for n, recs in recordings.items()},
+        "runs": {n: run_stats(recordings[n], rates) | {"wall_seconds": timing[n]}
+                 for n in _runs_in_order(recordings)},
     }
     if "cpu/full" in recordings and "mjx/full" in recordings:
         summary["gap"] = gap_stats(recordings["cpu/full"], recordings["mjx/full"])
-    if gpu and "mjx" in backends:
+    if gpu and "mjx" in c.backends:
         summary["gpu_run_to_run"] = {f"mjx/{m}": run_to_run(recordings[f"mjx/{m}"],
-                                                             recordings[f"mjx/{m}#2"]) for m in modes}
-    if sweep_moves:
-        summary["forcerange_sweep"] = forcerange_sweep(model, start, sweep_moves, seed)
+                                                             recordings[f"mjx/{m}#2"])
+                                     for m in c.mjx_modes}
+    if c.sweep_moves:
+        summary["forcerange_sweep"] = forcerange_sweep(model, start, c.sweep_moves, c.seed)
     summary["answers"] = answers(summary)
     figures(out, recordings, summary)
     cli.write_json(out / "summary.json", summary)

@@ -35,6 +35,10 @@ class PlanConfig:
     real_physics: world.Physics = world.REAL
     imagined_physics: world.Physics = world.IMAGINED
     reverse_and_repeat: bool = False  # the paper's early behaviour, off for its trials
+    memory: int = 0  # K favourite motions seeded into every cycle's first generation (0 = off)
+    memory_file: str | None = None  # favourite motions carried over from an earlier run
+    warm_start: bool = False  # seed the previous cycle's winner (and DE/PSO: its population)
+    calibrate: bool = False  # estimate the imagination's physics from every real move
 
     def __post_init__(self):
         if self.algo not in search.SEARCHES:
@@ -54,6 +58,8 @@ class Cycle(NamedTuple):
     fitness: float  # their imagined dx
     history: np.ndarray  # (g,) best fitness after each generation
     last_rates: np.ndarray  # (p, 4) the final generation (for drawing the imagined population)
+    first_rates: np.ndarray  # (p, 4) the first generation (seeded candidates included)
+    first_fitness: np.ndarray  # (p,) its fitness
 
 
 # ------------------------------------------------------------------------------------------------
@@ -61,11 +67,12 @@ class Cycle(NamedTuple):
 
 
 @functools.partial(jax.jit, static_argnames=("algo", "generations", "population", "steps_per_frame"))
-def plan_cycle_mjx(mx, d0, key, algo: str, generations: int, population: int, steps_per_frame: int):
+def plan_cycle_mjx(mx, d0, key, seeds, mask, algo: str, generations: int, population: int,
+                   steps_per_frame: int):
     """All g generations of one planning cycle as one jitted function on the mjx backend."""
     s = search.make(algo)
     k_init, key = jax.random.split(key)
-    state = s.init(k_init, population)
+    state = search.seed(s.init(k_init, population), seeds, mask)
     rollout = jax.vmap(imagine._rollout_one, in_axes=(None, None, 0, None, None))
 
     def generation(state, k):
@@ -74,10 +81,11 @@ def plan_cycle_mjx(mx, d0, key, algo: str, generations: int, population: int, st
         qpos, flagged, _ = rollout(mx, d0, rates, steps_per_frame, False)
         fitness = imagine.fitness_of(qpos[:, 0] - d0.qpos[0], flagged)
         state = s.tell(k_tell, rates, fitness, state)
-        return state, state.best_fitness
+        return state, (state.best_fitness, rates, fitness)
 
-    state, history = jax.lax.scan(generation, state, jax.random.split(key, generations))
-    return state.best_rates, state.best_fitness, history, state.population
+    state, (history, rates, fitness) = jax.lax.scan(generation, state,
+                                                    jax.random.split(key, generations))
+    return state.best_rates, state.best_fitness, history, state.population, rates[0], fitness[0]
 
 
 @functools.lru_cache(maxsize=None)
@@ -86,19 +94,32 @@ def _jitted(algo: str):
     return jax.jit(s.init, static_argnums=1), jax.jit(s.ask), jax.jit(s.tell)
 
 
+def seed_arrays(seeds, population: int):
+    """(p, 4) seeds and (p,) mask from up to p known rate vectors (None or (k, 4))."""
+    padded = np.zeros((population, constants.N_MOTORS), np.float32)
+    mask = np.zeros(population, bool)
+    if seeds is not None and len(seeds):
+        seeds = np.asarray(seeds, np.float32)[:population]
+        padded[:len(seeds)], mask[:len(seeds)] = seeds, True
+    return jnp.asarray(padded), jnp.asarray(mask)
+
+
 def plan_cycle(imagination: imagine.Imagination, state: world.State, key, algo: str,
-               generations: int, population: int) -> Cycle:
-    """Search g generations of p imagined robots from `state`; returns the fittest."""
+               generations: int, population: int, seeds=None) -> Cycle:
+    """Search g generations of p imagined robots from `state`; returns the fittest.
+
+    seeds: optional (k, 4) rate vectors placed in the first generation (k <= p are used)."""
+    padded, mask = seed_arrays(seeds, population)
     if imagination.backend == "mjx":
         d0 = imagine.mjx_start(imagination.mx, imagination.template, state)
-        rates, fitness, history, last = plan_cycle_mjx(
-            imagination.mx, d0, key, algo, generations, population, imagination.steps_per_frame)
-        return Cycle(np.asarray(rates, np.float64), float(fitness), np.asarray(history, np.float64),
-                     np.asarray(last, np.float64))
+        out = plan_cycle_mjx(imagination.mx, d0, key, padded, mask, algo, generations, population,
+                             imagination.steps_per_frame)
+        rates, fitness, history, last, first, first_fitness = (np.asarray(a, np.float64) for a in out)
+        return Cycle(rates, float(fitness), history, last, first, first_fitness)
     init, ask, tell = _jitted(algo)
     k_init, key = jax.random.split(key)
-    s = init(k_init, population)
-    history = []
+    s = search.seed(init(k_init, population), padded, mask)
+    history, first = [], None
     for k in jax.random.split(key, generations):
         k_ask, k_tell = jax.random.split(k)
         rates, s = ask(k_ask, s)
@@ -107,8 +128,9 @@ def plan_cycle(imagination: imagine.Imagination, state: world.State, key, algo: 
         fitness = imagination.imagine(state, rates_np).fitness
         s = tell(k_tell, rates, jnp.asarray(fitness, jnp.float32), s)
         history.append(float(s.best_fitness))
+        first = first or (rates_np, fitness)
     return Cycle(np.asarray(s.best_rates, np.float64), float(s.best_fitness), np.array(history),
-                 np.asarray(s.population, np.float64))
+                 np.asarray(s.population, np.float64), *first)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -159,6 +181,16 @@ def run_episode(terrain: Terrain, config: PlanConfig = PlanConfig(),
     finished, real_seconds = False, 0.0
     planning_wall = 0.0
     pending_reverse = None
+    memory, calibrator, previous = None, None, None
+    if config.memory or config.memory_file:
+        from mjx_imagine import memory as favourites
+
+        memory = (favourites.Memory.load(config.memory_file, config.memory or None)
+                  if config.memory_file else favourites.Memory(config.memory))
+    if config.calibrate:
+        from mjx_imagine import calibrate
+
+        calibrator = calibrate.Calibrator(terrain, config.imagined_physics)
 
     while data.time < config.max_seconds - 1e-9 and not finished:
         key, k_cycle = jax.random.split(key)
@@ -173,10 +205,16 @@ def run_episode(terrain: Terrain, config: PlanConfig = PlanConfig(),
             recovery_left -= 1
         else:
             kind = "plan"
+            seeds = [] if memory is None else list(memory.seeds())
+            if config.warm_start and previous is not None:
+                seeds.append(previous.rates)
+                if config.algo != "random":
+                    seeds.extend(previous.last_rates)
             t0 = time.perf_counter()
             cycle = plan_cycle(imagination, before, k_cycle, config.algo, config.generations,
-                               config.population)
+                               config.population, seeds=np.array(seeds) if seeds else None)
             planning_wall += time.perf_counter() - t0
+            previous = cycle
             rates, imagined_dx = cycle.rates, cycle.fitness
             if on_move is not None:
                 pool = np.vstack([cycle.rates[None], cycle.last_rates])
@@ -201,6 +239,12 @@ def run_episode(terrain: Terrain, config: PlanConfig = PlanConfig(),
             "x": float(pose[0]), "z": float(pose[1]), "pitch": float(pose[2]),
             "sector": sector(dx, dz), "stuck": False,
         }
+        if kind == "plan" and (memory is not None or config.warm_start):
+            move["seeded"] = min(len(seeds), config.population)
+        if memory is not None and kind == "plan":
+            memory.remember(rates, dx)
+        if calibrator is not None:
+            move["calibration"] = calibrator.update(imagination, before, rates, frames)
         if kind == "plan":
             stuck = stuck + 1 if moved_px < constants.STUCK_PIXELS else 0
             if stuck >= constants.STUCK_MOVES and not finished:
@@ -221,7 +265,8 @@ def run_episode(terrain: Terrain, config: PlanConfig = PlanConfig(),
         real_seconds = float(data.time)
 
     wall = time.perf_counter() - wall0
-    return {
+    extra = {} if memory is None else {"memory": memory.to_dict()}
+    return extra | {
         "version": __version__,
         "terrain": terrain.name or terrain.kind,
         "terrain_kind": terrain.kind,
@@ -243,7 +288,26 @@ def run_episode(terrain: Terrain, config: PlanConfig = PlanConfig(),
         "physics": {"real": world.describe(config.real_physics),
                     "imagined": world.describe(config.imagined_physics)},
         "pixels_per_metre": constants.PIXELS_PER_METRE,
+        "fidelity": fidelity(moves),
         "moves": moves,
+    }
+
+
+def fidelity(moves: list[dict]) -> dict:
+    """How well the imagination predicted reality: |imagined dx - real dx| of the planned moves."""
+    err = np.array([abs(m["imagined_dx"] - m["real_dx"]) for m in moves
+                    if m["imagined_dx"] is not None and m["imagined_dx"] > -1e5])
+    if err.size == 0:
+        return {"moves": 0, "mean_abs_dx_error": None, "trend_per_move": None,
+                "first_half": None, "second_half": None}
+    half = max(1, err.size // 2)
+    return {
+        "moves": int(err.size),
+        "mean_abs_dx_error": float(err.mean()),
+        # slope of the error over the planned moves (m per move): negative when prediction improves
+        "trend_per_move": float(np.polyfit(np.arange(err.size), err, 1)[0]) if err.size > 1 else 0.0,
+        "first_half": float(err[:half].mean()),
+        "second_half": float(err[half:].mean()) if err.size > 1 else float(err.mean()),
     }
 
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 import collections
 import functools
 import importlib.util
+import json
 import math
 import os
 import pathlib
@@ -281,7 +282,7 @@ class Renderer:
         except KeyError:
             self.chassis = 1 if model.nbody > 1 else 0
 
-        # Static geoms never move: take their poses once, planes first, each with its world bounds.
+        # Static geoms never move: take their poses once, each with its world bounds.
         mujoco.mj_kinematics(model, self._data)
         # Planes last: the ground hides what lies below it (half-buried spheres show as bumps).
         order = sorted(self._static, key=lambda g: model.geom_type[g] == _PLANE)
@@ -601,7 +602,7 @@ class _Progress:
         self.what, self.total = what, max(1, total)
         self.stream = stream or sys.stderr
         self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
-        self._last = -1
+        self._last = 0
         self._start = _time.perf_counter()
 
     def update(self, done: int) -> None:
@@ -845,7 +846,8 @@ def run_plot(run_record: dict, out_path, *, dpi: int = 110) -> dict:
     terrain_name = terrain.get("name") or terrain.get("kind") if isinstance(terrain, dict) else terrain
     finished = run_record.get("finished")
     secs = run_record.get("real_seconds")
-    state = "finished" if finished else "did not finish"
+    state = "finished" if finished else "did not finish" + (
+        f" in {secs:g} s" if isinstance(secs, (int, float)) else "")
     fig.suptitle(f"{terrain_name or 'run'} / {run_record.get('algo', '?')}: {state}"
                  + (f" in {secs:g} s of real time" if isinstance(secs, (int, float)) and finished else "")
                  + f", {run_record.get('stuck_events', int(stuck.sum()))} stuck events", fontsize=12)
@@ -866,9 +868,13 @@ def run_plot(run_record: dict, out_path, *, dpi: int = 110) -> dict:
                 labelled.add(k)
         if stuck.any():
             ax_x.plot(t[stuck], x[stuck], "v", color="tab:red", ms=9, label="stuck rule triggered")
-    length = terrain.get("length") if isinstance(terrain, dict) else run_record.get("length")
+    length = terrain.get("length") if isinstance(terrain, dict) else run_record.get("course_length")
     if isinstance(length, (int, float)):
-        ax_x.axhline(length, color="#d9b400", lw=2, label=f"finish line (x = {length:g} m)")
+        if len(moves) and np.nanmax(x) < 0.6 * length:  # far from the line: say where it is
+            ax_x.text(0.99, 0.04, f"finish line at x = {length:g} m", transform=ax_x.transAxes,
+                      ha="right", fontsize=8, color="#8a7300")
+        else:
+            ax_x.axhline(length, color="#d9b400", lw=2, label=f"finish line (x = {length:g} m)")
     ax_x.set_xlabel("real time (s)")
     ax_x.set_ylabel("chassis x (m)")
     ax_x.grid(alpha=0.3)
@@ -914,3 +920,74 @@ def run_plot(run_record: dict, out_path, *, dpi: int = 110) -> dict:
 
     _save(fig, out, dpi)
     return {"path": out, "moves": len(moves), "planned": int(planned.sum()), "mean_abs_error": mae}
+
+
+# ------------------------------------------------------------------------------------------------
+# Command line.
+
+
+def _load_run(path) -> dict:
+    from mjx_imagine import cli
+
+    try:
+        record = json.loads(pathlib.Path(path).read_text())
+    except FileNotFoundError:
+        raise cli.BadInput(f"run record {str(path)!r} does not exist") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise cli.BadInput(f"cannot read run record {str(path)!r}: {e}") from None
+    moves = record.get("moves") if isinstance(record, dict) else None
+    keys = ("t", "x", "real_dx")
+    if not isinstance(moves, list) or not all(isinstance(m, dict) and all(k in m for k in keys)
+                                              for m in moves):
+        raise cli.BadInput(f"{str(path)!r} is not a run record (a 'moves' list with t, x and real_dx)")
+    return record
+
+
+def main(argv=None) -> int:
+    from mjx_imagine import cli
+
+    parser = cli.Parser(prog="python -m mjx_imagine.render",
+                        description="plots of a run, and stills of its video")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=cli.Parser)
+    p = sub.add_parser("plot", help="chassis x over time and imagined vs real dx, from a run.json")
+    p.add_argument("run", help="run.json, or the directory holding it")
+    p.add_argument("--out", required=True, help="PNG file to write")
+    s = sub.add_parser("still", help="one frame of a run's video as a PNG")
+    s.add_argument("video", help="run.mp4 / run.gif, or the directory holding it")
+    s.add_argument("--time", type=cli.nonnegative_float, default=None,
+                   help="simulated seconds into the video (default: the middle)")
+    s.add_argument("--out", required=True, help="PNG file to write")
+    args = parser.parse_args(argv)
+
+    with cli.bad_input():
+        out = _check_out(args.out)
+        if args.command == "plot":
+            run = pathlib.Path(args.run)
+            info = run_plot(_load_run(run / "run.json" if run.is_dir() else run), out)
+            print(f"{out}: {info['moves']} moves, mean |imagined - real| dx "
+                  f"{info['mean_abs_error']:.3f} m over {info['planned']} planned moves")
+        else:
+            import imageio.v3 as iio
+
+            video = pathlib.Path(args.video)
+            if video.is_dir():
+                found = [video / n for n in ("run.mp4", "run.gif") if (video / n).exists()]
+                if not found:
+                    raise cli.BadInput(f"no run.mp4 or run.gif in {str(video)!r}")
+                video = found[0]
+            try:
+                frames = iio.imread(video, index=None)
+            except Exception as e:  # imageio raises many kinds for unreadable files
+                raise cli.BadInput(f"cannot read video {str(video)!r}: {e}") from None
+            n = len(frames)
+            index = n // 2 if args.time is None else round(args.time * constants.FRAME_RATE) - 1
+            if not 0 <= index < n:
+                raise cli.BadInput(f"--time {args.time} is beyond the video's "
+                                   f"{n / constants.FRAME_RATE:g} s")
+            iio.imwrite(out, frames[index][..., :3])
+            print(f"{out}: frame {index + 1} of {n} from {video}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

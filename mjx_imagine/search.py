@@ -63,7 +63,9 @@ def random_search() -> Search:
         return RandomState(*_init_state(key, population))
 
     def ask(key, state: RandomState):
-        rates = uniform_rates(key, state.population.shape[0])
+        # The first generation is init's draw (so seeded candidates are imagined), later ones fresh.
+        rates = jnp.where(state.generation == 0, state.population,
+                          uniform_rates(key, state.population.shape[0]))
         return rates, state._replace(population=rates)
 
     def tell(key, rates, fitness, state: RandomState) -> RandomState:
@@ -204,6 +206,13 @@ def particle_swarm(rr: float = RR, c1: float = 1.0, c2: float = 2.0,
                         best_fitness, s.generation + 1)
 
     return Search(init, ask, tell)
+
+
+def seed(state, seeds, mask):
+    """Puts known rate vectors into the first generation: rows where mask (p,) is true take seeds
+    (p, 4). Fixed shapes, so seeding never recompiles a jitted planning cycle."""
+    seeded = jnp.where(mask[:, None], jnp.clip(seeds, -RATE_LIMIT, RATE_LIMIT), state.population)
+    return state._replace(population=seeded.astype(state.population.dtype))
 
 
 SEARCHES: dict[str, Callable[[], Search]] = {
