@@ -1,0 +1,130 @@
+"""Throughput of the batched imagination, per backend, population size and terrain.
+
+    python benchmarks/rollout_throughput.py --backends cpu,mjx --populations 32,1024 --json out.json
+
+For each row: compile seconds (first call minus a steady call), wall seconds per one-second
+imagination (median of --repeats), physics steps per second and imagined robot-seconds per wall
+second (ISPS). With --raw, the cpu rows are paired with raw `mujoco.rollout` on the same model and
+threads, so the backend's overhead is visible. With --cycle G, a full mjx planning cycle of G
+generations is timed too. Prints the versions and device first, a table last.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+
+import numpy as np
+
+
+def _csv(kind):
+    return lambda text: [kind(v) for v in text.split(",") if v]
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--backends", type=_csv(str), default=["cpu", "mjx"])
+    ap.add_argument("--populations", type=_csv(int), default=[32, 128, 1024])
+    ap.add_argument("--terrains", type=_csv(str), default=["flat", "rectangles"])
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--threads", type=int, default=None, help="cpu backend threads (default: all)")
+    ap.add_argument("--raw", action="store_true", help="pair cpu rows with raw mujoco.rollout")
+    ap.add_argument("--cycle", type=int, default=0, help="also time an mjx planning cycle of G generations")
+    ap.add_argument("--json", default=None, help="write the rows to this file")
+    args = ap.parse_args(argv)
+
+    import jax
+    import mujoco
+
+    from mjx_imagine import imagine, planner, terrain, world
+
+    device = f"{jax.devices()[0].platform}:{jax.devices()[0].device_kind}"
+    print(f"python {platform.python_version()}  jax {jax.__version__}  mujoco {mujoco.__version__}  "
+          f"device {device}  cpus {os.cpu_count()}", flush=True)
+    rows = []
+    for tname in args.terrains:
+        t = terrain.resolve(tname)
+        for backend in args.backends:
+            im = imagine.Imagination(t, world.IMAGINED, backend, nthread=args.threads)
+            state = world.capture(world.start(im.model))
+            for p in args.populations:
+                rates = np.random.default_rng(0).uniform(-6, 6, (p, 4))
+                t0 = time.perf_counter()
+                im.imagine(state, rates)
+                first = time.perf_counter() - t0
+                walls = []
+                for _ in range(args.repeats):
+                    t0 = time.perf_counter()
+                    im.imagine(state, rates)
+                    walls.append(time.perf_counter() - t0)
+                wall = statistics.median(walls)
+                row = {
+                    "terrain": tname, "backend": backend, "device": device if backend == "mjx" else im.device,
+                    "population": p, "ngeom": int(im.model.ngeom), "timestep": im.model.opt.timestep,
+                    "compile_s": max(0.0, first - wall), "wall_s": wall,
+                    "steps_per_s": p * im.nstep / wall, "isps": p / wall,
+                }
+                if backend == "cpu" and args.raw:
+                    row["raw_isps"] = raw_rollout_isps(im, state, rates, args.repeats)
+                    row["vs_raw"] = row["isps"] / row["raw_isps"]
+                if backend == "mjx" and args.cycle:
+                    row |= time_cycle(im, state, p, args.cycle, planner, jax)
+                rows.append(row)
+                print(json.dumps(row), flush=True)
+            im.close()
+    print_table(rows)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"device": device, "rows": rows}, f, indent=1)
+
+
+def raw_rollout_isps(im, state, rates, repeats):
+    """ISPS of bare mujoco.rollout with the same model, threads, state and controls."""
+    import mujoco
+    from mujoco import rollout
+
+    from mjx_imagine import imagine
+
+    init = imagine.full_state(im.model, mujoco.MjData(im.model), state)[None]
+    control = np.ascontiguousarray(rates[:, None, :])
+    datas = [mujoco.MjData(im.model) for _ in range(im.nthread)]
+    with rollout.Rollout(nthread=im.nthread) as pool:
+        pool.rollout(im.model, datas, init, control, nstep=im.nstep)
+        walls = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            pool.rollout(im.model, datas, init, control, nstep=im.nstep)
+            walls.append(time.perf_counter() - t0)
+    return len(rates) / statistics.median(walls)
+
+
+def time_cycle(im, state, p, generations, planner, jax):
+    key = jax.random.key(0)
+    t0 = time.perf_counter()
+    planner.plan_cycle(im, state, key, "de", generations, p)
+    first = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    planner.plan_cycle(im, state, jax.random.key(1), "de", generations, p)
+    wall = time.perf_counter() - t0
+    return {"cycle_generations": generations, "cycle_wall_s": wall,
+            "cycle_compile_s": max(0.0, first - wall), "cycle_isps": p * generations / wall}
+
+
+def print_table(rows):
+    print()
+    print(f"{'terrain':11s} {'backend':7s} {'p':>6s} {'ngeom':>5s} {'compile s':>9s} {'wall s':>8s} "
+          f"{'steps/s':>10s} {'ISPS':>10s} {'vs raw':>7s} {'cycle s':>8s}")
+    for r in rows:
+        print(f"{r['terrain']:11s} {r['backend']:7s} {r['population']:6d} {r['ngeom']:5d} "
+              f"{r['compile_s']:9.2f} {r['wall_s']:8.4f} {r['steps_per_s']:10.3g} {r['isps']:10.4g} "
+              f"{r.get('vs_raw', float('nan')):7.2f} {r.get('cycle_wall_s', float('nan')):8.3f}")
+    sys.stdout.flush()
+
+
+if __name__ == "__main__":
+    main()
