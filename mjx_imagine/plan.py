@@ -97,7 +97,9 @@ def main(argv=None) -> int:
     record = planner.run_episode(t, config, progress=progress, on_move=on_move, imagination=im)
     out.mkdir(parents=True, exist_ok=True)
     if recorder is not None:
-        record["video"] = pathlib.Path(recorder.close()).name
+        video = recorder.close()
+        if video is not None:
+            record["video"] = pathlib.Path(video).name
     cli.write_json(out / "run.json", record)
     verdict = "finished" if record["finished"] else "did not finish (time cap)"
     print(f"{verdict} in {record['real_seconds']:.2f} real s, {record['wall_seconds']:.1f} wall s, "

@@ -44,11 +44,10 @@ MIN_HALF_WIDTH = 1.0  # px: thinner geoms are drawn this thick
 TILE = 256  # px: background tiles of the static geoms
 MAX_TILES = 48
 
-_PLANE, _HFIELD, _SPHERE, _CAPSULE, _ELLIPSOID, _CYLINDER, _BOX = (
-    int(mujoco.mjtGeom.mjGEOM_PLANE), int(mujoco.mjtGeom.mjGEOM_HFIELD),
-    int(mujoco.mjtGeom.mjGEOM_SPHERE), int(mujoco.mjtGeom.mjGEOM_CAPSULE),
-    int(mujoco.mjtGeom.mjGEOM_ELLIPSOID), int(mujoco.mjtGeom.mjGEOM_CYLINDER),
-    int(mujoco.mjtGeom.mjGEOM_BOX))
+_G = mujoco.mjtGeom
+_PLANE, _SPHERE, _CAPSULE, _ELLIPSOID, _CYLINDER, _BOX = (
+    int(_G.mjGEOM_PLANE), int(_G.mjGEOM_SPHERE), int(_G.mjGEOM_CAPSULE), int(_G.mjGEOM_ELLIPSOID),
+    int(_G.mjGEOM_CYLINDER), int(_G.mjGEOM_BOX))
 
 
 # ------------------------------------------------------------------------------------------------
@@ -858,7 +857,8 @@ def run_plot(run_record: dict, out_path, *, dpi: int = 110) -> dict:
         t_all = np.concatenate([[t[0] - constants.MOVE_SECONDS], t])
         x_all = np.concatenate([[x_start], x])
         ax_x.plot(t_all, x_all, "-o", color="0.25", ms=2.5, lw=1.2, label="chassis x")
-        shade = {"recovery": ("tab:orange", "recovery (random) move"), "reverse": ("tab:blue", "reverse move")}
+        shade = {"recovery": ("tab:orange", "recovery (random) move"),
+                 "reverse": ("tab:blue", "reverse move")}
         labelled = set()
         for tm, k in zip(t, kinds):
             if k in shade:
@@ -976,15 +976,17 @@ def main(argv=None) -> int:
                     raise cli.BadInput(f"no run.mp4 or run.gif in {str(video)!r}")
                 video = found[0]
             try:
-                frames = iio.imread(video, index=None)
+                n = iio.improps(video, index=None).shape[0]
+                index = n // 2 if args.time is None else round(args.time * constants.FRAME_RATE) - 1
+                if not 0 <= index < n:
+                    raise cli.BadInput(f"--time {args.time} is beyond the video's "
+                                       f"{n / constants.FRAME_RATE:g} s")
+                frame = iio.imread(video, index=index)
+            except cli.BadInput:
+                raise
             except Exception as e:  # imageio raises many kinds for unreadable files
                 raise cli.BadInput(f"cannot read video {str(video)!r}: {e}") from None
-            n = len(frames)
-            index = n // 2 if args.time is None else round(args.time * constants.FRAME_RATE) - 1
-            if not 0 <= index < n:
-                raise cli.BadInput(f"--time {args.time} is beyond the video's "
-                                   f"{n / constants.FRAME_RATE:g} s")
-            iio.imwrite(out, frames[index][..., :3])
+            iio.imwrite(out, np.asarray(frame)[..., :3])
             print(f"{out}: frame {index + 1} of {n} from {video}")
     return 0
 

@@ -314,4 +314,7 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # Run the package's copy of this module, whose TerrainError is the one cli.bad_input catches.
+    from mjx_imagine import terrain as _terrain
+
+    sys.exit(_terrain.main())

@@ -218,3 +218,40 @@ def test_run_plot(tmp_path):
     empty = render.run_plot({"terrain": "flat", "algo": "random", "finished": False, "moves": []},
                             tmp_path / "empty.png")
     assert empty["moves"] == 0 and (tmp_path / "empty.png").exists()
+
+
+def test_render_command_plots_a_run_and_takes_a_still(flat_world, tmp_path):
+    (tmp_path / "run.json").write_text(json.dumps(fake_run()))
+    _, real, imagined, data = flat_world
+    recorder = render.VideoRecorder(real, imagined, tmp_path / "run.gif", size=(96, 64), progress=False)
+    for k in range(2):
+        recorder.add_move(*fake_move(real, data, k), 0, t0=float(k))
+    recorder.close()
+    cmd = [sys.executable, "-m", "mjx_imagine.render"]
+    r = subprocess.run([*cmd, "plot", str(tmp_path), "--out", str(tmp_path / "plot.png")],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and (tmp_path / "plot.png").exists(), r.stderr
+    r = subprocess.run([*cmd, "still", str(tmp_path), "--time", "1.5", "--out", str(tmp_path / "s.png")],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert iio.imread(tmp_path / "s.png").shape == (64, 96, 3)
+    assert np.array_equal(iio.imread(tmp_path / "s.png"), iio.imread(tmp_path / "run.gif", index=74))
+    for bad in (["still", str(tmp_path), "--time", "9", "--out", str(tmp_path / "t.png")],
+                ["plot", str(tmp_path / "run.gif"), "--out", str(tmp_path / "t.png")]):
+        r = subprocess.run([*cmd, *bad], capture_output=True, text=True, timeout=120)
+        assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+        assert not (tmp_path / "t.png").exists()
+
+
+def test_a_short_planned_run_with_video(tmp_path):
+    """plan --video: every kept move is 50 frames, beside run.json, which names the file."""
+    r = subprocess.run([sys.executable, "-m", "mjx_imagine.plan", "--terrain", "flat", "--algo", "random",
+                        "-g", "1", "-p", "4", "--max-seconds", "3", "--backend", "cpu", "--quiet",
+                        "--out", str(tmp_path), "--video", "--video-every", "2"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    record = json.loads((tmp_path / "run.json").read_text())
+    video = tmp_path / record["video"]
+    assert video.name in ("run.mp4", "run.gif") and video.exists()
+    kept = len(record["moves"][::2])
+    assert iio.improps(video, index=None).shape[0] == 50 * kept
