@@ -95,13 +95,40 @@ def _rollout_one(mx, d0, rates, steps_per_frame: int, record: bool):
     return d.qpos, flagged, frames
 
 
-@functools.partial(jax.jit, static_argnames=("steps_per_frame", "record"))
-def imagine_mjx(mx, d0, rates, steps_per_frame: int, record: bool = False):
+def population_sharding(devices: int | None = None):
+    """A NamedSharding of the population axis over the first `devices` devices (all local devices
+    of every host after jax.distributed.initialize), or None with a single device."""
+    available = jax.devices()
+    n = len(available) if devices is None else devices
+    if not 1 <= n <= len(available):
+        raise ValueError(f"devices must be between 1 and {len(available)}, got {n}")
+    if n == 1:
+        return None
+    mesh = jax.sharding.Mesh(np.array(available[:n]), ("population",))
+    return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("population"))
+
+
+def rollout_population(mx, d0, rates, steps_per_frame: int, record: bool, sharding=None):
+    """vmap of _rollout_one over rates (p, 4). With a sharding, the population is padded to a
+    multiple of the device count (copies of the first robot) and split across the devices; the
+    padding is dropped again, so exactly p results come back."""
+    p = rates.shape[0]
+    if sharding is not None:
+        pad = -p % sharding.mesh.size
+        if pad:
+            rates = jnp.concatenate([rates, jnp.broadcast_to(rates[:1], (pad, rates.shape[1]))])
+        rates = jax.lax.with_sharding_constraint(rates, sharding)
+    out = jax.vmap(_rollout_one, in_axes=(None, None, 0, None, None))(
+        mx, d0, rates, steps_per_frame, record)
+    return jax.tree.map(lambda a: a[:p], out)
+
+
+@functools.partial(jax.jit, static_argnames=("steps_per_frame", "record", "sharding"))
+def imagine_mjx(mx, d0, rates, steps_per_frame: int, record: bool = False, sharding=None):
     """rates: (p, 4) -> (final qpos (p, nq), flagged (p,), frames (p, 50, nq) or None).
 
     d0 is an mjx.Data holding the start state, shared (not batched) by the whole population."""
-    return jax.vmap(_rollout_one, in_axes=(None, None, 0, None, None))(
-        mx, d0, rates, steps_per_frame, record)
+    return rollout_population(mx, d0, rates, steps_per_frame, record, sharding)
 
 
 def mjx_start(mx, template, state: world.State):
@@ -137,7 +164,9 @@ class Imagination:
     """The robot's imagination of one terrain: a model per backend and a batched `imagine`."""
 
     def __init__(self, terrain: Terrain, physics: world.Physics = world.IMAGINED,
-                 backend: str = "auto", nthread: int | None = None):
+                 backend: str = "auto", nthread: int | None = None, devices: int | None = None):
+        """devices: how many JAX devices the mjx backend spreads the population over (default
+        all); nthread: the cpu backend's threads (default all cores)."""
         self.terrain = terrain
         self.physics = physics
         self.backend = resolve_backend(backend)
@@ -149,7 +178,11 @@ class Imagination:
             mjx = world.import_mjx()
             self.mx = mjx.put_model(self.model)
             self.template = mjx.make_data(self.mx)
+            self.sharding = population_sharding(devices)
+            self.devices = 1 if self.sharding is None else self.sharding.mesh.size
+            self.mx, self.template = self.place((self.mx, self.template))
         else:
+            self.devices = 1
             self.nthread = nthread or os.cpu_count() or 1
             self._pool = mj_rollout.Rollout(nthread=self.nthread)
             self._datas = [mujoco.MjData(self.model) for _ in range(self.nthread)]
@@ -161,8 +194,19 @@ class Imagination:
     @property
     def device(self) -> str:
         if self.backend == "mjx":
-            return str(jax.devices()[0].device_kind)
+            return f"{jax.devices()[0].device_kind} x {self.devices}"
         return f"cpu ({self.nthread} threads)"
+
+    def place(self, tree):
+        """Replicates arrays over the devices the population is sharded on (no-op on one)."""
+        if self.backend != "mjx" or self.sharding is None:
+            return tree
+        replicated = jax.sharding.NamedSharding(self.sharding.mesh, jax.sharding.PartitionSpec())
+        return jax.device_put(tree, replicated)
+
+    def start(self, state: world.State):
+        """The real state as the mjx.Data every imagined robot starts from."""
+        return self.place(mjx_start(self.mx, self.template, state))
 
     def close(self):
         if self.backend == "cpu" and self._pool is not None:
@@ -173,9 +217,9 @@ class Imagination:
         """rates: (p, 4) in [-6, 6], held for one second from `state`."""
         rates = check_rates(rates)
         if self.backend == "mjx":
-            d0 = mjx_start(self.mx, self.template, state)
-            qpos, flagged, frames = imagine_mjx(self.mx, d0, jnp.asarray(rates),
-                                                self.steps_per_frame, record)
+            d0 = self.start(state)
+            qpos, flagged, frames = imagine_mjx(self.mx, d0, self.place(jnp.asarray(rates)),
+                                                self.steps_per_frame, record, self.sharding)
             qpos = np.asarray(qpos, np.float64)
             flagged = np.asarray(flagged)
             frames = None if frames is None else np.asarray(frames, np.float64)

@@ -66,19 +66,21 @@ class Cycle(NamedTuple):
 # One planning cycle
 
 
-@functools.partial(jax.jit, static_argnames=("algo", "generations", "population", "steps_per_frame"))
+@functools.partial(jax.jit, static_argnames=("algo", "generations", "population", "steps_per_frame",
+                                             "sharding"))
 def plan_cycle_mjx(mx, d0, key, seeds, mask, algo: str, generations: int, population: int,
-                   steps_per_frame: int):
-    """All g generations of one planning cycle as one jitted function on the mjx backend."""
+                   steps_per_frame: int, sharding=None):
+    """All g generations of one planning cycle as one jitted function on the mjx backend; with a
+    sharding, each generation's rollout is split over the devices (the search's ask/tell run on the
+    same arrays unchanged)."""
     s = search.make(algo)
     k_init, key = jax.random.split(key)
     state = search.seed(s.init(k_init, population), seeds, mask)
-    rollout = jax.vmap(imagine._rollout_one, in_axes=(None, None, 0, None, None))
 
     def generation(state, k):
         k_ask, k_tell = jax.random.split(k)
         rates, state = s.ask(k_ask, state)
-        qpos, flagged, _ = rollout(mx, d0, rates, steps_per_frame, False)
+        qpos, flagged, _ = imagine.rollout_population(mx, d0, rates, steps_per_frame, False, sharding)
         fitness = imagine.fitness_of(qpos[:, 0] - d0.qpos[0], flagged)
         state = s.tell(k_tell, rates, fitness, state)
         return state, (state.best_fitness, rates, fitness)
@@ -111,9 +113,10 @@ def plan_cycle(imagination: imagine.Imagination, state: world.State, key, algo: 
     seeds: optional (k, 4) rate vectors placed in the first generation (k <= p are used)."""
     padded, mask = seed_arrays(seeds, population)
     if imagination.backend == "mjx":
-        d0 = imagine.mjx_start(imagination.mx, imagination.template, state)
+        d0 = imagination.start(state)
+        key, padded, mask = imagination.place((key, padded, mask))
         out = plan_cycle_mjx(imagination.mx, d0, key, padded, mask, algo, generations, population,
-                             imagination.steps_per_frame)
+                             imagination.steps_per_frame, imagination.sharding)
         rates, fitness, history, last, first, first_fitness = (np.asarray(a, np.float64) for a in out)
         return Cycle(rates, float(fitness), history, last, first, first_fitness)
     init, ask, tell = _jitted(algo)
@@ -278,6 +281,7 @@ def run_episode(terrain: Terrain, config: PlanConfig = PlanConfig(),
         "seed": config.seed,
         "backend": imagination.backend,
         "device": imagination.device,
+        "devices": imagination.devices,
         "finished": finished,
         "real_seconds": round(float(real_seconds), 6),
         "wall_seconds": wall,

@@ -1,0 +1,55 @@
+"""The imagined population sharded over several devices: 4 fake CPU devices in a subprocess (the XLA
+flag must be set before JAX starts, so it cannot run in this process)."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+SCRIPT = textwrap.dedent("""
+    import json
+    import jax, jax.numpy as jnp
+    from mjx_imagine import imagine, planner, terrain, world
+    t = terrain.generate("flat", 0, length=3.0)
+    state = world.capture(world.start(world.imagination_model(t)))
+    out = {"devices": len(jax.devices())}
+    for n in (1, 4):
+        im = imagine.Imagination(t, backend="mjx", devices=n)
+        # p = 6 is not a multiple of 4 devices: padded inside, exactly 6 fitness values out.
+        c = planner.plan_cycle(im, state, jax.random.key(0), "de", 2, 6)
+        hlo = imagine.imagine_mjx.lower(im.mx, im.start(state), im.place(jnp.zeros((6, 4))),
+                                        im.steps_per_frame, False, im.sharding).as_text()
+        out[n] = {"rates": c.rates.tolist(), "fitness": c.fitness,
+                  "first_fitness": c.first_fitness.tolist(), "devices": im.devices,
+                  "mesh": 0 if im.sharding is None else im.sharding.mesh.size,
+                  "sharded_hlo": ('"population"=4' in hlo and "sharding_constraint" in hlo)}
+    print(json.dumps(out))
+""")
+
+TOLERANCE = 1e-4  # m: the same float32 program, partitioned differently
+
+
+@pytest.fixture(scope="module")
+def result():
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
+    r = subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True, text=True, env=env,
+                       timeout=900)
+    assert r.returncode == 0, r.stderr[-2000:]
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def test_four_devices_match_one(result):
+    assert result["devices"] == 4
+    one, four = result["1"], result["4"]
+    assert four["rates"] == pytest.approx(one["rates"], abs=TOLERANCE)
+    assert four["fitness"] == pytest.approx(one["fitness"], abs=TOLERANCE)
+    assert four["first_fitness"] == pytest.approx(one["first_fitness"], abs=TOLERANCE)
+    assert (one["devices"], one["mesh"]) == (1, 0) and (four["devices"], four["mesh"]) == (4, 4)
+    assert four["sharded_hlo"] and not one["sharded_hlo"]
+
+
+def test_population_not_a_multiple_of_devices(result):
+    assert len(result["4"]["first_fitness"]) == 6
