@@ -22,7 +22,7 @@ import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
-from mjx_imagine import constants, world
+from mjx_imagine import constants, window as windowing, world
 from mjx_imagine.terrain import Terrain
 
 BACKENDS = ("auto", "mjx", "cpu")
@@ -164,13 +164,28 @@ class Imagination:
     """The robot's imagination of one terrain: a model per backend and a batched `imagine`."""
 
     def __init__(self, terrain: Terrain, physics: world.Physics = world.IMAGINED,
-                 backend: str = "auto", nthread: int | None = None, devices: int | None = None):
+                 backend: str = "auto", nthread: int | None = None, devices: int | None = None,
+                 window: float | str | None = "auto"):
         """devices: how many JAX devices the mjx backend spreads the population over (default
-        all); nthread: the cpu backend's threads (default all cores)."""
+        all); nthread: the cpu backend's threads (default all cores); window: half-width (m) of
+        the obstacle window, None for the full course, "auto" for a window on the mjx backend only
+        (C MuJoCo has a real broadphase and gains nothing from it)."""
         self.terrain = terrain
         self.physics = physics
         self.backend = resolve_backend(backend)
-        self.model = world.imagination_model(terrain, physics)
+        if window == "auto":
+            window = windowing.HALF_WIDTH if self.backend == "mjx" else None
+        self.window = None
+        if window and self.backend != "mjx":
+            # C MuJoCo's broad and mid phase cache the static geoms' bounds at compile time (and
+            # already skip distant pairs), so slots moved at run time would be culled wrongly.
+            raise ValueError("obstacle windowing is for the mjx backend; the cpu backend has a broadphase")
+        if window:
+            slots = windowing.slots_for(terrain, window)
+            self.model = world.imagination_model(windowing.slot_terrain(terrain, slots), physics)
+            self.window = windowing.Window(terrain, self.model, window)
+        else:
+            self.model = world.imagination_model(terrain, physics)
         self.offset = chassis_offset(self.model)
         self.steps_per_frame = physics.steps_per_frame
         self.nstep = self.steps_per_frame * STEPS_PER_SECOND
@@ -206,7 +221,23 @@ class Imagination:
 
     def start(self, state: world.State):
         """The real state as the mjx.Data every imagined robot starts from."""
+        self.follow(state)
         return self.place(mjx_start(self.mx, self.template, state))
+
+    def follow(self, state: world.State) -> None:
+        """Centres the obstacle window (if any) on the chassis: traced fields only, no recompile."""
+        if self.window is None:
+            return
+        x = float(state.qpos[0] + self.offset[0])
+        if self.window.centre == x:
+            return
+        fields = self.window.fields(x)
+        for name, value in fields.items():
+            getattr(self.model, name)[:] = value
+        if self.backend == "mjx":
+            dtype = self.mx.geom_pos.dtype
+            self.mx = self.place(self.mx.replace(
+                **{k: jnp.asarray(v, dtype) for k, v in fields.items()}))
 
     def close(self):
         if self.backend == "cpu" and self._pool is not None:
@@ -232,7 +263,7 @@ class Imagination:
         return Imagined(fitness, dx, final, flagged, frames)
 
     def _imagine_cpu(self, state, rates, record):
-        p = rates.shape[0]
+        self.follow(state)
         init = full_state(self.model, self._scratch, state)
         control = np.ascontiguousarray(rates[:, None, :])
         states, _ = self._pool.rollout(

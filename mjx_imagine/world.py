@@ -25,6 +25,7 @@ MOTORS = ("front_hip", "front_knee", "rear_hip", "rear_knee")
 LIMBS = ("front_L1", "front_L2", "rear_L1", "rear_L2")
 FINISH_RGBA = (1.0, 0.85, 0.0, 1.0)
 OBSTACLE_RGBA = (0.45, 0.42, 0.38, 1.0)
+OBSTACLE_HALF_DEPTH = 0.4  # obstacles span the plane (y) so the robot cannot pass beside them
 
 
 def import_mjx():
@@ -93,7 +94,7 @@ def build_spec(terrain: Terrain, physics: Physics) -> mujoco.MjSpec:
            pos=[0.5 * terrain.length, 0, 0], rgba=[0.8, 0.8, 0.78, 1])
     for i, o in enumerate(terrain.obstacles):
         if o.shape == "box":
-            static(f"obstacle{i}", type=mujoco.mjtGeom.mjGEOM_BOX, size=[o.size[0], 0.4, o.size[1]],
+            static(f"obstacle{i}", type=mujoco.mjtGeom.mjGEOM_BOX, size=[o.size[0], OBSTACLE_HALF_DEPTH, o.size[1]],
                    pos=[o.x, 0, o.z], rgba=list(OBSTACLE_RGBA))
         else:
             static(f"obstacle{i}", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[o.size[0], 0, 0],

@@ -1,0 +1,97 @@
+"""Obstacle windowing: the imagination holds a fixed number of obstacle slots per shape and fills
+them, before each planning cycle, with the terrain's obstacles around the robot.
+
+MJX has no broadphase worth the name: every allowed geom pair is computed at every step, and every
+potential contact enters the constraint solver. Within one imagined second only obstacles within
+reach of the robot can matter, so a window of fixed size keeps the imagination's cost flat in the
+course length and obstacle count. Slot positions and sizes are traced model fields (geom_pos,
+geom_size, geom_rbound, geom_aabb): moving the window never recompiles.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import mujoco
+import numpy as np
+
+from mjx_imagine.terrain import Obstacle, Terrain
+from mjx_imagine.world import OBSTACLE_HALF_DEPTH
+
+# The robot reaches 0.85 m from the chassis centre (half chassis 0.25 m + a 0.6 m leg) and its
+# chassis moves at most ~1.5 m in one second (the fastest imagined candidates on flat ground reach
+# ~1.3 m), so 2.5 m on each side always holds everything it can touch in one imagined second.
+HALF_WIDTH = 2.5
+REACH = 0.85
+MAX_SECOND_TRAVEL = HALF_WIDTH - REACH  # 1.65 m: a candidate moving further would leave the window
+
+# Fixed slot counts per terrain kind, so every seed of a kind compiles to the same program.
+SLOTS = {"flat": (0, 0), "rectangles": (24, 0), "spheres": (0, 16), "staircase": (16, 0),
+         "alternator": (8, 0)}
+PARK_Z = -50.0  # unused slots wait far below the floor, touching nothing
+PARK_SIZE = 0.01
+
+
+def slots_for(terrain: Terrain, half_width: float = HALF_WIDTH) -> tuple[int, int]:
+    """(box, sphere) slots: the kind's defaults, or more if this terrain needs them somewhere."""
+    need = {"box": 0, "sphere": 0}
+    for shape in need:
+        obs = [o for o in terrain.obstacles if o.shape == shape]
+        for c in [o.x for o in obs] + [0.0]:
+            need[shape] = max(need[shape], len(select(obs, c, half_width)))
+    base = SLOTS.get(terrain.kind, (0, 0))
+    return max(base[0], need["box"]), max(base[1], need["sphere"])
+
+
+def select(obstacles, x: float, half_width: float) -> list[Obstacle]:
+    """Obstacles whose x-extent overlaps [x - half_width, x + half_width], nearest first."""
+    inside = [o for o in obstacles
+              if o.x_extent[1] >= x - half_width and o.x_extent[0] <= x + half_width]
+    return sorted(inside, key=lambda o: abs(o.x - x))
+
+
+def slot_terrain(terrain: Terrain, slots: tuple[int, int]) -> Terrain:
+    """The terrain the imagination's model is built from: parked slots instead of the obstacles."""
+    boxes = [Obstacle("box", 0.0, PARK_Z, (PARK_SIZE, PARK_SIZE))] * slots[0]
+    spheres = [Obstacle("sphere", 0.0, PARK_Z, (PARK_SIZE,))] * slots[1]
+    return dataclasses.replace(terrain, obstacles=tuple(boxes + spheres))
+
+
+@dataclasses.dataclass
+class Window:
+    """Places a terrain's obstacles into a slotted model's geoms around a given x."""
+
+    terrain: Terrain
+    model: mujoco.MjModel
+    half_width: float = HALF_WIDTH
+
+    def __post_init__(self):
+        types = self.model.geom_type
+        ids = [i for i in range(self.model.ngeom) if self.model.geom(i).name.startswith("obstacle")]
+        self.box_ids = [i for i in ids if types[i] == mujoco.mjtGeom.mjGEOM_BOX]
+        self.sphere_ids = [i for i in ids if types[i] == mujoco.mjtGeom.mjGEOM_SPHERE]
+        self.centre = None
+        self.overflow = 0  # obstacles left out of the last window for want of slots
+
+    def fields(self, x: float) -> dict[str, np.ndarray]:
+        """geom_pos, geom_size, geom_rbound and geom_aabb with the window centred on x."""
+        m = self.model
+        pos, size = m.geom_pos.copy(), m.geom_size.copy()
+        rbound, aabb = m.geom_rbound.copy(), m.geom_aabb.copy()
+        self.overflow = 0
+        for shape, ids in (("box", self.box_ids), ("sphere", self.sphere_ids)):
+            chosen = select([o for o in self.terrain.obstacles if o.shape == shape], x, self.half_width)
+            self.overflow += max(0, len(chosen) - len(ids))
+            for k, g in enumerate(ids):
+                if k < len(chosen):
+                    o = chosen[k]
+                    half = (o.size[0], OBSTACLE_HALF_DEPTH, o.size[1]) if shape == "box" else (o.size[0],) * 3
+                    pos[g] = (o.x, 0.0, o.z)
+                else:
+                    half = (PARK_SIZE,) * 3
+                    pos[g] = (x, 0.0, PARK_Z)
+                size[g] = half if shape == "box" else (half[0], 0.0, 0.0)
+                rbound[g] = float(np.linalg.norm(half)) if shape == "box" else half[0]
+                aabb[g] = (0.0, 0.0, 0.0, *half)
+        self.centre = x
+        return {"geom_pos": pos, "geom_size": size, "geom_rbound": rbound, "geom_aabb": aabb}
