@@ -164,6 +164,167 @@ def execute(model: mujoco.MjModel, data: mujoco.MjData, rates) -> np.ndarray:
     return frames
 
 
+class Request(NamedTuple):
+    """What an episode needs from the imagination before its next move."""
+
+    state: world.State  # the real state the imagined robots start from
+    key: jax.Array
+    seeds: np.ndarray | None  # (k, 4) known rates for the first generation
+
+
+class Episode:
+    """Algorithm 1 as a state machine, one real move at a time, so that a single run and many runs
+    advanced together (episodes.py) share every rule:
+
+        while not episode.done:
+            request = episode.begin()          # None when the next move needs no planning
+            cycle = plan_cycle(...) if request else None
+            episode.finish(cycle)
+    """
+
+    def __init__(self, terrain: Terrain, config: PlanConfig = PlanConfig(),
+                 imagination: imagine.Imagination | None = None,
+                 progress: Callable[[str], None] | None = None,
+                 on_move: Callable[..., None] | None = None):
+        self.wall0 = time.perf_counter()
+        self.terrain, self.config = terrain, config
+        self.imagination = imagination
+        self.progress, self.on_move = progress, on_move
+        self.real_model = world.real_world(terrain, config.real_physics)
+        self.data = world.start(self.real_model)
+        self.offset = imagine.chassis_offset(self.real_model)
+        self.key = jax.random.key(config.seed)
+        self.moves: list[dict] = []
+        self.stuck = self.stuck_events = self.recovery_left = 0
+        self.finished, self.real_seconds, self.planning_wall = False, 0.0, 0.0
+        self.pending_reverse = None
+        self.previous: Cycle | None = None
+        self.memory = self.calibrator = None
+        if config.memory or config.memory_file:
+            from mjx_imagine import memory as favourites
+
+            self.memory = (favourites.Memory.load(config.memory_file, config.memory or None)
+                           if config.memory_file else favourites.Memory(config.memory))
+        if config.calibrate:
+            from mjx_imagine import calibrate
+
+            self.calibrator = calibrate.Calibrator(terrain, config.imagined_physics)
+        self._next = None
+
+    @property
+    def done(self) -> bool:
+        return self.finished or self.data.time >= self.config.max_seconds - 1e-9
+
+    def begin(self) -> Request | None:
+        """Decides the next move; returns what the imagination must plan, or None."""
+        self.key, k_cycle = jax.random.split(self.key)
+        before = world.capture(self.data)
+        if self.pending_reverse is not None:
+            self._next = ("reverse", before, self.pending_reverse, None)
+            self.pending_reverse = None
+            return None
+        if self.recovery_left > 0:
+            self.recovery_left -= 1
+            rates = np.asarray(search.uniform_rates(k_cycle, 1)[0], np.float64)
+            self._next = ("recovery", before, rates, None)
+            return None
+        seeds = [] if self.memory is None else list(self.memory.seeds())
+        if self.config.warm_start and self.previous is not None:
+            seeds.append(self.previous.rates)
+            if self.config.algo != "random":
+                seeds.extend(self.previous.last_rates)
+        self._next = ("plan", before, None, len(seeds))
+        return Request(before, k_cycle, np.array(seeds) if seeds else None)
+
+    def finish(self, cycle: Cycle | None = None, planning_wall: float = 0.0) -> dict:
+        """Executes the move begun by begin() (with the planned cycle's fittest rates) in the real
+        world for one second, applies the stuck rule and records the move."""
+        kind, before, rates, n_seeds = self._next
+        config, data = self.config, self.data
+        imagined_dx, ghosts, fittest = None, None, None
+        if kind == "plan":
+            self.planning_wall += planning_wall
+            self.previous = cycle
+            rates, imagined_dx = cycle.rates, cycle.fitness
+            if self.on_move is not None and self.imagination is not None:
+                pool = np.vstack([cycle.rates[None], cycle.last_rates])
+                pool = np.clip(pool, -constants.RATE_LIMIT, constants.RATE_LIMIT)
+                ghosts, fittest = self.imagination.imagine(before, pool, record=True).frames, 0
+        rates = np.clip(rates, -constants.RATE_LIMIT, constants.RATE_LIMIT)
+        frames = execute(self.real_model, data, rates)
+
+        dx, dz = float(data.qpos[0] - before.qpos[0]), float(data.qpos[1] - before.qpos[1])
+        pose = data.qpos[:3] + self.offset
+        crossed = np.nonzero(frames[:, 0] + self.offset[0] > self.terrain.length)[0]
+        if crossed.size:
+            self.finished = True
+            self.real_seconds = before.time + (crossed[0] + 1) / constants.FRAME_RATE
+        move = {
+            "index": len(self.moves), "t": round(float(data.time), 6), "kind": kind,
+            "rates": [float(r) for r in rates],
+            "imagined_dx": None if imagined_dx is None else float(imagined_dx),
+            "real_dx": dx, "real_dz": dz,
+            "x": float(pose[0]), "z": float(pose[1]), "pitch": float(pose[2]),
+            "sector": sector(dx, dz), "stuck": False,
+        }
+        if kind == "plan" and (self.memory is not None or config.warm_start):
+            move["seeded"] = min(n_seeds, config.population)
+        if self.memory is not None and kind == "plan":
+            self.memory.remember(rates, dx)
+        if self.calibrator is not None and self.imagination is not None:
+            move["calibration"] = self.calibrator.update(self.imagination, before, rates, frames)
+        if kind == "plan":
+            moved_px = math.hypot(dx, dz) * constants.PIXELS_PER_METRE
+            self.stuck = self.stuck + 1 if moved_px < constants.STUCK_PIXELS else 0
+            if self.stuck >= constants.STUCK_MOVES and not self.finished:
+                move["stuck"] = True
+                self.stuck_events += 1
+                self.stuck, self.recovery_left = 0, constants.RECOVERY_MOVES
+            elif config.reverse_and_repeat and dx <= 0 and not self.finished:
+                self.pending_reverse = -rates
+        self.moves.append(move)
+        if self.on_move is not None:
+            self.on_move(move, frames, ghosts, fittest)
+        if self.progress is not None:
+            idx = f"{imagined_dx:+.2f}" if imagined_dx is not None else "  -  "
+            self.progress(f"move {len(self.moves):3d} {kind:8s} t={data.time:6.1f}s  "
+                          f"x={pose[0]:6.2f}/{self.terrain.length:.2f} m  imagined dx {idx}  "
+                          f"real dx {dx:+.2f}  stuck events {self.stuck_events}")
+        return move
+
+    def record(self, backend: str, device: str, devices: int = 1) -> dict:
+        """The run record (run.json)."""
+        config, terrain = self.config, self.terrain
+        real_seconds = self.real_seconds if self.finished else float(self.data.time)
+        extra = {} if self.memory is None else {"memory": self.memory.to_dict()}
+        return extra | {
+            "version": __version__,
+            "terrain": terrain.name or terrain.kind,
+            "terrain_kind": terrain.kind,
+            "terrain_seed": terrain.seed,
+            "course_length": terrain.length,
+            "algo": config.algo,
+            "generations": config.generations,
+            "population": config.population,
+            "seed": config.seed,
+            "backend": backend,
+            "device": device,
+            "devices": devices,
+            "finished": self.finished,
+            "real_seconds": round(float(real_seconds), 6),
+            "wall_seconds": time.perf_counter() - self.wall0,
+            "planning_wall_seconds": self.planning_wall,
+            "stuck_events": self.stuck_events,
+            "reverse_and_repeat": config.reverse_and_repeat,
+            "max_seconds": config.max_seconds,
+            "physics": {"real": world.describe(config.real_physics),
+                        "imagined": world.describe(config.imagined_physics)},
+            "pixels_per_metre": constants.PIXELS_PER_METRE,
+            "fidelity": fidelity(self.moves),
+            "moves": self.moves,
+        }
+
+
 def run_episode(terrain: Terrain, config: PlanConfig = PlanConfig(),
                 progress: Callable[[str], None] | None = None,
                 on_move: Callable[..., None] | None = None,
@@ -173,128 +334,21 @@ def run_episode(terrain: Terrain, config: PlanConfig = PlanConfig(),
     on_move(move, real_frames (50, nq), ghost_frames (p, 50, nq) | None, fittest_index | None) is
     called after every real move (the video recorder uses it); ghosts are imagined only then.
     """
-    wall0 = time.perf_counter()
-    real_model = world.real_world(terrain, config.real_physics)
-    data = world.start(real_model)
-    offset = imagine.chassis_offset(real_model)
     imagination = imagination or imagine.Imagination(terrain, config.imagined_physics, config.backend)
-    key = jax.random.key(config.seed)
-    moves: list[dict] = []
-    stuck, stuck_events, recovery_left = 0, 0, 0
-    finished, real_seconds = False, 0.0
-    planning_wall = 0.0
-    pending_reverse = None
-    memory, calibrator, previous = None, None, None
-    if config.memory or config.memory_file:
-        from mjx_imagine import memory as favourites
-
-        memory = (favourites.Memory.load(config.memory_file, config.memory or None)
-                  if config.memory_file else favourites.Memory(config.memory))
-    if config.calibrate:
-        from mjx_imagine import calibrate
-
-        calibrator = calibrate.Calibrator(terrain, config.imagined_physics)
-
-    while data.time < config.max_seconds - 1e-9 and not finished:
-        key, k_cycle = jax.random.split(key)
-        before = world.capture(data)
-        ghosts, fittest = None, None
-        if pending_reverse is not None:
-            kind, rates, imagined_dx = "reverse", pending_reverse, None
-            pending_reverse = None
-        elif recovery_left > 0:
-            kind, imagined_dx = "recovery", None
-            rates = np.asarray(search.uniform_rates(k_cycle, 1)[0], np.float64)
-            recovery_left -= 1
-        else:
-            kind = "plan"
-            seeds = [] if memory is None else list(memory.seeds())
-            if config.warm_start and previous is not None:
-                seeds.append(previous.rates)
-                if config.algo != "random":
-                    seeds.extend(previous.last_rates)
+    episode = Episode(terrain, config, imagination, progress, on_move)
+    while not episode.done:
+        request = episode.begin()
+        cycle, wall = None, 0.0
+        if request is not None:
             t0 = time.perf_counter()
-            cycle = plan_cycle(imagination, before, k_cycle, config.algo, config.generations,
-                               config.population, seeds=np.array(seeds) if seeds else None)
-            planning_wall += time.perf_counter() - t0
-            previous = cycle
-            rates, imagined_dx = cycle.rates, cycle.fitness
-            if on_move is not None:
-                pool = np.vstack([cycle.rates[None], cycle.last_rates])
-                ghosts = imagination.imagine(before, np.clip(pool, -6, 6), record=True).frames
-                fittest = 0
-        rates = np.clip(rates, -constants.RATE_LIMIT, constants.RATE_LIMIT)
-        frames = execute(real_model, data, rates)
+            cycle = plan_cycle(imagination, request.state, request.key, config.algo,
+                               config.generations, config.population, seeds=request.seeds)
+            wall = time.perf_counter() - t0
+        episode.finish(cycle, wall)
+    return episode.record(imagination.backend, imagination.device, imagination.devices)
 
-        x0, z0 = before.qpos[0], before.qpos[1]
-        dx, dz = float(data.qpos[0] - x0), float(data.qpos[1] - z0)
-        pose = data.qpos[:3] + offset
-        crossed = np.nonzero(frames[:, 0] + offset[0] > terrain.length)[0]
-        if crossed.size:
-            finished = True
-            real_seconds = before.time + (crossed[0] + 1) / constants.FRAME_RATE
-        moved_px = math.hypot(dx, dz) * constants.PIXELS_PER_METRE
-        move = {
-            "index": len(moves), "t": round(float(data.time), 6), "kind": kind,
-            "rates": [float(r) for r in rates],
-            "imagined_dx": None if imagined_dx is None else float(imagined_dx),
-            "real_dx": dx, "real_dz": dz,
-            "x": float(pose[0]), "z": float(pose[1]), "pitch": float(pose[2]),
-            "sector": sector(dx, dz), "stuck": False,
-        }
-        if kind == "plan" and (memory is not None or config.warm_start):
-            move["seeded"] = min(len(seeds), config.population)
-        if memory is not None and kind == "plan":
-            memory.remember(rates, dx)
-        if calibrator is not None:
-            move["calibration"] = calibrator.update(imagination, before, rates, frames)
-        if kind == "plan":
-            stuck = stuck + 1 if moved_px < constants.STUCK_PIXELS else 0
-            if stuck >= constants.STUCK_MOVES and not finished:
-                move["stuck"] = True
-                stuck_events += 1
-                stuck, recovery_left = 0, constants.RECOVERY_MOVES
-            elif config.reverse_and_repeat and dx <= 0 and not finished:
-                pending_reverse = -rates
-        moves.append(move)
-        if on_move is not None:
-            on_move(move, frames, ghosts, fittest)
-        if progress is not None:
-            idx = f"{imagined_dx:+.2f}" if imagined_dx is not None else "  -  "
-            progress(f"move {len(moves):3d} {kind:8s} t={data.time:6.1f}s  x={pose[0]:6.2f}/"
-                     f"{terrain.length:.2f} m  imagined dx {idx}  real dx {dx:+.2f}  "
-                     f"stuck events {stuck_events}")
-    if not finished:
-        real_seconds = float(data.time)
 
-    wall = time.perf_counter() - wall0
-    extra = {} if memory is None else {"memory": memory.to_dict()}
-    return extra | {
-        "version": __version__,
-        "terrain": terrain.name or terrain.kind,
-        "terrain_kind": terrain.kind,
-        "terrain_seed": terrain.seed,
-        "course_length": terrain.length,
-        "algo": config.algo,
-        "generations": config.generations,
-        "population": config.population,
-        "seed": config.seed,
-        "backend": imagination.backend,
-        "device": imagination.device,
-        "devices": imagination.devices,
-        "finished": finished,
-        "real_seconds": round(float(real_seconds), 6),
-        "wall_seconds": wall,
-        "planning_wall_seconds": planning_wall,
-        "stuck_events": stuck_events,
-        "reverse_and_repeat": config.reverse_and_repeat,
-        "max_seconds": config.max_seconds,
-        "physics": {"real": world.describe(config.real_physics),
-                    "imagined": world.describe(config.imagined_physics)},
-        "pixels_per_metre": constants.PIXELS_PER_METRE,
-        "fidelity": fidelity(moves),
-        "moves": moves,
-    }
+WALL_CLOCK_FIELDS = ("wall_seconds", "planning_wall_seconds")
 
 
 def fidelity(moves: list[dict]) -> dict:
@@ -313,9 +367,6 @@ def fidelity(moves: list[dict]) -> dict:
         "first_half": float(err[:half].mean()),
         "second_half": float(err[half:].mean()) if err.size > 1 else float(err.mean()),
     }
-
-
-WALL_CLOCK_FIELDS = ("wall_seconds", "planning_wall_seconds")
 
 
 def stderr_progress(line: str) -> None:
