@@ -30,7 +30,9 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--backends", type=_csv(str), default=["cpu", "mjx"])
     ap.add_argument("--populations", type=_csv(int), default=[32, 128, 1024])
-    ap.add_argument("--terrains", type=_csv(str), default=["flat", "rectangles"])
+    ap.add_argument("--terrains", type=_csv(str), default=["flat", "rectangles"],
+                    help="shipped names, files, or KIND@N: a generated course of N obstacles whose "
+                         "length grows with N (0.5 m per obstacle, at least 8 m)")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--threads", type=int, default=None, help="cpu backend threads (default: all)")
     ap.add_argument("--raw", action="store_true", help="pair cpu rows with raw mujoco.rollout")
@@ -48,7 +50,7 @@ def main(argv=None):
           f"device {device}  cpus {os.cpu_count()}", flush=True)
     rows = []
     for tname in args.terrains:
-        t = terrain.resolve(tname)
+        t = course(tname, terrain)
         for backend in args.backends:
             im = imagine.Imagination(t, world.IMAGINED, backend, nthread=args.threads)
             state = world.capture(world.start(im.model))
@@ -81,6 +83,14 @@ def main(argv=None):
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"device": device, "rows": rows}, f, indent=1)
+
+
+def course(name, terrain):
+    if "@" not in name:
+        return terrain.resolve(name)
+    kind, n = name.split("@")
+    n = int(n)
+    return terrain.generate(kind, 0, length=max(8.0, 0.5 * n), count=n)
 
 
 def raw_rollout_isps(im, state, rates, repeats):

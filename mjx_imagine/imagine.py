@@ -165,11 +165,12 @@ class Imagination:
 
     def __init__(self, terrain: Terrain, physics: world.Physics = world.IMAGINED,
                  backend: str = "auto", nthread: int | None = None, devices: int | None = None,
-                 window: float | str | None = "auto"):
+                 window: float | str | None = "auto", slots: tuple[int, int] | None = None):
         """devices: how many JAX devices the mjx backend spreads the population over (default
         all); nthread: the cpu backend's threads (default all cores); window: half-width (m) of
         the obstacle window, None for the full course, "auto" for a window on the mjx backend only
-        (C MuJoCo has a real broadphase and gains nothing from it)."""
+        (C MuJoCo has a real broadphase and gains nothing from it); slots: (box, sphere) slot
+        counts, to give several terrains one compiled program (default: the kind's)."""
         self.terrain = terrain
         self.physics = physics
         self.backend = resolve_backend(backend)
@@ -181,7 +182,8 @@ class Imagination:
             # already skip distant pairs), so slots moved at run time would be culled wrongly.
             raise ValueError("obstacle windowing is for the mjx backend; the cpu backend has a broadphase")
         if window:
-            slots = windowing.slots_for(terrain, window)
+            need = windowing.slots_for(terrain, window)
+            slots = need if slots is None else (max(slots[0], need[0]), max(slots[1], need[1]))
             self.model = world.imagination_model(windowing.slot_terrain(terrain, slots), physics)
             self.window = windowing.Window(terrain, self.model, window)
         else:

@@ -4,7 +4,9 @@
     python -m mjx_imagine.plan --terrain terrains/rectangles.json --algo de -g 30 -p 5 --out runs/x
 
 Writes DIR/run.json (atomically, at the end) and, with --video, an animation of the real robot with
-its imagined population. Progress goes to stderr, one line per move.
+its imagined population. With --memory K or --memory-file PATH the run's favourite motions are saved
+as DIR/memory.json, which a later run can load with --memory-file. Progress goes to stderr, one line
+per move.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import pathlib
 import sys
 
 from mjx_imagine import cli, imagine, search
+from mjx_imagine import memory as favourites
 
 DEFAULT_OUT = "runs/{terrain}-{algo}-seed{seed}"
 
@@ -63,8 +66,27 @@ def build_parser():
     p.add_argument("--video-every", type=cli.positive_int, default=1,
                    help="keep every N-th move in the video")
     p.add_argument("--quiet", action="store_true", help="no per-move progress")
+    m = p.add_argument_group("favourite motions (off by default: the paper's searches as published)")
+    m.add_argument("--memory", type=cli.positive_int, default=None, metavar="K",
+                   help="keep the K best real moves and seed them into every planning cycle")
+    m.add_argument("--memory-file", default=None, metavar="PATH",
+                   help="start from the favourite motions of an earlier run (its DIR/memory.json); "
+                        "keeps the file's K unless --memory K is given")
+    m.add_argument("--warm-start", action="store_true",
+                   help="seed each planning cycle with the previous winner (DE/PSO: its population)")
     physics_arguments(p)
     return p
+
+
+def check_memory(args) -> None:
+    """Validates --memory K and --memory-file; raises BadInput naming the problem."""
+    if args.memory_file is not None:
+        favourites.Memory.load(args.memory_file, args.memory)  # MemoryFileError is a BadInput
+    elif args.memory is not None:
+        try:
+            favourites.Memory(args.memory)
+        except ValueError as e:
+            raise cli.BadInput(f"--memory: {e}") from None
 
 
 def main(argv=None) -> int:
@@ -76,11 +98,13 @@ def main(argv=None) -> int:
         real, imagined = physics_from(args)
         out = cli.check_out_dir(args.out or DEFAULT_OUT.format(
             terrain=t.name or t.kind, algo=args.algo, seed=args.seed))
+        check_memory(args)  # a malformed memory file exits 2 here, before anything is written
         config = planner.PlanConfig(
             algo=args.algo, generations=args.generations, population=args.population,
             seed=args.seed, backend=args.backend, max_seconds=args.max_seconds,
             real_physics=real, imagined_physics=imagined,
-            reverse_and_repeat=args.reverse_and_repeat)
+            reverse_and_repeat=args.reverse_and_repeat, memory=args.memory or 0,
+            memory_file=args.memory_file, warm_start=args.warm_start)
     progress = None if args.quiet else planner.stderr_progress
     im = imagine.Imagination(t, config.imagined_physics, config.backend)
     print(f"planning on {t.name or t.kind} (L_x = {t.length} m) with {args.algo}, g = {args.generations}, "
@@ -100,6 +124,8 @@ def main(argv=None) -> int:
         video = recorder.close()
         if video is not None:
             record["video"] = pathlib.Path(video).name
+    if "memory" in record:  # favourite motions for a later run's --memory-file
+        favourites.Memory.from_dict(record["memory"]).save(out / "memory.json")
     cli.write_json(out / "run.json", record)
     verdict = "finished" if record["finished"] else "did not finish (time cap)"
     print(f"{verdict} in {record['real_seconds']:.2f} real s, {record['wall_seconds']:.1f} wall s, "

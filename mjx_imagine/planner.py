@@ -233,8 +233,11 @@ class Episode:
             seeds.append(self.previous.rates)
             if self.config.algo != "random":
                 seeds.extend(self.previous.last_rates)
+        if seeds:  # the last winner is often a favourite motion too: imagine each once
+            seeds = np.unique(np.asarray(seeds, np.float32), axis=0, return_index=True)
+            seeds = np.asarray([s for s, _ in sorted(zip(*seeds), key=lambda si: si[1])])
         self._next = ("plan", before, None, len(seeds))
-        return Request(before, k_cycle, np.array(seeds) if seeds else None)
+        return Request(before, k_cycle, np.asarray(seeds) if len(seeds) else None)
 
     def finish(self, cycle: Cycle | None = None, planning_wall: float = 0.0) -> dict:
         """Executes the move begun by begin() (with the planned cycle's fittest rates) in the real
