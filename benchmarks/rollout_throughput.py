@@ -34,6 +34,9 @@ def main(argv=None):
                     help="shipped names, files, or KIND@N: a generated course of N obstacles whose "
                          "length grows with N (0.5 m per obstacle, at least 8 m)")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--windows", type=_csv(str), default=["auto"],
+                    help="mjx obstacle window: auto (windowed), off (full course), or both: auto,off")
+    ap.add_argument("--devices", type=int, default=None, help="mjx: devices to shard over (default all)")
     ap.add_argument("--threads", type=int, default=None, help="cpu backend threads (default: all)")
     ap.add_argument("--raw", action="store_true", help="pair cpu rows with raw mujoco.rollout")
     ap.add_argument("--cycle", type=int, default=0, help="also time an mjx planning cycle of G generations")
@@ -51,8 +54,11 @@ def main(argv=None):
     rows = []
     for tname in args.terrains:
         t = course(tname, terrain)
-        for backend in args.backends:
-            im = imagine.Imagination(t, world.IMAGINED, backend, nthread=args.threads)
+        for backend, win in [(b, w) for b in args.backends
+                             for w in (args.windows if b == "mjx" else ["off"])]:
+            im = imagine.Imagination(t, world.IMAGINED, backend, nthread=args.threads,
+                                     devices=args.devices if backend == "mjx" else None,
+                                     window="auto" if win == "auto" else None)
             state = world.capture(world.start(im.model))
             for p in args.populations:
                 rates = np.random.default_rng(0).uniform(-6, 6, (p, 4))
@@ -68,6 +74,8 @@ def main(argv=None):
                 row = {
                     "terrain": tname, "backend": backend, "device": device if backend == "mjx" else im.device,
                     "population": p, "ngeom": int(im.model.ngeom), "timestep": im.model.opt.timestep,
+                    "obstacles": len(t.obstacles), "window": im.window is not None,
+                    "devices": im.devices,
                     "compile_s": max(0.0, first - wall), "wall_s": wall,
                     "steps_per_s": p * im.nstep / wall, "isps": p / wall,
                 }
@@ -127,10 +135,11 @@ def time_cycle(im, state, p, generations, planner, jax):
 
 def print_table(rows):
     print()
-    print(f"{'terrain':11s} {'backend':7s} {'p':>6s} {'ngeom':>5s} {'compile s':>9s} {'wall s':>8s} "
+    print(f"{'terrain':14s} {'backend':7s} {'win':3s} {'dev':>3s} {'p':>6s} {'ngeom':>5s} {'compile s':>9s} {'wall s':>8s} "
           f"{'steps/s':>10s} {'ISPS':>10s} {'vs raw':>7s} {'cycle s':>8s}")
     for r in rows:
-        print(f"{r['terrain']:11s} {r['backend']:7s} {r['population']:6d} {r['ngeom']:5d} "
+        print(f"{r['terrain']:14s} {r['backend']:7s} {'yes' if r['window'] else 'no':3s} {r['devices']:3d} "
+              f"{r['population']:6d} {r['ngeom']:5d} "
               f"{r['compile_s']:9.2f} {r['wall_s']:8.4f} {r['steps_per_s']:10.3g} {r['isps']:10.4g} "
               f"{r.get('vs_raw', float('nan')):7.2f} {r.get('cycle_wall_s', float('nan')):8.3f}")
     sys.stdout.flush()

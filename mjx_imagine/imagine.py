@@ -226,6 +226,18 @@ class Imagination:
         self.follow(state)
         return self.place(mjx_start(self.mx, self.template, state))
 
+    def retarget(self, terrain: Terrain) -> None:
+        """Imagines another terrain with the same model and compiled program: windowed only, and
+        the terrain must fit the slots."""
+        if self.window is None:
+            raise ValueError("only a windowed imagination can change terrain without rebuilding")
+        need = windowing.slots_for(terrain, self.window.half_width)
+        if need[0] > len(self.window.box_ids) or need[1] > len(self.window.sphere_ids):
+            raise ValueError(f"terrain needs {need} obstacle slots, the imagination has "
+                             f"{(len(self.window.box_ids), len(self.window.sphere_ids))}")
+        self.terrain = terrain
+        self.window = windowing.Window(terrain, self.model, self.window.half_width)
+
     def follow(self, state: world.State) -> None:
         """Centres the obstacle window (if any) on the chassis: traced fields only, no recompile."""
         if self.window is None:

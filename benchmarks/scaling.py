@@ -1,0 +1,126 @@
+"""Population scaling study: what a larger imagination buys in real seconds to the finish.
+
+    python benchmarks/scaling.py --populations 30,256,4096,16384 --terrains rectangles,alternator \
+        --trials 3 -g 2 --backend mjx --out results/scaling
+
+Runs the planner for every (terrain, p, trial) with small g, appends one JSON line per finished run
+to OUT/runs.jsonl (a rerun resumes), then writes OUT/table.md and OUT/scaling.png: real seconds to
+the finish and wall seconds per planning cycle against p. Each trial's terrain is generated from its
+seed, so every p meets the same courses.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import statistics
+import sys
+import time
+
+
+def _csv(kind):
+    return lambda text: [kind(v) for v in text.split(",") if v]
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--populations", type=_csv(int), default=[30, 256, 4096, 16384])
+    ap.add_argument("--terrains", type=_csv(str), default=["rectangles", "alternator"])
+    ap.add_argument("--trials", type=int, default=3)
+    ap.add_argument("-g", "--generations", type=int, default=2)
+    ap.add_argument("--algo", default="random")
+    ap.add_argument("--backend", default="auto")
+    ap.add_argument("--max-seconds", type=float, default=200.0)
+    ap.add_argument("--out", default="results/scaling")
+    args = ap.parse_args(argv)
+
+    import jax
+
+    from mjx_imagine import imagine, planner, terrain, window
+
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    log = out / "runs.jsonl"
+    done = set()
+    if log.exists():
+        for line in log.read_text().splitlines():
+            try:
+                r = json.loads(line)
+                done.add((r["terrain_kind"], r["population"], r["trial"]))
+            except (json.JSONDecodeError, KeyError):
+                pass  # a line cut by an interrupted run
+    print(f"jax {jax.__version__} on {jax.devices()[0].device_kind}", file=sys.stderr)
+    for kind in args.terrains:
+        for p in args.populations:
+            im = None
+            for trial in range(args.trials):
+                if (kind, p, trial) in done:
+                    continue
+                t = terrain.generate(kind, trial)
+                # one slot layout for the kind, so the p's program compiles once for all trials
+                if im is not None and im.window is not None:
+                    im.retarget(t)
+                else:
+                    im = imagine.Imagination(t, backend=args.backend,
+                                             slots=window.SLOTS.get(kind) if args.backend != "cpu" else None)
+                cfg = planner.PlanConfig(algo=args.algo, generations=args.generations, population=p,
+                                         seed=trial, backend=im.backend, max_seconds=args.max_seconds)
+                t0 = time.perf_counter()
+                rec = planner.run_episode(t, cfg, imagination=im)
+                planned = [m for m in rec["moves"] if m["kind"] == "plan"]
+                row = {"terrain_kind": kind, "population": p, "trial": trial,
+                       "generations": args.generations, "algo": args.algo, "backend": rec["backend"],
+                       "device": rec["device"], "finished": rec["finished"],
+                       "real_seconds": rec["real_seconds"], "wall_seconds": time.perf_counter() - t0,
+                       "cycle_wall_seconds": rec["planning_wall_seconds"] / max(1, len(planned)),
+                       "stuck_events": rec["stuck_events"]}
+                with open(log, "a") as f:
+                    f.write(json.dumps(row) + "\n")
+                    f.flush()
+                    os.fsync(f.fileno())
+                print(json.dumps(row), file=sys.stderr, flush=True)
+    report(out, log)
+
+
+def report(out, log):
+    rows = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+    cells = {}
+    for r in rows:
+        cells.setdefault((r["terrain_kind"], r["population"]), []).append(r)
+    lines = ["| terrain | p | runs | finished | mean real s (finished) | median real s | "
+             "wall s per cycle | device |", "|---|---|---|---|---|---|---|---|"]
+    for (kind, p), rs in sorted(cells.items()):
+        fin = [r["real_seconds"] for r in rs if r["finished"]]
+        lines.append(f"| {kind} | {p} | {len(rs)} | {len(fin)} | "
+                     f"{statistics.mean(fin) if fin else float('nan'):.1f} | "
+                     f"{statistics.median(fin) if fin else float('nan'):.1f} | "
+                     f"{statistics.mean(r['cycle_wall_seconds'] for r in rs):.3f} | {rs[0]['device']} |")
+    (out / "table.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
+    for kind in sorted({k for k, _ in cells}):
+        ps = sorted(p for k, p in cells if k == kind)
+        real = [statistics.median([r["real_seconds"] for r in cells[(kind, p)]]) for p in ps]
+        wall = [statistics.mean([r["cycle_wall_seconds"] for r in cells[(kind, p)]]) for p in ps]
+        a.plot(ps, real, "o-", label=kind)
+        b.plot(ps, wall, "o-", label=kind)
+    for ax, title in ((a, "median real seconds to the finish (cap counts as cap)"),
+                      (b, "wall seconds per planning cycle")):
+        ax.set_xscale("log")
+        ax.set_xlabel("population p")
+        ax.set_title(title, fontsize=9)
+        ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "scaling.png", dpi=110)
+
+
+if __name__ == "__main__":
+    main()
