@@ -20,9 +20,11 @@ Reset modes, i.e. what is restored before each repeat:
   robot's coordinates): how strongly one second of contact dynamics amplifies a tiny difference.
 In every mode repeat 0 starts from the exact full state, so repeat 0 is the same simulation in all.
 
-Backends: cpu (float64 C MuJoCo, stepped here one step at a time) and mjx (float32 JAX, the repeats
-of all trials as one vmapped batch per repeat); on an accelerator mjx runs twice to compare run to
-run. The same inputs on both give the imagination's numerical gap to the C engine.
+Backends: cpu (float64 C MuJoCo, stepped here one step at a time; with its Newton solver and, for
+comparison, PGS, an iterative impulse solver like PyMunk's, --cpu-solvers) and mjx (float32 JAX, the
+trials as one vmapped batch per repeat); on an accelerator mjx runs twice to compare run to run. The
+same inputs on both backends give the imagination's numerical gap to the C engine. Every physics step
+also goes through mjx_imagine.guards, and the trips are counted.
 
 Also measured (--sweep-moves): how the motors' force range changes mobility and stability (see
 guards.py, which documents the chosen 30 N m).
@@ -35,7 +37,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import math
+import functools
 import os
 import pathlib
 import sys
@@ -55,12 +57,15 @@ MODES = ("full", "partial", "perturbed")
 PHYSICS = {"real": world.REAL, "imagined": world.IMAGINED}
 FRAMES = constants.FRAME_RATE  # frames per one-second repeat (frame 0 is the start, so 51 points)
 PERTURBATION = 1e-7  # m or rad: the perturbed mode's nudge of each qpos
-WINDOW = 2.0  # m: obstacles further than this from the start cannot be reached in the study
+WINDOW = 2.0  # m: the first crop of the terrain around the robot (widened if needed, see study_setup)
+REACH = 1.2  # m: how far from its chassis centre the robot can touch anything within one second
+# (a leg reaches 0.8 m from the centre, and a one-second move travels at most about 0.4 m)
 WARMUP_MAX_SECONDS = 10  # random one-second moves tried until a limb touches an obstacle
 FORCERANGES = (5.0, 10.0, 20.0, 24.0, 30.0, 60.0, 1000.0)  # N m, the sweep's motor force limits
 OUTPUTS = ("summary.json", "summary.md", "fig4_boxplots.png", "fig4_spread_vs_rates.png",
            "fig4_limb_angles.png", "fig4_contacts.png", "fig_gap.png")
 PX = constants.PIXELS_PER_METRE
+_COMPILED: set = set()  # (batch, steps per frame, nq, ngeom) seen by the mjx batch, for progress notes
 
 
 def progress(message: str) -> None:
@@ -127,6 +132,7 @@ class Start(NamedTuple):
     x0: float  # where the robot was set down (m)
     warmup_seconds: int  # random seconds moved before the start state
     touches_obstacle: bool  # a limb touches an obstacle in the start state
+    x_range: tuple[float, float] = (0.0, 0.0)  # chassis x visited while settling and warming up
 
 
 def start_state(model: mujoco.MjModel, x0: float, seed: int) -> Start:
@@ -135,14 +141,17 @@ def start_state(model: mujoco.MjModel, x0: float, seed: int) -> Start:
     rng = np.random.default_rng([seed, 1])
     data = mujoco.MjData(model)
     data.qpos[0] = x0
+    lo = hi = x0
     for _ in range(round(world.SETTLE_SECONDS / model.opt.timestep)):
         mujoco.mj_step(model, data)
+        lo, hi = min(lo, data.qpos[0]), max(hi, data.qpos[0])
     steps = round(constants.MOVE_SECONDS / model.opt.timestep)
     seconds, touching = 0, False
     while seconds < (WARMUP_MAX_SECONDS if len(obstacle_ids(model)) else 1):
         data.ctrl[:] = rng.uniform(-constants.RATE_LIMIT, constants.RATE_LIMIT, model.nu)
         for _ in range(steps):
             mujoco.mj_step(model, data)
+            lo, hi = min(lo, data.qpos[0]), max(hi, data.qpos[0])
         seconds += 1
         mujoco.mj_forward(model, data)
         touching = touches_obstacle(model, data)
@@ -150,7 +159,24 @@ def start_state(model: mujoco.MjModel, x0: float, seed: int) -> Start:
             break
     data.time = 0.0
     mujoco.mj_forward(model, data)
-    return Start(data, x0, seconds, touching)
+    return Start(data, x0, seconds, touching, (float(lo), float(hi)))
+
+
+def study_setup(whole: Terrain, physics: world.Physics, seed: int):
+    """-> (cropped terrain, model, start): the crop widened until no obstacle left out lies within
+    REACH of where the robot went while warming up or of where the study's moves begin."""
+    x0, window = start_x(whole), WINDOW
+    while True:
+        terrain = crop(whole, x0, window)
+        model = world.real_world(terrain, physics)
+        start = start_state(model, x0, seed)
+        lo, hi = start.x_range
+        lo, hi = min(lo, start.data.qpos[0]) - REACH, max(hi, start.data.qpos[0]) + REACH
+        left_out = [o for o in whole.obstacles if o not in terrain.obstacles
+                    and o.x_extent[1] > lo and o.x_extent[0] < hi]
+        if not left_out:
+            return terrain, model, start
+        window += 1.0
 
 
 def trial_rates(seed: int, trials: int) -> np.ndarray:
@@ -272,8 +298,17 @@ def _mjx_second(mx, d, rates, limbs, steps_per_frame: int):
     return d, qpos, counts, code, deep
 
 
+@functools.cache
+def _mjx_batch():
+    """jit(vmap(_mjx_second)) over a batch of robots, shared by every MjxStudy: it compiles once per
+    model structure and batch size (model values, e.g. gains or force ranges, are traced)."""
+    import jax
+
+    return jax.jit(jax.vmap(_mjx_second, in_axes=(None, 0, 0, None, None)), static_argnums=(4,))
+
+
 class MjxStudy:
-    """Compiles the batched second once per (model structure, number of trials)."""
+    """The study's repeats on mjx: one vmapped batch (a robot per trial) per repeat."""
 
     def __init__(self, model: mujoco.MjModel, start: Start):
         import jax
@@ -285,9 +320,7 @@ class MjxStudy:
         self.start = start
         self.limbs = jax.numpy.asarray(limb_ids(model))
         self.spf = round(constants.MOVE_SECONDS / model.opt.timestep) // FRAMES
-        self._batch = jax.jit(jax.vmap(_mjx_second, in_axes=(None, 0, 0, None, None)),
-                              static_argnums=(4,))
-        self._compiled: set[int] = set()  # batch sizes compiled so far
+        self._batch = _mjx_batch()
 
     def run(self, rates, repeats: int, mode: str, seed: int = 0, label: str = "mjx") -> list[Recording]:
         """rates: (T, 4) -> T recordings of `repeats` repeats each."""
@@ -322,8 +355,9 @@ class MjxStudy:
             d, q, c, g, deep = self._batch(self.mx, d, jr, self.limbs, self.spf)
             qpos[:, r], counts[:, r] = np.asarray(q, np.float64), np.asarray(c)
             guard[:, r], deepest[:, r] = np.asarray(g), np.asarray(deep, np.float64)
-            note = "" if T in self._compiled else " (includes compilation)"
-            self._compiled.add(T)
+            key = (T, self.spf, self.mx.nq, self.mx.ngeom)
+            note = "" if key in _COMPILED else " (includes compilation)"
+            _COMPILED.add(key)
             if note or (r + 1) % max(1, repeats // 5) == 0 or r + 1 == repeats:
                 progress(f"{label} {mode}: repeat {r + 1}/{repeats}, {T} robots, "
                          f"{time.perf_counter() - t0:.1f} s{note}")
@@ -383,7 +417,7 @@ def correlate(y, x) -> dict:
     if len(y) < 3:
         return {"note": "fewer than 3 trials"}
     if np.ptp(y) == 0:
-        return {"note": "the spread is the same in every trial"}
+        return {"note": "no spread in any trial" if not np.any(y) else "the same spread in every trial"}
     if np.ptp(x) == 0:
         return {"note": "the variable is the same in every trial"}
     s, p = stats.spearmanr(y, x)
@@ -510,6 +544,7 @@ def forcerange_sweep(model: mujoco.MjModel, start: Start, moves: int, seed: int,
 
 
 def _save(fig, path: pathlib.Path) -> None:
+    fig.tight_layout(rect=(0, 0, 1, 0.97))
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight")
     os.replace(tmp, path)
@@ -548,28 +583,40 @@ def figures(out: pathlib.Path, recordings: dict, summary: dict) -> None:
         ax.boxplot(dev, whis=(0, 100), widths=0.6)
         ax.set_yscale("symlog", linthresh=1e-8)
         ax.axhline(0, color="0.7", lw=0.5)
+        if not np.any(np.concatenate(dev)):
+            ax.set_ylim(-1e-7, 1e-7)
+            ax.text(0.5, 0.75, "every repeat identical", transform=ax.transAxes, ha="center", fontsize=8)
         ax.set_title(f"{name}: dx - dx[repeat 0] (px, symlog)", fontsize=9)
         ax.set_xticks(*ticks, fontsize=7)
         row[0].set_ylabel("px")
     for ax in axes[-1]:
         ax.set_xlabel("trial")
     fig.suptitle("Fig. 4 analogue: one-second moves repeated from one state", fontsize=11)
-    fig.tight_layout()
     _save(fig, out / "fig4_boxplots.png")
     plt.close(fig)
 
     # dx spread against rate magnitude.
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    floor = 1e-9
+    fig, ax = plt.subplots(figsize=(8, 5))
+    floor = 1e-10
+    markers = {"cpu": "o", "cpu-pgs": "s", "mjx": "^"}
+    engines = list(dict.fromkeys(_engine(n) for n in names))
     for name in names:
         trials = summary["runs"][name]["trials"]
-        x = [t["rate_norm"] for t in trials]
-        y = [max(t["dx_std_px"], floor) for t in trials]
-        ax.scatter(x, y, label=name, s=18)
+        x = np.array([t["rate_norm"] for t in trials])
+        y = np.array([t["dx_std_px"] for t in trials])
+        e = _engine(name)
+        jitter = 0.04 * (engines.index(e) - 1)  # keeps the identical runs' points apart
+        colour = f"C{MODES.index(_mode(name))}"
+        style = {"facecolors": "none", "edgecolors": colour} if "#" in name else {"color": colour}
+        ax.scatter(x + jitter, np.maximum(y, floor), s=22, marker=markers.get(e, "x"), alpha=0.8,
+                   label=name, **style)
+    ax.axhline(floor, color="0.6", lw=0.5)
+    ax.text(ax.get_xlim()[0], floor * 1.6, " identical repeats (std 0) drawn here", fontsize=8,
+            color="0.4")
     ax.set_yscale("log")
     ax.set_xlabel("rate magnitude |rates| (rad/s)")
-    ax.set_ylabel(f"std of dx over repeats (px; {floor:g} = identical)")
-    ax.legend(fontsize=8)
+    ax.set_ylabel("std of dx over the repeats (px)")
+    ax.legend(fontsize=7, ncol=3, loc="upper left")
     ax.set_title("dx spread against the rates' magnitude")
     _save(fig, out / "fig4_spread_vs_rates.png")
     plt.close(fig)
@@ -653,6 +700,28 @@ def _mode(name: str) -> str:
     return name.split("/")[1].split("#")[0]
 
 
+CORRELATES = {"rate_norm": "larger rates", "limb_contacts": "more limb contacts",
+              "angle_travel": "more limb turning"}
+
+
+def _correlation_words(runs: dict, names: list[str], alpha: float = 0.05) -> str:
+    """A sentence naming the significant (Spearman p < alpha) correlates of the dx spread."""
+    found, tests = [], 0
+    for n in names:
+        for k, words in CORRELATES.items():
+            c = runs[n]["correlations"][k]
+            tests += "spearman_p" in c
+            if "spearman_p" in c and c["spearman_p"] < alpha:
+                found.append(f"{n}: {'more' if c['spearman_r'] > 0 else 'less'} spread with {words} "
+                             f"(Spearman {c['spearman_r']:+.2f}, p {c['spearman_p']:.2g})")
+    if not found:
+        return (" Across trials, no correlation of the dx spread with the rate magnitude, the limb "
+                f"contacts or the limb angles reached p < {alpha:g}.")
+    return (" Across trials, the correlations of the dx spread with p < " + f"{alpha:g}: " +
+            "; ".join(found) + f" (the others are not; {tests} tests, so about one in twenty "
+            "would pass by chance).")
+
+
 def answers(summary: dict) -> dict:
     """Plain-words answers to the issue's four questions, written from the numbers."""
     runs, out = summary["runs"], {}
@@ -691,14 +760,22 @@ def answers(summary: dict) -> dict:
                              f"max-min up to {_px(r['max_dx_range_px'])}, dy max-min up to "
                              f"{_px(r['max_dy_range_px'])}")
         text = ("Restoring only qpos and qvel into a data object that keeps running leaves the solver's "
-                "warm start (qacc_warmstart) from the end of the previous repeat; nothing else in MjData "
-                "carries dynamics from one step to the next. " + "; ".join(parts) + ".")
+                "warm start (qacc_warmstart) from the end of the previous repeat; for this model (no "
+                "actuator activation, no plugins) nothing else in MjData carries over from one step to "
+                "the next. " + "; ".join(parts) + ".")
         newton = [n for n in unchanged if _engine(n) in ("cpu", "mjx")]
         if newton:
             text += (" The stale warm start seeds only the first constraint solve of a repeat (each step "
                      "overwrites it), and the Newton solver (" + ", ".join(newton) + ") converges from "
                      "wherever it starts, so that first step, and with it the whole second, came out the "
                      "same to the last bit.")
+        float32 = [n for n in changed if _engine(n) == "mjx"]
+        for n in float32:
+            r = runs[n]
+            text += (f" In float32 ({n}) the Newton solver stops at its tolerance short of the last bit, "
+                     f"so the stale warm start did change {len(r['trials']) - r['trials_identical']}/"
+                     f"{len(r['trials'])} trials, by at most {_px(r['max_dx_range_px'])} in dx and "
+                     f"{_px(r['max_dy_range_px'])} in dy (max-min over the repeats).")
         iterative = [n for n in changed if _engine(n).endswith("pgs")]
         if iterative:
             worst = max(runs[n]["max_dx_range_px"] for n in iterative)
@@ -717,6 +794,7 @@ def answers(summary: dict) -> dict:
                      + (f"a growth of at most {growth:.2g} times: these one-second moves do not amplify "
                         "tiny differences much." if growth < 100 else
                         f"a growth of up to {growth:.2g} times: contacts amplify tiny differences."))
+        text += _correlation_words(runs, [n for n in first if _mode(n) != "full"])
         out["partial_reset"] = text
 
     gap = summary.get("gap")
@@ -731,9 +809,12 @@ def answers(summary: dict) -> dict:
             ratio = gap["median_abs_dx_diff_px"] / runs[pert[0]]["median_dx_std_px"]
             if ratio > 10:
                 text += (f" That is about {ratio:.2g} times the spread a round-off-sized nudge of the start "
-                         "produces, so the gap comes from the engines themselves (float32 arithmetic with "
-                         "its looser solver convergence, MJX's own collision routines), accumulated step by "
-                         "step, rather than from chaotic growth of the first rounding.")
+                         "produces, so the gap comes from the engines themselves, most likely float32 "
+                         "arithmetic with its looser solver convergence and MJX's own collision routines, "
+                         "accumulated step by step (the median position difference is already "
+                         f"{_px(gap['median_position_diff_px_per_frame'][1])} after the first 20 ms "
+                         "frame and grows steadily, see fig_gap.png), rather than from chaotic growth "
+                         "of the first rounding.")
         text += (f" Against the {constants.STUCK_PIXELS:g} px that counts as a move, the imagination "
                  "predicts the real engine's outcome closely.") if gap["median_abs_dx_diff_px"] < 0.1 * \
             constants.STUCK_PIXELS else ""
@@ -859,7 +940,7 @@ def forcerange_table(rows: list[dict]) -> str:
         lines.append(
             f"| {r['forcerange_Nm']:g} | {r['mean_dx_px']:.1f} | {r['mean_abs_dx_px']:.1f} | "
             f"{r['best_dx_px']:.1f} | {r['moves_over_20px']} | {r['mean_lift_px']:.1f} | "
-            f"{100 * r['saturated_fraction']:.1f}% | {r['peak_speed_p99']:.1f} | "
+            f"{100 * r['saturated_fraction']:.2f}% | {r['peak_speed_p99']:.1f} | "
             f"{r['peak_speed_max']:.1f} | {r['deepest_contact_m']:.4f} | {r['guard_trips']} |")
     return "\n".join(lines)
 
@@ -962,10 +1043,8 @@ def study(whole: Terrain, config: StudyConfig, out: pathlib.Path, command: str =
 
     c = config
     physics = PHYSICS[c.physics]
-    x0 = start_x(whole)
-    terrain = crop(whole, x0)
-    model = world.real_world(terrain, physics)
-    start = start_state(model, x0, c.seed)
+    terrain, model, start = study_setup(whole, physics, c.seed)
+    x0 = start.x0
     rates = trial_rates(c.seed, c.trials)
     progress(f"terrain {whole.name or whole.kind}: {len(terrain.obstacles)} obstacles near x = {x0} m; "
              f"start after {start.warmup_seconds} random s, limb on an obstacle: {start.touches_obstacle}")
@@ -1002,7 +1081,9 @@ def study(whole: Terrain, config: StudyConfig, out: pathlib.Path, command: str =
             "command": command,
             "physics_name": c.physics, "physics": world.describe(physics),
             "terrain": terrain.to_dict(),
+            "reach_m": REACH,
             "start": {"x0": start.x0, "warmup_seconds": start.warmup_seconds,
+                      "warmup_x_range": list(start.x_range),
                       "limb_touches_obstacle": start.touches_obstacle,
                       "chassis_qpos": start.data.qpos[:3].tolist(),
                       "limb_contacts": limb_contacts(model, start.data).tolist()},

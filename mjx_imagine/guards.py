@@ -7,10 +7,10 @@ A world is *unstable* at a step when any of these holds:
 2. ``speed``: a generalised velocity beyond constants.MAX_SPEED (50 m/s or rad/s; motors turn at most
    6 rad/s and a tumbling chassis a few rad/s);
 3. ``penetration``: a contact deeper than PENETRATION_LIMIT = -0.05 m. Contacts here are stiff
-   (solref 0.01 s); in the repeatability study (results/consistency/summary.md) the deepest contact
-   over 2,000 one-second moves among obstacles was about 3 mm. 5 cm is more than a limb's diameter
-   (capsule radius 0.03 m): a limb that deep has gone through the obstacle, which is how an explosive
-   push starts;
+   (solref 0.01 s); over the repeatability study's 12,000 one-second moves among obstacles the deepest
+   contact was 1.2 cm, and 2.2 cm in the force range sweep below (weak motors let the robot sag onto
+   edges). 5 cm is more than twice that and almost a limb's diameter (capsule radius 0.03 m): a limb
+   that deep has gone into the obstacle, which is how an explosive push starts;
 4. ``saturation``: a motor pinned at its force limit (within SATURATION_TOLERANCE) for more than
    SATURATION_SECONDS = 0.5 s without a break: half of every one-second move spent pushing against
    something that does not yield, or being back-driven.
@@ -18,24 +18,36 @@ A world is *unstable* at a step when any of these holds:
 The motors' force range (the paper's proposed mitigation)
 --------------------------------------------------------
 models/tumblebot.xml gives every motor a velocity servo with kv = 4 N m s/rad and forcerange
-[-30, 30] N m. With rates of at most 6 rad/s the servo asks for kv * (rate - qvel): 24 N m when a
-limb is stalled against an obstacle, more only when a limb is back-driven against its command. So
-30 N m never caps the robot's own push (it can lift the 5 kg chassis, about 13 N m of gravity torque
-at a 0.3 m limb, with margin), and clips only the spikes when a limb is hit or back-driven. Measured
-with ``python -m mjx_imagine.consistency --forcerange-sweep`` (200 uniform random one-second moves from
-the study's start state among rectangles, real-world physics, float64 C MuJoCo; results/consistency/
-forcerange.json):
+[-30, 30] N m. With rates of at most 6 rad/s the servo asks for kv * (rate - qvel): 24 N m for a limb
+stalled against an obstacle, more only while a limb is back-driven against its command. Measured with
+the force range sweep of ``python -m mjx_imagine.consistency`` (200 uniform random one-second moves
+from the study's start state among rectangles, real-world physics, float64 C MuJoCo; the full table
+is in results/consistency/summary.md):
 
-FORCERANGE_TABLE
+    force range   mean |dx|  moves > 20 px  mean lift  motor-steps   max speed  deepest   guard
+    (N m)         (px)       (of 200)       (px)       at the limit  (m/s,rad/s) contact   trips
+    5             10.3       43             1.5        32.4 %        10.0       -1.6 cm   99
+    10            14.5       67             6.1        16.2 %         8.3       -1.6 cm   54
+    20            17.0       80             8.6         1.9 %        10.1       -2.2 cm    2
+    24            17.0       80             8.8         0.4 %        10.2       -1.9 cm    0
+    30            17.0       80             8.8         0.06 %        9.4       -2.0 cm    0
+    60 / 1000     17.0       80             8.8         0 %           9.1       -2.0 cm    0
 
-Smaller ranges (below the 24 N m stall torque) take mobility away: the robot cannot push itself over
-obstacles; larger ones add nothing but let back-driven spikes through. 30 N m is the smallest range
-that leaves the robot's push untouched.
+Below the stall torque the limit takes mobility away (the robot cannot lift its 5 kg chassis over an
+edge, about 13 N m of gravity torque at a 0.3 m limb) and the saturation guard trips; from 24 N m up
+the robot moves the same. 30 N m is the chosen value: the smallest round range that leaves the robot's
+own push untouched (at its limit 0.06 % of the time, never for long) while still capping the
+back-driven spikes of a limb struck by an obstacle. No explosive motion appeared at any range (peak
+speeds stay near 10, far below MAX_SPEED): in MuJoCo the limit is a safety net, not a cure.
 
-Two forms of the same checks:
+The same checks in three forms:
 - CPU (the real world, C MjData), per physics step:
       ok, reason, saturated_steps = guards.check(model, data, saturated_steps)
   with ``saturated_steps = guards.fresh(model)`` at the start of a move;
+- CPU after the fact, on mujoco.rollout's states (the cpu imagination has no MjData per step):
+      guards.saturated_too_long(guards.servo_saturation(model, ctrl, qvel_before_each_step), dt)
+  (non-finite values and speed come straight from the states; penetration needs contacts, which
+  rollout does not return);
 - JAX (the imagination, inside the mjx scan; pure and jit/vmap friendly):
       code, saturated_steps = guards.step_flags(m, d, saturated_steps)   # code 0 = fine
   or the single checks nonfinite(d), overspeed(d), penetration(d), saturation(m, d).
@@ -82,6 +94,39 @@ def deepest(data: mujoco.MjData) -> float:
     if data.ncon == 0:
         return 0.0
     return min(0.0, float(np.min(data.contact.dist[:data.ncon])))
+
+
+def servo_saturation(model: mujoco.MjModel, ctrl, qvel) -> np.ndarray:
+    """(..., nu) bool from states alone, for mujoco.rollout's output (which has no actuator forces):
+    whether each motor's servo force gain * ctrl + bias * velocity reaches its force limit.
+
+    ctrl: (..., nu); qvel: (..., nv). Exact for this robot's motors (velocity servos on hinges, no
+    activation, bias on velocity only: biasprm[1] == 0); raises ValueError for other actuators."""
+    if model.na or np.any(model.actuator_biasprm[:, 1]) or np.any(
+            model.actuator_trntype != mujoco.mjtTrn.mjTRN_JOINT):
+        raise ValueError("servo_saturation handles joint velocity servos without activation only")
+    ctrl = np.asarray(ctrl, np.float64)
+    if np.any(model.actuator_ctrllimited):
+        lo, hi = model.actuator_ctrlrange[:, 0], model.actuator_ctrlrange[:, 1]
+        ctrl = np.where(model.actuator_ctrllimited.astype(bool), np.clip(ctrl, lo, hi), ctrl)
+    dof = model.jnt_dofadr[model.actuator_trnid[:, 0]]
+    velocity = model.actuator_gear[:, 0] * np.asarray(qvel)[..., dof]
+    force = model.actuator_gainprm[:, 0] * ctrl + model.actuator_biasprm[:, 2] * velocity
+    lo, hi = model.actuator_forcerange[:, 0], model.actuator_forcerange[:, 1]
+    eps = SATURATION_TOLERANCE * np.maximum(np.abs(lo), np.abs(hi))
+    return model.actuator_forcelimited.astype(bool) & ((force >= hi - eps) | (force <= lo + eps))
+
+
+def saturated_too_long(saturated, timestep: float) -> np.ndarray:
+    """(...) bool from (..., nstep, nu) per-step saturation: some motor at its limit for more than
+    SATURATION_SECONDS without a break (the same rule as check and step_flags)."""
+    s = np.asarray(saturated, bool)
+    n = s.shape[-2]
+    idx = np.arange(1, n + 1).reshape((n, 1))
+    # steps since the last unsaturated step: index minus the running maximum of unsaturated indices
+    last_break = np.maximum.accumulate(np.where(s, 0, idx), axis=-2)
+    run = np.where(s, idx - last_break, 0)
+    return np.any(run * timestep > SATURATION_SECONDS, axis=(-2, -1))
 
 
 def check(model: mujoco.MjModel, data: mujoco.MjData, saturated_steps):
