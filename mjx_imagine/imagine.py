@@ -22,7 +22,7 @@ import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
-from mjx_imagine import constants, window as windowing, world
+from mjx_imagine import constants, guards, window as windowing, world
 from mjx_imagine.terrain import Terrain
 
 BACKENDS = ("auto", "mjx", "cpu")
@@ -73,26 +73,24 @@ def fitness_of(dx, flagged):
 
 
 def _rollout_one(mx, d0, rates, steps_per_frame: int, record: bool):
-    """One imagined robot for one second: (50 frames x steps_per_frame) mjx steps."""
+    """One imagined robot for one second: (50 frames x steps_per_frame) mjx steps, with the guards
+    (guards.py) checked at every step; a robot that trips one is flagged."""
     mjx = world.import_mjx()
     d = d0.replace(ctrl=rates.astype(d0.ctrl.dtype))
 
     def step(carry, _):
-        d, peak = carry
+        d, code, saturated = carry
         d = mjx.step(mx, d)
-        speed = jnp.max(jnp.abs(d.qvel))
-        peak = jnp.where(jnp.isfinite(speed), jnp.maximum(peak, speed), jnp.inf)
-        return (d, peak), None
+        new, saturated = guards.step_flags(mx, d, saturated)
+        return (d, guards.first_flag(code, new), saturated), None
 
     def frame(carry, _):
         carry, _ = jax.lax.scan(step, carry, None, length=steps_per_frame)
         return carry, (carry[0].qpos if record else None)
 
-    (d, peak), frames = jax.lax.scan(frame, (d, jnp.zeros((), d.qvel.dtype)), None,
-                                     length=STEPS_PER_SECOND)
-    finite = jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
-    flagged = ~finite | (peak > constants.MAX_SPEED)
-    return d.qpos, flagged, frames
+    init = (d, jnp.zeros((), jnp.int32), jnp.zeros(mx.nu, jnp.int32))
+    (d, code, _), frames = jax.lax.scan(frame, init, None, length=STEPS_PER_SECOND)
+    return d.qpos, code != guards.OK, frames
 
 
 def population_sharding(devices: int | None = None):
@@ -290,7 +288,15 @@ class Imagination:
         reset = np.any(np.diff(times, axis=1) <= 0, axis=1) | (times[:, 0] <= state.time)
         with np.errstate(invalid="ignore"):
             peak = np.max(np.abs(qvel), axis=(1, 2))
+        # A motor pinned at its force limit too long (from the states: rollout has no forces).
+        p = len(rates)
+        ctrl = np.broadcast_to(rates[:, None, :], (p, self.nstep, rates.shape[1]))
+        qvel_before = np.concatenate(
+            [np.broadcast_to(state.qvel, (p, 1, self.model.nv)), qvel[:, :-1]], axis=1)
+        with np.errstate(invalid="ignore"):
+            pinned = guards.saturated_too_long(
+                guards.servo_saturation(self.model, ctrl, qvel_before), self.model.opt.timestep)
         flagged = reset | ~np.isfinite(peak) | (peak > constants.MAX_SPEED) | \
-            ~np.all(np.isfinite(qpos), axis=1)
+            ~np.all(np.isfinite(qpos), axis=1) | pinned
         frames = states[:, self.steps_per_frame - 1::self.steps_per_frame, self._qpos] if record else None
         return qpos, flagged, frames

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from mjx_imagine import __version__, constants, imagine, search, world
+from mjx_imagine import __version__, constants, guards, imagine, search, world
 from mjx_imagine.terrain import Terrain
 
 
@@ -152,16 +152,25 @@ def sector(dx: float, dz: float) -> str:
     return "down"
 
 
-def execute(model: mujoco.MjModel, data: mujoco.MjData, rates) -> np.ndarray:
-    """Runs the real world for one second with `rates`; returns qpos at each 50 Hz frame (50, nq)."""
+def execute(model: mujoco.MjModel, data: mujoco.MjData, rates):
+    """Runs the real world for one second with `rates`, checking the guards after every physics
+    step. Returns (qpos at each 50 Hz frame (50, nq), None), or (frames so far, reason) as soon as a
+    guard trips (the data is then left in the bad state for the caller to roll back)."""
     steps_per_frame = round(constants.MOVE_SECONDS / model.opt.timestep) // constants.FRAME_RATE
     data.ctrl[:] = rates
     frames = np.empty((constants.FRAME_RATE, model.nq))
+    saturated = guards.fresh(model)
     for f in range(constants.FRAME_RATE):
         for _ in range(steps_per_frame):
             mujoco.mj_step(model, data)
+            ok, reason, saturated = guards.check(model, data, saturated)
+            if not ok:
+                return frames[:f], reason
         frames[f] = data.qpos
-    return frames
+    return frames, None
+
+
+GUARD_RETRIES = 3  # replacement moves tried after a guard trips, before standing still for a second
 
 
 class Request(NamedTuple):
@@ -198,6 +207,7 @@ class Episode:
         self.stuck = self.stuck_events = self.recovery_left = 0
         self.finished, self.real_seconds, self.planning_wall = False, 0.0, 0.0
         self.pending_reverse = None
+        self.guard_log: list[dict] = []  # real moves rolled back because a guard tripped
         self.previous: Cycle | None = None
         self.memory = self.calibrator = None
         if config.memory or config.memory_file:
@@ -254,7 +264,23 @@ class Episode:
                 pool = np.clip(pool, -constants.RATE_LIMIT, constants.RATE_LIMIT)
                 ghosts, fittest = self.imagination.imagine(before, pool, record=True).frames, 0
         rates = np.clip(rates, -constants.RATE_LIMIT, constants.RATE_LIMIT)
-        frames = execute(self.real_model, data, rates)
+        frames, reason = execute(self.real_model, data, rates)
+        retries = 0
+        while reason is not None:
+            # Roll back to the last good state and replace the move with a random recovery move.
+            self.guard_log.append({"move": len(self.moves), "t": round(before.time, 6), "kind": kind,
+                                   "rates": [float(r) for r in rates], "reason": reason})
+            world.restore(self.real_model, data, before)
+            retries += 1
+            if retries > GUARD_RETRIES:  # give up on this second: stand still through it
+                data.time = before.time + constants.MOVE_SECONDS
+                frames = np.repeat(data.qpos[None], constants.FRAME_RATE, 0)
+                kind, rates = "guard-hold", np.zeros(constants.N_MOTORS)
+                break
+            self.key, k_guard = jax.random.split(self.key)
+            rates = np.asarray(search.uniform_rates(k_guard, 1)[0], np.float64)
+            kind = "guard-recovery"
+            frames, reason = execute(self.real_model, data, rates)
 
         dx, dz = float(data.qpos[0] - before.qpos[0]), float(data.qpos[1] - before.qpos[1])
         pose = data.qpos[:3] + self.offset
@@ -270,6 +296,8 @@ class Episode:
             "x": float(pose[0]), "z": float(pose[1]), "pitch": float(pose[2]),
             "sector": sector(dx, dz), "stuck": False,
         }
+        if retries:
+            move["guard_retries"] = retries
         if kind == "plan" and (self.memory is not None or config.warm_start):
             move["seeded"] = min(n_seeds, config.population)
         if self.memory is not None and kind == "plan":
@@ -318,6 +346,8 @@ class Episode:
             "wall_seconds": time.perf_counter() - self.wall0,
             "planning_wall_seconds": self.planning_wall,
             "stuck_events": self.stuck_events,
+            "guard_events": len(self.guard_log),
+            "guard_log": self.guard_log,
             "reverse_and_repeat": config.reverse_and_repeat,
             "max_seconds": config.max_seconds,
             "physics": {"real": world.describe(config.real_physics),

@@ -112,3 +112,25 @@ def test_cli_bad_input(tmp_path, args):
     assert len(lines) == 1 and "error" in lines[0] and "Traceback" not in r.stderr
     assert (out / "run.json").read_text() == "previous" and sorted(p.name for p in out.iterdir()) == ["run.json"]
     assert afile.read_text() == "keep me"
+
+
+def test_guard_trip_rolls_back_and_replaces_the_move(flat, monkeypatch):
+    # A guard that trips once, mid-way through the second real move.
+    calls = {"n": 0}
+    real_check = planner.guards.check
+    steps = round(1.0 / world.REAL.timestep)
+
+    def check(model, data, saturated):
+        calls["n"] += 1
+        if calls["n"] == steps + 50:
+            return False, "speed: injected", saturated
+        return real_check(model, data, saturated)
+
+    monkeypatch.setattr(planner.guards, "check", check)
+    rec = planner.run_episode(flat, PlanConfig(generations=2, population=6, backend="cpu",
+                                               max_seconds=15))
+    assert rec["finished"] and rec["guard_events"] == 1
+    assert rec["guard_log"][0]["move"] == 1 and "injected" in rec["guard_log"][0]["reason"]
+    assert rec["moves"][1]["kind"] == "guard-recovery" and rec["moves"][1]["guard_retries"] == 1
+    # Rolled back: the replacement move starts where move 1 ended, one second of real time later.
+    assert rec["moves"][1]["t"] == pytest.approx(2.0)
