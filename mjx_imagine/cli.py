@@ -71,6 +71,21 @@ def check_out_dir(path) -> pathlib.Path:
     return out
 
 
+def read_json(path, what: str, error=BadInput):
+    """Parses a JSON file; raises `error` with one line naming the file and the problem."""
+    path = pathlib.Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise error(f"{what} file {str(path)!r} does not exist") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise error(f"cannot read {what} file {str(path)!r}: {e}") from None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as e:
+        raise error(f"{what} file {str(path)!r} is not valid JSON: {e}") from None
+
+
 def write_json(path, obj) -> None:
     """Atomic: a reader never sees a half-written file, and a crash keeps the old one."""
     path = pathlib.Path(path)

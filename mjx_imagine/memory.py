@@ -183,16 +183,7 @@ class Memory:
         for a missing, unreadable or malformed file or a bad capacity. capacity=None keeps the
         file's."""
         path = pathlib.Path(path)
-        try:
-            text = path.read_text()
-        except FileNotFoundError:
-            raise MemoryFileError(f"memory file {str(path)!r} does not exist") from None
-        except (OSError, UnicodeDecodeError) as e:
-            raise MemoryFileError(f"cannot read memory file {str(path)!r}: {e}") from None
-        try:
-            d = json.loads(text)
-        except json.JSONDecodeError as e:
-            raise MemoryFileError(f"memory file {str(path)!r} is not valid JSON: {e}") from None
+        d = cli.read_json(path, "memory", MemoryFileError)
         try:
             return cls.from_dict(d, capacity)
         except ValueError as e:

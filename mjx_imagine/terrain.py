@@ -229,17 +229,10 @@ def save(terrain: Terrain, path) -> pathlib.Path:
 
 
 def load(path) -> Terrain:
+    from mjx_imagine import cli
+
     path = pathlib.Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise TerrainError(f"terrain file {str(path)!r} does not exist") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise TerrainError(f"cannot read terrain file {str(path)!r}: {e}") from None
-    try:
-        d = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise TerrainError(f"terrain file {str(path)!r} is not valid JSON: {e}") from None
+    d = cli.read_json(path, "terrain", TerrainError)
     try:
         return from_dict(d)
     except TerrainError as e:
