@@ -66,6 +66,9 @@ def build_parser():
     p.add_argument("--video-every", type=cli.positive_int, default=1,
                    help="keep every N-th move in the video")
     p.add_argument("--quiet", action="store_true", help="no per-move progress")
+    p.add_argument("--calibrate", action="store_true",
+                   help="estimate gravity, traction and viscosity from every real move and update "
+                        "the imagination before the next cycle")
     m = p.add_argument_group("favourite motions (off by default: the paper's searches as published)")
     m.add_argument("--memory", type=cli.positive_int, default=None, metavar="K",
                    help="keep the K best real moves and seed them into every planning cycle")
@@ -104,7 +107,7 @@ def main(argv=None) -> int:
             seed=args.seed, backend=args.backend, max_seconds=args.max_seconds,
             real_physics=real, imagined_physics=imagined,
             reverse_and_repeat=args.reverse_and_repeat, memory=args.memory or 0,
-            memory_file=args.memory_file, warm_start=args.warm_start)
+            memory_file=args.memory_file, warm_start=args.warm_start, calibrate=args.calibrate)
     progress = None if args.quiet else planner.stderr_progress
     im = imagine.Imagination(t, config.imagined_physics, config.backend)
     print(f"planning on {t.name or t.kind} (L_x = {t.length} m) with {args.algo}, g = {args.generations}, "

@@ -302,7 +302,7 @@ class Episode:
             move["seeded"] = min(n_seeds, config.population)
         if self.memory is not None and kind == "plan":
             self.memory.remember(rates, dx)
-        if self.calibrator is not None and self.imagination is not None:
+        if self.calibrator is not None and self.imagination is not None and kind != "guard-hold":
             move["calibration"] = self.calibrator.update(self.imagination, before, rates, frames)
         if kind == "plan":
             moved_px = math.hypot(dx, dz) * constants.PIXELS_PER_METRE
@@ -328,6 +328,10 @@ class Episode:
         config, terrain = self.config, self.terrain
         real_seconds = self.real_seconds if self.finished else float(self.data.time)
         extra = {} if self.memory is None else {"memory": self.memory.to_dict()}
+        if self.calibrator is not None:
+            from mjx_imagine import calibrate
+
+            extra["calibration"] = calibrate.settings(self.calibrator)
         return extra | {
             "version": __version__,
             "terrain": terrain.name or terrain.kind,

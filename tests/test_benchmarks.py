@@ -1,0 +1,56 @@
+"""Smoke tests of the benchmark scripts' building blocks (the benchmarks themselves are not timed here)."""
+
+import json
+import pathlib
+import sys
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent / "benchmarks"))
+
+import tuning  # noqa: E402
+
+
+def test_pymunk_robot_is_read_from_the_mjcf():
+    pytest.importorskip("pymunk")
+    import pymunk_baseline as pb
+
+    spec = pb.robot_spec()
+    assert spec["chassis"]["half"] == pytest.approx((0.25, 0.1)) and spec["chassis"]["mass"] == 5.0
+    assert [limb["mass"] for limb in spec["limbs"]] == [0.5] * 4
+    assert [limb["radius"] for limb in spec["limbs"]] == pytest.approx([0.03] * 4)
+    assert sorted(limb["joint_pos"][0] for limb in spec["limbs"] if limb["parent"] == "chassis") == \
+        pytest.approx([-0.2, 0.2])
+    assert {limb["max_torque"] for limb in spec["limbs"]} == {30.0}
+
+
+def test_pymunk_layouts_agree_and_the_gait_moves_forward():
+    pytest.importorskip("pymunk")
+    import pymunk_baseline as pb
+
+    spec, flat = pb.robot_spec(), pb.terrain_spec("flat")
+    state = pb.settle(spec, flat, 0.0)
+    rates = np.array([[1.4, -1.4, 6.0, 5.8], [0.0, 0.0, 0.0, 0.0]])
+    sep = pb.imagine_separate(spec, flat, state, rates, 4)
+    shared = pb.imagine_shared(spec, flat, state, rates, 4)
+    np.testing.assert_allclose(sep, shared, atol=1e-9)  # robots in one space never touch
+    assert sep[0] > 0.1 and abs(sep[1]) < 0.02
+
+
+def test_agreement_metrics():
+    ref = np.linspace(-1, 1, 50)
+    same = tuning.agreement(ref, ref, ref, ref, np.zeros(50, bool))
+    assert same["spearman"] == pytest.approx(1) and same["top1"] and same["regret"] == 0
+    flipped = tuning.agreement(ref, ref, -ref, -ref, np.zeros(50, bool))
+    assert flipped["spearman"] == pytest.approx(-1) and not flipped["top10_hit"]
+    assert flipped["regret"] == pytest.approx(2.0)
+
+
+def test_tuning_smoke_run_writes_json_and_table(tmp_path):
+    tuning.main(["--starts", "0,2", "--candidates", "8", "--settings", "0.01/2/4,0.005/2/2/elliptic",
+                 "--reference", "0.005/8/8", "--out", str(tmp_path), "--no-cache"])
+    doc = json.loads((tmp_path / "tuning.json").read_text())
+    assert {r["role"] for r in doc["rows"]} == {"reference", "floor", "real", "grid"}
+    table = (tmp_path / "table.md").read_text()
+    assert "dt 0.01, it 2, ls 4, pyr" in table and "dt 0.005, it 2, ls 2, ell" in table
