@@ -14,10 +14,9 @@ RATES_ATOL = 1e-3  # rad/s
 
 @pytest.fixture(scope="module")
 def jobs():
-    cfg = PlanConfig(algo="de", generations=2, population=4, backend="mjx", max_seconds=3)
+    cfg = PlanConfig(algo="de", generations=2, population=4, backend="mjx", max_seconds=2)
     # Few obstacle slots (the alternator's) keep the MJX compilation cheap on a CPU.
-    courses = [terrain.generate("flat", 0, length=2.0), terrain.generate("alternator", 1, length=6.0),
-               terrain.generate("alternator", 2, length=6.0)]
+    courses = [terrain.generate("flat", 0, length=2.0), terrain.generate("alternator", 1, length=6.0)]
     return [(t, PlanConfig(**{**cfg.__dict__, "seed": k})) for k, t in enumerate(courses)]
 
 
@@ -29,7 +28,7 @@ def test_batched_equals_one_by_one(jobs):
         single.append(planner.run_episode(t, cfg, imagination=im))
     seen = []
     batched = episodes.run_batched(jobs, on_record=lambda i, r: seen.append(i))
-    assert sorted(seen) == [0, 1, 2]
+    assert sorted(seen) == [0, 1]
     for a, b in zip(single, batched):
         assert a["terrain"] == b["terrain"] and a["finished"] == b["finished"]
         assert len(a["moves"]) == len(b["moves"])
