@@ -146,9 +146,11 @@ def alternator(seed: int = 0, length: float = 8.0, pairs: int = 2) -> Terrain:
         obstacles.append(Obstacle("box", _r(x + hx), _r(hz), (_r(hx), _r(hz))))
         # The tunnel: a ceiling slab whose underside is lower than the robot standing on its legs
         # (0.73 m) but above the chassis lying on folded legs.
+        # It sits midway between this wall and the next, so there is room to rear up and climb on
+        # either side of it.
         gap = rng.uniform(0.45, 0.55)
         cx, chz = 0.5, 0.1
-        tx = x + 0.5 * span + 0.3 + cx
+        tx = x + 2 * hx + 0.5 * (span - 2 * hx)
         obstacles.append(Obstacle("box", _r(tx), _r(gap + chz), (_r(cx), _r(chz))))
         x += span
     return Terrain("alternator", seed, length, tuple(obstacles))
