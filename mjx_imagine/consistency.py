@@ -487,7 +487,6 @@ def run_to_run(a: list[Recording], b: list[Recording]) -> dict:
 def forcerange_sweep(model: mujoco.MjModel, start: Start, moves: int, seed: int,
                      values=FORCERANGES) -> list[dict]:
     """For each motor force limit: `moves` uniform random one-second moves from the start state."""
-    from mjx_imagine.imagine import chassis_offset
 
     rates = np.random.default_rng([seed, 4]).uniform(
         -constants.RATE_LIMIT, constants.RATE_LIMIT, (moves, constants.N_MOTORS))

@@ -10,7 +10,6 @@ x and z) and spheres (centred on the plane, so they act as circles).
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import math

@@ -4,7 +4,7 @@ once per test module."""
 import numpy as np
 import pytest
 
-from mjx_imagine import imagine, terrain, world
+from mjx_imagine import terrain, world
 from mjx_imagine.terrain import Obstacle, Terrain
 
 

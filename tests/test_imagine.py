@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.stats import spearmanr
 
-from mjx_imagine import constants, imagine, world
+from mjx_imagine import constants, imagine
 from conftest import start_state
 
 # Parity tolerances. Over 0.2 s float32 MJX and float64 C agree to well under a millimetre; over a
