@@ -117,7 +117,10 @@ def main(argv=None) -> int:
         from mjx_imagine import render, world
 
         out.mkdir(parents=True, exist_ok=True)
-        recorder = render.VideoRecorder(world.real_world(t, real), im.model, out / "run.mp4",
+        # A windowed imagination moves its obstacle slots every cycle, while the recorder draws at
+        # the end: draw the imagination from the whole course's replica instead.
+        drawn = im.model if im.window is None else world.imagination_model(t, imagined)
+        recorder = render.VideoRecorder(world.real_world(t, real), drawn, out / "run.mp4",
                                         every=args.video_every)
         on_move = lambda move, frames, ghosts, fittest: recorder.add_move(  # noqa: E731
             frames, ghosts, fittest, t0=move["t"] - 1.0)
