@@ -57,8 +57,6 @@ class Physics:
         for name, (v, lo, hi) in checks.items():
             if not (isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi):
                 raise ValueError(f"{name} = {v!r} is out of range [{lo}, {hi}]")
-            if name == "friction" and v <= 0:
-                raise ValueError("friction must be positive")
         if round(constants.MOVE_SECONDS / self.timestep) % constants.FRAME_RATE:
             raise ValueError(
                 f"timestep {self.timestep} must divide one {constants.FRAME_RATE} Hz frame evenly"
