@@ -40,6 +40,10 @@ def main(argv=None):
     ap.add_argument("--threads", type=int, default=None, help="cpu backend threads (default: all)")
     ap.add_argument("--raw", action="store_true", help="pair cpu rows with raw mujoco.rollout")
     ap.add_argument("--cycle", type=int, default=0, help="also time an mjx planning cycle of G generations")
+    ap.add_argument("--physics", type=_csv(str), default=["default"],
+                    help="imagination settings to compare: default (world.IMAGINED) or "
+                         "TIMESTEP/ITERATIONS/LS_ITERATIONS/MAX_GEOM_PAIRS/MAX_CONTACT_POINTS "
+                         "(-1 = no cap), e.g. default,0.005/4/4/16/24")
     ap.add_argument("--json", default=None, help="write the rows to this file")
     args = ap.parse_args(argv)
 
@@ -52,11 +56,12 @@ def main(argv=None):
     print(f"python {platform.python_version()}  jax {jax.__version__}  mujoco {mujoco.__version__}  "
           f"device {device}  cpus {os.cpu_count()}", flush=True)
     rows = []
-    for tname in args.terrains:
+    for tname, setting in [(t, s) for t in args.terrains for s in args.physics]:
         t = course(tname, terrain)
+        physics = imagination_physics(setting, world)
         for backend, win in [(b, w) for b in args.backends
                              for w in (args.windows if b == "mjx" else ["off"])]:
-            im = imagine.Imagination(t, world.IMAGINED, backend, nthread=args.threads,
+            im = imagine.Imagination(t, physics, backend, nthread=args.threads,
                                      devices=args.devices if backend == "mjx" else None,
                                      window="auto" if win == "auto" else None)
             state = world.capture(world.start(im.model))
@@ -75,7 +80,9 @@ def main(argv=None):
                     "terrain": tname, "backend": backend, "device": device if backend == "mjx" else im.device,
                     "population": p, "ngeom": int(im.model.ngeom), "timestep": im.model.opt.timestep,
                     "obstacles": len(t.obstacles), "window": im.window is not None,
-                    "devices": im.devices,
+                    "devices": im.devices, "physics": setting,
+                    "solver": f"{physics.iterations}/{physics.ls_iterations}",
+                    "caps": f"{physics.max_geom_pairs}/{physics.max_contact_points}",
                     "compile_s": max(0.0, first - wall), "wall_s": wall,
                     "steps_per_s": p * im.nstep / wall, "isps": p / wall,
                 }
@@ -91,6 +98,14 @@ def main(argv=None):
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"device": device, "rows": rows}, f, indent=1)
+
+
+def imagination_physics(setting: str, world):
+    if setting == "default":
+        return world.IMAGINED
+    dt, it, ls, pairs, points = setting.split("/")
+    return world.Physics(timestep=float(dt), iterations=int(it), ls_iterations=int(ls),
+                         max_geom_pairs=int(pairs), max_contact_points=int(points))
 
 
 def course(name, terrain):
@@ -135,10 +150,10 @@ def time_cycle(im, state, p, generations, planner, jax):
 
 def print_table(rows):
     print()
-    print(f"{'terrain':14s} {'backend':7s} {'win':3s} {'dev':>3s} {'p':>6s} {'ngeom':>5s} {'compile s':>9s} {'wall s':>8s} "
+    print(f"{'terrain':14s} {'backend':7s} {'solver':6s} {'caps':7s} {'win':3s} {'dev':>3s} {'p':>6s} {'ngeom':>5s} {'compile s':>9s} {'wall s':>8s} "
           f"{'steps/s':>10s} {'ISPS':>10s} {'vs raw':>7s} {'cycle s':>8s}")
     for r in rows:
-        print(f"{r['terrain']:14s} {r['backend']:7s} {'yes' if r['window'] else 'no':3s} {r['devices']:3d} "
+        print(f"{r['terrain']:14s} {r['backend']:7s} {r['solver']:6s} {r['caps']:7s} {'yes' if r['window'] else 'no':3s} {r['devices']:3d} "
               f"{r['population']:6d} {r['ngeom']:5d} "
               f"{r['compile_s']:9.2f} {r['wall_s']:8.4f} {r['steps_per_s']:10.3g} {r['isps']:10.4g} "
               f"{r.get('vs_raw', float('nan')):7.2f} {r.get('cycle_wall_s', float('nan')):8.3f}")

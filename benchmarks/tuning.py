@@ -80,32 +80,43 @@ class Setting:
     ls_iterations: int
     cone: str = "pyramidal"
     role: str = "grid"  # grid | reference | real | floor
+    max_geom_pairs: int = -1  # MJX's contact caps (world.Physics; C MuJoCo ignores them)
+    max_contact_points: int = -1
+
+    @property
+    def capped(self) -> bool:
+        return self.max_geom_pairs != -1 or self.max_contact_points != -1
 
     @property
     def key(self) -> str:
-        return f"{self.timestep:g}/{self.iterations}/{self.ls_iterations}/{self.cone}"
+        caps = f"/{self.max_geom_pairs}/{self.max_contact_points}" if self.capped else ""
+        return f"{self.timestep:g}/{self.iterations}/{self.ls_iterations}/{self.cone}{caps}"
 
     @property
     def label(self) -> str:
         c = "ell" if self.cone == "elliptic" else "pyr"
+        caps = f", caps {self.max_geom_pairs}/{self.max_contact_points}" if self.capped else ""
         tag = {"grid": "", "reference": " (reference)", "real": " (real world)",
                "floor": " (floor: reference, start off by 1e-3 rad)"}[self.role]
-        return f"dt {self.timestep:g}, it {self.iterations}, ls {self.ls_iterations}, {c}{tag}"
+        return f"dt {self.timestep:g}, it {self.iterations}, ls {self.ls_iterations}, {c}{caps}{tag}"
 
     def physics(self, world):
         return world.Physics(timestep=self.timestep, iterations=self.iterations,
-                             ls_iterations=self.ls_iterations)
+                             ls_iterations=self.ls_iterations, max_geom_pairs=self.max_geom_pairs,
+                             max_contact_points=self.max_contact_points)
 
 
 def parse_setting(text: str, role: str = "grid") -> Setting:
-    """"0.005/8/8" or "0.005/8/8/elliptic"."""
+    """"0.005/8/8", "0.005/8/8/elliptic" or, with MJX's contact caps (max_geom_pairs,
+    max_contact_points; -1 = none), "0.005/8/8/pyramidal/16/24"."""
     parts = text.split("/")
-    if len(parts) not in (3, 4):
-        raise ValueError(f"a setting is TIMESTEP/ITERATIONS/LS_ITERATIONS[/CONE], got {text!r}")
-    cone = parts[3] if len(parts) == 4 else "pyramidal"
+    if len(parts) not in (3, 4, 6):
+        raise ValueError(f"a setting is TIMESTEP/ITERATIONS/LS_ITERATIONS[/CONE[/PAIRS/POINTS]], got {text!r}")
+    cone = parts[3] if len(parts) >= 4 else "pyramidal"
     if cone not in ("pyramidal", "elliptic"):
         raise ValueError(f"cone must be pyramidal or elliptic, got {cone!r}")
-    return Setting(float(parts[0]), int(parts[1]), int(parts[2]), cone, role)
+    caps = (int(parts[4]), int(parts[5])) if len(parts) == 6 else (-1, -1)
+    return Setting(float(parts[0]), int(parts[1]), int(parts[2]), cone, role, *caps)
 
 
 def grid(timesteps, iterations, ls_iterations, elliptic_timesteps, elliptic_ls) -> list[Setting]:
@@ -454,7 +465,8 @@ def write_table(path, doc):
 
     def order(r):
         role = {"reference": 0, "floor": 1, "real": 2, "grid": 3}[r["role"]]
-        return (role, r["timestep"], r["cone"], r["iterations"], r["ls_iterations"])
+        return (role, r["timestep"], r["cone"], r["iterations"], r["ls_iterations"],
+                r.get("max_geom_pairs", -1), r.get("max_contact_points", -1))
 
     for r in sorted(rows, key=order):
         mark = " *" if r["key"] in front else ""
@@ -666,11 +678,20 @@ def main(argv=None):
             keys = [parse_setting(s).key for s in args.mjx_settings.split(",")]
         print(f"mjx settings: {', '.join(keys)}; populations {pops}", flush=True)
         for key in keys:
+            setting = parse_setting(key)
             r = next((r for r in rows if r["key"] == key and r["role"] == "grid"), None)
+            if r is None and setting.capped:
+                # C MuJoCo ignores the caps: the capped setting's cpu columns are the uncapped one's.
+                plain = dataclasses.replace(setting, max_geom_pairs=-1, max_contact_points=-1)
+                base = next((r for r in rows if r["key"] == plain.key and r["role"] == "grid"), None)
+                if base is not None:
+                    r = {k: v for k, v in base.items() if k not in ("mjx", "mjx_isps")}
+                    r |= {"key": key, "label": setting.label, **dataclasses.asdict(setting),
+                          "cpu_columns_from": plain.key}
+                    rows.append(r)
             if r is None:
                 print(f"  {key}: not in the cpu rows; skipped", flush=True)
                 continue
-            setting = parse_setting(key)
             m = run_mjx(t, setting, starts, candidates, reference_fd if args.mjx_accuracy else None,
                         pops, args.repeats)
             r["mjx"] = m

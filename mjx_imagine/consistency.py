@@ -820,10 +820,20 @@ def answers(summary: dict) -> dict:
         out["float32_drift"] = text
 
     rr = summary.get("gpu_run_to_run")
-    if rr:
-        parts = [f"{k}: {v['trials_identical']}/{v['trials']} trials bitwise identical between two runs, "
-                 f"largest dx difference {_px(v['max_abs_dx_diff_px'])}" for k, v in rr.items()]
-        out["gpu_run_to_run"] = "; ".join(parts) + "."
+    gpu_runs = summary.get("gpu_runs") or ([{"device": summary["config"]["device"], "results": rr,
+                                             "xla_flags": summary["config"].get("xla_flags", "")}]
+                                           if rr else [])
+    if gpu_runs:
+        texts = []
+        for g in gpu_runs:
+            parts = [f"{k}: {v['trials_identical']}/{v['trials']} trials bitwise identical between two "
+                     f"runs, largest dx difference {_px(v['max_abs_dx_diff_px'])}"
+                     for k, v in g["results"].items()]
+            flags = f"XLA_FLAGS={g['xla_flags']}" if g.get("xla_flags") else "default XLA flags"
+            texts.append(f"On {g['device']} ({flags}"
+                         + (f", jax {g['jax']}" if g.get("jax") else "")
+                         + (f"; `{g['dir']}`" if g.get("dir") else "") + "): " + "; ".join(parts) + ".")
+        out["gpu_run_to_run"] = " ".join(texts)
     else:
         out["gpu_run_to_run"] = (
             "Not measured on this CPU machine (jax.default_backend() = "
@@ -988,7 +998,29 @@ def parse(argv=None):
     p.add_argument("--terrain", default="rectangles", help="shipped terrain, terrain file or kind")
     p.add_argument("--sweep-moves", type=int, default=200,
                    help="random moves per force range in the force range sweep (0: no sweep)")
+    p.add_argument("--gpu-runs", default=None, metavar="DIR[,DIR...]",
+                   help="run nothing: add the GPU run-to-run results of these earlier GPU studies "
+                        "(their summary.json) to --out's summary and rewrite its summary.md")
     return p.parse_args(argv)
+
+
+def merge_gpu_runs(out: pathlib.Path, dirs: list[str]) -> dict:
+    """--out's summary with the GPU run-to-run sections of other studies' summaries."""
+    summary = cli.read_json(out / "summary.json", "study summary")
+    runs = []
+    for d in dirs:
+        other = cli.read_json(pathlib.Path(d) / "summary.json", "GPU study summary")
+        rr = other.get("gpu_run_to_run") if isinstance(other, dict) else None
+        if not rr:
+            raise cli.BadInput(f"{d}/summary.json has no GPU run-to-run results (run the study on a GPU)")
+        c = other["config"]
+        runs.append({"dir": str(d), "device": c["device"], "jax": c.get("jax"),
+                     "xla_flags": c.get("xla_flags", ""), "command": c.get("command"), "results": rr})
+    summary["gpu_runs"] = runs
+    summary["answers"] = answers(summary)
+    cli.write_json(out / "summary.json", summary)
+    _write_text(out / "summary.md", summary_md(summary))
+    return summary
 
 
 def main(argv=None) -> int:
@@ -1009,6 +1041,11 @@ def main(argv=None) -> int:
             raise cli.BadInput("--sweep-moves must lie in [0, 100000]")
         if not 0 <= args.seed < 2**63:
             raise cli.BadInput("--seed must lie in [0, 2**63)")
+        if args.gpu_runs is not None:
+            summary = merge_gpu_runs(out, [d for d in args.gpu_runs.split(",") if d])
+            print(out / "summary.md")
+            print(f"gpu_run_to_run: {summary['answers']['gpu_run_to_run']}")
+            return 0
         whole = study_terrain(args.terrain)
         command = " ".join(["python -m mjx_imagine.consistency"] + list(sys.argv[1:] if argv is None
                                                                          else argv))
@@ -1088,6 +1125,7 @@ def study(whole: Terrain, config: StudyConfig, out: pathlib.Path, command: str =
                       "limb_contacts": limb_contacts(model, start.data).tolist()},
             "frames": FRAMES, "perturbation": PERTURBATION, "pixels_per_metre": PX,
             "jax_backend": jax.default_backend(), "device": device,
+            "xla_flags": os.environ.get("XLA_FLAGS", ""),
             "mujoco": mujoco.__version__, "jax": jax.__version__,
         },
         "rates": rates.tolist(),

@@ -46,6 +46,12 @@ class Physics:
     timestep: float = 0.005  # s
     iterations: int = 100  # constraint solver iterations
     ls_iterations: int = 50  # line-search iterations
+    # MJX's contact caps (C MuJoCo ignores both; -1 = no cap). MJX has no real broadphase: it runs
+    # every allowed geom pair's collision function at every step and hands every potential contact
+    # to the solver. max_geom_pairs keeps, per pair of geom types, the pairs whose bounding spheres
+    # are nearest; max_contact_points keeps the deepest contacts of those.
+    max_geom_pairs: int = -1
+    max_contact_points: int = -1
 
     def __post_init__(self):
         checks = {
@@ -63,6 +69,10 @@ class Physics:
             )
         if self.iterations < 1 or self.ls_iterations < 1:
             raise ValueError("solver iterations must be >= 1")
+        for name in ("max_geom_pairs", "max_contact_points"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or not (v == -1 or v >= 1):
+                raise ValueError(f"{name} = {v!r} must be -1 (no cap) or >= 1")
 
     @property
     def steps_per_frame(self) -> int:
@@ -81,6 +91,9 @@ def build_spec(terrain: Terrain, physics: Physics) -> mujoco.MjSpec:
     spec.option.timestep = physics.timestep
     spec.option.iterations = physics.iterations
     spec.option.ls_iterations = physics.ls_iterations
+    for name in ("max_geom_pairs", "max_contact_points"):
+        if getattr(physics, name) >= 1:
+            spec.add_numeric(name=name, data=[getattr(physics, name)])
 
     world = spec.worldbody
     extent = terrain.length + 10.0
