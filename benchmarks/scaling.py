@@ -38,7 +38,7 @@ def main(argv=None):
 
     import jax
 
-    from mjx_imagine import imagine, planner, terrain, window
+    from mjx_imagine import imagine, planner, terrain, window, world
 
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -54,7 +54,7 @@ def main(argv=None):
     print(f"jax {jax.__version__} on {jax.devices()[0].device_kind}", file=sys.stderr)
     for kind in args.terrains:
         for p in args.populations:
-            im = None
+            im, compile_s = None, None
             for trial in range(args.trials):
                 if (kind, p, trial) in done:
                     continue
@@ -67,6 +67,8 @@ def main(argv=None):
                                              slots=window.SLOTS.get(kind) if args.backend != "cpu" else None)
                 cfg = planner.PlanConfig(algo=args.algo, generations=args.generations, population=p,
                                          seed=trial, backend=im.backend, max_seconds=args.max_seconds)
+                if compile_s is None:
+                    compile_s = warm_up(im, cfg, planner, world, jax)
                 t0 = time.perf_counter()
                 rec = planner.run_episode(t, cfg, imagination=im)
                 planned = [m for m in rec["moves"] if m["kind"] == "plan"]
@@ -75,13 +77,31 @@ def main(argv=None):
                        "device": rec["device"], "finished": rec["finished"],
                        "real_seconds": rec["real_seconds"], "wall_seconds": time.perf_counter() - t0,
                        "cycle_wall_seconds": rec["planning_wall_seconds"] / max(1, len(planned)),
-                       "stuck_events": rec["stuck_events"]}
+                       "stuck_events": rec["stuck_events"], "compile_seconds": compile_s}
                 with open(log, "a") as f:
                     f.write(json.dumps(row) + "\n")
                     f.flush()
                     os.fsync(f.fileno())
                 print(json.dumps(row), file=sys.stderr, flush=True)
     report(out, log)
+
+
+def warm_up(im, cfg, planner, world, jax) -> float:
+    """Compiles the planning cycle for this imagination and p (two calls: first minus second), so
+    that the episodes' wall seconds per cycle exclude compilation."""
+    state = world.capture(world.start(im.model))
+    walls = []
+    for i in range(2):
+        t0 = time.perf_counter()
+        planner.plan_cycle(im, state, jax.random.key(i), cfg.algo, cfg.generations, cfg.population)
+        walls.append(time.perf_counter() - t0)
+    return max(0.0, walls[0] - walls[1])
+
+
+def cycle_wall(rows) -> float:
+    """Mean wall seconds per cycle, over the runs timed without compilation when there are any."""
+    warm = [r for r in rows if not r.get("includes_compile")] or rows
+    return statistics.mean(r["cycle_wall_seconds"] for r in warm)
 
 
 def report(out, log):
@@ -96,7 +116,7 @@ def report(out, log):
         lines.append(f"| {kind} | {p} | {len(rs)} | {len(fin)} | "
                      f"{statistics.mean(fin) if fin else float('nan'):.1f} | "
                      f"{statistics.median(fin) if fin else float('nan'):.1f} | "
-                     f"{statistics.mean(r['cycle_wall_seconds'] for r in rs):.3f} | {rs[0]['device']} |")
+                     f"{cycle_wall(rs):.3f} | {rs[0]['device']} |")
     (out / "table.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
@@ -109,7 +129,7 @@ def report(out, log):
     for kind in sorted({k for k, _ in cells}):
         ps = sorted(p for k, p in cells if k == kind)
         real = [statistics.median([r["real_seconds"] for r in cells[(kind, p)]]) for p in ps]
-        wall = [statistics.mean([r["cycle_wall_seconds"] for r in cells[(kind, p)]]) for p in ps]
+        wall = [cycle_wall(cells[(kind, p)]) for p in ps]
         a.plot(ps, real, "o-", label=kind)
         b.plot(ps, wall, "o-", label=kind)
     for ax, title in ((a, "median real seconds to the finish (cap counts as cap)"),

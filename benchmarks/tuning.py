@@ -66,7 +66,7 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 OUT = ROOT / "results" / "tuning"
 CACHE = pathlib.Path(os.environ.get("XDG_CACHE_HOME", pathlib.Path.home() / ".cache")) / "mjx_imagine_tuning"
 PERTURB = 1e-3  # rad on each motor joint for the floor row: about a joint encoder's error
-CURRENT = (0.005, 8, 8, "pyramidal")  # world.IMAGINED at the time of writing
+CURRENT = (0.005, 4, 4, "pyramidal", "grid", 16, 24)  # world.IMAGINED at the time of writing
 
 
 def _csv(kind):
@@ -423,18 +423,25 @@ def auto_mjx_settings(rows, limit: int) -> list[str]:
 def recommend(rows, speed_key="cpu_isps", slack: float = 0.02, noise: float = 0.15) -> dict | None:
     """The fastest grid setting that flags nothing, keeps Spearman within `slack` of the current
     default's and its top-10 hit rate; speeds within `noise` of the fastest count as ties, broken by
-    Spearman (3 decimals) and then by the smaller iterations x ls_iterations."""
+    Spearman (3 decimals) and then by the smaller iterations x ls_iterations. For mjx speeds the
+    accuracy is the mjx backend's own (its agreement with the reference) where it was measured."""
     grid_rows = [r for r in rows if r["role"] == "grid" and r.get(speed_key)]
+
+    def acc(r):
+        m = (r.get("mjx") or {}).get("agreement") if speed_key == "mjx_isps" else None
+        return m or r
+
     cur = next((r for r in grid_rows if r["key"] == Setting(*CURRENT).key), None)
     if cur is None:
         return None
-    ok = [r for r in grid_rows if r["flagged"] == 0 and r["spearman"] >= cur["spearman"] - slack and
-          r["top10_hit"] >= cur["top10_hit"] - 1e-9]
+    ok = [r for r in grid_rows if acc(r)["flagged"] == 0
+          and acc(r)["spearman"] >= acc(cur)["spearman"] - slack
+          and acc(r)["top10_hit"] >= acc(cur)["top10_hit"] - 1e-9]
     if not ok:
         return None
     fastest = max(r[speed_key] for r in ok)
     ties = [r for r in ok if r[speed_key] >= (1 - noise) * fastest]
-    return min(ties, key=lambda r: (-round(r["spearman"], 3), r["iterations"] * r["ls_iterations"],
+    return min(ties, key=lambda r: (-round(acc(r)["spearman"], 3), r["iterations"] * r["ls_iterations"],
                                     r["iterations"]))
 
 
@@ -495,7 +502,8 @@ def write_table(path, doc):
         if rec:
             lines.append(f"Rule (fastest on {name}, speeds within 15% counted as ties, that flags nothing "
                          f"and keeps Spearman within 0.02 and the top-10 hit rate of the current "
-                         f"default): {rec['label']}.")
+                         f"default{', by the mjx accuracy columns' if name == 'mjx' else ''}): "
+                         f"{rec['label']}.")
     pathlib.Path(path).write_text("\n".join(lines) + "\n")
 
 

@@ -740,7 +740,12 @@ def answers(summary: dict) -> dict:
         out["repeatable"] = (
             ("Yes, exactly. " if same else "Not entirely. ") + "With the full integration state restored "
             "(mj_setState with mjSTATE_INTEGRATION: positions, velocities, actuator state, warm start, "
-            "controls), the same rates from the same state gave the same motion: " + "; ".join(parts) + ".")
+            "controls), the same rates from the same state "
+            + ("gave the same motion: " if same else "did not always give the same motion: ")
+            + "; ".join(parts) + "."
+            + ("" if same or summary["config"].get("jax_backend") in (None, "cpu") else
+               " On a GPU, XLA's default kernels may sum in a different order from call to call "
+               "(atomics); XLA_FLAGS=--xla_gpu_deterministic_ops=true makes them deterministic."))
 
     partial = [n for n in first if _mode(n) == "partial"]
     if partial:
@@ -832,7 +837,12 @@ def answers(summary: dict) -> dict:
             flags = f"XLA_FLAGS={g['xla_flags']}" if g.get("xla_flags") else "default XLA flags"
             texts.append(f"On {g['device']} ({flags}"
                          + (f", jax {g['jax']}" if g.get("jax") else "")
-                         + (f"; `{g['dir']}`" if g.get("dir") else "") + "): " + "; ".join(parts) + ".")
+                         + (f"; `{g['dir']}`" if g.get("dir") else "") + "): " + "; ".join(parts)
+                         + "".join(f"; within one run, {n}: {w['trials_identical']}/{w['trials']} trials "
+                                   f"identical over {w['simulations']} simulations"
+                                   + (f" (largest dx max-min {_px(w['max_dx_range_px'])})"
+                                      if w["trials_identical"] < w["trials"] else "")
+                                   for n, w in g.get("within_run", {}).items()) + ".")
         out["gpu_run_to_run"] = " ".join(texts)
     else:
         out["gpu_run_to_run"] = (
@@ -1014,8 +1024,12 @@ def merge_gpu_runs(out: pathlib.Path, dirs: list[str]) -> dict:
         if not rr:
             raise cli.BadInput(f"{d}/summary.json has no GPU run-to-run results (run the study on a GPU)")
         c = other["config"]
+        within = {n: {k: r[k] for k in ("simulations", "trials_identical", "max_dx_range_px")}
+                  | {"trials": len(r["trials"])}
+                  for n, r in other.get("runs", {}).items() if n.startswith("mjx/") and "#" not in n}
         runs.append({"dir": str(d), "device": c["device"], "jax": c.get("jax"),
-                     "xla_flags": c.get("xla_flags", ""), "command": c.get("command"), "results": rr})
+                     "xla_flags": c.get("xla_flags", ""), "command": c.get("command"), "results": rr,
+                     "within_run": within})
     summary["gpu_runs"] = runs
     summary["answers"] = answers(summary)
     cli.write_json(out / "summary.json", summary)

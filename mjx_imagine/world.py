@@ -81,7 +81,7 @@ class Physics:
 
 # The real world stands for reality: full solver effort. The imagination is a cheaper approximation.
 REAL = Physics(timestep=0.0025)
-IMAGINED = Physics(iterations=8, ls_iterations=8)
+IMAGINED = Physics(iterations=4, ls_iterations=4, max_geom_pairs=16, max_contact_points=24)
 
 
 def build_spec(terrain: Terrain, physics: Physics) -> mujoco.MjSpec:

@@ -54,3 +54,42 @@ def test_tuning_smoke_run_writes_json_and_table(tmp_path):
     assert {r["role"] for r in doc["rows"]} == {"reference", "floor", "real", "grid"}
     table = (tmp_path / "table.md").read_text()
     assert "dt 0.01, it 2, ls 4, pyr" in table and "dt 0.005, it 2, ls 2, ell" in table
+
+
+def test_settings_carry_contact_caps_into_physics():
+    from mjx_imagine import world
+
+    s = tuning.parse_setting("0.005/4/4/pyramidal/16/24")
+    assert s.capped and s.key == "0.005/4/4/pyramidal/16/24" and "caps 16/24" in s.label
+    p = s.physics(world)
+    assert (p.iterations, p.max_geom_pairs, p.max_contact_points) == (4, 16, 24)
+    plain = tuning.parse_setting("0.005/4/4")
+    assert not plain.capped and plain.key == "0.005/4/4/pyramidal"
+    with pytest.raises(ValueError):
+        tuning.parse_setting("0.005/4/4/pyramidal/16")
+
+
+def test_mjx_rule_judges_by_the_mjx_accuracy():
+    def row(key, cpu_spearman, mjx_spearman, isps, top10=1.0):
+        s = tuning.parse_setting(key)
+        acc = {"flagged": 0.0, "top10_hit": top10}
+        return {"key": s.key, "role": "grid", "label": s.label, "iterations": s.iterations,
+                "ls_iterations": s.ls_iterations, "spearman": cpu_spearman, "mjx_isps": isps, **acc,
+                "mjx": {"agreement": acc | {"spearman": mjx_spearman}}}
+
+    current = tuning.Setting(*tuning.CURRENT)
+    rows = [row(current.key, 0.99, 0.99, 1000.0),
+            # twice as fast and as good on the cpu columns, but the mjx backend ranks worse
+            row("0.01/4/4/pyramidal/16/24", 0.98, 0.95, 2000.0)]
+    assert tuning.recommend(rows, "mjx_isps")["key"] == current.key
+    rows[1]["mjx"]["agreement"]["spearman"] = 0.985
+    assert tuning.recommend(rows, "mjx_isps")["key"] == "0.01/4/4/pyramidal/16/24"
+
+
+def test_scaling_cycle_wall_leaves_out_runs_that_compiled():
+    import scaling
+
+    rows = [{"cycle_wall_seconds": 5.0, "includes_compile": True}, {"cycle_wall_seconds": 1.0},
+            {"cycle_wall_seconds": 2.0, "includes_compile": False}]
+    assert scaling.cycle_wall(rows) == pytest.approx(1.5)
+    assert scaling.cycle_wall(rows[:1]) == pytest.approx(5.0)  # nothing else to go by

@@ -340,3 +340,33 @@ def test_saturated_too_long_counts_continuous_steps_only():
     s[2, :limit, 0] = True  # two stretches split by a break
     s[2, limit + 1:2 * limit + 1, 0] = True
     assert guards.saturated_too_long(s, dt).tolist() == [False, True, False]
+
+
+def test_gpu_runs_are_merged_into_a_cpu_summary(tmp_path, capsys):
+    main, gpu, empty = tmp_path / "main", tmp_path / "gpu", tmp_path / "empty"
+    assert C.main(["--out", str(main), "--trials", "2", "--repeats", "2", "--backends", "cpu",
+                   "--modes", "full", "--cpu-solvers", "newton", "--sweep-moves", "0"]) == 0
+    summary = json.loads((main / "summary.json").read_text())
+    # A GPU study's summary (as `--backends mjx` on a GPU writes it), made from this one.
+    other = json.loads(json.dumps(summary))
+    other["config"] |= {"device": "Test GPU", "xla_flags": "--xla_gpu_deterministic_ops=true"}
+    other["gpu_run_to_run"] = {"mjx/full": {"trials_identical": 1, "trials": 2, "max_abs_dx_diff_px": 0.25}}
+    other["runs"] = {"mjx/full": summary["runs"]["cpu/full"]}
+    gpu.mkdir()
+    (gpu / "summary.json").write_text(json.dumps(other))
+    empty.mkdir()
+    (empty / "summary.json").write_text(json.dumps(summary))
+    before = (main / "summary.md").read_text()
+
+    with pytest.raises(SystemExit) as e:
+        C.main(["--out", str(main), "--gpu-runs", str(empty)])
+    assert e.value.code == 2 and "no GPU run-to-run results" in capsys.readouterr().err
+    assert (main / "summary.md").read_text() == before  # nothing rewritten
+
+    assert C.main(["--out", str(main), "--gpu-runs", str(gpu)]) == 0
+    md = (main / "summary.md").read_text()
+    assert "Not measured" not in md
+    assert "On Test GPU (XLA_FLAGS=--xla_gpu_deterministic_ops=true" in md
+    assert "1/2 trials bitwise identical between two runs, largest dx difference 0.25 px" in md
+    merged = json.loads((main / "summary.json").read_text())
+    assert merged["runs"] == summary["runs"] and merged["gpu_runs"][0]["device"] == "Test GPU"

@@ -1,5 +1,6 @@
 import mujoco
 import numpy as np
+import pytest
 
 from mjx_imagine import world
 
@@ -44,3 +45,32 @@ def test_settled_start_is_at_rest(flat):
     d = world.start(world.real_world(flat))
     assert np.abs(d.qvel).max() < 1e-2
     assert d.ncon >= 2  # standing on its feet
+
+
+def test_contact_caps_reach_the_mjx_model_and_bound_its_contacts():
+    from mjx_imagine import terrain, window
+
+    rect = terrain.resolve("rectangles")
+    slotted = window.slot_terrain(rect, window.slots_for(rect))
+    mjx = world.import_mjx()
+    uncapped = world.Physics(iterations=4, ls_iterations=4)
+    plain = world.imagination_model(slotted, uncapped)
+    assert plain.nnumeric == 0
+    capped = world.imagination_model(slotted, world.IMAGINED)
+    assert world.IMAGINED.max_contact_points >= 1 and world.IMAGINED.max_geom_pairs >= 1
+    assert capped.numeric("max_contact_points").data[0] == world.IMAGINED.max_contact_points
+    assert capped.numeric("max_geom_pairs").data[0] == world.IMAGINED.max_geom_pairs
+    # The solver sees at most max_contact_points contacts instead of every potential one.
+    n_plain = mjx.make_data(mjx.put_model(plain))._impl.contact.dist.shape[0]
+    n_capped = mjx.make_data(mjx.put_model(capped))._impl.contact.dist.shape[0]
+    assert n_capped == world.IMAGINED.max_contact_points < n_plain
+    # C MuJoCo ignores the caps: the real engine steps the capped model exactly as the plain one.
+    a, b = world.start(plain), world.start(capped)
+    np.testing.assert_array_equal(a.qpos, b.qpos)
+
+
+@pytest.mark.parametrize("bad", [{"max_geom_pairs": 0}, {"max_contact_points": -2},
+                                 {"max_contact_points": 2.5}])
+def test_physics_refuses_bad_contact_caps(bad):
+    with pytest.raises(ValueError, match=next(iter(bad))):
+        world.Physics(**bad)
