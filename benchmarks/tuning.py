@@ -575,7 +575,8 @@ def main(argv=None):
     import jax
     import mujoco
 
-    from mjx_imagine import terrain as terrain_mod, world
+    from mjx_imagine import terrain as terrain_mod
+    from mjx_imagine import world
 
     dev = jax.devices()[0]
     device = f"{dev.platform}:{dev.device_kind}"

@@ -326,6 +326,7 @@ class MjxStudy:
         """rates: (T, 4) -> T recordings of `repeats` repeats each."""
         import jax
         import jax.numpy as jnp
+
         from mjx_imagine.imagine import chassis_offset
 
         if mode not in MODES:

@@ -18,7 +18,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_imagine import imagine, planner, window as windowing
+from mjx_imagine import imagine, planner
+from mjx_imagine import window as windowing
 from mjx_imagine.planner import Cycle, Episode, PlanConfig
 from mjx_imagine.terrain import Terrain
 

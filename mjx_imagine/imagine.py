@@ -22,7 +22,8 @@ import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
-from mjx_imagine import constants, guards, window as windowing, world
+from mjx_imagine import constants, guards, world
+from mjx_imagine import window as windowing
 from mjx_imagine.terrain import Terrain
 
 BACKENDS = ("auto", "mjx", "cpu")

@@ -415,10 +415,10 @@ class Renderer:
         if not layers:
             return
         # Accumulate over the union of the ghosts' boxes only.
-        R0 = max(0, min(int(l[6].min()) for l in layers))
-        C0 = max(0, min(int(l[5].min()) for l in layers))
-        R1 = min(H, max(int(l[6].max()) + l[8] for l in layers))
-        C1 = min(W, max(int(l[5].max()) + l[7] for l in layers))
+        R0 = max(0, min(int(g[6].min()) for g in layers))
+        C0 = max(0, min(int(g[5].min()) for g in layers))
+        R1 = min(H, max(int(g[6].max()) + g[8] for g in layers))
+        C1 = min(W, max(int(g[5].max()) + g[7] for g in layers))
         trans = np.ones((R1 - R0, C1 - C0), np.float32)
         weight = np.zeros((len(self._palette), R1 - R0, C1 - C0), np.float32)
         for g, gtype, size, P, M, c0, r0, wb, hb in layers:

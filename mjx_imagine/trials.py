@@ -986,9 +986,8 @@ def boxplots(grid: Grid, path: pathlib.Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.patches import Patch
-
     import numpy as np
+    from matplotlib.patches import Patch
 
     n = max(1, len(grid.terrains))
     cols = min(n, 2)

@@ -4,10 +4,10 @@ backends with both on the same settings."""
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import start_state
 from scipy.stats import spearmanr
 
 from mjx_imagine import constants, imagine
-from conftest import start_state
 
 # Parity tolerances. Over 0.2 s float32 MJX and float64 C agree to well under a millimetre; over a
 # full second contacts amplify rounding differences, so we ask only that they rank candidates alike.

@@ -7,12 +7,11 @@ import sys
 import jax
 import numpy as np
 import pytest
+from conftest import start_state
 
 from mjx_imagine import cli, imagine, planner, search, world
 from mjx_imagine.memory import Memory, MemoryFileError
 from mjx_imagine.planner import PlanConfig
-
-from conftest import start_state
 
 # Motions that move the robot forward from the settled start on flat ground (about 0.75 to 0.95 m
 # in one second; test_favourites_move_forward checks it), found by a uniform random search.
