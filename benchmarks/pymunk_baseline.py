@@ -122,22 +122,17 @@ def terrain_spec(name: str) -> dict:
     from mjx_imagine import terrain
 
     t = terrain.resolve(name)
-    return {"name": name, "length": t.length,
+    return {"name": name, "length": t.length, "terrain": t,
             "boxes": [(o.x, o.z, o.size[0], o.size[1]) for o in t.obstacles if o.shape == "box"],
             "spheres": [(o.x, o.z, o.size[0]) for o in t.obstacles if o.shape == "sphere"]}
 
 
-def drop_height(tspec: dict, x: float, half_span: float = 0.3, clearance: float = 0.12) -> float:
-    """How far to lift the robot above its standing height so its feet clear the boxes beneath x:
-    the legs hang 0.6 m below a chassis at z = 0.75, the feet (with radius) 0.12 m above the floor."""
-    top = 0.0
-    for bx, bz, hx, hz in tspec["boxes"]:
-        if bx + hx >= x - half_span and bx - hx <= x + half_span:
-            top = max(top, bz + hz)
-    for sx, sz, r in tspec["spheres"]:
-        if abs(sx - x) <= half_span + r:
-            top = max(top, sz + r)
-    return max(0.0, top + 0.05 - clearance)
+def drop_height(tspec: dict, x: float) -> float:
+    """How far to lift the robot above its standing height so its feet clear the obstacles beneath
+    x (world.drop_lift, the same rule as for the MuJoCo robot)."""
+    from mjx_imagine import world
+
+    return world.drop_lift(tspec["terrain"], x)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -316,17 +311,9 @@ class PymunkImagination:
 
 def mujoco_start(model, tspec: dict, x: float):
     """world.start's settled robot, dropped at chassis x (and lifted clear of the boxes below)."""
-    import mujoco
-
     from mjx_imagine import world
 
-    data = mujoco.MjData(model)
-    data.qpos[0] = x
-    data.qpos[1] = drop_height(tspec, x)
-    mujoco.mj_forward(model, data)
-    for _ in range(round(world.SETTLE_SECONDS / model.opt.timestep)):
-        mujoco.mj_step(model, data)
-    data.time = 0.0
+    data = world.start(model, x, drop_height(tspec, x))
     return world.capture(data)
 
 

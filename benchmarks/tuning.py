@@ -130,16 +130,6 @@ def grid(timesteps, iterations, ls_iterations, elliptic_timesteps, elliptic_ls) 
 # Start states
 
 
-def drop_lift(terrain, x: float, half_span: float = 0.3, clearance: float = 0.12) -> float:
-    """Lift (m) above the standing height that keeps the hanging feet clear of obstacles under x."""
-    top = 0.0
-    for o in terrain.obstacles:
-        lo, hi = o.x_extent
-        if hi >= x - half_span and lo <= x + half_span:
-            top = max(top, o.z + o.size[-1] if o.shape == "box" else o.z + o.size[0])
-    return max(0.0, top + 0.05 - clearance)
-
-
 def start_state(terrain, spec: str, seed: int = 0):
     """The real world's state for a start spec: "0" = world.start; "X" = dropped at chassis x = X
     and settled; "Xm" = that, then one second at uniform random rates."""
@@ -150,14 +140,7 @@ def start_state(terrain, spec: str, seed: int = 0):
     model = world.real_world(terrain, world.REAL)
     moving = spec.endswith("m")
     x = float(spec[:-1] if moving else spec)
-    if x == 0.0 and not moving:
-        return world.capture(world.start(model))
-    data = mujoco.MjData(model)
-    data.qpos[0] = x
-    data.qpos[1] = drop_lift(terrain, x)
-    mujoco.mj_forward(model, data)
-    for _ in range(round(world.SETTLE_SECONDS / model.opt.timestep)):
-        mujoco.mj_step(model, data)
+    data = world.start(model, x, world.drop_lift(terrain, x))
     if moving:
         data.ctrl[:] = np.random.default_rng([seed, round(x * 1000)]).uniform(-6, 6, 4)
         for _ in range(round(1.0 / model.opt.timestep)):

@@ -170,9 +170,24 @@ def restore(model: mujoco.MjModel, data: mujoco.MjData, state: State) -> None:
     mujoco.mj_forward(model, data)
 
 
-def start(model: mujoco.MjModel) -> mujoco.MjData:
-    """The robot at the start line, settled on its legs with its motors holding still."""
+def drop_lift(terrain: Terrain, x: float, half_span: float = 0.3, clearance: float = 0.12) -> float:
+    """How far (m) to lift the robot above its standing height at chassis x so that its hanging feet
+    clear the obstacles beneath: the legs hang 0.6 m below the chassis, the feet (with their radius)
+    `clearance` above the floor."""
+    top = 0.0
+    for o in terrain.obstacles:
+        lo, hi = o.x_extent
+        if hi >= x - half_span and lo <= x + half_span:
+            top = max(top, o.z + o.size[-1] if o.shape == "box" else o.z + o.size[0])
+    return max(0.0, top + 0.05 - clearance)
+
+
+def start(model: mujoco.MjModel, x: float = 0.0, lift: float = 0.0) -> mujoco.MjData:
+    """The robot settled on its legs with its motors holding still: at the start line, or set down
+    at chassis x from `lift` m above its standing height (see drop_lift)."""
     data = mujoco.MjData(model)
+    data.qpos[0] = x
+    data.qpos[1] = lift
     data.ctrl[:] = 0.0
     for _ in range(round(SETTLE_SECONDS / model.opt.timestep)):
         mujoco.mj_step(model, data)

@@ -2,7 +2,6 @@
 the window recompiles nothing."""
 
 import jax
-import mujoco
 import numpy as np
 import pytest
 
@@ -24,12 +23,7 @@ def course():
 def dropped_at(course, x):
     """A settled robot dropped among the obstacles at x."""
     model = world.imagination_model(course)
-    d = world.start(model)
-    d.qpos[0] = x
-    d.qpos[1] += 0.5
-    for _ in range(200):
-        mujoco.mj_step(model, d)
-    return world.capture(d)
+    return world.capture(world.start(model, x, world.drop_lift(course, x) + 0.3))
 
 
 @pytest.fixture(scope="module")
