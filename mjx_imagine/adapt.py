@@ -26,7 +26,7 @@ import pathlib
 import sys
 import time
 
-from mjx_imagine import cli, imagine, search
+from mjx_imagine import cli, imagine, search, world
 
 # name: (what it stands for, the real world's knobs, the mismatched imagination's knobs)
 MISMATCHES = {
@@ -57,8 +57,6 @@ def conditions_for(mismatch: str) -> tuple[str, ...]:
 
 def worlds(mismatch: str, condition: str):
     """(real Physics, imagined Physics, calibrate) of one cell of the study."""
-    from mjx_imagine import world
-
     _, real_knobs, imagined_knobs = MISMATCHES[mismatch]
     real = dataclasses.replace(world.REAL, **real_knobs)
     if condition == "matched":
@@ -178,8 +176,9 @@ def table_md(rows: list[dict], rec: dict, settings: dict) -> str:
             lines.append(f"| {MISMATCHES[m][0]} | {v['seconds_lost']:.2f} | "
                          f"{v['seconds_recovered']:.2f} | {share} |")
     lines += ["", "Imagined defaults: gravity 9, traction (friction) 2, viscosity 0; the imagination "
-              "always uses its cheaper timestep (0.005 s) and 8 solver iterations, the real world "
-              "0.0025 s and 100. Unfinished trials count at the time cap "
+              f"always uses its cheaper timestep ({world.IMAGINED.timestep:g} s) and "
+              f"{world.IMAGINED.iterations} solver iterations, the real world "
+              f"{world.REAL.timestep:g} s and {world.REAL.iterations}. Unfinished trials count at the time cap "
               f"({settings['max_seconds']:g} s)."]
     return "\n".join(lines) + "\n"
 
