@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import os
 import sys
 import time
 from typing import Callable, NamedTuple
@@ -345,6 +346,8 @@ class Episode:
             "backend": backend,
             "device": device,
             "devices": devices,
+            # GPU kernels are bitwise repeatable only with --xla_gpu_deterministic_ops=true
+            "xla_flags": os.environ.get("XLA_FLAGS", "") if backend == "mjx" else None,
             "finished": self.finished,
             "real_seconds": round(float(real_seconds), 6),
             "wall_seconds": time.perf_counter() - self.wall0,
