@@ -93,3 +93,28 @@ def test_scaling_cycle_wall_leaves_out_runs_that_compiled():
             {"cycle_wall_seconds": 2.0, "includes_compile": False}]
     assert scaling.cycle_wall(rows) == pytest.approx(1.5)
     assert scaling.cycle_wall(rows[:1]) == pytest.approx(5.0)  # nothing else to go by
+
+
+def test_throughput_smoke_run_compares_physics_settings(tmp_path):
+    import rollout_throughput
+
+    out = tmp_path / "rows.json"
+    rollout_throughput.main(["--backends", "cpu", "--populations", "4", "--terrains", "flat",
+                             "--physics", "default,0.005/8/8/-1/-1", "--repeats", "1", "--raw",
+                             "--threads", "1", "--json", str(out)])
+    rows = json.loads(out.read_text())["rows"]
+    assert [(r["physics"], r["solver"]) for r in rows] == [("default", "4/4"), ("0.005/8/8/-1/-1", "8/8")]
+    assert all(r["isps"] > 0 and r["vs_raw"] > 0 for r in rows)
+
+
+def test_scaling_smoke_run_writes_rows_table_and_figure(tmp_path):
+    import scaling
+
+    argv = ["--backend", "cpu", "--populations", "4", "--terrains", "flat", "--trials", "1",
+            "-g", "1", "--max-seconds", "2", "--out", str(tmp_path)]
+    scaling.main(argv)
+    rows = [json.loads(line) for line in (tmp_path / "runs.jsonl").read_text().splitlines()]
+    assert len(rows) == 1 and rows[0]["real_seconds"] <= 2.0 + 1e-9 and rows[0]["compile_seconds"] >= 0
+    assert (tmp_path / "scaling.png").read_bytes()[:4] == b"\x89PNG"
+    scaling.main(argv)  # a rerun resumes: nothing new
+    assert len((tmp_path / "runs.jsonl").read_text().splitlines()) == 1
