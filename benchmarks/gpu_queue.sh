@@ -1,0 +1,86 @@
+#!/usr/bin/env bash
+# The GPU measurements still owed to benchmarks/RESULTS.md, cut into parts that each fit one device
+# call (< 10 min). Each part runs its commands one after another, each under its own time limit, so
+# one that fails or overruns costs only itself. Logs and JSON rows go to $OUT/r/, packed as
+# $OUT/PART.tgz (the device tool returns few files). A short table is printed last.
+#
+#   bash benchmarks/gpu_queue.sh PART        PART: cycle | baseline | latency
+#
+#   cycle     the p = 16,384 planning-cycle row, and what --xla_gpu_deterministic_ops costs
+#   baseline  the one-run PyMunk / cpu / mjx table on flat and rectangles (pymunk wheel needed)
+#   latency   per-step latency at small p (what bounds the batched grid) under XLA command-buffer
+#             settings that may capture the scan loops as CUDA graphs
+#
+# Sizes can be shrunk for a dry run on a CPU: P_CYCLE, P_BASE, P_MJX, P_SMALL, REPEATS.
+set -uo pipefail
+part=${1:?usage: gpu_queue.sh cycle|baseline|latency}
+out=${OUT:-/tmp/gpu_queue}
+r="$out/r"
+mkdir -p "$r"
+here=$(cd "$(dirname "$0")" && pwd)
+p_cycle=${P_CYCLE:-4096,16384}
+p_base=${P_BASE:-256,4096}
+p_mjx=${P_MJX:-4096,16384}
+p_small=${P_SMALL:-30}
+repeats=${REPEATS:-3}
+
+python3 - <<'EOF' | tee "$r/versions.txt"
+import jax, mujoco, platform
+d = jax.devices()[0]
+print(f"python {platform.python_version()}  jax {jax.__version__}  mujoco {mujoco.__version__}  "
+      f"device {d.platform}:{d.device_kind}")
+EOF
+
+# run NAME LIMIT_S [ENV=VALUE ...] -- ARGS...: one benchmark, its log and JSON rows under $r.
+run() {
+  local name=$1 limit=$2
+  shift 2
+  local envs=()
+  while [ "$1" != "--" ]; do envs+=("$1"); shift; done
+  shift
+  echo "== $name (limit ${limit}s) ${envs[*]}"
+  env "${envs[@]}" timeout "$limit" python3 "$@" --json "$r/$name.json" > "$r/$name.log" 2>&1
+  echo "   exit $? ($name.log)"
+}
+
+case "$part" in
+  cycle)
+    run cycle_default 240 XLA_FLAGS= -- "$here/rollout_throughput.py" --backends mjx \
+      --terrains rectangles --populations "$p_cycle" --cycle 4 --repeats "$repeats"
+    run cycle_deterministic 240 XLA_FLAGS=--xla_gpu_deterministic_ops=true -- \
+      "$here/rollout_throughput.py" --backends mjx --terrains rectangles --populations "$p_cycle" \
+      --cycle 4 --repeats "$repeats"
+    ;;
+  baseline)
+    run baseline 560 XLA_FLAGS= -- "$here/pymunk_baseline.py" --populations "$p_base" \
+      --shared-populations 30 --mjx-populations "$p_mjx" --mjx-terrains flat,rectangles \
+      --repeats "$repeats"
+    ;;
+  latency)
+    cb=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN
+    for v in "default:" "no_command_buffers:--xla_gpu_enable_command_buffer=" \
+             "while_graphs:--xla_gpu_enable_command_buffer=$cb,CONDITIONAL,WHILE"; do
+      run "latency_${v%%:*}" 150 "XLA_FLAGS=${v#*:}" -- "$here/rollout_throughput.py" --backends mjx \
+        --terrains rectangles --populations "$p_small" --cycle 2 --repeats "$repeats"
+    done
+    ;;
+  *) echo "unknown part $part (choose cycle, baseline or latency)" >&2; exit 2 ;;
+esac
+
+tar czf "$out/$part.tgz" -C "$out" r
+# The table reads the rows each benchmark prints as it goes, so a run cut off by its limit still shows.
+python3 - "$r" <<'EOF'
+import json, pathlib, sys
+print(f"{'run':28} {'terrain':11} {'engine':22} {'p':>6} {'ISPS':>9} {'steps/s':>9} {'compile s':>9} {'cycle s':>8}")
+for f in sorted(pathlib.Path(sys.argv[1]).glob("*.log")):
+    for line in f.read_text().splitlines():
+        if not line.startswith("{"):
+            continue
+        x = json.loads(line)
+        engine = x.get("engine", x.get("backend", ""))
+        if "layout" in x:
+            engine += f" {x['layout']} x{x['cores']}"
+        cyc = x.get("cycle_wall_s")
+        print(f"{f.stem:28} {x.get('terrain', ''):11} {engine:22} {x['population']:>6} {x['isps']:>9.0f} "
+              f"{x['steps_per_s']:>9.3g} {(x.get('compile_s') or 0):>9.1f} {(f'{cyc:.3f}' if cyc else '-'):>8}")
+EOF
