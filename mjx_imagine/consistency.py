@@ -600,6 +600,7 @@ def figures(out: pathlib.Path, recordings: dict, summary: dict) -> None:
     floor = 1e-10
     markers = {"cpu": "o", "cpu-pgs": "s", "mjx": "^"}
     engines = list(dict.fromkeys(_engine(n) for n in names))
+    top = floor
     for name in names:
         trials = summary["runs"][name]["trials"]
         x = np.array([t["rate_norm"] for t in trials])
@@ -610,9 +611,11 @@ def figures(out: pathlib.Path, recordings: dict, summary: dict) -> None:
         style = {"facecolors": "none", "edgecolors": colour} if "#" in name else {"color": colour}
         ax.scatter(x + jitter, np.maximum(y, floor), s=22, marker=markers.get(e, "x"), alpha=0.8,
                    label=name, **style)
+        top = max(top, float(np.max(y, initial=0.0)))
     ax.axhline(floor, color="0.6", lw=0.5)
     ax.text(ax.get_xlim()[0], floor * 1.6, " identical repeats (std 0) drawn here", fontsize=8,
             color="0.4")
+    ax.set_ylim(floor / 3, max(top * 3, floor * 1e3))  # all-identical runs would give an empty range
     ax.set_yscale("log")
     ax.set_xlabel("rate magnitude |rates| (rad/s)")
     ax.set_ylabel("std of dx over the repeats (px)")
