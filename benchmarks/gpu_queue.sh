@@ -4,16 +4,22 @@
 # one that fails or overruns costs only itself. Logs and JSON rows go to $OUT/r/, packed as
 # $OUT/PART.tgz (the device tool returns few files). A short table is printed last.
 #
-#   bash benchmarks/gpu_queue.sh PART        PART: cycle | baseline | latency
+#   bash benchmarks/gpu_queue.sh PART        PART: cycle | caps | baseline | latency
 #
 #   cycle     the p = 16,384 planning-cycle row, and what --xla_gpu_deterministic_ops costs
+#   caps      fewer MJX contact points (16/24 against 16/12 and 16/8: the same ranking accuracy,
+#             results/tuning/cpu-mjx-caps/), fewer Newton rows per robot
 #   baseline  the one-run PyMunk / cpu / mjx table on flat and rectangles (pymunk wheel needed)
 #   latency   per-step latency at small p (what bounds the batched grid) under XLA command-buffer
 #             settings that may capture the scan loops as CUDA graphs
 #
 # Sizes can be shrunk for a dry run on a CPU: P_CYCLE, P_BASE, P_MJX, P_SMALL, REPEATS.
 set -uo pipefail
-part=${1:?usage: gpu_queue.sh cycle|baseline|latency}
+part=${1:?usage: gpu_queue.sh cycle|caps|baseline|latency}
+case "$part" in
+  cycle|caps|baseline|latency) ;;
+  *) echo "unknown part $part (choose cycle, caps, baseline or latency)" >&2; exit 2 ;;
+esac
 out=${OUT:-/tmp/gpu_queue}
 r="$out/r"
 mkdir -p "$r"
@@ -51,6 +57,11 @@ case "$part" in
       "$here/rollout_throughput.py" --backends mjx --terrains rectangles --populations "$p_cycle" \
       --cycle 4 --repeats "$repeats"
     ;;
+  caps)
+    run caps 400 XLA_FLAGS= -- "$here/rollout_throughput.py" --backends mjx --terrains rectangles \
+      --populations "$p_cycle" --physics 0.005/4/4/16/24,0.005/4/4/16/12,0.005/4/4/16/8 \
+      --repeats "$repeats"
+    ;;
   baseline)
     run baseline 560 XLA_FLAGS= -- "$here/pymunk_baseline.py" --populations "$p_base" \
       --shared-populations 30 --mjx-populations "$p_mjx" --mjx-terrains flat,rectangles \
@@ -64,7 +75,6 @@ case "$part" in
         --terrains rectangles --populations "$p_small" --cycle 2 --repeats "$repeats"
     done
     ;;
-  *) echo "unknown part $part (choose cycle, baseline or latency)" >&2; exit 2 ;;
 esac
 
 tar czf "$out/$part.tgz" -C "$out" r
@@ -80,6 +90,8 @@ for f in sorted(pathlib.Path(sys.argv[1]).glob("*.log")):
         engine = x.get("engine", x.get("backend", ""))
         if "layout" in x:
             engine += f" {x['layout']} x{x['cores']}"
+        if "caps" in x:
+            engine += f" {x['solver']} caps {x['caps']}"
         cyc = x.get("cycle_wall_s")
         print(f"{f.stem:28} {x.get('terrain', ''):11} {engine:22} {x['population']:>6} {x['isps']:>9.0f} "
               f"{x['steps_per_s']:>9.3g} {(x.get('compile_s') or 0):>9.1f} {(f'{cyc:.3f}' if cyc else '-'):>8}")
