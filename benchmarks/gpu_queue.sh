@@ -2,10 +2,11 @@
 # The GPU measurements still owed to benchmarks/RESULTS.md, cut into parts that each fit one device
 # call (< 10 min). Each part runs its commands one after another, each under its own time limit, so
 # one that fails or overruns costs only itself. Logs and JSON rows go to $OUT/r/, packed as
-# $OUT/PART.tgz (the device tool returns few files). A short table is printed last.
+# $OUT/PART.tgz after each part (the device tool returns few files). A short table is printed last.
 #
-#   bash benchmarks/gpu_queue.sh PART        PART: cycle | caps | baseline | latency
+#   bash benchmarks/gpu_queue.sh PART [PART ...]   PART: profile | cycle | caps | baseline | latency
 #
+#   profile   where a step's time goes: its stages timed alone, kernels per stage, contacts per world
 #   cycle     the p = 16,384 planning-cycle row, and what --xla_gpu_deterministic_ops costs
 #   caps      fewer MJX contact points (16/24 against 16/12 and 16/8: the same ranking accuracy,
 #             results/tuning/cpu-mjx-caps/), fewer Newton rows per robot
@@ -13,13 +14,15 @@
 #   latency   per-step latency at small p (what bounds the batched grid) under XLA command-buffer
 #             settings that may capture the scan loops as CUDA graphs
 #
-# Sizes can be shrunk for a dry run on a CPU: P_CYCLE, P_BASE, P_MJX, P_SMALL, REPEATS.
+# Sizes can be shrunk for a dry run on a CPU: P_CYCLE, P_BASE, P_MJX, P_SMALL, P_PROFILE, REPEATS.
 set -uo pipefail
-part=${1:?usage: gpu_queue.sh cycle|caps|baseline|latency}
-case "$part" in
-  cycle|caps|baseline|latency) ;;
-  *) echo "unknown part $part (choose cycle, caps, baseline or latency)" >&2; exit 2 ;;
-esac
+[ $# -ge 1 ] || { echo "usage: gpu_queue.sh profile|cycle|caps|baseline|latency ..." >&2; exit 2; }
+for part in "$@"; do
+  case "$part" in
+    profile|cycle|caps|baseline|latency) ;;
+    *) echo "unknown part $part (choose profile, cycle, caps, baseline or latency)" >&2; exit 2 ;;
+  esac
+done
 out=${OUT:-/tmp/gpu_queue}
 r="$out/r"
 mkdir -p "$r"
@@ -28,6 +31,7 @@ p_cycle=${P_CYCLE:-4096,16384}
 p_base=${P_BASE:-256,4096}
 p_mjx=${P_MJX:-4096,16384}
 p_small=${P_SMALL:-30}
+p_profile=${P_PROFILE:-30,4096,16384}
 repeats=${REPEATS:-3}
 
 python3 - <<'EOF' | tee "$r/versions.txt"
@@ -49,7 +53,14 @@ run() {
   echo "   exit $? ($name.log)"
 }
 
+for part in "$@"; do
 case "$part" in
+  profile)
+    run profile_rectangles 240 XLA_FLAGS= -- "$here/step_profile.py" --terrains rectangles \
+      --populations "$p_profile" --repeats "$repeats"
+    run profile_flat 100 XLA_FLAGS= -- "$here/step_profile.py" --terrains flat \
+      --populations "${p_profile##*,}" --repeats "$repeats"
+    ;;
   cycle)
     run cycle_default 240 XLA_FLAGS= -- "$here/rollout_throughput.py" --backends mjx \
       --terrains rectangles --populations "$p_cycle" --cycle 4 --repeats "$repeats"
@@ -71,13 +82,18 @@ case "$part" in
     cb=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN
     for v in "default:" "no_command_buffers:--xla_gpu_enable_command_buffer=" \
              "while_graphs:--xla_gpu_enable_command_buffer=$cb,CONDITIONAL,WHILE"; do
-      run "latency_${v%%:*}" 150 "XLA_FLAGS=${v#*:}" -- "$here/rollout_throughput.py" --backends mjx \
+      run "latency_${v%%:*}" 80 "XLA_FLAGS=${v#*:}" -- "$here/rollout_throughput.py" --backends mjx \
         --terrains rectangles --populations "$p_small" --cycle 2 --repeats "$repeats"
     done
     ;;
 esac
-
 tar czf "$out/$part.tgz" -C "$out" r
+done
+
+# The profile prints its own tables (stage by stage); show them whole.
+for f in "$r"/profile_*.log; do
+  [ -e "$f" ] && sed -n '/^$/,$p' "$f"
+done
 # The table reads the rows each benchmark prints as it goes, so a run cut off by its limit still shows.
 python3 - "$r" <<'EOF'
 import json, pathlib, sys
@@ -87,6 +103,8 @@ for f in sorted(pathlib.Path(sys.argv[1]).glob("*.log")):
         if not line.startswith("{"):
             continue
         x = json.loads(line)
+        if "isps" not in x:
+            continue
         engine = x.get("engine", x.get("backend", ""))
         if "layout" in x:
             engine += f" {x['layout']} x{x['cores']}"

@@ -1,0 +1,260 @@
+"""Where an imagined physics step's time goes: MJX's step cut into its stages, each timed alone.
+
+    python benchmarks/step_profile.py --terrains rectangles,flat --populations 30,4096,16384 --json out.json
+
+The population is first rolled out for --settle seconds with random rates (by C MuJoCo on the same
+model), so that the profiled state is a robot mid-move among the obstacles, not one standing still. Then each stage of one
+`mjx.step` (plus the guards the rollout checks at every step) is vmapped over the population, run
+--inner times in one jitted loop on its own input (so host dispatch is not what is timed), and timed
+(median of --repeats loops, compile excluded):
+
+    smooth       kinematics, com, composite inertia, mass matrix factor
+    collision    every allowed geom pair's collision function, then the contact caps
+    constraint   the contact rows (pyramidal friction cones) and their Jacobians
+    dynamics     transmission, velocity terms (com velocity, passive, RNE), actuation, smooth qacc
+    solver       the Newton solver (opt.iterations, line search opt.ls_iterations)
+    integrate    semi-implicit Euler
+    guards       the rollout's per-step checks (guards.step_flags)
+
+Each row gives device ms per call, its share of the stages' sum, and the number of kernels XLA
+compiled the timing loop to (fusions, library calls and unfused copies in the optimised HLO; the
+solver's own loop counts once, so its count is one iteration plus its set-up; "floor" gives the
+loop's own). "step" is the whole step plus
+guards in one jit, as the rollout's scan body runs it; "floor" is the timing loop with nothing in it
+but its nudges; "rollout" is one real one-second imagination divided by its steps.
+Also reported: what the solver is handed (contact slots per world after the caps, contacts actually
+touching, constraint rows). Prints the versions and device first, a table last.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import re
+import statistics
+import sys
+import time
+
+import numpy as np
+from rollout_throughput import _csv, course, imagination_physics
+
+# One kernel launch per fusion, library call (cuBLAS, cuSolver, ...) or unfused copy in the
+# optimised HLO; instructions inside fused computations are part of their fusion's kernel.
+_KERNEL = re.compile(r"=\s*\S+\s+(fusion|custom-call|copy|sort|scatter|gather|dynamic-update-slice)\(")
+
+
+def kernel_count(hlo_text: str) -> int:
+    count, fused = 0, False
+    for line in hlo_text.splitlines():
+        head = line.lstrip()
+        if head.startswith(("%", "ENTRY")) and head.rstrip().endswith("{"):
+            fused = head.startswith("%fused") or "fused_computation" in head.split(" ")[0]
+            continue
+        if not fused and _KERNEL.search(line):
+            count += 1
+    return count
+
+
+def stages(guards):
+    """(name, fn(m, d, saturated) -> (d, saturated)): one mjx.step plus guards, in order."""
+    from mujoco.mjx._src import collision_driver as coll
+    from mujoco.mjx._src import constraint as cons
+    from mujoco.mjx._src import forward as fwd
+    from mujoco.mjx._src import smooth, solver
+
+    def keep(f):
+        return lambda m, d, s: (f(m, d), s)
+
+    def smooth_stage(m, d):
+        for f in (smooth.kinematics, smooth.com_pos, smooth.camlight, smooth.tendon, smooth.crb,
+                  smooth.tendon_armature, smooth.factor_m):
+            d = f(m, d)
+        return d
+
+    def dynamics(m, d):
+        d = smooth.transmission(m, d)
+        for f in (fwd.fwd_velocity, fwd.fwd_actuation, fwd.fwd_acceleration):
+            d = f(m, d)
+        return d
+
+    def guard(m, d, s):
+        _, s = guards.step_flags(m, d, s)
+        return d, s
+
+    return [
+        ("smooth", keep(smooth_stage)),
+        ("collision", keep(coll.collision)),
+        ("constraint", keep(cons.make_constraint)),
+        ("dynamics", keep(dynamics)),
+        ("solver", keep(solver.solve)),
+        ("integrate", keep(fwd.euler)),
+        ("guards", guard),
+    ]
+
+
+def looped(fn, k, jax, jnp):
+    """fn applied k times in one jitted loop, so that the time per call is the device's, not the
+    host's dispatch. Every float input is nudged by i * 1e-30 in iteration i (a no-op at float32
+    precision for any value a step holds): without a real dependence on the loop counter, XLA hoists
+    the loop-invariant work out of the loop (an optimization barrier does not stop it)."""
+    def run(m, d, s):
+        def body(i, carry):
+            eps = i.astype(jnp.float32) * 1e-30
+            nudged = jax.tree.map(
+                lambda a: a + eps.astype(a.dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a, d)
+            return fn(m, nudged, s)
+        return jax.lax.fori_loop(0, k, body, (d, s))
+    return jax.jit(run)
+
+
+def timed(fn, args, inner, repeats, jax, jnp):
+    """(compile s, device ms per call, kernels in the loop, the last call's output) of fn, from one
+    compiled loop of `inner` calls: the median over `repeats` runs of it."""
+    t0 = time.perf_counter()
+    f = looped(fn, inner, jax, jnp).lower(*args).compile()
+    compile_s = time.perf_counter() - t0
+    out = jax.block_until_ready(f(*args))
+    walls = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(f(*args))
+        walls.append(time.perf_counter() - t0)
+    return compile_s, 1e3 * statistics.median(walls) / inner, kernel_count(f.as_text()), out
+
+
+def settled(im, state, rates, seconds, jax, jnp, mujoco):
+    """The population after `seconds` of its rates, simulated by C MuJoCo on the imagination's own
+    model (no compile), as a batched mjx.Data: robots mid-move, touching what they touch."""
+    from mujoco import rollout
+
+    from mjx_imagine import imagine
+
+    init = imagine.full_state(im.model, mujoco.MjData(im.model), state)[None]
+    with rollout.Rollout(nthread=os.cpu_count() or 1) as pool:
+        states, _ = pool.rollout(im.model, [mujoco.MjData(im.model) for _ in range(os.cpu_count() or 1)],
+                                 init, np.ascontiguousarray(rates[:, None, :]),
+                                 nstep=round(seconds / im.model.opt.timestep))
+    last = states[:, -1]
+    nq, nv, na = im.model.nq, im.model.nv, im.model.na
+    dtype = im.template.qpos.dtype
+    d0 = im.start(state)
+
+    def one(x, r):
+        return d0.replace(qpos=x[1:1 + nq], qvel=x[1 + nq:1 + nq + nv], act=x[1 + nq + nv:1 + nq + nv + na],
+                          ctrl=r)
+
+    return jax.vmap(one)(jnp.asarray(last, dtype), jnp.asarray(rates, dtype))
+
+
+def profile(im, p, settle_s, inner, repeats, jax, jnp, mjx, mujoco, guards, world):
+    state = world.capture(world.start(im.model))
+    rates = np.random.default_rng(0).uniform(-6, 6, (p, 4))
+    d = settled(im, state, rates, settle_s, jax, jnp, mujoco)
+    sat = jnp.zeros((p, im.mx.nu), jnp.int32)
+
+    def whole(m, d, s):
+        d = mjx.step(m, d)
+        _, s = guards.step_flags(m, d, s)
+        return d, s
+
+    rows, inputs = [], {}
+    for name, fn in stages(guards) + [("step", whole), ("floor", lambda m, d, s: (d, s))]:
+        d_in = inputs["smooth"] if name in ("step", "floor") else d
+        inputs[name] = d_in
+        compile_s, ms, kernels, (out, _) = timed(jax.vmap(fn, in_axes=(None, 0, 0)), (im.mx, d_in, sat),
+                                                 inner, repeats, jax, jnp)
+        rows.append({"stage": name, "ms": ms, "compile_s": compile_s, "kernels": kernels})
+        if name not in ("step", "floor"):
+            d = out
+
+    im.imagine(state, rates)
+    walls = []
+    for _ in range(max(1, repeats)):
+        t0 = time.perf_counter()
+        im.imagine(state, rates)
+        walls.append(time.perf_counter() - t0)
+    rows.append({"stage": "rollout", "ms": 1e3 * statistics.median(walls) / im.nstep,
+                 "compile_s": None, "kernels": None})
+
+    after_collision = inputs["constraint"]._impl
+    dist = np.asarray(after_collision.contact.dist).reshape(p, -1)
+    touching = (dist < 0).sum(axis=1)
+    solved = {
+        "contact_slots": int(dist.shape[1]),
+        "touching_mean": float(touching.mean()), "touching_max": int(touching.max()),
+        "efc_rows": int(after_collision.efc_J.shape[-2]),
+        # Under vmap the solver's while loop runs until every world has converged or hit the cap.
+        "solver_iterations_cap": int(im.model.opt.iterations),
+    }
+    return rows, solved
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--populations", type=_csv(int), default=[30, 4096, 16384])
+    ap.add_argument("--terrains", type=_csv(str), default=["rectangles", "flat"])
+    ap.add_argument("--physics", type=_csv(str), default=["default"],
+                    help="default (world.IMAGINED) or TIMESTEP/ITERATIONS/LS_ITERATIONS/PAIRS/POINTS")
+    ap.add_argument("--settle", type=float, default=0.5, help="seconds of random motion before profiling")
+    ap.add_argument("--inner", type=int, default=20, help="stage calls per timed loop")
+    ap.add_argument("--repeats", type=int, default=5, help="timed loops per stage (median)")
+    ap.add_argument("--json", default=None, help="write the rows to this file")
+    args = ap.parse_args(argv)
+
+    import jax
+    import jax.numpy as jnp
+    import mujoco
+
+    from mjx_imagine import guards, imagine, terrain, world
+
+    mjx = world.import_mjx()
+
+    device = f"{jax.devices()[0].platform}:{jax.devices()[0].device_kind}"
+    print(f"python {platform.python_version()}  jax {jax.__version__}  mujoco {mujoco.__version__}  "
+          f"device {device}", flush=True)
+    results = []
+    for tname, setting in [(t, s) for t in args.terrains for s in args.physics]:
+        physics = imagination_physics(setting, world)
+        im = imagine.Imagination(course(tname, terrain), physics, "mjx")
+        for p in args.populations:
+            rows, solved = profile(im, p, args.settle, args.inner, args.repeats, jax, jnp, mjx, mujoco, guards, world)
+            result = {"terrain": tname, "physics": setting, "population": p, "device": device,
+                      "solver": f"{physics.iterations}/{physics.ls_iterations}",
+                      "caps": f"{physics.max_geom_pairs}/{physics.max_contact_points}",
+                      "stages": rows, **solved}
+            results.append(result)
+            print(json.dumps(result), flush=True)
+    print_table(results)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"device": device, "results": results}, f, indent=1)
+
+
+def print_table(results):
+    for r in results:
+        stages = {s["stage"]: s for s in r["stages"]}
+        parts = [s for s in r["stages"] if s["stage"] not in ("step", "floor", "rollout")]
+        total = sum(s["ms"] for s in parts)
+        p = r["population"]
+        print(f"\n{r['terrain']}  p={p}  solver {r['solver']}  caps {r['caps']}  contact slots "
+              f"{r['contact_slots']}  touching {r['touching_mean']:.1f} (max {r['touching_max']})  "
+              f"rows {r['efc_rows']}  solver iterations <= {r['solver_iterations_cap']}")
+        print(f"  {'stage':11s} {'ms':>8s} {'share':>6s} {'kernels':>7s} {'steps/s':>10s} {'compile s':>9s}")
+
+        def line(name, s, share=""):
+            k = "" if s.get("kernels") is None else s["kernels"]
+            c = "" if s.get("compile_s") is None else f"{s['compile_s']:.1f}"
+            print(f"  {name:11s} {s['ms']:8.3f} {share:>6s} {k:>7} {p / s['ms'] * 1e3:10.3g} {c:>9s}")
+
+        for s in parts:
+            line(s["stage"], s, f"{s['ms'] / total:.1%}")
+        line("sum", {"ms": total, "kernels": sum(s["kernels"] for s in parts)})
+        for name in ("step", "floor", "rollout"):
+            line(name, stages[name])
+    sys.stdout.flush()
+
+
+if __name__ == "__main__":
+    main()
