@@ -8,8 +8,10 @@
 #
 #   profile   where a step's time goes: its stages timed alone, kernels per stage, contacts per world
 #   cycle     the p = 16,384 planning-cycle row, and what --xla_gpu_deterministic_ops costs
-#   caps      fewer MJX contact points (16/24 against 16/12 and 16/8: the same ranking accuracy,
-#             results/tuning/cpu-mjx-caps/), fewer Newton rows per robot
+#   caps      fewer MJX contact points (16/24 against 16/8: the same ranking accuracy,
+#             results/tuning/cpu-mjx-caps/), fewer Newton rows per robot; and what a capsule chassis
+#             collider (world.Physics.chassis: no box-box pairs) would buy, though it ranks worse
+#             (results/tuning/cpu-capsule/)
 #   baseline  the one-run PyMunk / cpu / mjx table on flat and rectangles (pymunk wheel needed)
 #   latency   per-step latency at small p (what bounds the batched grid) under XLA command-buffer
 #             settings that may capture the scan loops as CUDA graphs
@@ -70,7 +72,8 @@ case "$part" in
     ;;
   caps)
     run caps 400 XLA_FLAGS= -- "$here/rollout_throughput.py" --backends mjx --terrains rectangles \
-      --populations "$p_cycle" --physics 0.005/4/4/16/24,0.005/4/4/16/12,0.005/4/4/16/8 \
+      --populations "$p_cycle" \
+      --physics 0.005/4/4/16/24,0.005/4/4/16/8,0.005/4/4/20/24/capsule \
       --repeats "$repeats"
     ;;
   baseline)
@@ -109,7 +112,7 @@ for f in sorted(pathlib.Path(sys.argv[1]).glob("*.log")):
         if "layout" in x:
             engine += f" {x['layout']} x{x['cores']}"
         if "caps" in x:
-            engine += f" {x['solver']} caps {x['caps']}"
+            engine += f" {x['solver']} caps {x['caps']}" + (" capsule" if x.get("chassis") == "capsule" else "")
         cyc = x.get("cycle_wall_s")
         print(f"{f.stem:28} {x.get('terrain', ''):11} {engine:22} {x['population']:>6} {x['isps']:>9.0f} "
               f"{x['steps_per_s']:>9.3g} {(x.get('compile_s') or 0):>9.1f} {(f'{cyc:.3f}' if cyc else '-'):>8}")

@@ -42,8 +42,8 @@ def main(argv=None):
     ap.add_argument("--cycle", type=int, default=0, help="also time an mjx planning cycle of G generations")
     ap.add_argument("--physics", type=_csv(str), default=["default"],
                     help="imagination settings to compare: default (world.IMAGINED) or "
-                         "TIMESTEP/ITERATIONS/LS_ITERATIONS/MAX_GEOM_PAIRS/MAX_CONTACT_POINTS "
-                         "(-1 = no cap), e.g. default,0.005/4/4/16/24")
+                         "TIMESTEP/ITERATIONS/LS_ITERATIONS/MAX_GEOM_PAIRS/MAX_CONTACT_POINTS[/CHASSIS] "
+                         "(-1 = no cap; CHASSIS box or capsule), e.g. default,0.005/4/4/16/24/capsule")
     ap.add_argument("--json", default=None, help="write the rows to this file")
     args = ap.parse_args(argv)
 
@@ -83,6 +83,7 @@ def main(argv=None):
                     "devices": im.devices, "physics": setting,
                     "solver": f"{physics.iterations}/{physics.ls_iterations}",
                     "caps": f"{physics.max_geom_pairs}/{physics.max_contact_points}",
+                    "chassis": physics.chassis,
                     "compile_s": max(0.0, first - wall), "wall_s": wall,
                     "steps_per_s": p * im.nstep / wall, "isps": p / wall,
                 }
@@ -103,9 +104,10 @@ def main(argv=None):
 def imagination_physics(setting: str, world):
     if setting == "default":
         return world.IMAGINED
-    dt, it, ls, pairs, points = setting.split("/")
+    dt, it, ls, pairs, points, *chassis = setting.split("/")
     return world.Physics(timestep=float(dt), iterations=int(it), ls_iterations=int(ls),
-                         max_geom_pairs=int(pairs), max_contact_points=int(points))
+                         max_geom_pairs=int(pairs), max_contact_points=int(points),
+                         chassis=chassis[0] if chassis else "box")
 
 
 def course(name, terrain):

@@ -196,7 +196,7 @@ def main(argv=None):
     ap.add_argument("--populations", type=_csv(int), default=[30, 4096, 16384])
     ap.add_argument("--terrains", type=_csv(str), default=["rectangles", "flat"])
     ap.add_argument("--physics", type=_csv(str), default=["default"],
-                    help="default (world.IMAGINED) or TIMESTEP/ITERATIONS/LS_ITERATIONS/PAIRS/POINTS")
+                    help="default (world.IMAGINED) or TIMESTEP/ITERATIONS/LS_ITERATIONS/PAIRS/POINTS[/CHASSIS]")
     ap.add_argument("--settle", type=float, default=0.5, help="seconds of random motion before profiling")
     ap.add_argument("--inner", type=int, default=20, help="stage calls per timed loop")
     ap.add_argument("--repeats", type=int, default=5, help="timed loops per stage (median)")
@@ -223,7 +223,7 @@ def main(argv=None):
             result = {"terrain": tname, "physics": setting, "population": p, "device": device,
                       "solver": f"{physics.iterations}/{physics.ls_iterations}",
                       "caps": f"{physics.max_geom_pairs}/{physics.max_contact_points}",
-                      "stages": rows, **solved}
+                      "chassis": physics.chassis, "stages": rows, **solved}
             results.append(result)
             print(json.dumps(result), flush=True)
     print_table(results)
@@ -238,7 +238,7 @@ def print_table(results):
         parts = [s for s in r["stages"] if s["stage"] not in ("step", "floor", "rollout")]
         total = sum(s["ms"] for s in parts)
         p = r["population"]
-        print(f"\n{r['terrain']}  p={p}  solver {r['solver']}  caps {r['caps']}  contact slots "
+        print(f"\n{r['terrain']}  p={p}  solver {r['solver']}  caps {r['caps']}  {r['chassis']} chassis  slots "
               f"{r['contact_slots']}  touching {r['touching_mean']:.1f} (max {r['touching_max']})  "
               f"rows {r['efc_rows']}  solver iterations <= {r['solver_iterations_cap']}")
         print(f"  {'stage':11s} {'ms':>8s} {'share':>6s} {'kernels':>7s} {'steps/s':>10s} {'compile s':>9s}")

@@ -82,6 +82,7 @@ class Setting:
     role: str = "grid"  # grid | reference | real | floor
     max_geom_pairs: int = -1  # MJX's contact caps (world.Physics; C MuJoCo ignores them)
     max_contact_points: int = -1
+    chassis: str = "box"  # world.Physics.chassis: the chassis's collider
 
     @property
     def capped(self) -> bool:
@@ -89,13 +90,15 @@ class Setting:
 
     @property
     def key(self) -> str:
-        caps = f"/{self.max_geom_pairs}/{self.max_contact_points}" if self.capped else ""
-        return f"{self.timestep:g}/{self.iterations}/{self.ls_iterations}/{self.cone}{caps}"
+        chassis = f"/{self.chassis}" if self.chassis != "box" else ""
+        caps = f"/{self.max_geom_pairs}/{self.max_contact_points}" if self.capped or chassis else ""
+        return f"{self.timestep:g}/{self.iterations}/{self.ls_iterations}/{self.cone}{caps}{chassis}"
 
     @property
     def label(self) -> str:
         c = "ell" if self.cone == "elliptic" else "pyr"
         caps = f", caps {self.max_geom_pairs}/{self.max_contact_points}" if self.capped else ""
+        caps += f", {self.chassis} chassis" if self.chassis != "box" else ""
         tag = {"grid": "", "reference": " (reference)", "real": " (real world)",
                "floor": " (floor: reference, start off by 1e-3 rad)"}[self.role]
         return f"dt {self.timestep:g}, it {self.iterations}, ls {self.ls_iterations}, {c}{caps}{tag}"
@@ -103,20 +106,25 @@ class Setting:
     def physics(self, world):
         return world.Physics(timestep=self.timestep, iterations=self.iterations,
                              ls_iterations=self.ls_iterations, max_geom_pairs=self.max_geom_pairs,
-                             max_contact_points=self.max_contact_points)
+                             max_contact_points=self.max_contact_points, chassis=self.chassis)
 
 
 def parse_setting(text: str, role: str = "grid") -> Setting:
-    """"0.005/8/8", "0.005/8/8/elliptic" or, with MJX's contact caps (max_geom_pairs,
-    max_contact_points; -1 = none), "0.005/8/8/pyramidal/16/24"."""
+    """"0.005/8/8", "0.005/8/8/elliptic", with MJX's contact caps (max_geom_pairs,
+    max_contact_points; -1 = none) "0.005/8/8/pyramidal/16/24", and with another chassis collider
+    "0.005/8/8/pyramidal/16/24/capsule"."""
     parts = text.split("/")
-    if len(parts) not in (3, 4, 6):
-        raise ValueError(f"a setting is TIMESTEP/ITERATIONS/LS_ITERATIONS[/CONE[/PAIRS/POINTS]], got {text!r}")
+    if len(parts) not in (3, 4, 6, 7):
+        raise ValueError("a setting is TIMESTEP/ITERATIONS/LS_ITERATIONS[/CONE[/PAIRS/POINTS[/CHASSIS]]], "
+                         f"got {text!r}")
     cone = parts[3] if len(parts) >= 4 else "pyramidal"
     if cone not in ("pyramidal", "elliptic"):
         raise ValueError(f"cone must be pyramidal or elliptic, got {cone!r}")
-    caps = (int(parts[4]), int(parts[5])) if len(parts) == 6 else (-1, -1)
-    return Setting(float(parts[0]), int(parts[1]), int(parts[2]), cone, role, *caps)
+    caps = (int(parts[4]), int(parts[5])) if len(parts) >= 6 else (-1, -1)
+    chassis = parts[6] if len(parts) == 7 else "box"
+    if chassis not in ("box", "capsule"):
+        raise ValueError(f"chassis must be box or capsule, got {chassis!r}")
+    return Setting(float(parts[0]), int(parts[1]), int(parts[2]), cone, role, *caps, chassis)
 
 
 def grid(timesteps, iterations, ls_iterations, elliptic_timesteps, elliptic_ls) -> list[Setting]:
@@ -456,7 +464,7 @@ def write_table(path, doc):
     def order(r):
         role = {"reference": 0, "floor": 1, "real": 2, "grid": 3}[r["role"]]
         return (role, r["timestep"], r["cone"], r["iterations"], r["ls_iterations"],
-                r.get("max_geom_pairs", -1), r.get("max_contact_points", -1))
+                r.get("max_geom_pairs", -1), r.get("max_contact_points", -1), r.get("chassis", "box"))
 
     for r in sorted(rows, key=order):
         mark = " *" if r["key"] in front else ""

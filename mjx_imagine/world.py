@@ -26,6 +26,7 @@ LIMBS = ("front_L1", "front_L2", "rear_L1", "rear_L2")
 FINISH_RGBA = (1.0, 0.85, 0.0, 1.0)
 OBSTACLE_RGBA = (0.45, 0.42, 0.38, 1.0)
 OBSTACLE_HALF_DEPTH = 0.4  # obstacles span the plane (y) so the robot cannot pass beside them
+CHASSIS_COLLIDERS = ("box", "capsule")
 
 
 def import_mjx():
@@ -52,6 +53,10 @@ class Physics:
     # are nearest; max_contact_points keeps the deepest contacts of those.
     max_geom_pairs: int = -1
     max_contact_points: int = -1
+    # The chassis's collider: "box" (the robot's own) or "capsule" (radius = the box's half height,
+    # spanning its length; mass and inertia stay the box's). MJX's box-box pair is its costliest
+    # collision function, and a capsule chassis joins the limbs' cheaper capsule-box group.
+    chassis: str = "box"
 
     def __post_init__(self):
         checks = {
@@ -73,6 +78,8 @@ class Physics:
             v = getattr(self, name)
             if not isinstance(v, int) or not (v == -1 or v >= 1):
                 raise ValueError(f"{name} = {v!r} must be -1 (no cap) or >= 1")
+        if self.chassis not in CHASSIS_COLLIDERS:
+            raise ValueError(f"chassis = {self.chassis!r} must be one of {', '.join(CHASSIS_COLLIDERS)}")
 
     @property
     def steps_per_frame(self) -> int:
@@ -95,6 +102,15 @@ def build_spec(terrain: Terrain, physics: Physics) -> mujoco.MjSpec:
         if getattr(physics, name) >= 1:
             spec.add_numeric(name=name, data=[getattr(physics, name)])
 
+    if physics.chassis == "capsule":
+        box = spec.geom("chassis")
+        hx, hz = box.size[0], box.size[2]
+        # The box keeps the mass and inertia and is drawn; the capsule, massless and unseen, collides.
+        spec.body("chassis").add_geom(
+            name="chassis_collider", type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[hz, 0, 0],
+            fromto=[-(hx - hz), 0, 0, hx - hz, 0, 0], mass=0, contype=box.contype,
+            conaffinity=box.conaffinity, condim=box.condim, solref=box.solref, group=3, rgba=[0, 0, 0, 0])
+        box.contype = box.conaffinity = 0
     world = spec.worldbody
     extent = terrain.length + 10.0
 
@@ -196,4 +212,7 @@ def start(model: mujoco.MjModel, x: float = 0.0, lift: float = 0.0) -> mujoco.Mj
 
 
 def describe(physics: Physics) -> dict:
-    return dataclasses.asdict(physics) | {"integrator": "euler", "cone": "pyramidal"}
+    d = dataclasses.asdict(physics) | {"integrator": "euler", "cone": "pyramidal"}
+    if d["chassis"] == "box":
+        del d["chassis"]  # as recorded before the knob existed, so stored sweeps still resume
+    return d

@@ -118,3 +118,48 @@ def test_scaling_smoke_run_writes_rows_table_and_figure(tmp_path):
     assert (tmp_path / "scaling.png").read_bytes()[:4] == b"\x89PNG"
     scaling.main(argv)  # a rerun resumes: nothing new
     assert len((tmp_path / "runs.jsonl").read_text().splitlines()) == 1
+
+
+def test_step_profile_counts_kernels_outside_fused_computations():
+    import step_profile
+
+    hlo = """HloModule m
+%fused_computation (p: f32[4]) -> f32[4] {
+  %a = f32[4]{0} add(f32[4]{0} %p, f32[4]{0} %p)
+  %b = f32[4]{0} copy(f32[4]{0} %a)
+}
+ENTRY %main (x: f32[4]) -> f32[4] {
+  %f1 = f32[4]{0} fusion(f32[4]{0} %x), kind=kLoop, calls=%fused_computation
+  %c = f32[4]{0} custom-call(f32[4]{0} %f1), custom_call_target="cublas"
+  %f2 = f32[4]{0} fusion(f32[4]{0} %c), kind=kLoop, calls=%fused_computation
+  %t = (f32[4]) tuple(f32[4]{0} %f2)
+}
+"""
+    assert step_profile.kernel_count(hlo) == 3  # two fusions and a library call; fused ops are inside
+
+
+def test_step_profile_loop_nudges_are_numerically_a_no_op():
+    import jax
+    import jax.numpy as jnp
+    import step_profile
+
+    def fn(m, d, s):
+        return {"x": jnp.sin(d["x"]) * m, "n": d["n"] + 1}, s + 1
+
+    d = {"x": jnp.linspace(-3, 3, 7, dtype=jnp.float32), "n": jnp.arange(7)}
+    out, s = step_profile.looped(fn, 5, jax, jnp)(2.0, d, jnp.int32(0))
+    # every iteration starts again from d (nudged by at most 4e-30): the loop repeats one call
+    np.testing.assert_allclose(np.asarray(out["x"]), np.asarray(jnp.sin(d["x"]) * 2.0), rtol=1e-7, atol=1e-28)
+    np.testing.assert_array_equal(np.asarray(out["n"]), np.arange(7) + 1)
+    assert int(s) == 1
+
+
+def test_settings_carry_the_chassis_collider():
+    from mjx_imagine import world
+
+    s = tuning.parse_setting("0.005/4/4/pyramidal/16/24/capsule")
+    assert s.key == "0.005/4/4/pyramidal/16/24/capsule" and "capsule chassis" in s.label
+    assert s.physics(world).chassis == "capsule"
+    assert tuning.parse_setting("0.005/4/4/pyramidal/16/24").physics(world).chassis == "box"
+    with pytest.raises(ValueError, match="chassis"):
+        tuning.parse_setting("0.005/4/4/pyramidal/16/24/sphere")

@@ -74,3 +74,29 @@ def test_contact_caps_reach_the_mjx_model_and_bound_its_contacts():
 def test_physics_refuses_bad_contact_caps(bad):
     with pytest.raises(ValueError, match=next(iter(bad))):
         world.Physics(**bad)
+
+
+def test_capsule_chassis_keeps_the_box_inertia_and_rests_at_the_box_height(flat):
+    """Upside down on the floor (legs in the air), the chassis lies on its collider: a capsule as high
+    as the box and as long, so both come to rest with the chassis centre one half-height up."""
+    heights = {}
+    for chassis in world.CHASSIS_COLLIDERS:
+        m = world.real_world(flat, world.Physics(timestep=0.0025, chassis=chassis))
+        assert m.body("chassis").mass[0] == 5.0
+        np.testing.assert_allclose(m.body("chassis").inertia, [1 / 30, 0.120833, 0.120833], rtol=1e-4)
+        d = mujoco.MjData(m)
+        d.qpos[1], d.qpos[2] = 0.1 - m.body("chassis").pos[2] + 0.05, np.pi  # 5 cm above the floor
+        for _ in range(800):
+            mujoco.mj_step(m, d)
+        touching = {m.geom(d.contact.geom[i][j]).name for i in range(d.ncon) for j in range(2)}
+        assert touching >= {"floor", "chassis" if chassis == "box" else "chassis_collider"}
+        heights[chassis] = d.xpos[m.body("chassis").id][2]
+    assert heights["box"] == pytest.approx(0.1, abs=2e-3)
+    assert heights["capsule"] == pytest.approx(heights["box"], abs=1e-3)
+
+
+def test_physics_refuses_an_unknown_chassis_and_records_the_box_as_before():
+    with pytest.raises(ValueError, match="chassis"):
+        world.Physics(chassis="sphere")
+    assert "chassis" not in world.describe(world.IMAGINED)  # stored sweeps still resume
+    assert world.describe(world.Physics(chassis="capsule"))["chassis"] == "capsule"
