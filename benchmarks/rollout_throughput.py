@@ -52,9 +52,7 @@ def main(argv=None):
 
     from mjx_imagine import imagine, planner, terrain, world
 
-    device = f"{jax.devices()[0].platform}:{jax.devices()[0].device_kind}"
-    print(f"python {platform.python_version()}  jax {jax.__version__}  mujoco {mujoco.__version__}  "
-          f"device {device}  cpus {os.cpu_count()}", flush=True)
+    device = header(jax, mujoco)
     rows = []
     for tname, setting in [(t, s) for t in args.terrains for s in args.physics]:
         t = course(tname, terrain)
@@ -99,6 +97,14 @@ def main(argv=None):
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"device": device, "rows": rows}, f, indent=1)
+
+
+def header(jax, mujoco) -> str:
+    """Prints the versions, device and cores; returns the device as "platform:kind"."""
+    device = f"{jax.devices()[0].platform}:{jax.devices()[0].device_kind}"
+    print(f"python {platform.python_version()}  jax {jax.__version__}  mujoco {mujoco.__version__}  "
+          f"device {device}  cpus {os.cpu_count()}", flush=True)
+    return device
 
 
 def imagination_physics(setting: str, world):

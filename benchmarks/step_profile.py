@@ -31,14 +31,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import re
 import statistics
 import sys
 import time
 
 import numpy as np
-from rollout_throughput import _csv, course, imagination_physics
+from rollout_throughput import _csv, course, header, imagination_physics
 
 # One kernel launch per fusion, library call (cuBLAS, cuSolver, ...) or unfused copy in the
 # optimised HLO; instructions inside fused computations are part of their fusion's kernel.
@@ -211,9 +210,7 @@ def main(argv=None):
 
     mjx = world.import_mjx()
 
-    device = f"{jax.devices()[0].platform}:{jax.devices()[0].device_kind}"
-    print(f"python {platform.python_version()}  jax {jax.__version__}  mujoco {mujoco.__version__}  "
-          f"device {device}", flush=True)
+    device = header(jax, mujoco)
     results = []
     for tname, setting in [(t, s) for t in args.terrains for s in args.physics]:
         physics = imagination_physics(setting, world)
