@@ -55,7 +55,8 @@ class Physics:
     max_contact_points: int = -1
     # The chassis's collider: "box" (the robot's own) or "capsule" (radius = the box's half height,
     # spanning its length; mass and inertia stay the box's). MJX's box-box pair is its costliest
-    # collision function, and a capsule chassis joins the limbs' cheaper capsule-box group.
+    # collision function, and a capsule chassis joins the limbs' cheaper capsule-box group; but its
+    # round ends roll over edges the box catches on, so it ranks worse (results/tuning/cpu-capsule).
     chassis: str = "box"
 
     def __post_init__(self):
