@@ -130,6 +130,7 @@ def settled(im, state, rates, seconds, jax, jnp, mujoco):
 
     from mjx_imagine import imagine
 
+    d0 = im.start(state)  # centres the obstacle window first: the C rollout must meet the obstacles
     init = imagine.full_state(im.model, mujoco.MjData(im.model), state)[None]
     with rollout.Rollout(nthread=os.cpu_count() or 1) as pool:
         states, _ = pool.rollout(im.model, [mujoco.MjData(im.model) for _ in range(os.cpu_count() or 1)],
@@ -138,7 +139,6 @@ def settled(im, state, rates, seconds, jax, jnp, mujoco):
     last = states[:, -1]
     nq, nv, na = im.model.nq, im.model.nv, im.model.na
     dtype = im.template.qpos.dtype
-    d0 = im.start(state)
 
     def one(x, r):
         return d0.replace(qpos=x[1:1 + nq], qvel=x[1 + nq:1 + nq + nv], act=x[1 + nq + nv:1 + nq + nv + na],
