@@ -45,6 +45,7 @@ _KERNEL = re.compile(r"=\s*\S+\s+(fusion|custom-call|copy|sort|scatter|gather|dy
 
 
 def kernel_count(hlo_text: str) -> int:
+    """Kernel launches in an optimised HLO module's text (a loop body counted once)."""
     count, fused = 0, False
     for line in hlo_text.splitlines():
         head = line.lstrip()
@@ -95,8 +96,8 @@ def stages(guards):
 
 def looped(fn, k, jax, jnp):
     """fn applied k times in one jitted loop, so that the time per call is the device's, not the
-    host's dispatch. Every float input is nudged by i * 1e-30 in iteration i (a no-op at float32
-    precision for any value a step holds): without a real dependence on the loop counter, XLA hoists
+    host's dispatch. Every float input is nudged by i * 1e-30 in iteration i (below float32
+    resolution for any nonzero value a step holds; zeros become ~1e-29): without a real dependence on the loop counter, XLA hoists
     the loop-invariant work out of the loop (an optimization barrier does not stop it)."""
     def run(m, d, s):
         def body(i, carry):
