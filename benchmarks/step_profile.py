@@ -133,8 +133,9 @@ def settled(im, state, rates, seconds, jax, jnp, mujoco):
 
     d0 = im.start(state)  # centres the obstacle window first: the C rollout must meet the obstacles
     init = imagine.full_state(im.model, mujoco.MjData(im.model), state)[None]
-    with rollout.Rollout(nthread=os.cpu_count() or 1) as pool:
-        states, _ = pool.rollout(im.model, [mujoco.MjData(im.model) for _ in range(os.cpu_count() or 1)],
+    nthread = os.cpu_count() or 1
+    with rollout.Rollout(nthread=nthread) as pool:
+        states, _ = pool.rollout(im.model, [mujoco.MjData(im.model) for _ in range(nthread)],
                                  init, np.ascontiguousarray(rates[:, None, :]),
                                  nstep=round(seconds / im.model.opt.timestep))
     last = states[:, -1]
@@ -159,14 +160,17 @@ def profile(im, p, settle_s, inner, repeats, jax, jnp, mjx, mujoco, guards, worl
         _, s = guards.step_flags(m, d, s)
         return d, s
 
-    rows, inputs = [], {}
+    # Each stage runs on the previous stage's output; the whole step (and the empty loop) on the start.
+    start, rows = d, []
     for name, fn in stages(guards) + [("step", whole), ("floor", lambda m, d, s: (d, s))]:
-        d_in = inputs["smooth"] if name in ("step", "floor") else d
-        inputs[name] = d_in
-        compile_s, ms, kernels, (out, _) = timed(jax.vmap(fn, in_axes=(None, 0, 0)), (im.mx, d_in, sat),
+        whole_step = name in ("step", "floor")
+        compile_s, ms, kernels, (out, _) = timed(jax.vmap(fn, in_axes=(None, 0, 0)),
+                                                 (im.mx, start if whole_step else d, sat),
                                                  inner, repeats, jax, jnp)
         rows.append({"stage": name, "ms": ms, "compile_s": compile_s, "kernels": kernels})
-        if name not in ("step", "floor"):
+        if name == "collision":
+            after_collision = out._impl
+        if not whole_step:
             d = out
 
     im.imagine(state, rates)
@@ -178,7 +182,6 @@ def profile(im, p, settle_s, inner, repeats, jax, jnp, mjx, mujoco, guards, worl
     rows.append({"stage": "rollout", "ms": 1e3 * statistics.median(walls) / im.nstep,
                  "compile_s": None, "kernels": None})
 
-    after_collision = inputs["constraint"]._impl
     dist = np.asarray(after_collision.contact.dist).reshape(p, -1)
     touching = (dist < 0).sum(axis=1)
     solved = {
