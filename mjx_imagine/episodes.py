@@ -1,10 +1,16 @@
-"""Many episodes advanced together on the mjx backend: each real second, the imagined populations of
-every episode (different terrains, seeds, trials) are stacked in one MJX call; each episode's real
-world is still stepped by its own C MuJoCo model.
+"""Many episodes advanced together on the mjx backend, every imagined robot of every episode on one
+axis; each episode's real world is still stepped by its own C MuJoCo model.
 
-All episodes of a group share one compiled program: the same search and (g, p), and one obstacle
-slot layout wide enough for all their terrains; each episode's obstacle window (geom positions and
-sizes, traced fields) rides along the episode axis of a vmap.
+One jitted call (`generation`) is one generation of every planning cycle in progress, whatever its
+search, g and p. Each episode keeps its own generation counter: a g = 4 episode moves its real robot
+after 4 calls, a g = 30 one after 30, and the calls go on while any episode still plans. Episodes
+that share a search and (g, p) form a cohort, whose search states stack on an episode axis (DE and
+PSO draw partners within an episode, so populations never mix). Each episode's obstacle window and
+start state ride along with its robots as gathered inputs: traced values, no recompile.
+
+Only the robots of episodes in mid-cycle are imagined. The robot axis is compacted to the next of a
+few fixed sizes (FLOOR x 4^k, at most every robot of the group), so a handful of programs compile
+however the episodes finish.
 """
 
 from __future__ import annotations
@@ -12,47 +18,175 @@ from __future__ import annotations
 import functools
 import sys
 import time
-from typing import Callable
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_imagine import imagine, planner
+from mjx_imagine import constants, imagine, planner, search
 from mjx_imagine import window as windowing
 from mjx_imagine.planner import Cycle, Episode, PlanConfig
 from mjx_imagine.terrain import Terrain
 
 WINDOW_FIELDS = ("geom_pos", "geom_size", "geom_rbound", "geom_aabb")
+START_FIELDS = ("time", "qpos", "qvel", "act", "qacc_warmstart")  # what mjx_start copies in
+# The smallest robot axis. Below a few hundred robots a GPU step costs about the same whatever the
+# count (it is bound by kernel latency), so smaller axes would only add compilations.
+FLOOR = 256
+PROGRESS_SECONDS = 10.0
 
 
-@functools.partial(jax.jit, static_argnames=("algo", "generations", "population", "steps_per_frame",
-                                             "sharding"))
-def plan_cycles_mjx(mx, fields, d0, keys, seeds, masks, algo: str, generations: int,
-                    population: int, steps_per_frame: int, sharding=None):
-    """plan_cycle_mjx vmapped over E episodes: fields (each (E, ...)), d0 (an mjx.Data with a
-    leading E axis), keys (E,), seeds (E, p, 4), masks (E, p)."""
+class Cohort(NamedTuple):
+    """Episodes with the same search and (g, p): static, it shapes the compiled program."""
 
-    def one(f, d, k, s, m):
-        return planner.plan_cycle_mjx(mx.replace(**f), d, k, s, m, algo, generations, population,
-                                      steps_per_frame, sharding)
+    algo: str
+    generations: int
+    population: int
+    episodes: int
 
-    return jax.vmap(one)(fields, d0, keys, seeds, masks)
+
+class Cycles(NamedTuple):
+    """The planning cycles of one cohort (leading axis: its E episodes)."""
+
+    search: Any  # the search state, stacked
+    keys: jax.Array  # (E, g, ...) key data of each generation's key
+    generation: jax.Array  # (E,) generations done in this cycle; g between cycles
+    history: jax.Array  # (E, g) best fitness after each generation
+    first_rates: jax.Array  # (E, p, 4) the first generation (seeded candidates included)
+    first_fitness: jax.Array  # (E, p)
+
+
+class Begin(NamedTuple):
+    """Cycles that start at this call (E,) and what they start from."""
+
+    starting: jax.Array  # (E,) bool
+    key: jax.Array  # (E, ...) key data of the episode's planning key
+    seeds: jax.Array  # (E, p, 4)
+    mask: jax.Array  # (E, p)
+
+
+def _where(mask, new, old):
+    """Per-episode select over pytrees with a leading E axis; keeps old's dtypes (no recompile)."""
+    def pick(a, b):
+        m = mask.reshape(mask.shape + (1,) * (b.ndim - 1))
+        return jnp.where(m, a, b).astype(b.dtype)
+
+    return jax.tree.map(pick, new, old)
+
+
+def _key_shape():
+    return jax.random.key_data(jax.random.key(0)).shape
+
+
+@functools.partial(jax.jit, static_argnames="spec")
+def idle(spec: tuple[Cohort, ...]) -> tuple[Cycles, ...]:
+    """Every cohort between cycles (generation = g), with the dtypes `generation` keeps."""
+    out = []
+    for c in spec:
+        s = search.make(c.algo)
+        keys = jax.random.split(jax.random.key(0), c.episodes)
+        state = jax.vmap(lambda k: s.init(k, c.population))(keys)
+        E, g, p = c.episodes, c.generations, c.population
+        cycles = Cycles(state, jnp.zeros((E, g) + _key_shape(), jnp.uint32),
+                        jnp.full(E, g, jnp.int32), jnp.zeros((E, g), jnp.float32),
+                        jnp.zeros((E, p, constants.N_MOTORS), jnp.float32), jnp.zeros((E, p), jnp.float32))
+        out.append(jax.tree.map(lambda x: jnp.asarray(x, x.dtype), cycles))  # strong dtypes
+    return tuple(out)
+
+
+def _begin(s: search.Search, c: Cohort, cycles: Cycles, b: Begin) -> Cycles:
+    """Starts the cycles flagged in b as plan_cycle_mjx does: the same keys, draws and seeds."""
+
+    def fresh(key_data, seeds, mask):
+        k_init, key = jax.random.split(jax.random.wrap_key_data(key_data))
+        state = search.seed(s.init(k_init, c.population), seeds, mask)
+        return state, jax.random.key_data(jax.random.split(key, c.generations))
+
+    state, keys = jax.vmap(fresh)(b.key, b.seeds, b.mask)
+    started = cycles._replace(search=state, keys=keys, generation=jnp.zeros_like(cycles.generation))
+    return _where(b.starting, started, cycles)
+
+
+def _rollout_robots(mx, template, starts, fields, owners, rates, steps_per_frame: int):
+    """rates (N, 4) of robots owned by episodes owners (N,): each starts from its episode's state in
+    its episode's obstacle window. Returns their fitness (N,)."""
+
+    def one(owner, rate):
+        d0 = template.replace(**{k: v[owner] for k, v in starts.items()})
+        m = mx.replace(**{k: v[owner] for k, v in fields.items()})
+        qpos, flagged, _ = imagine._rollout_one(m, d0, rate, steps_per_frame, False)
+        return imagine.fitness_of(qpos[0] - d0.qpos[0], flagged)
+
+    return jax.vmap(one)(owners, rates)
+
+
+@functools.partial(jax.jit, static_argnames=("spec", "steps_per_frame", "sharding"))
+def generation(mx, template, cycles, begins, starts, fields, robots, owners,
+               spec: tuple[Cohort, ...], steps_per_frame: int, sharding=None):
+    """One generation of every cycle in progress (after starting those flagged in begins).
+
+    cycles, begins: one per cohort; starts, fields: each episode's start state and obstacle window
+    (leading axis: every episode, cohort after cohort); robots (N,): indices into the axis of every
+    robot (cohort after cohort, episode after episode), padded with that axis's length; owners (N,):
+    their episodes. Returns the cycles after this generation."""
+    searches = [search.make(c.algo) for c in spec]
+    asked, rates = [], []
+    for s, c, cyc, b in zip(searches, spec, cycles, begins):
+        cyc = _begin(s, c, cyc, b)
+        g = jnp.minimum(cyc.generation, c.generations - 1)
+        key = jax.random.wrap_key_data(cyc.keys[jnp.arange(c.episodes), g])
+        split = jax.vmap(jax.random.split)(key)
+        k_ask, k_tell = split[:, 0], split[:, 1]
+        r, state = jax.vmap(s.ask)(k_ask, cyc.search)
+        asked.append((cyc, state, k_tell))
+        rates.append(r.reshape(-1, constants.N_MOTORS))
+    rates = jnp.concatenate(rates)
+    total = rates.shape[0]
+    mine = rates.at[robots].get(mode="fill", fill_value=0.0)
+    if sharding is not None:
+        mine, owners = (jax.lax.with_sharding_constraint(a, sharding) for a in (mine, owners))
+    fitness = _rollout_robots(mx, template, starts, fields, owners, mine, steps_per_frame)
+    fitness = jnp.full(total, constants.WORST_FITNESS, fitness.dtype).at[robots].set(fitness, mode="drop")
+
+    out, offset = [], 0
+    for s, c, (cyc, state, k_tell) in zip(searches, spec, asked):
+        n = c.episodes * c.population
+        f = fitness[offset:offset + n].reshape(c.episodes, c.population)
+        r = rates[offset:offset + n].reshape(c.episodes, c.population, constants.N_MOTORS)
+        offset += n
+        active = cyc.generation < c.generations
+        told = jax.vmap(s.tell)(k_tell, r, f, state)
+        e, g = jnp.arange(c.episodes), jnp.minimum(cyc.generation, c.generations - 1)
+        first = cyc.generation == 0
+        after = Cycles(told, cyc.keys, cyc.generation + 1,
+                       cyc.history.at[e, g].set(told.best_fitness),
+                       _where(first, r, cyc.first_rates), _where(first, f, cyc.first_fitness))
+        out.append(_where(active, after, cyc))
+    return tuple(out)
+
+
+def axis_size(live: int, total: int, floor: int = FLOOR, devices: int = 1) -> int:
+    """The compacted robot axis for `live` robots out of `total`: floor x 4^k, at most `total`
+    rounded up to a multiple of the devices (floor is a multiple of any device count up to 256)."""
+    size = floor
+    while size < live:
+        size *= 4
+    return min(size, -(-total // devices) * devices)
 
 
 def _group_key(config: PlanConfig):
-    return (config.algo, config.generations, config.population, config.imagined_physics)
+    return config.imagined_physics  # one model, so one robot axis
 
 
 def run_batched(jobs: list[tuple[Terrain, PlanConfig]],
                 progress: Callable[[str], None] | None = None,
                 on_record: Callable[[int, dict], None] | None = None,
-                devices: int | None = None) -> list[dict]:
+                devices: int | None = None, floor: int = FLOOR) -> list[dict]:
     """Runs every (terrain, config) episode; returns their records in the order given.
 
-    Episodes are grouped by (search, g, p, imagined physics); within a group they advance in
-    lockstep, one batched planning call per real second. on_record(index, record) is called the
-    moment an episode ends (so a sweep can save it at once)."""
+    Episodes with the same imagined physics share one robot axis (see the module docstring).
+    on_record(index, record) is called the moment an episode ends (so a sweep can save it at once)."""
     for _, config in jobs:
         if config.calibrate:
             raise ValueError("calibration changes an episode's own model: run it unbatched")
@@ -61,74 +195,158 @@ def run_batched(jobs: list[tuple[Terrain, PlanConfig]],
     for i, (_, config) in enumerate(jobs):
         groups.setdefault(_group_key(config), []).append(i)
     for indices in groups.values():
-        for i, record in _run_group([jobs[i] for i in indices], progress, devices):
+        for i, record in _run_group([jobs[i] for i in indices], progress, devices, floor):
             records[indices[i]] = record
             if on_record is not None:
                 on_record(indices[i], record)
     return records
 
 
-def _run_group(jobs, progress, devices):
-    config0 = jobs[0][1]
+def _run_group(jobs, progress, devices, floor):
+    """Yields (index in jobs, record) as each episode ends."""
     slots = [windowing.slots_for(t) for t, _ in jobs]
     slots = (max(s[0] for s in slots), max(s[1] for s in slots))
     # One imagination (model, template, sharding) for the whole group; each episode its window.
-    im = imagine.Imagination(jobs[0][0], config0.imagined_physics, "mjx", devices=devices,
+    im = imagine.Imagination(jobs[0][0], jobs[0][1].imagined_physics, "mjx", devices=devices,
                              window=windowing.HALF_WIDTH, slots=slots)
     windows = [windowing.Window(t, im.model, windowing.HALF_WIDTH) for t, _ in jobs]
     episodes = [Episode(t, c) for t, c in jobs]
-    p, reported = config0.population, set()
-    t_start = time.perf_counter()
+    stack = _Stack(jobs, im)
+
+    t_start = t_shown = time.perf_counter()
+    calls, reported, previous = 0, set(), None
+    wall = [0.0] * len(jobs)  # planning wall of each episode's cycle in progress
     while True:
-        live = [i for i, e in enumerate(episodes) if not e.done]
-        for i, e in enumerate(episodes):
-            if e.done and i not in reported:
+        for i, ep in enumerate(episodes):
+            if stack.planning[i] or stack.waiting[i]:
+                continue
+            while not ep.done:  # moves that need no planning (recovery) are executed at once
+                request = ep.begin()
+                if request is not None:
+                    x = float(request.state.qpos[0] + im.offset[0])
+                    stack.start(i, request, windows[i].fields(x))
+                    break
+                ep.finish(None, 0.0)
+            if ep.done and i not in reported:
                 reported.add(i)
-                yield i, e.record("mjx", f"{im.device} (batched: {len(episodes)} episodes)",
-                                  im.devices)
-        if not live:
+                yield i, ep.record("mjx", f"{im.device} (stacked: {len(episodes)} episodes)",
+                                   im.devices)
+        planning = [i for i in range(len(jobs)) if stack.planning[i]]
+        if not planning and previous is None:
             return
-        requests = {i: episodes[i].begin() for i in live}
-        planned = [i for i in live if requests[i] is not None]
-        cycles, wall = {}, 0.0
-        if planned:
-            t0 = time.perf_counter()
-            cycles = _plan(im, windows, episodes, requests, planned, config0, p)
-            wall = (time.perf_counter() - t0) / len(planned)
+        t0 = time.perf_counter()
+        # Dispatched without waiting for it: while the device imagines, the host executes the real
+        # moves the previous call's cycles chose (those episodes sit this call out).
+        ended = stack.dispatch(floor) if planning else []
+        calls += bool(planning)
+        if previous is not None:
+            for i, cycle in stack.results(*previous).items():
+                stack.waiting[i] = False
+                episodes[i].finish(cycle, wall[i])
+                wall[i] = 0.0
+        previous = (stack.cycles, ended) if ended else None
+        for i in planning:
+            wall[i] += (time.perf_counter() - t0) / len(planning)
+        if progress is not None and time.perf_counter() - t_shown >= PROGRESS_SECONDS:
+            t_shown = time.perf_counter()
+            progress(f"stacked: {len(reported)}/{len(episodes)} episodes done, call {calls}, "
+                     f"{stack.live} robots imagined (axis {stack.axis}), {t_shown - t_start:.0f} s")
+
+
+class _Stack:
+    """The host side of `generation`: which episodes plan, their inputs, and their results."""
+
+    def __init__(self, jobs, im: imagine.Imagination):
+        self.im = im
+        cohorts: dict[tuple, list[int]] = {}
+        for i, (_, c) in enumerate(jobs):
+            cohorts.setdefault((c.algo, c.generations, c.population), []).append(i)
+        self.spec = tuple(Cohort(*k, len(v)) for k, v in cohorts.items())
+        self.order = [i for v in cohorts.values() for i in v]  # episode slots, cohort after cohort
+        self.slot = {i: k for k, i in enumerate(self.order)}
+        self.cohort_of, self.local, robot0 = {}, {}, {}
+        first = 0
+        for c, (cohort, members) in enumerate(zip(self.spec, cohorts.values())):
+            for e, i in enumerate(members):
+                self.cohort_of[i], self.local[i] = c, e
+                robot0[i] = first + e * cohort.population
+            first += cohort.episodes * cohort.population
+        self.total = first
+        self.robots = {i: np.arange(robot0[i], robot0[i] + jobs[i][1].population) for i in robot0}
+        self.planning = [False] * len(jobs)  # a cycle in progress
+        self.waiting = [False] * len(jobs)  # its cycle ended at the last call, not yet read
+        self.left = [0] * len(jobs)  # generations left in the cycle (the device counts the same)
+        n, t = len(jobs), im.template
+        self.starts = {k: np.zeros((n,) + np.shape(getattr(t, k)), np.float32) for k in START_FIELDS}
+        self.fields = {k: np.repeat(np.asarray(getattr(im.model, k), np.float32)[None], n, 0)
+                       for k in WINDOW_FIELDS}
+        # Placed where the model is, as generation's results are: the same signature every call.
+        self.cycles = jax.device_put(idle(self.spec), im.mx.geom_pos.sharding)
+        self._clear()
+        self.live = self.axis = 0
+
+    def _clear(self):
+        self.begins = [Begin(np.zeros(c.episodes, bool),
+                             np.zeros((c.episodes,) + _key_shape(), np.uint32),
+                             np.zeros((c.episodes, c.population, constants.N_MOTORS), np.float32),
+                             np.zeros((c.episodes, c.population), bool)) for c in self.spec]
+
+    def start(self, i: int, request: planner.Request, window: dict) -> None:
+        """Episode i's next cycle starts at the next call, from request.state in this window."""
+        k, b = self.slot[i], self.begins[self.cohort_of[i]]
+        e, cohort = self.local[i], self.spec[self.cohort_of[i]]
+        for name in START_FIELDS:
+            self.starts[name][k] = getattr(request.state, name)
+        for name, value in window.items():
+            self.fields[name][k] = value
+        seeds, mask = planner.seed_arrays(request.seeds, cohort.population)
+        b.starting[e] = True
+        b.key[e] = np.asarray(jax.random.key_data(request.key))
+        b.seeds[e], b.mask[e] = np.asarray(seeds), np.asarray(mask)
+        self.planning[i], self.left[i] = True, cohort.generations
+
+    def dispatch(self, floor: int) -> list[int]:
+        """Queues one call: every planning episode's next generation. Returns the episodes whose
+        cycle it ends (known here without waiting for the device)."""
+        im = self.im
+        live = [i for i in self.order if self.planning[i]]
+        robots = np.concatenate([self.robots[i] for i in live]).astype(np.int32)
+        owners = np.concatenate([np.full(len(self.robots[i]), self.slot[i]) for i in live])
+        self.live, self.axis = len(robots), axis_size(len(robots), self.total, floor, im.devices)
+        pad = self.axis - len(robots)
+        robots = np.concatenate([robots, np.full(pad, self.total, np.int32)])
+        owners = np.concatenate([owners, np.zeros(pad, owners.dtype)]).astype(np.int32)
+        args = im.place((self.cycles, self.begins, self.starts, self.fields, robots, owners))
+        self.cycles = generation(im.mx, im.template, *args, spec=self.spec,
+                                 steps_per_frame=im.steps_per_frame, sharding=im.sharding)
+        self._clear()
+        ended = []
         for i in live:
-            episodes[i].finish(cycles.get(i), wall if i in cycles else 0.0)
-        if progress is not None:
-            done = sum(e.done for e in episodes)
-            progress(f"batched {config0.algo} {config0.generations}x{p}: {done}/{len(episodes)} "
-                     f"episodes done, {time.perf_counter() - t_start:.0f} s")
+            self.left[i] -= 1
+            if self.left[i] == 0:
+                self.planning[i], self.waiting[i] = False, True
+                ended.append(i)
+        return ended
 
-
-def _plan(im, windows, episodes, requests, planned, config, p) -> dict[int, Cycle]:
-    """One batched planning call over all episodes of the group (fixed E: episodes without a
-    request repeat a planned one's inputs and their results are dropped, so E never recompiles)."""
-    E = len(episodes)
-    order = [i if requests.get(i) is not None else planned[0] for i in range(E)]
-    fields = {k: [] for k in WINDOW_FIELDS}
-    starts, keys, seeds, masks = [], [], [], []
-    dtype = im.mx.geom_pos.dtype
-    for i in order:
-        r = requests[i]
-        x = float(r.state.qpos[0] + im.offset[0])
-        for k, v in windows[i].fields(x).items():
-            fields[k].append(np.asarray(v))
-        starts.append(imagine.mjx_start(im.mx, im.template, r.state))
-        keys.append(r.key)
-        s, m = planner.seed_arrays(r.seeds, p)
-        seeds.append(s)
-        masks.append(m)
-    fields = {k: jnp.asarray(np.stack(v), dtype) for k, v in fields.items()}
-    d0 = jax.tree.map(lambda *xs: jnp.stack(xs), *starts)
-    args = im.place((fields, d0, jnp.stack(keys), jnp.stack(seeds), jnp.stack(masks)))
-    out = plan_cycles_mjx(im.mx, *args, config.algo, config.generations, p, im.steps_per_frame,
-                          im.sharding)
-    out = [np.asarray(a, np.float64) for a in out]
-    return {i: Cycle(out[0][i], float(out[1][i]), out[2][i], out[3][i], out[4][i], out[5][i])
-            for i in planned}
+    def results(self, cycles: tuple[Cycles, ...], ended: list[int]) -> dict[int, Cycle]:
+        """The cycles of `ended` episodes, read from the call that ended them (waits for it)."""
+        done = {}
+        for c in sorted({self.cohort_of[i] for i in ended}):
+            cyc = cycles[c]
+            assert np.all(np.asarray(cyc.generation)[[self.local[i] for i in ended
+                                                       if self.cohort_of[i] == c]]
+                          == self.spec[c].generations), "host and device disagree on a cycle's end"
+            s = cyc.search
+            rates, fitness, last = (np.asarray(a, np.float64)
+                                    for a in (s.best_rates, s.best_fitness, s.population))
+            history, first, first_fit = (np.asarray(a, np.float64)
+                                         for a in (cyc.history, cyc.first_rates, cyc.first_fitness))
+            for i in ended:
+                if self.cohort_of[i] == c:
+                    e = self.local[i]
+                    done[i] = Cycle(rates[e], float(fitness[e]), history[e], last[e], first[e],
+                                    first_fit[e])
+        return done
 
 
 def stderr_progress(line: str) -> None:

@@ -493,8 +493,9 @@ def finish_row(task: dict, row: dict, rec: dict) -> dict:
 
 
 def _execute_batched(tasks: list[dict], on_done) -> None:
-    """The mjx backend: every episode of the sweep advanced together, their imagined populations
-    stacked in one MJX call per real second (see episodes.py); each run is recorded as it ends."""
+    """The mjx backend: every episode of the sweep advanced together, the imagined robots of all of
+    them on one axis of one MJX call per generation (see episodes.py); each run is recorded as it
+    ends."""
     from mjx_imagine import episodes, terrain
 
     jobs = [(terrain.load(t["terrain_path"]), t["config"]) for t in tasks]
@@ -503,7 +504,8 @@ def _execute_batched(tasks: list[dict], on_done) -> None:
         row = dict(task["row"])
         row["terrain_sha256"] = sha256(task["terrain_path"])
         rows.append(row)
-    episodes.run_batched(jobs, on_record=lambda i, rec: on_done(finish_row(tasks[i], rows[i], rec)))
+    episodes.run_batched(jobs, progress=episodes.stderr_progress,
+                         on_record=lambda i, rec: on_done(finish_row(tasks[i], rows[i], rec)))
 
 
 def _worker_init():

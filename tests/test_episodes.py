@@ -1,4 +1,4 @@
-"""Batched episodes on the mjx backend give the same records as the episodes run one by one."""
+"""Stacked episodes on the mjx backend give the same records as the episodes run one by one."""
 
 import numpy as np
 import pytest
@@ -6,37 +6,69 @@ import pytest
 from mjx_imagine import episodes, imagine, planner, terrain, window
 from mjx_imagine.planner import PlanConfig
 
-# Both paths run the same float32 program per episode (vmapped over episodes or not); XLA may fuse
-# the batched one differently, so real moves are compared to a tolerance, over a short horizon.
+# Both paths run the same float32 program per robot (vmapped over the stacked robot axis or over one
+# population); XLA may fuse them differently, so real moves are compared to a tolerance, over a short
+# horizon.
 DX_ATOL = 1e-3  # m
 RATES_ATOL = 1e-3  # rad/s
 
 
 @pytest.fixture(scope="module")
 def jobs():
-    cfg = PlanConfig(algo="de", generations=2, population=4, backend="mjx", max_seconds=2)
+    # Two searches with different g and p on one robot axis: job 0 and 2 share a cohort, job 1 has
+    # its own, and its cycles end on other calls than theirs.
+    flat = terrain.generate("flat", 0, length=2.0)
     # Few obstacle slots (the alternator's) keep the MJX compilation cheap on a CPU.
-    courses = [terrain.generate("flat", 0, length=2.0), terrain.generate("alternator", 1, length=6.0)]
-    return [(t, PlanConfig(**{**cfg.__dict__, "seed": k})) for k, t in enumerate(courses)]
+    alternator = terrain.generate("alternator", 1, length=6.0)
+    de = dict(algo="de", generations=2, population=4, backend="mjx", max_seconds=2)
+    pso = dict(algo="pso", generations=3, population=3, backend="mjx", max_seconds=2)
+    return [(flat, PlanConfig(**de, seed=0)), (alternator, PlanConfig(**pso, seed=1)),
+            (alternator, PlanConfig(**de, seed=2))]
 
 
-def test_batched_equals_one_by_one(jobs):
+@pytest.fixture(scope="module")
+def runs(jobs):
     slots = tuple(max(window.slots_for(t)[k] for t, _ in jobs) for k in (0, 1))
     single = []
     for t, cfg in jobs:
         im = imagine.Imagination(t, cfg.imagined_physics, "mjx", slots=slots)
         single.append(planner.run_episode(t, cfg, imagination=im))
+    compiled = episodes.generation._cache_size()
     seen = []
-    batched = episodes.run_batched(jobs, on_record=lambda i, r: seen.append(i))
-    assert sorted(seen) == [0, 1]
-    for a, b in zip(single, batched):
-        assert a["terrain"] == b["terrain"] and a["finished"] == b["finished"]
+    stacked = episodes.run_batched(jobs, on_record=lambda i, r: seen.append(i))
+    return single, stacked, seen, episodes.generation._cache_size() - compiled
+
+
+def test_stacked_equals_one_by_one(runs):
+    single, stacked, seen, _ = runs
+    assert sorted(seen) == [0, 1, 2]
+    for a, b in zip(single, stacked):
+        assert (a["terrain"], a["algo"], a["finished"]) == (b["terrain"], b["algo"], b["finished"])
         assert len(a["moves"]) == len(b["moves"])
         for ma, mb in zip(a["moves"], b["moves"]):
             assert ma["kind"] == mb["kind"]
             np.testing.assert_allclose(ma["rates"], mb["rates"], atol=RATES_ATOL)
             assert ma["real_dx"] == pytest.approx(mb["real_dx"], abs=DX_ATOL)
-    assert batched[1]["terrain"] == "alternator-1" and batched[0]["moves"][-1]["x"] > 0.3
+            if ma["imagined_dx"] is not None:
+                assert ma["imagined_dx"] == pytest.approx(mb["imagined_dx"], abs=DX_ATOL)
+    assert stacked[1]["terrain"] == "alternator-1" and stacked[0]["moves"][-1]["x"] > 0.3
+    assert "stacked: 3 episodes" in stacked[0]["device"]
+
+
+def test_one_program_for_the_whole_run(runs):
+    # 11 robots fit one axis size; starting, ending and moving cycles change no compiled shape.
+    assert runs[3] == 1
+
+
+def test_axis_sizes():
+    assert episodes.axis_size(11, 11) == 11  # never more than every robot
+    assert episodes.axis_size(8400, 8400) == 8400
+    assert episodes.axis_size(4000, 8400) == 4096
+    assert episodes.axis_size(1100, 8400) == 4096
+    assert episodes.axis_size(30, 8400) == episodes.FLOOR
+    assert episodes.axis_size(30, 8400, floor=8) == 32
+    assert episodes.axis_size(8400, 8400, devices=8) == 8400
+    assert episodes.axis_size(8401, 8401, devices=8) == 8408  # a multiple of the devices
 
 
 def test_calibration_is_refused(jobs):

@@ -253,11 +253,11 @@ def test_bad_folders_exit_2(tmp_path, capsys):
 
 
 def test_mjx_backend_advances_episodes_together(tmp_path):
-    # One search and one config: one batched program, compiled once, for both trials.
+    # Both trials on one stacked robot axis, one program compiled once.
     out = tmp_path / "mjx"
     grid = ["--configs", "1x2", "--terrains", "flat", "--algos", "random", "--length", "1.2",
             "--max-seconds", "3", "--backend", "mjx", "--trials", "2", "--no-report"]
     assert trials.main(grid + ["--out", str(out)]) == 0
     rows = lines(out / "trials.jsonl")
     assert {r["key"] for r in rows} == {"1x2/flat/0/random", "1x2/flat/1/random"}
-    assert all(r["backend"] == "mjx" and "batched: 2 episodes" in r["device"] for r in rows)
+    assert all(r["backend"] == "mjx" and "stacked: 2 episodes" in r["device"] for r in rows)
