@@ -70,6 +70,7 @@ OK, NONFINITE, SPEED, PENETRATION, SATURATION = range(len(REASONS))
 
 _DIVERGENCE = (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPOS,
                mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADCTRL)
+_DIVERGENCE_INDEX = np.array([int(w) for w in _DIVERGENCE])
 
 
 def fresh(model) -> np.ndarray:
@@ -93,7 +94,7 @@ def deepest(data: mujoco.MjData) -> float:
     """The deepest contact distance (m, <= 0), 0 when nothing touches."""
     if data.ncon == 0:
         return 0.0
-    return min(0.0, float(np.min(data.contact.dist[:data.ncon])))
+    return min(0.0, float(data.contact.dist[:data.ncon].min()))
 
 
 def servo_saturation(model: mujoco.MjModel, ctrl, qvel) -> np.ndarray:
@@ -135,17 +136,20 @@ def check(model: mujoco.MjModel, data: mujoco.MjData, saturated_steps):
     saturated_steps: (nu,) ints, consecutive steps each motor has been at its force limit; pass the
     returned array to the next call (guards.fresh(model) at the start of a move)."""
     steps = np.where(saturated(model, data), np.asarray(saturated_steps) + 1, 0)
-    if any(data.warning[w].number for w in _DIVERGENCE):
+    if data.warning.number[_DIVERGENCE_INDEX].any():
         return False, "nonfinite: MuJoCo reset a diverging simulation", steps
-    if not (np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.qvel))):
-        return False, "nonfinite: NaN or inf in qpos/qvel", steps
-    speed = float(np.max(np.abs(data.qvel)))
-    if speed > constants.MAX_SPEED:
-        return False, f"speed: |qvel| = {speed:.3g} > {constants.MAX_SPEED:g}", steps
+    qpos, qvel = data.qpos, data.qvel
+    speed = float(np.abs(qvel).max())
+    # A cheap screen (it runs every real physics step): NaN fails the comparison and poisons the sum.
+    if not (speed <= constants.MAX_SPEED and np.isfinite(qpos.sum())):
+        if not (np.all(np.isfinite(qpos)) and np.all(np.isfinite(qvel))):
+            return False, "nonfinite: NaN or inf in qpos/qvel", steps
+        if speed > constants.MAX_SPEED:
+            return False, f"speed: |qvel| = {speed:.3g} > {constants.MAX_SPEED:g}", steps
     depth = deepest(data)
     if depth < PENETRATION_LIMIT:
         return False, f"penetration: contact {depth:.3g} m < {PENETRATION_LIMIT:g} m", steps
-    if np.any(steps * model.opt.timestep > SATURATION_SECONDS):
+    if steps.max(initial=0) * model.opt.timestep > SATURATION_SECONDS:
         motor = int(np.argmax(steps))
         name = model.actuator(motor).name or str(motor)
         return False, (f"saturation: motor {name} at its force limit for "
