@@ -168,7 +168,8 @@ def generation(mx, template, cycles, begins, starts, fields, robots, owners,
 
 def axis_size(live: int, total: int, floor: int = FLOOR, devices: int = 1) -> int:
     """The compacted robot axis for `live` robots out of `total`: floor x 4^k, at most `total`
-    rounded up to a multiple of the devices (floor is a multiple of any device count up to 256)."""
+    rounded up to a multiple of the devices (FLOOR x 4^k is a multiple of any power-of-two device
+    count up to 256)."""
     size = floor
     while size < live:
         size *= 4
