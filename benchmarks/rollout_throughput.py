@@ -37,6 +37,9 @@ def main(argv=None):
     ap.add_argument("--windows", type=_csv(str), default=["auto"],
                     help="mjx obstacle window: auto (windowed), off (full course), or both: auto,off")
     ap.add_argument("--devices", type=int, default=None, help="mjx: devices to shard over (default all)")
+    ap.add_argument("--slots", type=_csv(str), default=["auto"],
+                    help="mjx window: obstacle slots per shape, auto (the terrain's) or BOXES/SPHERES, "
+                         "e.g. auto,24/16 (the paper grid's stacked axis holds every terrain's slots)")
     ap.add_argument("--threads", type=int, default=None, help="cpu backend threads (default: all)")
     ap.add_argument("--raw", action="store_true", help="pair cpu rows with raw mujoco.rollout")
     ap.add_argument("--cycle", type=int, default=0, help="also time an mjx planning cycle of G generations")
@@ -57,11 +60,13 @@ def main(argv=None):
     for tname, setting in [(t, s) for t in args.terrains for s in args.physics]:
         t = course(tname, terrain)
         physics = imagination_physics(setting, world)
-        for backend, win in [(b, w) for b in args.backends
-                             for w in (args.windows if b == "mjx" else ["off"])]:
+        for backend, win, slots in [(b, w, k) for b in args.backends
+                                    for w in (args.windows if b == "mjx" else ["off"])
+                                    for k in (args.slots if b == "mjx" and w == "auto" else ["auto"])]:
             im = imagine.Imagination(t, physics, backend, nthread=args.threads,
                                      devices=args.devices if backend == "mjx" else None,
-                                     window="auto" if win == "auto" else None)
+                                     window="auto" if win == "auto" else None,
+                                     slots=None if slots == "auto" else tuple(map(int, slots.split("/"))))
             state = world.capture(world.start(im.model))
             for p in args.populations:
                 rates = np.random.default_rng(0).uniform(-6, 6, (p, 4))
@@ -78,6 +83,7 @@ def main(argv=None):
                     "terrain": tname, "backend": backend, "device": device if backend == "mjx" else im.device,
                     "population": p, "ngeom": int(im.model.ngeom), "timestep": im.model.opt.timestep,
                     "obstacles": len(t.obstacles), "window": im.window is not None,
+                    "slots": (len(im.window.box_ids), len(im.window.sphere_ids)) if im.window else None,
                     "devices": im.devices, "physics": setting,
                     "solver": f"{physics.iterations}/{physics.ls_iterations}",
                     "caps": f"{physics.max_geom_pairs}/{physics.max_contact_points}",
