@@ -12,7 +12,7 @@ import pytest
 SCRIPT = textwrap.dedent("""
     import json
     import jax, jax.numpy as jnp
-    from mjx_imagine import imagine, planner, terrain, world
+    from mjx_imagine import episodes, imagine, planner, terrain, world
     t = terrain.generate("flat", 0, length=3.0)
     state = world.capture(world.start(world.imagination_model(t)))
     out = {"devices": len(jax.devices())}
@@ -26,6 +26,14 @@ SCRIPT = textwrap.dedent("""
                   "first_fitness": c.first_fitness.tolist(), "devices": im.devices,
                   "mesh": 0 if im.sharding is None else im.sharding.mesh.size,
                   "sharded_hlo": ('"population"=4' in hlo and "sharding_constraint" in hlo)}
+    # Stacked episodes: 2 x 6 robots on one axis split over the 4 devices, against one by one.
+    jobs = [(t, planner.PlanConfig(algo="de", generations=2, population=6, backend="mjx",
+                                   max_seconds=1, seed=k)) for k in (0, 1)]
+    one = [planner.run_episode(t, c, imagination=imagine.Imagination(t, backend="mjx", devices=1))
+           for t, c in jobs]
+    stacked = episodes.run_batched(jobs, devices=4)
+    out["stacked"] = {"devices": [r["devices"] for r in stacked],
+                      "dx": [[r["moves"][0]["real_dx"] for r in rs] for rs in (one, stacked)]}
     print(json.dumps(out))
 """)
 
@@ -49,6 +57,12 @@ def test_four_devices_match_one(result):
     assert four["first_fitness"] == pytest.approx(one["first_fitness"], abs=TOLERANCE)
     assert (one["devices"], one["mesh"]) == (1, 0) and (four["devices"], four["mesh"]) == (4, 4)
     assert four["sharded_hlo"] and not one["sharded_hlo"]
+
+
+def test_stacked_episodes_over_four_devices(result):
+    s = result["stacked"]
+    assert s["devices"] == [4, 4]
+    assert s["dx"][1] == pytest.approx(s["dx"][0], abs=TOLERANCE)
 
 
 def test_population_not_a_multiple_of_devices(result):
