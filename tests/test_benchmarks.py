@@ -163,3 +163,16 @@ def test_settings_carry_the_chassis_collider():
     assert tuning.parse_setting("0.005/4/4/pyramidal/16/24").physics(world).chassis == "box"
     with pytest.raises(ValueError, match="chassis"):
         tuning.parse_setting("0.005/4/4/pyramidal/16/24/sphere")
+
+
+def test_grid_schedule_replays_the_stacked_runner():
+    import grid_schedule
+
+    rows = [{"key": "a", "planned_moves": 3, "generations": 2, "population": 5},
+            {"key": "b", "planned_moves": 1, "generations": 4, "population": 30}]
+    s = grid_schedule.schedule(rows, floor=8)
+    # a is live for 3 x (2 + 1) = 9 calls, b for 1 x (4 + 1) = 5.
+    assert (s["calls"], s["robots"], s["longest"]) == (9, 35, "a")
+    assert s["live"].tolist() == [35] * 5 + [5] * 4
+    assert s["axis"].tolist() == [35] * 5 + [8] * 4  # never more than every robot; the floor below
+    assert grid_schedule.cost(s["axis"], {8: 1.0, 35: 2.0}) == pytest.approx(5 * 2.0 + 4 * 1.0)
