@@ -30,7 +30,6 @@ from mjx_imagine.planner import Cycle, Episode, PlanConfig
 from mjx_imagine.terrain import Terrain
 
 WINDOW_FIELDS = ("geom_pos", "geom_size", "geom_rbound", "geom_aabb")
-START_FIELDS = ("time", "qpos", "qvel", "act", "qacc_warmstart")  # what mjx_start copies in
 # The smallest robot axis. Below a few hundred robots a GPU step costs about the same whatever the
 # count (it is bound by kernel latency), so smaller axes would only add compilations.
 FLOOR = 256
@@ -139,7 +138,7 @@ def generation(mx, template, cycles, begins, starts, fields, robots, owners,
         split = jax.vmap(jax.random.split)(key)
         k_ask, k_tell = split[:, 0], split[:, 1]
         r, state = jax.vmap(s.ask)(k_ask, cyc.search)
-        asked.append((cyc, state, k_tell))
+        asked.append((cyc, state, k_tell, g))
         rates.append(r.reshape(-1, constants.N_MOTORS))
     rates = jnp.concatenate(rates)
     total = rates.shape[0]
@@ -150,17 +149,16 @@ def generation(mx, template, cycles, begins, starts, fields, robots, owners,
     fitness = jnp.full(total, constants.WORST_FITNESS, fitness.dtype).at[robots].set(fitness, mode="drop")
 
     out, offset = [], 0
-    for s, c, (cyc, state, k_tell) in zip(searches, spec, asked):
+    for s, c, (cyc, state, k_tell, g) in zip(searches, spec, asked):
         n = c.episodes * c.population
         f = fitness[offset:offset + n].reshape(c.episodes, c.population)
         r = rates[offset:offset + n].reshape(c.episodes, c.population, constants.N_MOTORS)
         offset += n
         active = cyc.generation < c.generations
         told = jax.vmap(s.tell)(k_tell, r, f, state)
-        e, g = jnp.arange(c.episodes), jnp.minimum(cyc.generation, c.generations - 1)
         first = cyc.generation == 0
         after = Cycles(told, cyc.keys, cyc.generation + 1,
-                       cyc.history.at[e, g].set(told.best_fitness),
+                       cyc.history.at[jnp.arange(c.episodes), g].set(told.best_fitness),
                        _where(first, r, cyc.first_rates), _where(first, f, cyc.first_fitness))
         out.append(_where(active, after, cyc))
     return tuple(out)
@@ -278,7 +276,7 @@ class _Stack:
         self.waiting = [False] * len(jobs)  # its cycle ended at the last call, not yet read
         self.left = [0] * len(jobs)  # generations left in the cycle (the device counts the same)
         n, t = len(jobs), im.template
-        self.starts = {k: np.zeros((n,) + np.shape(getattr(t, k)), np.float32) for k in START_FIELDS}
+        self.starts = {k: np.zeros((n,) + np.shape(getattr(t, k)), np.float32) for k in imagine.START_FIELDS}
         self.fields = {k: np.repeat(np.asarray(getattr(im.model, k), np.float32)[None], n, 0)
                        for k in WINDOW_FIELDS}
         # Placed where the model is, as generation's results are: the same signature every call.
@@ -296,7 +294,7 @@ class _Stack:
         """Episode i's next cycle starts at the next call, from request.state in this window."""
         k, b = self.slot[i], self.begins[self.cohort_of[i]]
         e, cohort = self.local[i], self.spec[self.cohort_of[i]]
-        for name in START_FIELDS:
+        for name in imagine.START_FIELDS:
             self.starts[name][k] = getattr(request.state, name)
         for name, value in window.items():
             self.fields[name][k] = value
@@ -333,20 +331,17 @@ class _Stack:
         """The cycles of `ended` episodes, read from the call that ended them (waits for it)."""
         done = {}
         for c in sorted({self.cohort_of[i] for i in ended}):
-            cyc = cycles[c]
-            assert np.all(np.asarray(cyc.generation)[[self.local[i] for i in ended
-                                                       if self.cohort_of[i] == c]]
-                          == self.spec[c].generations), "host and device disagree on a cycle's end"
+            cyc, members = cycles[c], [i for i in ended if self.cohort_of[i] == c]
+            local = [self.local[i] for i in members]
+            assert np.all(np.asarray(cyc.generation)[local] == self.spec[c].generations), \
+                "host and device disagree on a cycle's end"
             s = cyc.search
             rates, fitness, last = (np.asarray(a, np.float64)
                                     for a in (s.best_rates, s.best_fitness, s.population))
             history, first, first_fit = (np.asarray(a, np.float64)
                                          for a in (cyc.history, cyc.first_rates, cyc.first_fitness))
-            for i in ended:
-                if self.cohort_of[i] == c:
-                    e = self.local[i]
-                    done[i] = Cycle(rates[e], float(fitness[e]), history[e], last[e], first[e],
-                                    first_fit[e])
+            for i, e in zip(members, local):
+                done[i] = Cycle(rates[e], float(fitness[e]), history[e], last[e], first[e], first_fit[e])
         return done
 
 

@@ -130,16 +130,13 @@ def imagine_mjx(mx, d0, rates, steps_per_frame: int, record: bool = False, shard
     return rollout_population(mx, d0, rates, steps_per_frame, record, sharding)
 
 
+START_FIELDS = ("time", "qpos", "qvel", "act", "qacc_warmstart")  # what the real state sets
+
+
 def mjx_start(mx, template, state: world.State):
     """The real state copied into an mjx.Data (the template fixes shapes and dtypes)."""
     dtype = template.qpos.dtype
-    return template.replace(
-        time=jnp.asarray(state.time, dtype),
-        qpos=jnp.asarray(state.qpos, dtype),
-        qvel=jnp.asarray(state.qvel, dtype),
-        act=jnp.asarray(state.act, dtype),
-        qacc_warmstart=jnp.asarray(state.qacc_warmstart, dtype),
-    )
+    return template.replace(**{k: jnp.asarray(getattr(state, k), dtype) for k in START_FIELDS})
 
 
 # ------------------------------------------------------------------------------------------------
