@@ -45,8 +45,9 @@ def main(argv=None):
     ap.add_argument("--cycle", type=int, default=0, help="also time an mjx planning cycle of G generations")
     ap.add_argument("--physics", type=_csv(str), default=["default"],
                     help="imagination settings to compare: default (world.IMAGINED) or "
-                         "TIMESTEP/ITERATIONS/LS_ITERATIONS/MAX_GEOM_PAIRS/MAX_CONTACT_POINTS[/CHASSIS] "
-                         "(-1 = no cap; CHASSIS box or capsule), e.g. default,0.005/4/4/16/24/capsule")
+                         "TIMESTEP/ITERATIONS/LS_ITERATIONS/MAX_GEOM_PAIRS/MAX_CONTACT_POINTS[/CHASSIS]"
+                         "[/PAIR_CAPS] (-1 = no cap; CHASSIS box or capsule; PAIR_CAPS e.g. "
+                         "box-box=4+capsule-box=8), e.g. default,0.005/4/4/16/24/capsule")
     ap.add_argument("--json", default=None, help="write the rows to this file")
     args = ap.parse_args(argv)
 
@@ -116,10 +117,12 @@ def header(jax, mujoco) -> str:
 def imagination_physics(setting: str, world):
     if setting == "default":
         return world.IMAGINED
-    dt, it, ls, pairs, points, *chassis = setting.split("/")
+    dt, it, ls, pairs, points, *rest = setting.split("/")
+    caps = [c for r in rest if "=" in r for c in world.parse_pair_caps(r)]
+    chassis = [r for r in rest if "=" not in r]
     return world.Physics(timestep=float(dt), iterations=int(it), ls_iterations=int(ls),
                          max_geom_pairs=int(pairs), max_contact_points=int(points),
-                         chassis=chassis[0] if chassis else "box")
+                         chassis=chassis[0] if chassis else "box", pair_caps=tuple(caps))
 
 
 def course(name, terrain):

@@ -83,6 +83,7 @@ class Setting:
     max_geom_pairs: int = -1  # MJX's contact caps (world.Physics; C MuJoCo ignores them)
     max_contact_points: int = -1
     chassis: str = "box"  # world.Physics.chassis: the chassis's collider
+    pair_caps: str = ""  # world.Physics.pair_caps as written, e.g. "box-box=4+capsule-box=8"
 
     @property
     def capped(self) -> bool:
@@ -91,6 +92,7 @@ class Setting:
     @property
     def key(self) -> str:
         chassis = f"/{self.chassis}" if self.chassis != "box" else ""
+        chassis += f"/{self.pair_caps}" if self.pair_caps else ""
         caps = f"/{self.max_geom_pairs}/{self.max_contact_points}" if self.capped or chassis else ""
         return f"{self.timestep:g}/{self.iterations}/{self.ls_iterations}/{self.cone}{caps}{chassis}"
 
@@ -99,6 +101,7 @@ class Setting:
         c = "ell" if self.cone == "elliptic" else "pyr"
         caps = f", caps {self.max_geom_pairs}/{self.max_contact_points}" if self.capped else ""
         caps += f", {self.chassis} chassis" if self.chassis != "box" else ""
+        caps += f", pairs {self.pair_caps.replace('+', ' ')}" if self.pair_caps else ""
         tag = {"grid": "", "reference": " (reference)", "real": " (real world)",
                "floor": " (floor: reference, start off by 1e-3 rad)"}[self.role]
         return f"dt {self.timestep:g}, it {self.iterations}, ls {self.ls_iterations}, {c}{caps}{tag}"
@@ -106,17 +109,20 @@ class Setting:
     def physics(self, world):
         return world.Physics(timestep=self.timestep, iterations=self.iterations,
                              ls_iterations=self.ls_iterations, max_geom_pairs=self.max_geom_pairs,
-                             max_contact_points=self.max_contact_points, chassis=self.chassis)
+                             max_contact_points=self.max_contact_points, chassis=self.chassis,
+                             pair_caps=world.parse_pair_caps(self.pair_caps))
 
 
 def parse_setting(text: str, role: str = "grid") -> Setting:
     """"0.005/8/8", "0.005/8/8/elliptic", with MJX's contact caps (max_geom_pairs,
-    max_contact_points; -1 = none) "0.005/8/8/pyramidal/16/24", and with another chassis collider
-    "0.005/8/8/pyramidal/16/24/capsule"."""
+    max_contact_points; -1 = none) "0.005/8/8/pyramidal/16/24", with another chassis collider
+    "0.005/8/8/pyramidal/16/24/capsule", and with caps for single pairs of geom types (pairs.py)
+    "0.005/4/4/pyramidal/16/8/box-box=4+capsule-box=8"."""
     parts = text.split("/")
-    if len(parts) not in (3, 4, 6, 7):
-        raise ValueError("a setting is TIMESTEP/ITERATIONS/LS_ITERATIONS[/CONE[/PAIRS/POINTS[/CHASSIS]]], "
-                         f"got {text!r}")
+    pair_caps = parts.pop() if len(parts) >= 7 and "=" in parts[-1] else ""
+    if len(parts) not in (3, 4, 6, 7) or (pair_caps and len(parts) < 6):
+        raise ValueError("a setting is TIMESTEP/ITERATIONS/LS_ITERATIONS[/CONE[/PAIRS/POINTS[/CHASSIS]"
+                         f"[/PAIR_CAPS]]], got {text!r}")
     cone = parts[3] if len(parts) >= 4 else "pyramidal"
     if cone not in ("pyramidal", "elliptic"):
         raise ValueError(f"cone must be pyramidal or elliptic, got {cone!r}")
@@ -124,7 +130,7 @@ def parse_setting(text: str, role: str = "grid") -> Setting:
     chassis = parts[6] if len(parts) == 7 else "box"
     if chassis not in ("box", "capsule"):
         raise ValueError(f"chassis must be box or capsule, got {chassis!r}")
-    return Setting(float(parts[0]), int(parts[1]), int(parts[2]), cone, role, *caps, chassis)
+    return Setting(float(parts[0]), int(parts[1]), int(parts[2]), cone, role, *caps, chassis, pair_caps)
 
 
 def grid(timesteps, iterations, ls_iterations, elliptic_timesteps, elliptic_ls) -> list[Setting]:
@@ -464,7 +470,8 @@ def write_table(path, doc):
     def order(r):
         role = {"reference": 0, "floor": 1, "real": 2, "grid": 3}[r["role"]]
         return (role, r["timestep"], r["cone"], r["iterations"], r["ls_iterations"],
-                r.get("max_geom_pairs", -1), r.get("max_contact_points", -1), r.get("chassis", "box"))
+                r.get("max_geom_pairs", -1), r.get("max_contact_points", -1), r.get("chassis", "box"),
+                r.get("pair_caps", ""))
 
     for r in sorted(rows, key=order):
         mark = " *" if r["key"] in front else ""

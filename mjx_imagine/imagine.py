@@ -5,8 +5,9 @@ its own motor rates for one second.
     result = imagination.imagine(world.capture(data), rates)   # rates: (p, 4) -> result.fitness: (p,)
 
 Two backends share that signature:
-- mjx: jit(vmap(scan(mjx.step))) with the mjx.Model passed as an argument, so one compilation serves
-  every call with the same model structure and population size;
+- mjx: jit(vmap(scan(pairs.step))) (MJX's step with a cap per pair of geom types) with the mjx.Model
+  passed as an argument, so one compilation serves every call with the same model structure and
+  population size;
 - cpu: the same population through mujoco.rollout's thread pool on the float64 C engine.
 """
 
@@ -76,12 +77,13 @@ def fitness_of(dx, flagged):
 def _rollout_one(mx, d0, rates, steps_per_frame: int, record: bool):
     """One imagined robot for one second: (50 frames x steps_per_frame) mjx steps, with the guards
     (guards.py) checked at every step; a robot that trips one is flagged."""
-    mjx = world.import_mjx()
+    from mjx_imagine import pairs  # imports MJX: only where the mjx backend runs
+
     d = d0.replace(ctrl=rates.astype(d0.ctrl.dtype))
 
     def step(carry, _):
         d, code, saturated = carry
-        d = mjx.step(mx, d)
+        d = pairs.step(mx, d)
         new, saturated = guards.step_flags(mx, d, saturated)
         return (d, guards.first_flag(code, new), saturated), None
 

@@ -27,6 +27,8 @@ FINISH_RGBA = (1.0, 0.85, 0.0, 1.0)
 OBSTACLE_RGBA = (0.45, 0.42, 0.38, 1.0)
 OBSTACLE_HALF_DEPTH = 0.4  # obstacles span the plane (y) so the robot cannot pass beside them
 CHASSIS_COLLIDERS = ("box", "capsule")
+PAIR_TYPES = ("sphere", "capsule", "box")  # in MJX's geom type order, which names a pair's group
+PAIR_CAP_PREFIX = "max_geom_pairs:"  # the numeric of a pair cap: "max_geom_pairs:box-box"
 
 
 def import_mjx():
@@ -58,6 +60,11 @@ class Physics:
     # collision function, and a capsule chassis joins the limbs' cheaper capsule-box group; but its
     # round ends roll over edges the box catches on, so it ranks worse (results/tuning/cpu-capsule).
     chassis: str = "box"
+    # Caps for single pairs of geom types ("box-box": the chassis against box obstacles,
+    # "capsule-box": the limbs against them), below max_geom_pairs: the mjx backend's own collision
+    # stage (pairs.py) keeps the pairs nearest by an exact distance to the box. Needs
+    # max_contact_points, which then sets the contacts the solver sees whatever these caps.
+    pair_caps: tuple[tuple[str, int], ...] = ()
 
     def __post_init__(self):
         checks = {
@@ -79,12 +86,34 @@ class Physics:
             v = getattr(self, name)
             if not isinstance(v, int) or not (v == -1 or v >= 1):
                 raise ValueError(f"{name} = {v!r} must be -1 (no cap) or >= 1")
+        caps = []
+        for pair, cap in dict(self.pair_caps).items():
+            names = pair.split("-")
+            if len(names) != 2 or not all(n in PAIR_TYPES for n in names):
+                raise ValueError(f"pair cap {pair!r} must name two of {', '.join(PAIR_TYPES)} joined by '-'")
+            if not isinstance(cap, int) or cap < 1:
+                raise ValueError(f"pair cap {pair} = {cap!r} must be >= 1")
+            caps.append(("-".join(sorted(names, key=PAIR_TYPES.index)), cap))
+        if caps and self.max_contact_points < 1:
+            raise ValueError("pair caps need max_contact_points (the contacts the solver sees)")
+        object.__setattr__(self, "pair_caps", tuple(sorted(caps)))
         if self.chassis not in CHASSIS_COLLIDERS:
             raise ValueError(f"chassis = {self.chassis!r} must be one of {', '.join(CHASSIS_COLLIDERS)}")
 
     @property
     def steps_per_frame(self) -> int:
         return round(constants.MOVE_SECONDS / self.timestep) // constants.FRAME_RATE
+
+
+def parse_pair_caps(text: str) -> tuple[tuple[str, int], ...]:
+    """"box-box=4+capsule-box=8" -> Physics.pair_caps (ValueError on a malformed entry)."""
+    caps = {}
+    for item in filter(None, text.split("+")):
+        pair, sep, cap = item.partition("=")
+        if not sep or not cap.strip().lstrip("-").isdigit():
+            raise ValueError(f"a pair cap is TYPE-TYPE=N, e.g. box-box=4, got {item!r}")
+        caps[pair.strip()] = int(cap)
+    return tuple(caps.items())
 
 
 # The real world stands for reality: full solver effort. The imagination is a cheaper approximation.
@@ -102,6 +131,8 @@ def build_spec(terrain: Terrain, physics: Physics) -> mujoco.MjSpec:
     for name in ("max_geom_pairs", "max_contact_points"):
         if getattr(physics, name) >= 1:
             spec.add_numeric(name=name, data=[getattr(physics, name)])
+    for pair, cap in physics.pair_caps:
+        spec.add_numeric(name=PAIR_CAP_PREFIX + pair, data=[cap])
 
     if physics.chassis == "capsule":
         box = spec.geom("chassis")
@@ -214,6 +245,11 @@ def start(model: mujoco.MjModel, x: float = 0.0, lift: float = 0.0) -> mujoco.Mj
 
 def describe(physics: Physics) -> dict:
     d = dataclasses.asdict(physics) | {"integrator": "euler", "cone": "pyramidal"}
+    # As recorded before these knobs existed, so stored sweeps still resume.
     if d["chassis"] == "box":
-        del d["chassis"]  # as recorded before the knob existed, so stored sweeps still resume
+        del d["chassis"]
+    if d["pair_caps"]:
+        d["pair_caps"] = dict(d["pair_caps"])  # the same after a trip through JSON
+    else:
+        del d["pair_caps"]
     return d

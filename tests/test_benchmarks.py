@@ -67,6 +67,12 @@ def test_settings_carry_contact_caps_into_physics():
     assert not plain.capped and plain.key == "0.005/4/4/pyramidal"
     with pytest.raises(ValueError):
         tuning.parse_setting("0.005/4/4/pyramidal/16")
+    paired = tuning.parse_setting("0.005/4/4/pyramidal/16/8/box-box=4+capsule-box=8")
+    assert paired.key == "0.005/4/4/pyramidal/16/8/box-box=4+capsule-box=8"
+    assert paired.physics(world).pair_caps == (("box-box", 4), ("capsule-box", 8))
+    for bad in ("0.005/4/4/box-box=4", "0.005/4/4/pyramidal/16/8/box-box"):
+        with pytest.raises(ValueError):
+            tuning.parse_setting(bad).physics(world)
 
 
 def test_mjx_rule_judges_by_the_mjx_accuracy():

@@ -1,0 +1,127 @@
+"""Which collision pairs the imagination computes: MJX's step with a cap for each pair of geom types.
+
+MJX has no broadphase worth the name. It runs the collision function of every allowed geom pair at
+every step, grouped by the pair's geom types. Its one knob, the `max_geom_pairs` numeric, keeps in
+every group the pairs whose bounding spheres are nearest. That one cap must suit the largest need:
+the limbs' 96 capsule-box pairs on the rectangles course need 16, so the chassis's 24 box-box pairs,
+MJX's costliest collision function, get 16 too, though the chassis can touch only one or two boxes
+at a time. And a box slot's bounding sphere is a poor guide to which pairs are near: it spans the
+obstacle's 0.8 m depth, and a long, low box's sphere reaches far above it.
+
+`step` is MJX's step, stage for stage, with a collision stage that reads a cap for each pair of
+geom types (`world.Physics.pair_caps`, stored as numerics such as `max_geom_pairs:box-box`) and ranks the pairs of a group that has a box by the exact distance from
+the other geom's centre to the box, less the other geom's bounding sphere. That is a lower bound on
+the gap, as the spheres' is, but a much tighter one. Groups without a cap of their own are culled as
+MJX culls them, so without pair caps this computes what mjx.step computes, bit for bit
+(tests/test_pairs.py): that also guards this copy of MJX's stage order against a change in MJX.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import jax
+import jax.numpy as jnp
+
+from mjx_imagine import world
+
+world.import_mjx()  # mujoco.mjx's warp notice, swallowed before the private modules below import it
+from mujoco.mjx._src import collision_driver, constraint, forward, sensor, smooth, solver  # noqa: E402
+from mujoco.mjx._src.types import GeomType, IntegratorType  # noqa: E402
+
+GEOM_TYPES = {"sphere": GeomType.SPHERE, "capsule": GeomType.CAPSULE, "box": GeomType.BOX}
+
+
+def _caps(m) -> dict:
+    """{MJX group key types: cap} from the model's pair-cap numerics (world.Physics.pair_caps)."""
+    out = {}
+    for a, b in itertools.combinations_with_replacement(world.PAIR_TYPES, 2):
+        cap = collision_driver._numeric(m, f"{world.PAIR_CAP_PREFIX}{a}-{b}")
+        if cap > -1:
+            out[(GEOM_TYPES[a], GEOM_TYPES[b])] = cap
+    return out
+
+
+def _box_gap(m, d, box, other):
+    """Distance from each `other` geom's centre to its `box` geom, less the other's bounding sphere."""
+    local = jnp.einsum("nji,nj->ni", d.geom_xmat[box], d.geom_xpos[other] - d.geom_xpos[box])
+    outside = jnp.maximum(jnp.abs(local) - m.geom_size[box], 0.0)
+    return jnp.linalg.norm(outside, axis=-1) - m.geom_rbound[other]
+
+
+def collision(m, d):
+    """MJX's collision stage (collision_driver.collision) with a cap per type pair and the box cull."""
+    if d._impl.ncon == 0:
+        return d
+    default = collision_driver._numeric(m, "max_geom_pairs")
+    max_points = collision_driver._numeric(m, "max_contact_points")
+    caps = _caps(m)
+    groups = collision_driver._contact_groups(m, d)
+    for key, contact in groups.items():
+        types = tuple(key.types)
+        cap = caps.get(types, default)
+        if cap > -1 and contact.geom.shape[0] > cap and not set(types) & collision_driver._GEOM_NO_BROADPHASE:
+            g1, g2 = contact.geom.T
+            gap = jnp.linalg.norm(d.geom_xpos[g2] - d.geom_xpos[g1], axis=-1) - (
+                m.geom_rbound[g1] + m.geom_rbound[g2])
+            if types in caps:  # a group capped on its own is ranked by the box's exact distance
+                if types[0] == GeomType.BOX:
+                    gap = jnp.maximum(gap, _box_gap(m, d, g1, g2))
+                if types[1] == GeomType.BOX:
+                    gap = jnp.maximum(gap, _box_gap(m, d, g2, g1))
+            _, keep = jax.lax.top_k(-gap, k=cap)
+            contact = jax.tree_util.tree_map(lambda x, keep=keep: x[keep], contact)
+        func = collision_driver._COLLISION_FUNC[key.types]
+        dist, pos, frame = func(m, d, key, contact.geom)
+        if func.ncon > 1:  # one entry per contact point the function returns
+            contact = jax.tree_util.tree_map(lambda x, r=func.ncon: jnp.repeat(x, r, axis=0), contact)
+        groups[key] = contact.replace(dist=dist, pos=pos, frame=frame)
+
+    by_condim = {}
+    for key, contact in groups.items():
+        by_condim.setdefault(key.condim, []).append(contact)
+    merged = []
+    for condim in sorted(by_condim):
+        contact = jax.tree_util.tree_map(lambda *x: jnp.concatenate(x), *by_condim[condim])
+        if max_points > -1 and contact.geom.shape[0] > max_points:
+            _, keep = jax.lax.top_k(-contact.dist, k=max_points)
+            contact = jax.tree_util.tree_map(lambda x, keep=keep: x[keep], contact)
+        merged.append(contact)
+    contact = jax.tree_util.tree_map(lambda *x: jnp.concatenate(x), *merged)
+    # mjx.make_data sized the contacts by the one cap; the type caps must leave at least as many.
+    expected = d._impl.contact.geom.shape[0]
+    if contact.geom.shape[0] != expected:
+        raise ValueError(f"the pair caps leave {contact.geom.shape[0]} contacts where MJX's data holds "
+                         f"{expected}: set max_contact_points to at most the capped pairs' contacts")
+    return d.tree_replace({"_impl.contact": contact})
+
+
+def _fwd_position(m, d):
+    d = smooth.kinematics(m, d)
+    d = smooth.com_pos(m, d)
+    d = smooth.camlight(m, d)
+    d = smooth.tendon(m, d)
+    d = smooth.crb(m, d)
+    d = smooth.tendon_armature(m, d)
+    d = smooth.factor_m(m, d)
+    d = collision(m, d)
+    d = constraint.make_constraint(m, d)
+    return smooth.transmission(m, d)
+
+
+def step(m, d):
+    """mjx.step (Euler integrator, JAX implementation) with `collision` as its collision stage."""
+    if m.opt.integrator != IntegratorType.EULER:
+        raise ValueError("the imagination integrates with Euler")
+    d = _fwd_position(m, d)
+    d = sensor.sensor_pos(m, d)
+    d = forward.fwd_velocity(m, d)
+    d = sensor.sensor_vel(m, d)
+    d = forward.fwd_actuation(m, d)
+    d = forward.fwd_acceleration(m, d)
+    if d._impl.efc_J.size == 0:
+        d = d.replace(qacc=d.qacc_smooth)
+    else:
+        d = solver.solve(m, d)
+        d = sensor.sensor_acc(m, d)
+    return forward.euler(m, d)

@@ -1,0 +1,107 @@
+"""pairs.step: MJX's step with a cap per pair of geom types. Without pair caps it is mjx.step bit for
+bit; with them, the contacts the solver sees are those of an imagination that culls nothing."""
+
+import dataclasses
+import json
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from mjx_imagine import pairs, terrain, world
+from mjx_imagine import window as windowing
+
+CAPS = (("box-box", 4), ("capsule-box", 8))
+TOUCHING = 0.01  # m: a contact this close can act within a step or two
+STEPS = 40
+
+
+@pytest.fixture(scope="module")
+def course():
+    return terrain.generate("rectangles", 4, length=12.0, count=30)
+
+
+def slotted(course, physics, x):
+    """The windowed imagination's MjModel with the window centred on x."""
+    model = world.imagination_model(windowing.slot_terrain(course, windowing.slots_for(course)), physics)
+    for name, value in windowing.Window(course, model).fields(x).items():
+        getattr(model, name)[:] = value
+    return model
+
+
+@pytest.fixture(scope="module")
+def states(course):
+    """(qpos, qvel) of robots tumbling among the boxes in the real world: 3 drops x 8 random seconds."""
+    model = world.real_world(course)
+    rng = np.random.default_rng(1)
+    qpos, qvel = [], []
+    for x in (2.0, 4.0, 6.0):
+        data = world.start(model, x, world.drop_lift(course, x) + 0.3)
+        for _ in range(8):
+            data.ctrl[:] = rng.uniform(-6, 6, 4)
+            for k in range(round(1.0 / model.opt.timestep)):
+                mujoco.mj_step(model, data)
+                if k % 50 == 0:
+                    qpos.append(data.qpos.copy())
+                    qvel.append(data.qvel.copy())
+    return np.array(qpos), np.array(qvel)
+
+
+def batch(mx, qpos, qvel):
+    mjx = world.import_mjx()
+    d = mjx.make_data(mx)
+    return jax.vmap(lambda q, v: d.replace(qpos=q, qvel=v))(
+        jnp.asarray(qpos, d.qpos.dtype), jnp.asarray(qvel, d.qvel.dtype))
+
+
+def test_without_pair_caps_it_is_mjx_step(course, states):
+    mjx = world.import_mjx()
+    mx = mjx.put_model(slotted(course, world.IMAGINED, 4.0))
+    d = batch(mx, *(s[::8] for s in states))
+
+    def run(step):
+        def body(d, _):
+            return step(mx, d), None
+        return jax.jit(jax.vmap(lambda d: jax.lax.scan(body, d, None, length=STEPS)[0]))(d)
+
+    ours, theirs = run(pairs.step), run(mjx.step)
+    np.testing.assert_array_equal(np.asarray(ours.qpos), np.asarray(theirs.qpos))
+    np.testing.assert_array_equal(np.asarray(ours.qvel), np.asarray(theirs.qvel))
+
+
+def touching(model, qpos, qvel):
+    """Per state, the sorted (dist, geom1, geom2) of its contacts closer than TOUCHING."""
+    mx = world.import_mjx().put_model(model)
+    d = jax.jit(jax.vmap(lambda d: pairs._fwd_position(mx, d)))(batch(mx, qpos, qvel))
+    c = d._impl.contact
+    dist, geom = np.asarray(c.dist), np.asarray(c.geom)
+    return [sorted((round(float(dist[i, j]), 5), *map(int, geom[i, j]))
+                   for j in range(dist.shape[1]) if dist[i, j] < TOUCHING) for i in range(len(dist))]
+
+
+def test_pair_caps_keep_every_touching_contact(course, states):
+    uncapped = dataclasses.replace(world.IMAGINED, max_geom_pairs=-1)
+    capped = dataclasses.replace(world.IMAGINED, pair_caps=CAPS)
+    reference = touching(slotted(course, uncapped, 4.0), *states)
+    assert sum(map(len, reference)) > len(reference)  # the robots do touch the boxes, often
+    assert touching(slotted(course, capped, 4.0), *states) == reference
+    # MJX's own cull at the same cap, ranked by bounding spheres, loses contacts on the same states.
+    spheres = dataclasses.replace(world.IMAGINED, max_geom_pairs=4)
+    assert touching(slotted(course, spheres, 4.0), *states) != reference
+
+
+def test_pair_caps_are_checked_and_recorded():
+    p = world.Physics(max_geom_pairs=16, max_contact_points=24, pair_caps={"box-capsule": 8, "box-box": 4})
+    assert p.pair_caps == (("box-box", 4), ("capsule-box", 8))  # MJX's type order, sorted
+    d = world.describe(p)
+    assert json.loads(json.dumps(d)) == d == world.describe(dataclasses.replace(p))
+    assert "pair_caps" not in world.describe(world.Physics())
+    model = world.imagination_model(terrain.generate("flat", 0, length=3.0), p)
+    assert model.numeric("max_geom_pairs:capsule-box").data[0] == 8
+    for bad in ({"box-plane": 2}, {"box": 2}, {"box-box": 0}):
+        with pytest.raises(ValueError, match="pair cap"):
+            world.Physics(max_contact_points=24, pair_caps=bad)
+    with pytest.raises(ValueError, match="max_contact_points"):
+        world.Physics(pair_caps={"box-box": 4})
