@@ -8,10 +8,9 @@
 #
 #   profile   where a step's time goes: its stages timed alone, kernels per stage, contacts per world
 #   cycle     the p = 16,384 planning-cycle row, and what --xla_gpu_deterministic_ops costs
-#   caps      fewer MJX contact points (16/24 against 16/8: the same ranking accuracy,
-#             results/tuning/cpu-mjx-caps/), fewer Newton rows per robot; and what a capsule chassis
-#             collider (world.Physics.chassis: no box-box pairs) would buy, though it ranks worse
-#             (results/tuning/cpu-capsule/)
+#   caps      the default (pair caps 4 box-box / 8 capsule-box, 16/8) against the previous 16/24
+#             caps, the pair caps with 24 points, a lower capsule-box cap, and the capsule chassis
+#             collider (no box-box pairs at all; it ranks worse: results/tuning/cpu-capsule/)
 #   baseline  the one-run PyMunk / cpu / mjx table on flat and rectangles (pymunk wheel needed)
 #   latency   per-step latency at small p (what bounds the batched grid) under XLA command-buffer
 #             settings that may capture the scan loops as CUDA graphs
@@ -82,7 +81,7 @@ case "$part" in
   caps)
     run caps 400 XLA_FLAGS= -- "$here/rollout_throughput.py" --backends mjx --terrains rectangles \
       --populations "$p_cycle" \
-      --physics 0.005/4/4/16/24,0.005/4/4/16/8,0.005/4/4/20/24/capsule \
+      --physics default,0.005/4/4/16/24,0.005/4/4/16/24/box-box=4+capsule-box=8,0.005/4/4/16/8/box-box=4+capsule-box=4,0.005/4/4/16/8/capsule \
       --repeats "$repeats"
     ;;
   baseline)

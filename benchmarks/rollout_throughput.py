@@ -87,7 +87,8 @@ def main(argv=None):
                     "slots": (len(im.window.box_ids), len(im.window.sphere_ids)) if im.window else None,
                     "devices": im.devices, "physics": setting,
                     "solver": f"{physics.iterations}/{physics.ls_iterations}",
-                    "caps": f"{physics.max_geom_pairs}/{physics.max_contact_points}",
+                    "caps": f"{physics.max_geom_pairs}/{physics.max_contact_points}"
+                            + "".join(f" {pair}={cap}" for pair, cap in physics.pair_caps),
                     "chassis": physics.chassis,
                     "compile_s": max(0.0, first - wall), "wall_s": wall,
                     "steps_per_s": p * im.nstep / wall, "isps": p / wall,
@@ -167,10 +168,11 @@ def time_cycle(im, state, p, generations, planner, jax):
 
 def print_table(rows):
     print()
-    print(f"{'terrain':14s} {'backend':7s} {'solver':6s} {'caps':7s} {'win':3s} {'dev':>3s} {'p':>6s} {'ngeom':>5s} {'compile s':>9s} {'wall s':>8s} "
+    w = max([7] + [len(r["caps"]) for r in rows])
+    print(f"{'terrain':14s} {'backend':7s} {'solver':6s} {'caps':{w}s} {'win':3s} {'dev':>3s} {'p':>6s} {'ngeom':>5s} {'compile s':>9s} {'wall s':>8s} "
           f"{'steps/s':>10s} {'ISPS':>10s} {'vs raw':>7s} {'cycle s':>8s}")
     for r in rows:
-        print(f"{r['terrain']:14s} {r['backend']:7s} {r['solver']:6s} {r['caps']:7s} {'yes' if r['window'] else 'no':3s} {r['devices']:3d} "
+        print(f"{r['terrain']:14s} {r['backend']:7s} {r['solver']:6s} {r['caps']:{w}s} {'yes' if r['window'] else 'no':3s} {r['devices']:3d} "
               f"{r['population']:6d} {r['ngeom']:5d} "
               f"{r['compile_s']:9.2f} {r['wall_s']:8.4f} {r['steps_per_s']:10.3g} {r['isps']:10.4g} "
               f"{r.get('vs_raw', float('nan')):7.2f} {r.get('cycle_wall_s', float('nan')):8.3f}")

@@ -4,7 +4,7 @@
 
 The population is first rolled out for --settle seconds with random rates (by C MuJoCo on the same
 model), so that the profiled state is a robot mid-move among the obstacles, not one standing still. Then each stage of one
-`mjx.step` (plus the guards the rollout checks at every step) is vmapped over the population, run
+`pairs.step` (MJX's step as the imagination runs it, plus the guards it checks at every step) is vmapped over the population, run
 --inner times in one jitted loop on its own input (so host dispatch is not what is timed), and timed
 (median of --repeats loops, compile excluded):
 
@@ -58,11 +58,12 @@ def kernel_count(hlo_text: str) -> int:
 
 
 def stages(guards):
-    """(name, fn(m, d, saturated) -> (d, saturated)): one mjx.step plus guards, in order."""
-    from mujoco.mjx._src import collision_driver as coll
+    """(name, fn(m, d, saturated) -> (d, saturated)): one pairs.step plus guards, in order."""
     from mujoco.mjx._src import constraint as cons
     from mujoco.mjx._src import forward as fwd
     from mujoco.mjx._src import smooth, solver
+
+    from mjx_imagine import pairs
 
     def keep(f):
         return lambda m, d, s: (f(m, d), s)
@@ -85,7 +86,7 @@ def stages(guards):
 
     return [
         ("smooth", keep(smooth_stage)),
-        ("collision", keep(coll.collision)),
+        ("collision", keep(pairs.collision)),
         ("constraint", keep(cons.make_constraint)),
         ("dynamics", keep(dynamics)),
         ("solver", keep(solver.solve)),
@@ -150,13 +151,15 @@ def settled(im, state, rates, seconds, jax, jnp, mujoco):
 
 
 def profile(im, p, settle_s, inner, repeats, jax, jnp, mjx, mujoco, guards, world):
+    from mjx_imagine import pairs
+
     state = world.capture(world.start(im.model))
     rates = np.random.default_rng(0).uniform(-6, 6, (p, 4))
     d = settled(im, state, rates, settle_s, jax, jnp, mujoco)
     sat = jnp.zeros((p, im.mx.nu), jnp.int32)
 
     def whole(m, d, s):
-        d = mjx.step(m, d)
+        d = pairs.step(m, d)
         _, s = guards.step_flags(m, d, s)
         return d, s
 

@@ -66,7 +66,7 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 OUT = ROOT / "results" / "tuning"
 CACHE = pathlib.Path(os.environ.get("XDG_CACHE_HOME", pathlib.Path.home() / ".cache")) / "mjx_imagine_tuning"
 PERTURB = 1e-3  # rad on each motor joint for the floor row: about a joint encoder's error
-CURRENT = (0.005, 4, 4, "pyramidal", "grid", 16, 24)  # world.IMAGINED at the time of writing
+CURRENT = (0.005, 4, 4, "pyramidal", "grid", 16, 8, "box", "box-box=4+capsule-box=8")  # world.IMAGINED
 
 
 def _csv(kind):
@@ -689,7 +689,7 @@ def main(argv=None):
             r = next((r for r in rows if r["key"] == key and r["role"] == "grid"), None)
             if r is None and setting.capped:
                 # C MuJoCo ignores the caps: the capped setting's cpu columns are the uncapped one's.
-                plain = dataclasses.replace(setting, max_geom_pairs=-1, max_contact_points=-1)
+                plain = dataclasses.replace(setting, max_geom_pairs=-1, max_contact_points=-1, pair_caps="")
                 base = next((r for r in rows if r["key"] == plain.key and r["role"] == "grid"), None)
                 if base is not None:
                     r = {k: v for k, v in base.items() if k not in ("mjx", "mjx_isps")}

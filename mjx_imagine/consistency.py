@@ -278,12 +278,13 @@ def _mjx_second(mx, d, rates, limbs, steps_per_frame: int):
     import jax
     import jax.numpy as jnp
 
-    mjx = world.import_mjx()
+    from mjx_imagine import pairs  # the imagination's step (imports MJX)
+
     d = d.replace(ctrl=rates.astype(d.ctrl.dtype))
 
     def step(carry, _):
         d, code, saturated, deep = carry
-        d = mjx.step(mx, d)
+        d = pairs.step(mx, d)
         new, saturated = guards.step_flags(mx, d, saturated)
         return (d, guards.first_flag(code, new), saturated, jnp.minimum(deep, guards.penetration(d))), None
 

@@ -118,7 +118,11 @@ def parse_pair_caps(text: str) -> tuple[tuple[str, int], ...]:
 
 # The real world stands for reality: full solver effort. The imagination is a cheaper approximation.
 REAL = Physics(timestep=0.0025)
-IMAGINED = Physics(iterations=4, ls_iterations=4, max_geom_pairs=16, max_contact_points=24)
+# Its caps (benchmarks/RESULTS.md, sixth session): 4 box-box pairs (chassis-obstacle) and 8 capsule-box
+# pairs (limb-obstacle), every other group 16, and the 8 deepest contacts. The same ranking accuracy
+# as without them (Spearman 0.986 against 0.987 on rectangles), at twice the throughput on an H100.
+IMAGINED = Physics(iterations=4, ls_iterations=4, max_geom_pairs=16, max_contact_points=8,
+                   pair_caps=(("box-box", 4), ("capsule-box", 8)))
 
 
 def build_spec(terrain: Terrain, physics: Physics) -> mujoco.MjSpec:
@@ -164,16 +168,22 @@ def build_spec(terrain: Terrain, physics: Physics) -> mujoco.MjSpec:
     return spec
 
 
-def compile_world(terrain: Terrain, physics: Physics) -> mujoco.MjModel:
-    model = build_spec(terrain, physics).compile()
+def compile_world(terrain: Terrain, physics: Physics, guard_sensors: bool = False) -> mujoco.MjModel:
+    spec = build_spec(terrain, physics)
+    if guard_sensors:
+        from mjx_imagine import guards  # guards imports jax: only where a real world runs
+
+        guards.add_sensors(spec)
+    model = spec.compile()
     # Traction: MuJoCo takes the larger of two geoms' friction, so every surface gets the knob's value.
     model.geom_friction[:, 0] = physics.friction
     return model
 
 
-def real_world(terrain: Terrain, physics: Physics = REAL) -> mujoco.MjModel:
-    """The real world: float64 C MuJoCo on the CPU."""
-    return compile_world(terrain, physics)
+def real_world(terrain: Terrain, physics: Physics = REAL, guard_sensors: bool = False) -> mujoco.MjModel:
+    """The real world: float64 C MuJoCo on the CPU. guard_sensors: add the sensors with which
+    planner.execute runs a move as one mujoco.rollout (guards.add_sensors; MJX cannot load them)."""
+    return compile_world(terrain, physics, guard_sensors)
 
 
 def imagination_model(terrain: Terrain, physics: Physics = IMAGINED) -> mujoco.MjModel:

@@ -14,6 +14,7 @@ from mjx_imagine import pairs, terrain, world
 from mjx_imagine import window as windowing
 
 CAPS = (("box-box", 4), ("capsule-box", 8))
+PLAIN = dataclasses.replace(world.IMAGINED, pair_caps=())  # the imagination with MJX's one cap
 TOUCHING = 0.01  # m: a contact this close can act within a step or two
 STEPS = 40
 
@@ -58,7 +59,7 @@ def batch(mx, qpos, qvel):
 
 def test_without_pair_caps_it_is_mjx_step(course, states):
     mjx = world.import_mjx()
-    mx = mjx.put_model(slotted(course, world.IMAGINED, 4.0))
+    mx = mjx.put_model(slotted(course, PLAIN, 4.0))
     d = batch(mx, *(s[::8] for s in states))
 
     def run(step):
@@ -82,13 +83,13 @@ def touching(model, qpos, qvel):
 
 
 def test_pair_caps_keep_every_touching_contact(course, states):
-    uncapped = dataclasses.replace(world.IMAGINED, max_geom_pairs=-1)
-    capped = dataclasses.replace(world.IMAGINED, pair_caps=CAPS)
+    uncapped = dataclasses.replace(PLAIN, max_geom_pairs=-1)
+    capped = dataclasses.replace(PLAIN, pair_caps=CAPS)
     reference = touching(slotted(course, uncapped, 4.0), *states)
     assert sum(map(len, reference)) > len(reference)  # the robots do touch the boxes, often
     assert touching(slotted(course, capped, 4.0), *states) == reference
     # MJX's own cull at the same cap, ranked by bounding spheres, loses contacts on the same states.
-    spheres = dataclasses.replace(world.IMAGINED, max_geom_pairs=4)
+    spheres = dataclasses.replace(PLAIN, max_geom_pairs=4)
     assert touching(slotted(course, spheres, 4.0), *states) != reference
 
 
