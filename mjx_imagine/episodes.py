@@ -15,7 +15,9 @@ however the episodes finish.
 
 from __future__ import annotations
 
+import concurrent.futures
 import functools
+import os
 import sys
 import time
 from typing import Any, Callable, NamedTuple
@@ -203,6 +205,11 @@ def run_batched(jobs: list[tuple[Terrain, PlanConfig]],
 
 def _run_group(jobs, progress, devices, floor):
     """Yields (index in jobs, record) as each episode ends."""
+    with concurrent.futures.ThreadPoolExecutor(min(32, os.cpu_count() or 1)) as movers:
+        yield from _run_stacked(jobs, progress, devices, floor, movers)
+
+
+def _run_stacked(jobs, progress, devices, floor, movers):
     slots = [windowing.slots_for(t) for t, _ in jobs]
     slots = (max(s[0] for s in slots), max(s[1] for s in slots))
     # One imagination (model, template, sharding) for the whole group; each episode its window.
@@ -239,9 +246,17 @@ def _run_group(jobs, progress, devices, floor):
         ended = stack.dispatch(floor) if planning else []
         calls += bool(planning)
         if previous is not None:
-            for i, cycle in stack.results(*previous).items():
-                stack.waiting[i] = False
+            # The real moves, on host threads: each is one mujoco.rollout (planner.execute), which
+            # runs without the GIL, and each touches only its own episode.
+            ended_cycles = stack.results(*previous)
+
+            def move(item):
+                i, cycle = item
                 episodes[i].finish(cycle, wall[i])
+
+            list(movers.map(move, ended_cycles.items()))
+            for i in ended_cycles:
+                stack.waiting[i] = False
                 wall[i] = 0.0
         previous = (stack.cycles, ended) if ended else None
         for i in planning:

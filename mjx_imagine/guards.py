@@ -47,7 +47,10 @@ The same checks in three forms:
 - CPU after the fact, on mujoco.rollout's states (the cpu imagination has no MjData per step):
       guards.saturated_too_long(guards.servo_saturation(model, ctrl, qvel_before_each_step), dt)
   (non-finite values and speed come straight from the states; penetration needs contacts, which
-  rollout does not return);
+  rollout does not return). The real world's moves run the same way, with sensors for the deepest
+  contact and the motors' forces (add_sensors), so that every check of check() can be applied to
+  every step afterwards, in the same order and with the same reasons:
+      step, reason = guards.first_trip(model, states, sensordata, time0, diverged)
 - JAX (the imagination, inside the mjx scan; pure and jit/vmap friendly):
       code, saturated_steps = guards.step_flags(m, d, saturated_steps)   # code 0 = fine
   or the single checks nonfinite(d), overspeed(d), penetration(d), saturation(m, d).
@@ -155,6 +158,86 @@ def check(model: mujoco.MjModel, data: mujoco.MjData, saturated_steps):
         return False, (f"saturation: motor {name} at its force limit for "
                        f"{steps[motor] * model.opt.timestep:.2f} s > {SATURATION_SECONDS:g} s"), steps
     return True, None, steps
+
+
+# ------------------------------------------------------------------------------------------------
+# CPU after the fact: one mujoco.rollout of the real world, with the guards' sensors
+
+CONTACT_SENSOR = "guard_contact"
+FORCE_SENSOR = "guard_force"  # + actuator index
+_FOUND, _DIST, _MINDIST = 1, 8, 1  # the contact sensor's data bits and its reduction (mjtConDataField)
+
+
+def add_sensors(spec: mujoco.MjSpec) -> None:
+    """Sensors for what check() reads and mujoco.rollout does not return: the deepest contact (a
+    contact sensor matching every contact, its count and the smallest distance) and each motor's
+    force. Sensors read the physics without changing it."""
+    contact = spec.add_sensor()
+    contact.name, contact.type = CONTACT_SENSOR, mujoco.mjtSensor.mjSENS_CONTACT
+    contact.intprm = [_FOUND | _DIST, _MINDIST, 1]
+    for i, actuator in enumerate(spec.actuators):
+        force = spec.add_sensor()
+        force.name, force.type = f"{FORCE_SENSOR}{i}", mujoco.mjtSensor.mjSENS_ACTUATORFRC
+        force.objtype, force.objname = mujoco.mjtObj.mjOBJ_ACTUATOR, actuator.name
+
+
+def has_sensors(model: mujoco.MjModel) -> bool:
+    return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, CONTACT_SENSOR) >= 0
+
+
+def first_trip(model: mujoco.MjModel, states, sensordata, time0: float, diverged: bool):
+    """The first step of one rollout at which check() fails -> (step index, reason), or (None, None).
+
+    states: (nstep, nstate) mjSTATE_FULLPHYSICS after each step; sensordata: (nstep, nsensordata)
+    with add_sensors'; time0: the time before the first step; diverged: whether MuJoCo's divergence
+    warnings rose during the rollout. Counters start fresh, as check() does at a move's start."""
+    nq, nv, dt = model.nq, model.nv, model.opt.timestep
+    time, qpos, qvel = states[:, 0], states[:, 1:1 + nq], states[:, 1 + nq:1 + nq + nv]
+    n = len(states)
+    first = {}  # reason code -> (first failing step, reason text)
+    if diverged:
+        # MuJoCo resets a diverging simulation (its time restarts at 0) and rollout stops there, so
+        # the step is where time leaves the sequence time0 + k dt; only a reset at the very first
+        # step of a second that starts at time 0 keeps it.
+        expected = np.cumsum(np.concatenate([[time0], np.full(n, dt)]))[1:]
+        off = np.nonzero(time != expected)[0]
+        first[NONFINITE] = (int(off[0]) if off.size else 0, "nonfinite: MuJoCo reset a diverging simulation")
+    finite = np.all(np.isfinite(qpos), axis=1) & np.all(np.isfinite(qvel), axis=1)
+    if not finite.all():
+        k = int(np.argmin(finite))
+        if k < first.get(NONFINITE, (n,))[0]:
+            first[NONFINITE] = (k, "nonfinite: NaN or inf in qpos/qvel")
+    with np.errstate(invalid="ignore"):
+        speed = np.max(np.abs(qvel), axis=1)
+    fast = finite & (speed > constants.MAX_SPEED)
+    if fast.any():
+        k = int(np.argmax(fast))
+        first[SPEED] = (k, f"speed: |qvel| = {speed[k]:.3g} > {constants.MAX_SPEED:g}")
+    c = model.sensor(CONTACT_SENSOR).adr[0]
+    found, dist = sensordata[:, c], sensordata[:, c + 1]
+    depth = np.where(found > 0, np.minimum(dist, 0.0), 0.0)
+    deep = depth < PENETRATION_LIMIT
+    if deep.any():
+        k = int(np.argmax(deep))
+        first[PENETRATION] = (k, f"penetration: contact {depth[k]:.3g} m < {PENETRATION_LIMIT:g} m")
+    adr = [model.sensor(f"{FORCE_SENSOR}{i}").adr[0] for i in range(model.nu)]
+    lo, hi = model.actuator_forcerange[:, 0], model.actuator_forcerange[:, 1]
+    eps = SATURATION_TOLERANCE * np.maximum(np.abs(lo), np.abs(hi))
+    force = sensordata[:, adr]
+    at_limit = model.actuator_forcelimited.astype(bool) & ((force >= hi - eps) | (force <= lo + eps))
+    idx = np.arange(1, n + 1)[:, None]
+    run = np.where(at_limit, idx - np.maximum.accumulate(np.where(at_limit, 0, idx), axis=0), 0)
+    long = run.max(axis=1, initial=0) * dt > SATURATION_SECONDS
+    if long.any():
+        k = int(np.argmax(long))
+        motor = int(np.argmax(run[k]))
+        name = model.actuator(motor).name or str(motor)
+        first[SATURATION] = (k, f"saturation: motor {name} at its force limit for "
+                                f"{run[k, motor] * dt:.2f} s > {SATURATION_SECONDS:g} s")
+    if not first:
+        return None, None
+    # check()'s order within a step: divergence and non-finite values, speed, penetration, saturation.
+    return min(((k, code, text) for code, (k, text) in first.items()))[::2]
 
 
 # ------------------------------------------------------------------------------------------------

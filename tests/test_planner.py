@@ -4,9 +4,10 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
-from mjx_imagine import planner, search, world
+from mjx_imagine import guards, planner, search, terrain, world
 from mjx_imagine.planner import PlanConfig
 
 FLAT_LIMIT = 15.0  # real seconds to cross 3 m of flat ground with g = 3, p = 8
@@ -116,16 +117,13 @@ def test_cli_bad_input(tmp_path, args):
 def test_guard_trip_rolls_back_and_replaces_the_move(flat, monkeypatch):
     # A guard that trips once, mid-way through the second real move.
     calls = {"n": 0}
-    real_check = planner.guards.check
-    steps = round(1.0 / world.REAL.timestep)
+    real_trip = planner.guards.first_trip
 
-    def check(model, data, saturated):
+    def first_trip(*args):
         calls["n"] += 1
-        if calls["n"] == steps + 50:
-            return False, "speed: injected", saturated
-        return real_check(model, data, saturated)
+        return (50, "speed: injected") if calls["n"] == 2 else real_trip(*args)
 
-    monkeypatch.setattr(planner.guards, "check", check)
+    monkeypatch.setattr(planner.guards, "first_trip", first_trip)
     rec = planner.run_episode(flat, PlanConfig(generations=2, population=6, backend="cpu",
                                                max_seconds=15))
     assert rec["finished"] and rec["guard_events"] == 1
@@ -133,3 +131,38 @@ def test_guard_trip_rolls_back_and_replaces_the_move(flat, monkeypatch):
     assert rec["moves"][1]["kind"] == "guard-recovery" and rec["moves"][1]["guard_retries"] == 1
     # Rolled back: the replacement move starts where move 1 ended, one second of real time later.
     assert rec["moves"][1]["t"] == pytest.approx(2.0)
+
+
+@pytest.mark.parametrize("trip", [None, "speed", "penetration", "saturation"])
+def test_rollout_execute_is_the_stepwise_loop(trip, monkeypatch):
+    """A real move as one mujoco.rollout, judged afterwards, equals stepping with guards.check after
+    every step: bitwise the same frames and end state, the same trips with the same reasons. The
+    guards are tightened so that each kind of trip happens."""
+    course = terrain.generate("rectangles", 2, length=8.0)
+    models = [world.real_world(course), world.real_world(course, guard_sensors=True)]
+    assert not guards.has_sensors(models[0]) and guards.has_sensors(models[1])
+    if trip == "speed":
+        monkeypatch.setattr(planner.constants, "MAX_SPEED", 3.0)
+    elif trip == "penetration":
+        monkeypatch.setattr(guards, "PENETRATION_LIMIT", -0.004)
+    elif trip == "saturation":
+        monkeypatch.setattr(guards, "SATURATION_SECONDS", 0.05)
+        for m in models:
+            m.actuator_forcerange[:] = [-12.0, 12.0]  # weak motors stall against the ground
+    datas = [world.start(m, 2.0, world.drop_lift(course, 2.0)) for m in models]
+    rng = np.random.default_rng(3)
+    reasons = []
+    for _ in range(6):
+        rates = rng.uniform(-6, 6, 4)
+        before = world.capture(datas[0])
+        (fa, ra), (fb, rb) = planner.execute_stepwise(models[0], datas[0], rates), \
+            planner.execute(models[1], datas[1], rates)
+        assert ra == rb and np.array_equal(fa, fb)
+        reasons.append(ra)
+        if ra is not None:  # rolled back, as Episode.finish does
+            for m, d in zip(models, datas):
+                world.restore(m, d, before)
+        for field in ("time", "qpos", "qvel", "qacc_warmstart"):
+            assert np.array_equal(getattr(datas[0], field), getattr(datas[1], field))
+    tripped = [r.split(":")[0] for r in reasons if r]
+    assert tripped == [] if trip is None else trip in tripped
