@@ -182,3 +182,16 @@ def test_grid_schedule_replays_the_stacked_runner():
     assert s["live"].tolist() == [35] * 5 + [5] * 4
     assert s["axis"].tolist() == [35] * 5 + [8] * 4  # never more than every robot; the floor below
     assert grid_schedule.cost(s["axis"], {8: 1.0, 35: 2.0}) == pytest.approx(5 * 2.0 + 4 * 1.0)
+
+
+def test_real_moves_smoke(tmp_path, capsys):
+    import real_moves
+
+    out = tmp_path / "moves.json"
+    assert real_moves.main(["--terrains", "flat", "--moves", "2", "--threads", "1,2", "--json", str(out)]) == 0
+    rows = json.loads(out.read_text())["rows"]
+    assert [(r["way"], r["threads"]) for r in rows] == [
+        ("stepwise", 1), ("rollout", 1), ("rollout, many episodes", 1), ("rollout, many episodes", 2)]
+    assert all(r["ms_per_move"] > 0 for r in rows)
+    assert real_moves.main(["--moves", "0"]) == 2
+    assert "must be >= 1" in capsys.readouterr().err
