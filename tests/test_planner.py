@@ -166,3 +166,30 @@ def test_rollout_execute_is_the_stepwise_loop(trip, monkeypatch):
             assert np.array_equal(getattr(datas[0], field), getattr(datas[1], field))
     tripped = [r.split(":")[0] for r in reasons if r]
     assert tripped == [] if trip is None else trip in tripped
+
+
+def test_rollout_execute_agrees_on_divergence_and_early_stops(monkeypatch):
+    """A diverging start (MuJoCo resets the simulation at the first step) gives the stepwise loop's
+    trip and reason; a rollout that stops early for another reason falls back to stepping."""
+    course = terrain.generate("flat", 0, length=3.0)
+    models = [world.real_world(course), world.real_world(course, guard_sensors=True)]
+    datas = [world.start(m) for m in models]
+    for d in datas:
+        d.qvel[0] = 1e11  # beyond MuJoCo's mjMAXVAL: reset as diverging
+    a, b = planner.execute_stepwise(models[0], datas[0], [1, 2, 3, 4]), \
+        planner.execute(models[1], datas[1], [1, 2, 3, 4])
+    assert a[1] == b[1] == "nonfinite: MuJoCo reset a diverging simulation" and len(a[0]) == len(b[0]) == 0
+
+    datas = [world.start(m) for m in models]
+    real_rollout = planner.mj_rollout.rollout
+
+    def stopped(*args, **kwargs):
+        states, sensordata = real_rollout(*args, **kwargs)
+        states[:, 100:] = states[:, 99:100]  # as rollout leaves a trajectory it stopped at a warning
+        return states, sensordata
+
+    monkeypatch.setattr(planner.mj_rollout, "rollout", stopped)
+    a, b = planner.execute_stepwise(models[0], datas[0], [1, 2, 3, 4]), \
+        planner.execute(models[1], datas[1], [1, 2, 3, 4])
+    assert a[1] is None and b[1] is None and np.array_equal(a[0], b[0])
+    assert np.array_equal(datas[0].qpos, datas[1].qpos) and datas[0].time == datas[1].time
