@@ -4,16 +4,17 @@ MJX has no broadphase worth the name. It runs the collision function of every al
 every step, grouped by the pair's geom types. Its one knob, the `max_geom_pairs` numeric, keeps in
 every group the pairs whose bounding spheres are nearest. That one cap must suit the largest need:
 the limbs' 96 capsule-box pairs on the rectangles course need 16, so the chassis's 24 box-box pairs,
-MJX's costliest collision function, get 16 too, though the chassis can touch only one or two boxes
-at a time. And a box slot's bounding sphere is a poor guide to which pairs are near: it spans the
+MJX's costliest collision function, get 16 too, though the chassis is within reach of a few boxes
+at most. And a box slot's bounding sphere is a poor guide to which pairs are near: it spans the
 obstacle's 0.8 m depth, and a long, low box's sphere reaches far above it.
 
 `step` is MJX's step, stage for stage, with a collision stage that reads a cap for each pair of
-geom types (`world.Physics.pair_caps`, stored as numerics such as `max_geom_pairs:box-box`) and ranks the pairs of a group that has a box by the exact distance from
-the other geom's centre to the box, less the other geom's bounding sphere. That is a lower bound on
-the gap, as the spheres' is, but a much tighter one. Groups without a cap of their own are culled as
-MJX culls them, so without pair caps this computes what mjx.step computes, bit for bit
-(tests/test_pairs.py): that also guards this copy of MJX's stage order against a change in MJX.
+geom types (`world.Physics.pair_caps`, stored as numerics such as `max_geom_pairs:box-box`). It
+ranks the pairs of a group so capped by the exact distance from the other geom's centre to the box,
+less the other geom's bounding sphere: a lower bound on the gap, as the spheres' is, but a much
+tighter one. Groups without a cap of their own are culled as MJX culls them, so without pair caps
+this computes what mjx.step computes, bit for bit (tests/test_pairs.py): that also guards this copy
+of MJX's stage order against a change in MJX.
 """
 
 from __future__ import annotations
