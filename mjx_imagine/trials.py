@@ -13,7 +13,8 @@ trial loads that same file (the paper's save-and-reload). The planner's seed is 
 so the searches of a trial start from the same PRNG key.
 
 OUT holds:
-  sweep.json      the grid definition; resuming with different grid flags is refused (exit 2)
+  sweep.json      the grid definition; resuming with different grid flags is refused (exit 2),
+                  but a cpu sweep ignores MJX's contact caps, which C MuJoCo does not use
   terrains/       the trials' terrain files
   trials.jsonl    one JSON line per ended run, appended, flushed and fsynced the moment it ends; the
                   parent process alone writes it, so rerunning the same command resumes: only runs
@@ -323,6 +324,12 @@ def check_resume(out: pathlib.Path, definition: dict) -> bool:
         raise cli.BadInput(f"{spec} is not a {FORMAT} sweep definition")
     stored = {k: v for k, v in stored.items() if k in definition}
     wanted = json.loads(json.dumps(definition))
+    if wanted.get("backend") == "cpu":  # MJX's contact caps change nothing C MuJoCo computes
+        from mjx_imagine import world
+
+        for d in (stored, wanted):
+            for name in world.MJX_ONLY:
+                d.get("physics", {}).get("imagined", {}).pop(name, None)
     if stored != wanted:
         raise cli.BadInput(
             f"{out} holds a different sweep ({_describe_difference(stored, wanted)}); rerun it with "

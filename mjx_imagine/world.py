@@ -253,6 +253,9 @@ def start(model: mujoco.MjModel, x: float = 0.0, lift: float = 0.0) -> mujoco.Mj
     return data
 
 
+MJX_ONLY = ("max_geom_pairs", "max_contact_points", "pair_caps")  # knobs C MuJoCo ignores
+
+
 def describe(physics: Physics) -> dict:
     d = dataclasses.asdict(physics) | {"integrator": "euler", "cone": "pyramidal"}
     # As recorded before these knobs existed, so stored sweeps still resume.

@@ -3,6 +3,7 @@
 import csv
 import json
 import pathlib
+import shutil
 import signal
 import subprocess
 import sys
@@ -160,6 +161,27 @@ def test_resuming_with_other_flags_is_refused(tiny, capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "different sweep" in err and "trials" in err
     assert (tiny / "trials.jsonl").stat().st_size == size
+
+
+def test_cpu_sweeps_resume_across_mjx_only_caps(tiny, tmp_path):
+    # A cpu sweep recorded before the pair caps (16/24) resumes: C MuJoCo ignores MJX's caps.
+    old = tmp_path / "old"
+    shutil.copytree(tiny, old)
+    spec = json.loads((old / "sweep.json").read_text())
+    imagined = spec["physics"]["imagined"]
+    imagined.pop("pair_caps", None)
+    imagined.update(max_geom_pairs=16, max_contact_points=24)
+    (old / "sweep.json").write_text(json.dumps(spec))
+    size = (old / "trials.jsonl").stat().st_size
+    assert trials.main(GRID + ["--trials", "2", "--out", str(old)]) == 0
+    assert (old / "trials.jsonl").stat().st_size == size  # nothing rerun
+    # On the mjx backend the caps shape the imagination: another cap is another sweep.
+    mjx = dict(spec, backend="mjx")
+    (old / "sweep.json").write_text(json.dumps(mjx))
+    wanted = json.loads(json.dumps(mjx))
+    wanted["physics"]["imagined"]["max_contact_points"] = 8
+    with pytest.raises(trials.cli.BadInput, match="different sweep"):
+        trials.check_resume(old, wanted)
 
 
 def test_read_runs_dedupes_and_skips_torn_lines(tmp_path):
