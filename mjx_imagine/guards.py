@@ -133,13 +133,23 @@ def saturated_too_long(saturated, timestep: float) -> np.ndarray:
     return np.any(run * timestep > SATURATION_SECONDS, axis=(-2, -1))
 
 
+def diverged(data: mujoco.MjData) -> bool:
+    """Whether C MuJoCo has reset a diverging simulation since the data's last reset."""
+    return bool(data.warning.number[_DIVERGENCE_INDEX].any())
+
+
+def step_times(time0: float, timestep: float, nstep: int) -> np.ndarray:
+    """(nstep,) the time after each step from time0, summed as MuJoCo sums it (time += timestep)."""
+    return np.cumsum(np.concatenate([[time0], np.full(nstep, timestep)]))[1:]
+
+
 def check(model: mujoco.MjModel, data: mujoco.MjData, saturated_steps):
     """One physics step's checks -> (ok, reason or None, saturated_steps).
 
     saturated_steps: (nu,) ints, consecutive steps each motor has been at its force limit; pass the
     returned array to the next call (guards.fresh(model) at the start of a move)."""
     steps = np.where(saturated(model, data), np.asarray(saturated_steps) + 1, 0)
-    if data.warning.number[_DIVERGENCE_INDEX].any():
+    if diverged(data):
         return False, "nonfinite: MuJoCo reset a diverging simulation", steps
     qpos, qvel = data.qpos, data.qvel
     speed = float(np.abs(qvel).max())
@@ -185,22 +195,21 @@ def has_sensors(model: mujoco.MjModel) -> bool:
     return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, CONTACT_SENSOR) >= 0
 
 
-def first_trip(model: mujoco.MjModel, states, sensordata, time0: float, diverged: bool):
+def first_trip(model: mujoco.MjModel, states, sensordata, time0: float, reset: bool):
     """The first step of one rollout at which check() fails -> (step index, reason), or (None, None).
 
     states: (nstep, nstate) mjSTATE_FULLPHYSICS after each step; sensordata: (nstep, nsensordata)
-    with add_sensors'; time0: the time before the first step; diverged: whether MuJoCo's divergence
-    warnings rose during the rollout. Counters start fresh, as check() does at a move's start."""
+    with add_sensors'; time0: the time before the first step; reset: whether C MuJoCo reset a
+    diverging simulation during the rollout (diverged() of its data afterwards). Counters start fresh, as check() does at a move's start."""
     nq, nv, dt = model.nq, model.nv, model.opt.timestep
     time, qpos, qvel = states[:, 0], states[:, 1:1 + nq], states[:, 1 + nq:1 + nq + nv]
     n = len(states)
     first = {}  # reason code -> (first failing step, reason text)
-    if diverged:
+    if reset:
         # MuJoCo resets a diverging simulation (its time restarts at 0) and rollout stops there, so
         # the step is where time leaves the sequence time0 + k dt; only a reset at the very first
         # step of a second that starts at time 0 keeps it.
-        expected = np.cumsum(np.concatenate([[time0], np.full(n, dt)]))[1:]
-        off = np.nonzero(time != expected)[0]
+        off = np.nonzero(time != step_times(time0, dt, n))[0]
         first[NONFINITE] = (int(off[0]) if off.size else 0, "nonfinite: MuJoCo reset a diverging simulation")
     finite = np.all(np.isfinite(qpos), axis=1) & np.all(np.isfinite(qvel), axis=1)
     if not finite.all():

@@ -166,22 +166,20 @@ def execute(model: mujoco.MjModel, data: mujoco.MjData, rates):
     if not guards.has_sensors(model):
         return execute_stepwise(model, data, rates)
     nstep = round(constants.MOVE_SECONDS / model.opt.timestep)
-    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
-    state = np.empty(mujoco.mj_stateSize(model, spec))
-    mujoco.mj_getState(model, data, state, spec)
+    full = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    state = np.empty(mujoco.mj_stateSize(model, full))
+    mujoco.mj_getState(model, data, state, full)
     warmstart = data.qacc_warmstart.copy()
     control = np.broadcast_to(np.asarray(rates, np.float64), (1, nstep, model.nu))
     states, sensordata = mj_rollout.rollout(model, data, state[None], control,
                                             initial_warmstart=warmstart[None])
-    # rollout starts from a reset MjData, so these warnings are the second's own.
-    diverged = bool(data.warning.number[guards._DIVERGENCE_INDEX].any())
-    end = np.cumsum(np.concatenate([[state[0]], np.full(nstep, model.opt.timestep)]))[-1]
-    if not diverged and states[0, -1, 0] != end:
+    reset = guards.diverged(data)  # rollout starts from a reset MjData: the second's own warnings
+    if not reset and states[0, -1, 0] != guards.step_times(state[0], model.opt.timestep, nstep)[-1]:
         # rollout stopped early at a warning the guards do not judge: redo the second step by step.
-        mujoco.mj_setState(model, data, state, spec)
+        mujoco.mj_setState(model, data, state, full)
         data.qacc_warmstart[:] = warmstart
         return execute_stepwise(model, data, rates)
-    step, reason = guards.first_trip(model, states[0], sensordata[0], state[0], diverged)
+    step, reason = guards.first_trip(model, states[0], sensordata[0], state[0], reset)
     spf = nstep // constants.FRAME_RATE
     frames = states[0, spf - 1::spf, 1:1 + model.nq]
     return (frames, None) if reason is None else (frames[:step // spf], reason)
