@@ -50,7 +50,7 @@ The same checks in three forms:
   rollout does not return). The real world's moves run the same way, with sensors for the deepest
   contact and the motors' forces (add_sensors), so that every check of check() can be applied to
   every step afterwards, in the same order and with the same reasons:
-      step, reason = guards.first_trip(model, states, sensordata, time0, diverged)
+      step, reason = guards.first_trip(model, states, sensordata, time0, guards.diverged(data))
 - JAX (the imagination, inside the mjx scan; pure and jit/vmap friendly):
       code, saturated_steps = guards.step_flags(m, d, saturated_steps)   # code 0 = fine
   or the single checks nonfinite(d), overspeed(d), penetration(d), saturation(m, d).

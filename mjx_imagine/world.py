@@ -182,7 +182,7 @@ def compile_world(terrain: Terrain, physics: Physics, guard_sensors: bool = Fals
 
 def real_world(terrain: Terrain, physics: Physics = REAL, guard_sensors: bool = False) -> mujoco.MjModel:
     """The real world: float64 C MuJoCo on the CPU. guard_sensors: add the sensors with which
-    planner.execute runs a move as one mujoco.rollout (guards.add_sensors; MJX cannot load them)."""
+    planner.execute runs a move as one mujoco.rollout (guards.add_sensors)."""
     return compile_world(terrain, physics, guard_sensors)
 
 
