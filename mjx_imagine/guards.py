@@ -85,12 +85,16 @@ def fresh(model) -> np.ndarray:
 # CPU: C MuJoCo MjData
 
 
-def saturated(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
-    """(nu,) bool: motors whose force is at the limit of a force-limited range."""
+def at_limit(model: mujoco.MjModel, force) -> np.ndarray:
+    """(..., nu) bool: actuator forces (..., nu) at the limit of a force-limited range."""
     lo, hi = model.actuator_forcerange[:, 0], model.actuator_forcerange[:, 1]
     eps = SATURATION_TOLERANCE * np.maximum(np.abs(lo), np.abs(hi))
-    f = data.actuator_force
-    return model.actuator_forcelimited.astype(bool) & ((f >= hi - eps) | (f <= lo + eps))
+    return model.actuator_forcelimited.astype(bool) & ((force >= hi - eps) | (force <= lo + eps))
+
+
+def saturated(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
+    """(nu,) bool: motors whose force is at the limit of a force-limited range."""
+    return at_limit(model, data.actuator_force)
 
 
 def deepest(data: mujoco.MjData) -> float:
@@ -115,22 +119,24 @@ def servo_saturation(model: mujoco.MjModel, ctrl, qvel) -> np.ndarray:
         ctrl = np.where(model.actuator_ctrllimited.astype(bool), np.clip(ctrl, lo, hi), ctrl)
     dof = model.jnt_dofadr[model.actuator_trnid[:, 0]]
     velocity = model.actuator_gear[:, 0] * np.asarray(qvel)[..., dof]
-    force = model.actuator_gainprm[:, 0] * ctrl + model.actuator_biasprm[:, 2] * velocity
-    lo, hi = model.actuator_forcerange[:, 0], model.actuator_forcerange[:, 1]
-    eps = SATURATION_TOLERANCE * np.maximum(np.abs(lo), np.abs(hi))
-    return model.actuator_forcelimited.astype(bool) & ((force >= hi - eps) | (force <= lo + eps))
+    return at_limit(model, model.actuator_gainprm[:, 0] * ctrl + model.actuator_biasprm[:, 2] * velocity)
 
 
-def saturated_too_long(saturated, timestep: float) -> np.ndarray:
-    """(...) bool from (..., nstep, nu) per-step saturation: some motor at its limit for more than
-    SATURATION_SECONDS without a break (the same rule as check and step_flags)."""
+def saturated_runs(saturated) -> np.ndarray:
+    """(..., nstep, nu) ints from (..., nstep, nu) per-step saturation: at each step, the steps each
+    motor has been at its limit without a break (check()'s counters, step by step)."""
     s = np.asarray(saturated, bool)
     n = s.shape[-2]
     idx = np.arange(1, n + 1).reshape((n, 1))
     # steps since the last unsaturated step: index minus the running maximum of unsaturated indices
     last_break = np.maximum.accumulate(np.where(s, 0, idx), axis=-2)
-    run = np.where(s, idx - last_break, 0)
-    return np.any(run * timestep > SATURATION_SECONDS, axis=(-2, -1))
+    return np.where(s, idx - last_break, 0)
+
+
+def saturated_too_long(saturated, timestep: float) -> np.ndarray:
+    """(...) bool from (..., nstep, nu) per-step saturation: some motor at its limit for more than
+    SATURATION_SECONDS without a break (the same rule as check and step_flags)."""
+    return np.any(saturated_runs(saturated) * timestep > SATURATION_SECONDS, axis=(-2, -1))
 
 
 def diverged(data: mujoco.MjData) -> bool:
@@ -200,7 +206,8 @@ def first_trip(model: mujoco.MjModel, states, sensordata, time0: float, reset: b
 
     states: (nstep, nstate) mjSTATE_FULLPHYSICS after each step; sensordata: (nstep, nsensordata)
     with add_sensors'; time0: the time before the first step; reset: whether C MuJoCo reset a
-    diverging simulation during the rollout (diverged() of its data afterwards). Counters start fresh, as check() does at a move's start."""
+    diverging simulation during the rollout (diverged() of its data afterwards). The saturation
+    counters start fresh, as check()'s do at a move's start."""
     nq, nv, dt = model.nq, model.nv, model.opt.timestep
     time, qpos, qvel = states[:, 0], states[:, 1:1 + nq], states[:, 1 + nq:1 + nq + nv]
     n = len(states)
@@ -230,12 +237,7 @@ def first_trip(model: mujoco.MjModel, states, sensordata, time0: float, reset: b
         k = int(np.argmax(deep))
         first[PENETRATION] = (k, f"penetration: contact {depth[k]:.3g} m < {PENETRATION_LIMIT:g} m")
     adr = [model.sensor(f"{FORCE_SENSOR}{i}").adr[0] for i in range(model.nu)]
-    lo, hi = model.actuator_forcerange[:, 0], model.actuator_forcerange[:, 1]
-    eps = SATURATION_TOLERANCE * np.maximum(np.abs(lo), np.abs(hi))
-    force = sensordata[:, adr]
-    at_limit = model.actuator_forcelimited.astype(bool) & ((force >= hi - eps) | (force <= lo + eps))
-    idx = np.arange(1, n + 1)[:, None]
-    run = np.where(at_limit, idx - np.maximum.accumulate(np.where(at_limit, 0, idx), axis=0), 0)
+    run = saturated_runs(at_limit(model, sensordata[:, adr]))
     long = run.max(axis=1, initial=0) * dt > SATURATION_SECONDS
     if long.any():
         k = int(np.argmax(long))
