@@ -10,7 +10,8 @@ start state ride along with its robots as gathered inputs: traced values, no rec
 
 Only the robots of episodes in mid-cycle are imagined. The robot axis is compacted to the next of a
 few fixed sizes (FLOOR x 4^k, at most every robot of the group), so a handful of programs compile
-however the episodes finish.
+however the episodes finish. Each is compiled on a host thread before it is first needed (the next
+size down, as soon as a size is in use), while the device runs the calls at the larger sizes.
 """
 
 from __future__ import annotations
@@ -176,6 +177,51 @@ def axis_size(live: int, total: int, floor: int = FLOOR, devices: int = 1) -> in
     return min(size, -(-total // devices) * devices)
 
 
+def axis_sizes(total: int, floor: int = FLOOR, devices: int = 1) -> list[int]:
+    """Every size axis_size can give for up to `total` live robots, largest first."""
+    sizes, size = [], floor
+    while True:
+        sizes.append(axis_size(size, total, floor, devices))
+        if size >= total:
+            return sorted(set(sizes), reverse=True)
+        size *= 4
+
+
+class Programs:
+    """`generation` compiled once per robot-axis size, each size before it is first needed.
+
+    A size first met mid-sweep would otherwise hold up every episode for a whole compilation (about
+    20 s on an H100, several times in the paper's grid). The axis mostly shrinks as episodes end, so
+    when a size is first used the next size down is compiled on a host thread while the device runs
+    the calls at this one. compile(size) returns the program for that size."""
+
+    def __init__(self, sizes: list[int], compile: Callable[[int], Callable]):
+        self.sizes = sorted(sizes, reverse=True)
+        self._compile = compile
+        self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="compile")
+        self._futures: dict[int, concurrent.futures.Future] = {}
+
+    def get(self, size: int) -> Callable:
+        """The program for `size` (waits for its compilation), the next size down queued behind it."""
+        program = self._submit(size).result()
+        smaller = [s for s in self.sizes if s < size]
+        if smaller:
+            self._submit(smaller[0])
+        return program
+
+    def submitted(self) -> list[int]:
+        return list(self._futures)
+
+    def close(self) -> None:
+        """Drops a compilation not yet started (one in progress finishes on its thread)."""
+        self._pool.shutdown(wait=False, cancel_futures=True)
+
+    def _submit(self, size: int) -> concurrent.futures.Future:
+        if size not in self._futures:
+            self._futures[size] = self._pool.submit(self._compile, size)
+        return self._futures[size]
+
+
 def _group_key(config: PlanConfig):
     return config.imagined_physics  # one model, so one robot axis
 
@@ -217,8 +263,14 @@ def _run_stacked(jobs, progress, devices, floor, movers):
                              window=windowing.HALF_WIDTH, slots=slots)
     windows = [windowing.Window(t, im.model, windowing.HALF_WIDTH) for t, _ in jobs]
     episodes = [Episode(t, c) for t, c in jobs]
-    stack = _Stack(jobs, im)
+    stack = _Stack(jobs, im, floor)
+    try:
+        yield from _advance(jobs, im, windows, episodes, stack, progress, movers)
+    finally:
+        stack.programs.close()
 
+
+def _advance(jobs, im, windows, episodes, stack, progress, movers):
     t_start = t_shown = time.perf_counter()
     calls, reported, previous = 0, set(), None
     wall = [0.0] * len(jobs)  # planning wall of each episode's cycle in progress
@@ -243,7 +295,7 @@ def _run_stacked(jobs, progress, devices, floor, movers):
         t0 = time.perf_counter()
         # Dispatched without waiting for it: while the device imagines, the host executes the real
         # moves the previous call's cycles chose (those episodes sit this call out).
-        ended = stack.dispatch(floor) if planning else []
+        ended = stack.dispatch() if planning else []
         calls += bool(planning)
         if previous is not None:
             # The real moves, on host threads: each is one mujoco.rollout (planner.execute), which
@@ -270,8 +322,8 @@ def _run_stacked(jobs, progress, devices, floor, movers):
 class _Stack:
     """The host side of `generation`: which episodes plan, their inputs, and their results."""
 
-    def __init__(self, jobs, im: imagine.Imagination):
-        self.im = im
+    def __init__(self, jobs, im: imagine.Imagination, floor: int):
+        self.im, self.floor = im, floor
         cohorts: dict[tuple, list[int]] = {}
         for i, (_, c) in enumerate(jobs):
             cohorts.setdefault((c.algo, c.generations, c.population), []).append(i)
@@ -298,6 +350,15 @@ class _Stack:
         self.cycles = jax.device_put(idle(self.spec), im.mx.geom_pos.sharding)
         self._clear()
         self.live = self.axis = 0
+        self._inputs = None
+        self.programs = Programs(axis_sizes(self.total, floor, im.devices), self._lower)
+
+    def _lower(self, size: int):
+        """`generation` compiled for a robot axis of `size` (on the compiling thread)."""
+        im = self.im
+        axis = im.place((np.zeros(size, np.int32), np.zeros(size, np.int32)))
+        return generation.lower(im.mx, im.template, *self._inputs, *axis, spec=self.spec,
+                                steps_per_frame=im.steps_per_frame, sharding=im.sharding).compile()
 
     def _clear(self):
         self.begins = [Begin(np.zeros(c.episodes, bool),
@@ -319,20 +380,21 @@ class _Stack:
         b.seeds[e], b.mask[e] = np.asarray(seeds), np.asarray(mask)
         self.planning[i], self.left[i] = True, cohort.generations
 
-    def dispatch(self, floor: int) -> list[int]:
+    def dispatch(self) -> list[int]:
         """Queues one call: every planning episode's next generation. Returns the episodes whose
         cycle it ends (known here without waiting for the device)."""
         im = self.im
         live = [i for i in self.order if self.planning[i]]
         robots = np.concatenate([self.robots[i] for i in live]).astype(np.int32)
         owners = np.concatenate([np.full(len(self.robots[i]), self.slot[i]) for i in live])
-        self.live, self.axis = len(robots), axis_size(len(robots), self.total, floor, im.devices)
+        self.live, self.axis = len(robots), axis_size(len(robots), self.total, self.floor, im.devices)
         pad = self.axis - len(robots)
         robots = np.concatenate([robots, np.full(pad, self.total, np.int32)])
         owners = np.concatenate([owners, np.zeros(pad, owners.dtype)]).astype(np.int32)
         args = im.place((self.cycles, self.begins, self.starts, self.fields, robots, owners))
-        self.cycles = generation(im.mx, im.template, *args, spec=self.spec,
-                                 steps_per_frame=im.steps_per_frame, sharding=im.sharding)
+        if self._inputs is None:
+            self._inputs = args[:4]  # what every program is lowered for (only the axis differs)
+        self.cycles = self.programs.get(self.axis)(im.mx, im.template, *args)
         self._clear()
         ended = []
         for i in live:

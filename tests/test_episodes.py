@@ -33,10 +33,19 @@ def runs(jobs):
     for t, cfg in jobs:
         im = imagine.Imagination(t, cfg.imagined_physics, "mjx", slots=slots)
         single.append(planner.run_episode(t, cfg, imagination=im))
-    compiled = episodes.generation._cache_size()
+    # floor = 4: the 11 robots compact to an axis of 4 whenever only the PSO episode plans.
+    lowered, used, lower = [], set(), episodes._Stack._lower
+
+    def counted(stack, size):
+        lowered.append(size)
+        program = lower(stack, size)
+        return lambda *args: (used.add(size), program(*args))[1]
+
     seen = []
-    stacked = episodes.run_batched(jobs, on_record=lambda i, r: seen.append(i))
-    return single, stacked, seen, episodes.generation._cache_size() - compiled
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(episodes._Stack, "_lower", counted)
+        stacked = episodes.run_batched(jobs, on_record=lambda i, r: seen.append(i), floor=4)
+    return single, stacked, seen, (lowered, used)
 
 
 def test_stacked_equals_one_by_one(runs):
@@ -55,9 +64,35 @@ def test_stacked_equals_one_by_one(runs):
     assert "stacked: 3 episodes" in stacked[0]["device"]
 
 
-def test_one_program_for_the_whole_run(runs):
-    # 11 robots fit one axis size; starting, ending and moving cycles change no compiled shape.
-    assert runs[3] == 1
+def test_one_program_per_axis_size(runs):
+    # Both sizes of 11 robots at floor 4, each compiled once: starting, ending and moving cycles
+    # change no compiled shape (a compiled program refuses other shapes rather than recompiling).
+    lowered, used = runs[3]
+    assert sorted(lowered) == sorted(used) == [4, 11] == sorted(episodes.axis_sizes(11, floor=4))
+
+
+def test_programs_compile_the_next_size_ahead():
+    started = []
+
+    def compile(size):
+        started.append(size)
+        return lambda: size
+
+    programs = episodes.Programs([1024, 4096, 256], compile)
+    assert programs.get(4096)() == 4096
+    assert programs.submitted() == [4096, 1024]  # queued while 4096's calls run
+    assert programs.get(256)() == 256  # a size jumped to is compiled when needed
+    assert programs.get(1024)() == 1024 and programs.get(4096)() == 4096
+    programs.close()
+    assert started == [4096, 1024, 256]  # each once
+
+
+def test_axis_sizes_lists_every_size():
+    for total, floor, devices in [(8400, 256, 1), (11, 4, 1), (257, 256, 1), (8401, 256, 8), (12, 4, 8)]:
+        sizes = episodes.axis_sizes(total, floor, devices)
+        assert sizes == sorted({episodes.axis_size(n, total, floor, devices)
+                                for n in range(1, total + 1)}, reverse=True)
+    assert episodes.axis_sizes(8400) == [8400, 4096, 1024, 256]
 
 
 def test_axis_sizes():
