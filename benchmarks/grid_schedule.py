@@ -9,7 +9,8 @@ imagined for g calls per planned move and sits one call out while its real move 
 is live for its first planned_moves x (g + 1) calls, recovery moves taking none. That gives the live
 robots at every call, the compacted axis size (episodes.axis_size), and, with a cost per call at a
 few axis sizes (seconds; from GPU rollout rows, interpolated linearly, flat below the first), the
-wall time. An upper-bound replay: it counts an episode as live through its idle calls too.
+wall time, with each axis size's compilation scheduled as episodes.Programs does. An upper-bound
+replay: it counts an episode as live through its idle calls too.
 """
 
 from __future__ import annotations
@@ -43,8 +44,33 @@ def schedule(rows: list[dict], floor: int = episodes.FLOOR) -> dict:
 
 def cost(axis: np.ndarray, points: dict[int, float]) -> float:
     """Seconds for these calls, given seconds per call at a few axis sizes."""
+    return float(_per_call(axis, points).sum())
+
+
+def _per_call(axis, points):
     sizes = sorted(points)
-    return float(np.interp(axis, sizes, [points[s] for s in sizes]).sum())
+    return np.interp(axis, sizes, [points[s] for s in sizes])
+
+
+def wall(axis: np.ndarray, points: dict[int, float], compile_s: float, sizes: list[int]) -> float:
+    """Seconds for these calls and their compilations as episodes.Programs schedules them: one
+    compiling thread; when a size is first used the next size down (in `sizes`) is queued, and a call
+    waits only for its own size's program."""
+    ready, free, t = {}, 0.0, 0.0
+
+    def queue(size, now):
+        nonlocal free
+        if size not in ready:
+            ready[size] = free = max(now, free) + compile_s
+
+    for a, c in zip(axis.tolist(), _per_call(axis, points)):
+        queue(a, t)
+        t = max(t, ready[a])
+        smaller = [s for s in sizes if s < a]
+        if smaller:
+            queue(max(smaller), t)
+        t += c
+    return t
 
 
 def _points(text: str) -> dict[int, float]:
@@ -76,8 +102,11 @@ def main(argv=None) -> int:
     for size, n in zip(sizes, counts):
         print(f"  axis {size:>6d}: {n:>5d} calls")
     if args.cost:
-        wall = cost(s["axis"], args.cost) + args.compile * len(sizes)
-        print(f"estimated wall: {wall / 60:.1f} min ({len(sizes)} compilations of {args.compile:g} s)")
+        calls = cost(s["axis"], args.cost)
+        ahead = wall(s["axis"], args.cost, args.compile, episodes.axis_sizes(s["robots"], args.floor))
+        print(f"estimated wall: {ahead / 60:.1f} min, each size compiled ahead of its first use "
+              f"(one after another: {(calls + args.compile * len(sizes)) / 60:.1f} min; "
+              f"{len(sizes)} compilations of {args.compile:g} s)")
     return 0
 
 

@@ -182,6 +182,10 @@ def test_grid_schedule_replays_the_stacked_runner():
     assert s["live"].tolist() == [35] * 5 + [5] * 4
     assert s["axis"].tolist() == [35] * 5 + [8] * 4  # never more than every robot; the floor below
     assert grid_schedule.cost(s["axis"], {8: 1.0, 35: 2.0}) == pytest.approx(5 * 2.0 + 4 * 1.0)
+    # Size 8 compiles (3 s) behind 35 while 35's five calls run: only the first compilation waits.
+    assert grid_schedule.wall(s["axis"], {8: 1.0, 35: 2.0}, 3.0, [35, 8]) == pytest.approx(3 + 14)
+    # At 12 s it is ready at 24, 2 s after the five calls end (12 + 10): size 8's calls wait for it.
+    assert grid_schedule.wall(s["axis"], {8: 1.0, 35: 2.0}, 12.0, [35, 8]) == pytest.approx(24 + 4)
 
 
 def test_real_moves_smoke(tmp_path, capsys):
