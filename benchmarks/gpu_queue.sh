@@ -15,7 +15,8 @@
 #   latency   per-step latency at small p (what bounds the batched grid) under XLA command-buffer
 #             settings that may capture the scan loops as CUDA graphs
 #   grid      the paper's whole grid (480 runs) on the mjx backend, every episode on one stacked
-#             robot axis (episodes.py), for up to GRID_S seconds; a rerun of the same command resumes
+#             robot axis (episodes.py), for up to GRID_S seconds; a rerun of the same command resumes,
+#             and GRID_RESUME=DIR (a fetched $OUT/r/grid, carried) resumes an earlier call's sweep
 #
 # Sizes can be shrunk for a dry run on a CPU: P_CYCLE, P_BASE, P_MJX, P_SMALL, P_PROFILE, REPEATS.
 #
@@ -43,6 +44,7 @@ p_profile=${P_PROFILE:-30,4096,16384}
 repeats=${REPEATS:-3}
 grid_s=${GRID_S:-540}
 grid_args=${GRID_ARGS:-}  # e.g. "--trials 1 --max-seconds 5" for a dry run
+grid_resume=${GRID_RESUME:-}
 
 python3 - <<'EOF' | tee "$r/versions.txt"
 import jax, mujoco, platform
@@ -99,6 +101,10 @@ case "$part" in
     ;;
   grid)
     echo "== grid (limit ${grid_s}s)"
+    if [ -n "$grid_resume" ]; then
+      mkdir -p "$r/grid" && cp -r "$grid_resume"/. "$r/grid"/ || exit
+      echo "   resuming $(grep -c . "$r/grid/trials.jsonl") runs from $grid_resume"
+    fi
     # shellcheck disable=SC2086
     ( cd "$here/.." && timeout "$grid_s" python3 -m mjx_imagine.trials --backend mjx --out "$r/grid" \
         --no-moves --no-report $grid_args ) > "$r/grid.log" 2>&1
