@@ -10,8 +10,8 @@ start state ride along with its robots as gathered inputs: traced values, no rec
 
 Only the robots of episodes in mid-cycle are imagined. The robot axis is compacted to the next of a
 few fixed sizes (FLOOR x 4^k, at most every robot of the group), so a handful of programs compile
-however the episodes finish. Each is compiled on a host thread before it is first needed (the next
-size down, as soon as a size is in use), while the device runs the calls at the larger sizes.
+however the episodes finish. On an accelerator each is compiled on a host thread before it is first
+needed (the next size down, as soon as a size is in use), while the device runs the larger calls.
 """
 
 from __future__ import annotations
@@ -193,10 +193,11 @@ class Programs:
     A size first met mid-sweep would otherwise hold up every episode for a whole compilation (about
     20 s on an H100, several times in the paper's grid). The axis mostly shrinks as episodes end, so
     when a size is first used the next size down is compiled on a host thread while the device runs
-    the calls at this one. compile(size) returns the program for that size."""
+    the calls at this one. compile(size) returns the program for that size; ahead=False compiles
+    each size only when it is needed."""
 
-    def __init__(self, sizes: list[int], compile: Callable[[int], Callable]):
-        self.sizes = sorted(sizes, reverse=True)
+    def __init__(self, sizes: list[int], compile: Callable[[int], Callable], ahead: bool = True):
+        self.sizes = sorted(sizes, reverse=True) if ahead else []
         self._compile = compile
         self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="compile")
         self._futures: dict[int, concurrent.futures.Future] = {}
@@ -220,6 +221,13 @@ class Programs:
         if size not in self._futures:
             self._futures[size] = self._pool.submit(self._compile, size)
         return self._futures[size]
+
+
+def _ahead() -> bool:
+    """Whether to compile axis sizes ahead: only where the host's cores are idle while the device
+    runs a call. On a CPU backend the compilation takes the cores the calls run on (no gain there:
+    benchmarks/RESULTS.md)."""
+    return jax.default_backend() != "cpu"
 
 
 def _group_key(config: PlanConfig):
@@ -351,7 +359,7 @@ class _Stack:
         self._clear()
         self.live = self.axis = 0
         self._inputs = None
-        self.programs = Programs(axis_sizes(self.total, floor, im.devices), self._lower)
+        self.programs = Programs(axis_sizes(self.total, floor, im.devices), self._lower, _ahead())
 
     def _lower(self, size: int):
         """`generation` compiled for a robot axis of `size` (on the compiling thread)."""

@@ -44,6 +44,7 @@ def runs(jobs):
     seen = []
     with pytest.MonkeyPatch.context() as m:
         m.setattr(episodes._Stack, "_lower", counted)
+        m.setattr(episodes, "_ahead", lambda: True)  # as on an accelerator: compiled on a host thread
         stacked = episodes.run_batched(jobs, on_record=lambda i, r: seen.append(i), floor=4)
     return single, stacked, seen, (lowered, used)
 
@@ -85,6 +86,10 @@ def test_programs_compile_the_next_size_ahead():
     assert programs.get(1024)() == 1024 and programs.get(4096)() == 4096
     programs.close()
     assert started == [4096, 1024, 256]  # each once
+    started.clear()
+    programs = episodes.Programs([1024, 4096, 256], compile, ahead=False)
+    assert programs.get(4096)() == 4096 and programs.submitted() == [4096]
+    programs.close()
 
 
 def test_axis_sizes_lists_every_size():
