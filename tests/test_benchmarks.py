@@ -199,3 +199,10 @@ def test_real_moves_smoke(tmp_path, capsys):
     assert all(r["ms_per_move"] > 0 for r in rows)
     assert real_moves.main(["--moves", "0"]) == 2
     assert "must be >= 1" in capsys.readouterr().err
+
+
+def test_compile_ahead_refuses_bad_sizes(capsys):
+    import compile_ahead
+
+    assert compile_ahead.main(["--episodes", "0"]) == 2
+    assert "must be positive" in capsys.readouterr().err
