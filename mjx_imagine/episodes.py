@@ -214,7 +214,8 @@ class Programs:
         return list(self._futures)
 
     def close(self) -> None:
-        """Drops a compilation not yet started (one in progress finishes on its thread)."""
+        """Drops a compilation not yet started. One in progress finishes on its thread (XLA cannot
+        stop it), and the process's exit waits for it: at most one size the sweep never used."""
         self._pool.shutdown(wait=False, cancel_futures=True)
 
     def _submit(self, size: int) -> concurrent.futures.Future:
