@@ -197,7 +197,7 @@ class Programs:
     each size only when it is needed."""
 
     def __init__(self, sizes: list[int], compile: Callable[[int], Callable], ahead: bool = True):
-        self.sizes = sorted(sizes, reverse=True) if ahead else []
+        self.sizes, self.ahead = sorted(sizes, reverse=True), ahead
         self._compile = compile
         self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="compile")
         self._futures: dict[int, concurrent.futures.Future] = {}
@@ -206,7 +206,7 @@ class Programs:
         """The program for `size` (waits for its compilation), the next size down queued behind it."""
         program = self._submit(size).result()
         smaller = [s for s in self.sizes if s < size]
-        if smaller:
+        if self.ahead and smaller:
             self._submit(smaller[0])
         return program
 
