@@ -22,6 +22,8 @@ import time
 
 from rollout_throughput import header
 
+from mjx_imagine.terrain import KINDS
+
 CHILD = "--child"
 
 
@@ -54,7 +56,7 @@ def child(args) -> dict:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--terrain", default="flat")
+    ap.add_argument("--terrain", default="flat", choices=KINDS)
     ap.add_argument("--length", type=float, default=3.0)
     ap.add_argument("--episodes", type=int, default=6)
     ap.add_argument("--population", type=int, default=4)
@@ -68,9 +70,10 @@ def main(argv=None):
     if args.child:
         print(json.dumps(child(args)))
         return 0
-    if min(args.episodes, args.population, args.floor, args.repeats) < 1 or args.max_seconds <= 0:
-        print("error: --episodes, --population, --floor, --repeats and --max-seconds must be positive",
-              file=sys.stderr)
+    if min(args.episodes, args.population, args.floor, args.repeats) < 1 or min(args.max_seconds,
+                                                                                 args.length) <= 0:
+        print("error: --episodes, --population, --floor, --repeats, --max-seconds and --length must be "
+              "positive", file=sys.stderr)
         return 2
 
     import jax
