@@ -204,5 +204,9 @@ def test_real_moves_smoke(tmp_path, capsys):
 def test_compile_ahead_refuses_bad_sizes(capsys):
     import compile_ahead
 
-    assert compile_ahead.main(["--episodes", "0"]) == 2
-    assert "must be positive" in capsys.readouterr().err
+    for bad in (["--episodes", "0"], ["--length", "-1"]):
+        assert compile_ahead.main(bad) == 2
+        assert "must be positive" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        compile_ahead.main(["--terrain", "moon"])
+    assert e.value.code == 2 and "invalid choice: 'moon'" in capsys.readouterr().err
