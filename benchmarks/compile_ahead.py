@@ -70,8 +70,8 @@ def main(argv=None):
     if args.child:
         print(json.dumps(child(args)))
         return 0
-    if min(args.episodes, args.population, args.floor, args.repeats) < 1 or min(args.max_seconds,
-                                                                                 args.length) <= 0:
+    counts = (args.episodes, args.population, args.floor, args.repeats)
+    if min(counts) < 1 or min(args.max_seconds, args.length) <= 0:
         print("error: --episodes, --population, --floor, --repeats, --max-seconds and --length must be "
               "positive", file=sys.stderr)
         return 2
