@@ -45,9 +45,9 @@ def main(argv=None):
     args = ap.parse_args(argv)
     bad = [n for n in ("repeats", "contacts", "njmax") if getattr(args, n) < 1]
     bad += ["populations"] if not args.populations or min(args.populations) < 1 else []
-    bad += ["check"] if args.check < 0 else []
-    if bad:
-        ap.exit(2, f"warp_throughput: --{bad[0]} must be positive\n")
+    if bad or args.check < 0:
+        ap.exit(2, f"warp_throughput: --{bad[0]} must be positive\n" if bad
+                else "warp_throughput: --check must be 0 or more\n")
 
     import jax
     import mujoco

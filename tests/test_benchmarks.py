@@ -210,3 +210,28 @@ def test_compile_ahead_refuses_bad_sizes(capsys):
     with pytest.raises(SystemExit) as e:
         compile_ahead.main(["--terrain", "moon"])
     assert e.value.code == 2 and "invalid choice: 'moon'" in capsys.readouterr().err
+
+
+def test_warp_throughput_refuses_bad_input(capsys):
+    import warp_throughput
+
+    for bad, words in ((["--repeats", "0"], "--repeats must be positive"),
+                       (["--populations", "0"], "--populations must be positive"),
+                       (["--check", "-1"], "--check must be 0 or more")):
+        with pytest.raises(SystemExit) as e:
+            warp_throughput.main(bad)
+        err = capsys.readouterr().err
+        assert e.value.code == 2 and words in err and err.count("\n") == 1
+
+
+def test_warp_throughput_names_the_missing_extra(capsys):
+    from mjx_imagine import world
+
+    if world.import_mjx().warp.WARP_INSTALLED:
+        pytest.skip("warp-lang is installed here")
+    import warp_throughput
+
+    with pytest.raises(SystemExit) as e:
+        warp_throughput.main(["--terrains", "flat"])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and "warp-lang is not installed" in err and err.count("\n") == 1
