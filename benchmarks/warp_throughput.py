@@ -64,7 +64,7 @@ def main(argv=None):
     rows = []
     for name in args.terrains:
         t = terrain.resolve(name)
-        warp_im = WarpImagination(mjx, jax, world.imagination_model(t), args.contacts, args.njmax)
+        warp_im = WarpImagination(mjx, world.imagination_model(t), args.contacts, args.njmax)
         jax_im = None if args.no_jax else imagine.Imagination(t, backend="mjx")
         state = world.capture(world.start(warp_im.model))
         for p in args.populations:
@@ -94,22 +94,21 @@ def main(argv=None):
 class WarpImagination:
     """p robots for one second on MuJoCo Warp: jit(vmap(scan(mjx.step))), the start state shared."""
 
-    def __init__(self, mjx, jax, model, contacts: int, njmax: int):
-        import jax.numpy as jnp
+    def __init__(self, mjx, model, contacts: int, njmax: int):
+        from mjx_imagine import constants, imagine
 
-        from mjx_imagine import imagine
-
-        self.jax, self.jnp, self.mjx = jax, jnp, mjx
-        self.model, self.contacts, self.njmax = model, contacts, njmax
+        self.mjx, self.model, self.contacts, self.njmax = mjx, model, contacts, njmax
         self.mx = mjx.put_model(model, impl="warp")
-        self.nstep = round(1.0 / model.opt.timestep)
+        self.nstep = round(constants.MOVE_SECONDS / model.opt.timestep)
         self.offset = imagine.chassis_offset(model)
         self._programs = {}  # population -> (data template, jitted rollout)
         self._last = None
 
     def _program(self, p):
         if p not in self._programs:
-            jax, mjx, mx, nstep = self.jax, self.mjx, self.mx, self.nstep
+            import jax
+
+            mjx, mx, nstep = self.mjx, self.mx, self.nstep
             # naconmax counts contacts over every world of the batch.
             template = mjx.make_data(self.model, impl="warp", naconmax=p * self.contacts, njmax=self.njmax)
 
@@ -124,8 +123,9 @@ class WarpImagination:
 
     def imagine(self, state, rates) -> np.ndarray:
         """rates: (p, 4) -> chassis dx (p,)."""
+        import jax.numpy as jnp
+
         template, run = self._program(len(rates))
-        jnp = self.jnp
         dtype = template.qpos.dtype
         d0 = template.replace(qpos=jnp.asarray(state.qpos, dtype), qvel=jnp.asarray(state.qvel, dtype),
                               qacc_warmstart=jnp.asarray(state.qacc_warmstart, dtype))
