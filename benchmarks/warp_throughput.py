@@ -13,7 +13,7 @@ Accuracy, so that speed is not bought with wrong answers: --check N candidates f
 states (the settled start, and the robot set down among the course's obstacles at --check-x) are
 ranked by each engine against the cpu backend (float64 C MuJoCo, the same timestep and solver
 effort): Spearman, and the largest |dx| difference. The Warp rows skip the imagination's guards (the
-JAX rows apply them), so a flagged count is only the non-finite robots. Warp's contact and
+JAX rows apply them); each row counts its non-finite robots (`nonfinite`). Warp's contact and
 constraint buffers (--contacts per robot, --njmax rows) are checked for overflow after each call.
 """
 
@@ -22,13 +22,10 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
-import sys
 import time
 
 import numpy as np
-
-sys.path.insert(0, __file__.rsplit("/", 1)[0])
-from rollout_throughput import _csv, header  # noqa: E402
+from rollout_throughput import _csv, header
 
 
 def main(argv=None):
@@ -82,7 +79,7 @@ def main(argv=None):
                 rows.append(row)
                 print(json.dumps(row), flush=True)
         if args.check:
-            for row in agreement(t, warp_im, jax_im, args.check, args.check_x, imagine, world):
+            for row in agreement(t, state, warp_im, jax_im, args.check, args.check_x, imagine, world):
                 rows.append(row | {"terrain": name, "device": device})
                 print(json.dumps(rows[-1]), flush=True)
     print_table(rows)
@@ -155,16 +152,15 @@ def timed(run, rates, repeats, p, nstep) -> dict:
             "isps": p / wall, "nonfinite": int(np.sum(~np.isfinite(dx)))}
 
 
-def agreement(t, warp_im, jax_im, n, x, imagine, world):
+def agreement(t, settled, warp_im, jax_im, n, x, imagine, world):
     """Rank agreement with the cpu backend from the settled start and from a start at chassis x."""
     from scipy import stats
 
     cpu = imagine.Imagination(t, backend="cpu")
-    starts = {"start": world.start(warp_im.model),
-              f"x={x:g}": world.start(warp_im.model, x - warp_im.offset[0], world.drop_lift(t, x))}
+    dropped = world.start(warp_im.model, x - warp_im.offset[0], world.drop_lift(t, x))
+    starts = {"start": settled, f"x={x:g}": world.capture(dropped)}
     rates = np.random.default_rng(1).uniform(-6, 6, (n, 4))
-    for label, data in starts.items():
-        state = world.capture(data)
+    for label, state in starts.items():
         ref = cpu.imagine(state, rates).dx
         engines = {"warp": warp_im.imagine(state, rates)}
         if jax_im is not None:
