@@ -151,8 +151,9 @@ def has_fluid(mx) -> bool:
 
 
 def apply(imagination: imagine.Imagination, physics: world.Physics) -> None:
-    """Puts the knobs of `physics` into the imagination in place (both backends, no recompilation
-    unless an mjx imagination without fluid meets a positive viscosity for the first time)."""
+    """Puts the knobs of `physics` into the imagination in place (every backend, no recompilation
+    unless an mjx imagination without fluid meets a positive viscosity for the first time). The
+    warp backend's hypotheses run on the cpu path (float64 C MuJoCo, the same MjModel)."""
     g, mu, nu = physics.gravity, physics.friction, physics.viscosity
     if imagination.backend == "mjx":
         needs_fluid = nu > 0 and not has_fluid(imagination.mx)
@@ -160,12 +161,14 @@ def apply(imagination: imagine.Imagination, physics: world.Physics) -> None:
         set_knobs(imagination.model, g, mu, nu_model)
         if needs_fluid:
             mjx = world.import_mjx()
-            imagination.mx = mjx.put_model(imagination.model)
+            imagination.mx = mjx.put_model(imagination.model, impl="jax")
             imagination.template = mjx.make_data(imagination.mx)
         else:
             imagination.mx = replace_knobs(imagination.mx, (g, mu, nu_model))
     else:
         set_knobs(imagination.model, g, mu, nu)
+        if imagination.backend == "warp":
+            imagination.reput()
     imagination.physics = physics
 
 
@@ -174,7 +177,7 @@ def ensure_fluid(imagination: imagine.Imagination) -> None:
     if imagination.backend == "mjx" and not has_fluid(imagination.mx):
         mjx = world.import_mjx()
         imagination.model.opt.viscosity = max(imagination.model.opt.viscosity, VISCOSITY_FLOOR)
-        imagination.mx = mjx.put_model(imagination.model)
+        imagination.mx = mjx.put_model(imagination.model, impl="jax")
         imagination.template = mjx.make_data(imagination.mx)
 
 

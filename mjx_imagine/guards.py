@@ -271,7 +271,12 @@ def overspeed(d, limit: float = constants.MAX_SPEED):
 
 
 def penetration(d):
-    """The deepest contact distance (<= 0, m); mjx keeps inactive candidates at dist > 0."""
+    """The deepest contact distance (<= 0, m); mjx keeps inactive candidates at dist > 0. MuJoCo
+    Warp keeps the contacts of every world of a batch in one buffer, so on Warp data each world
+    reads its own from the contact sensor of add_sensors, which must come first (sensordata[:2])."""
+    if getattr(getattr(d, "impl", None), "value", None) == "warp":
+        found, dist = d.sensordata[0], d.sensordata[1]
+        return jnp.where(found > 0, jnp.minimum(dist, 0.0), 0.0)
     dist = _contact(d).dist
     return jnp.min(jnp.where(dist < 0, dist, 0.0), initial=0.0)
 

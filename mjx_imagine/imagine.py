@@ -4,10 +4,13 @@ its own motor rates for one second.
     imagination = Imagination(terrain, backend="cpu")
     result = imagination.imagine(world.capture(data), rates)   # rates: (p, 4) -> result.fitness: (p,)
 
-Two backends share that signature:
+Three backends share that signature:
 - mjx: jit(vmap(scan(pairs.step))) (MJX's step with a cap per pair of geom types) with the mjx.Model
   passed as an argument, so one compilation serves every call with the same model structure and
   population size;
+- warp: the same jitted program on MJX's Warp implementation (MuJoCo Warp, the `warp` extra; a CUDA
+  GPU for speed): the full course and every contact, no window and no caps, since Warp has a real
+  broadphase; it ranks candidates nearest to C MuJoCo (benchmarks/RESULTS.md);
 - cpu: the same population through mujoco.rollout's thread pool on the float64 C engine.
 """
 
@@ -23,12 +26,17 @@ import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
-from mjx_imagine import constants, guards, world
+from mjx_imagine import cli, constants, guards, world
 from mjx_imagine import window as windowing
 from mjx_imagine.terrain import Terrain
 
-BACKENDS = ("auto", "mjx", "cpu")
+BACKENDS = ("auto", "mjx", "warp", "cpu")
 STEPS_PER_SECOND = constants.FRAME_RATE  # frames recorded per imagined second
+# MuJoCo Warp's preallocated buffers: contacts pooled over the population (a settled robot has 3,
+# one tangled among obstacles rarely 20) and constraint rows per robot (4 per pyramidal contact).
+# A robot whose step overflows either is flagged, never imagined with contacts missing.
+WARP_CONTACTS = 32
+WARP_NJMAX = 160
 
 
 class Imagined(NamedTuple):
@@ -46,6 +54,8 @@ def resolve_backend(backend: str) -> str:
         raise ValueError(f"unknown backend {backend!r} (choose from {', '.join(BACKENDS)})")
     if backend == "auto":
         return "mjx" if jax.default_backend() != "cpu" else "cpu"
+    if backend == "warp" and not world.import_mjx().warp.WARP_INSTALLED:
+        raise cli.BadInput("the warp backend needs warp-lang: pip install 'mjx_imagine[warp]'")
     return backend
 
 
@@ -74,17 +84,32 @@ def fitness_of(dx, flagged):
 # mjx backend
 
 
+def _is_warp(mx) -> bool:
+    return getattr(mx.impl, "value", None) == "warp"
+
+
+def _warp_overflow(d):
+    """bool: this step filled MuJoCo Warp's pooled contact buffer or the robot's constraint rows."""
+    impl = d._impl
+    return jnp.any(impl.nacon >= impl.naconmax) | jnp.any(impl.nefc >= impl.njmax)
+
+
 def _rollout_one(mx, d0, rates, steps_per_frame: int, record: bool):
     """One imagined robot for one second: (50 frames x steps_per_frame) mjx steps, with the guards
     (guards.py) checked at every step; a robot that trips one is flagged."""
     from mjx_imagine import pairs  # imports MJX: only where the mjx backend runs
 
     d = d0.replace(ctrl=rates.astype(d0.ctrl.dtype))
+    warp = _is_warp(mx)
+    physics_step = world.import_mjx().step if warp else pairs.step
 
     def step(carry, _):
         d, code, saturated = carry
-        d = pairs.step(mx, d)
+        d = physics_step(mx, d)
         new, saturated = guards.step_flags(mx, d, saturated)
+        if warp:
+            # Contacts or constraint rows left out: this step's physics is incomplete, as bad as NaN.
+            new = jnp.where((new == guards.OK) & _warp_overflow(d), guards.NONFINITE, new)
         return (d, guards.first_flag(code, new), saturated), None
 
     def frame(carry, _):
@@ -167,8 +192,8 @@ class Imagination:
         """devices: how many JAX devices the mjx backend spreads the population over (default
         all); nthread: the cpu backend's threads (default all cores); window: half-width (m) of
         the obstacle window, None for the full course, "auto" for a window on the mjx backend only
-        (C MuJoCo has a real broadphase and gains nothing from it); slots: (box, sphere) slot
-        counts, to give several terrains one compiled program (default: the kind's)."""
+        (C MuJoCo and MuJoCo Warp have a real broadphase and gain nothing from it); slots: (box,
+        sphere) slot counts, to give several terrains one compiled program (default: the kind's)."""
         self.terrain = terrain
         self.physics = physics
         self.backend = resolve_backend(backend)
@@ -178,8 +203,15 @@ class Imagination:
         if window and self.backend != "mjx":
             # C MuJoCo's broad and mid phase cache the static geoms' bounds at compile time (and
             # already skip distant pairs), so slots moved at run time would be culled wrongly.
-            raise ValueError("obstacle windowing is for the mjx backend; the cpu backend has a broadphase")
-        if window:
+            raise ValueError(f"obstacle windowing is for the mjx backend; the {self.backend} backend "
+                             "has a broadphase")
+        if self.backend == "warp":
+            if devices not in (None, 1):
+                raise ValueError("the warp backend runs on one device")
+            # With the guards' sensors: the first, a contact sensor, gives each world its deepest
+            # contact (guards.penetration).
+            self.model = world.compile_world(terrain, physics, guard_sensors=True)
+        elif window:
             need = windowing.slots_for(terrain, window)
             slots = need if slots is None else (max(slots[0], need[0]), max(slots[1], need[1]))
             self.model = world.imagination_model(windowing.slot_terrain(terrain, slots), physics)
@@ -191,11 +223,18 @@ class Imagination:
         self.nstep = self.steps_per_frame * STEPS_PER_SECOND
         if self.backend == "mjx":
             mjx = world.import_mjx()
-            self.mx = mjx.put_model(self.model)
+            self.mx = mjx.put_model(self.model, impl="jax")  # not Warp, whatever MJX_GPU_DEFAULT_WARP says
             self.template = mjx.make_data(self.mx)
             self.sharding = population_sharding(devices)
             self.devices = 1 if self.sharding is None else self.sharding.mesh.size
             self.mx, self.template = self.place((self.mx, self.template))
+        elif self.backend == "warp":
+            import warp
+
+            warp.config.log_level = warp.LOG_WARNING  # no banner on stdout when Warp starts
+            self.sharding, self.devices = None, 1
+            self._templates = {}  # population -> mjx.Data: Warp sizes its contact pool by it
+            self.reput()
         else:
             self.devices = 1
             self.nthread = nthread or os.cpu_count() or 1
@@ -210,7 +249,25 @@ class Imagination:
     def device(self) -> str:
         if self.backend == "mjx":
             return f"{jax.devices()[0].device_kind} x {self.devices}"
+        if self.backend == "warp":
+            return f"{jax.devices()[0].device_kind} x 1 (MuJoCo Warp)"
         return f"cpu ({self.nthread} threads)"
+
+    def reput(self) -> None:
+        """The warp backend's mjx.Model from self.model again, after its fields were changed."""
+        mx = world.import_mjx().put_model(self.model, impl="warp")
+        # Warp prints from its kernels when the 4 solver iterations end short of tolerance (the
+        # imagination's chosen effort) or a buffer fills (flagged instead: _warp_overflow).
+        self.mx = mx.replace(opt=mx.opt.replace(_impl=mx.opt._impl.replace(warn_overflow=0)))
+
+    def template_for(self, population: int):
+        """The mjx.Data a population starts from (the warp backend's depends on its size)."""
+        if self.backend != "warp":
+            return self.template
+        if population not in self._templates:
+            self._templates[population] = world.import_mjx().make_data(
+                self.model, impl="warp", naconmax=population * WARP_CONTACTS, njmax=WARP_NJMAX)
+        return self._templates[population]
 
     def place(self, tree):
         """Replicates arrays over the devices the population is sharded on (no-op on one)."""
@@ -219,10 +276,11 @@ class Imagination:
         replicated = jax.sharding.NamedSharding(self.sharding.mesh, jax.sharding.PartitionSpec())
         return jax.device_put(tree, replicated)
 
-    def start(self, state: world.State):
-        """The real state as the mjx.Data every imagined robot starts from."""
+    def start(self, state: world.State, population: int | None = None):
+        """The real state as the mjx.Data every imagined robot starts from (the warp backend needs
+        the population's size)."""
         self.follow(state)
-        return self.place(mjx_start(self.mx, self.template, state))
+        return self.place(mjx_start(self.mx, self.template_for(population), state))
 
     def retarget(self, terrain: Terrain) -> None:
         """Imagines another terrain with the same model and compiled program: windowed only, and
@@ -259,8 +317,8 @@ class Imagination:
     def imagine(self, state: world.State, rates, record: bool = False) -> Imagined:
         """rates: (p, 4) in [-6, 6], held for one second from `state`."""
         rates = check_rates(rates)
-        if self.backend == "mjx":
-            d0 = self.start(state)
+        if self.backend in ("mjx", "warp"):
+            d0 = self.start(state, len(rates))
             qpos, flagged, frames = imagine_mjx(self.mx, d0, self.place(jnp.asarray(rates)),
                                                 self.steps_per_frame, record, self.sharding)
             qpos = np.asarray(qpos, np.float64)

@@ -47,8 +47,7 @@ class PlanConfig:
             raise ValueError(f"unknown algo {self.algo!r} (choose from {', '.join(search.SEARCHES)})")
         if self.generations < 1 or self.population < 1:
             raise ValueError("generations and population must be >= 1")
-        if self.backend not in imagine.BACKENDS:
-            raise ValueError(f"unknown backend {self.backend!r} (choose from {', '.join(imagine.BACKENDS)})")
+        imagine.resolve_backend(self.backend)  # an unknown one, or warp without warp-lang, is refused
         if not (self.max_seconds > 0 and math.isfinite(self.max_seconds)):
             raise ValueError("max_seconds must be a positive number")
 
@@ -114,8 +113,8 @@ def plan_cycle(imagination: imagine.Imagination, state: world.State, key, algo: 
 
     seeds: optional (k, 4) rate vectors placed in the first generation (k <= p are used)."""
     padded, mask = seed_arrays(seeds, population)
-    if imagination.backend == "mjx":
-        d0 = imagination.start(state)
+    if imagination.backend in ("mjx", "warp"):
+        d0 = imagination.start(state, population)
         key, padded, mask = imagination.place((key, padded, mask))
         out = plan_cycle_mjx(imagination.mx, d0, key, padded, mask, algo, generations, population,
                              imagination.steps_per_frame, imagination.sharding)
@@ -377,7 +376,7 @@ class Episode:
             "device": device,
             "devices": devices,
             # GPU kernels are bitwise repeatable only with --xla_gpu_deterministic_ops=true
-            "xla_flags": os.environ.get("XLA_FLAGS", "") if backend == "mjx" else None,
+            "xla_flags": os.environ.get("XLA_FLAGS", "") if backend in ("mjx", "warp") else None,
             "finished": self.finished,
             "real_seconds": round(float(real_seconds), 6),
             "wall_seconds": time.perf_counter() - self.wall0,

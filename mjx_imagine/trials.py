@@ -324,7 +324,7 @@ def check_resume(out: pathlib.Path, definition: dict) -> bool:
         raise cli.BadInput(f"{spec} is not a {FORMAT} sweep definition")
     stored = {k: v for k, v in stored.items() if k in definition}
     wanted = json.loads(json.dumps(definition))
-    if wanted.get("backend") == "cpu":  # MJX's contact caps change nothing C MuJoCo computes
+    if wanted.get("backend") in ("cpu", "warp"):  # MJX's contact caps change nothing C MuJoCo or Warp computes
         from mjx_imagine import world
 
         for d in (stored, wanted):

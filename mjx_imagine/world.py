@@ -194,7 +194,7 @@ def imagination_model(terrain: Terrain, physics: Physics = IMAGINED) -> mujoco.M
 def put_model(model: mujoco.MjModel):
     """The imagination on the accelerator: mjx.Model (float32 unless jax_enable_x64)."""
     mjx = import_mjx()
-    return mjx.put_model(model)
+    return mjx.put_model(model, impl="jax")
 
 
 class State(NamedTuple):

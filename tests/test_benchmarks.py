@@ -224,11 +224,10 @@ def test_warp_throughput_refuses_bad_input(capsys):
         assert e.value.code == 2 and words in err and err.count("\n") == 1
 
 
-def test_warp_throughput_names_the_missing_extra(capsys):
+def test_warp_throughput_names_the_missing_extra(capsys, monkeypatch):
     from mjx_imagine import world
 
-    if world.import_mjx().warp.WARP_INSTALLED:
-        pytest.skip("warp-lang is installed here")
+    monkeypatch.setattr(world.import_mjx().warp, "WARP_INSTALLED", False)
     import warp_throughput
 
     with pytest.raises(SystemExit) as e:
