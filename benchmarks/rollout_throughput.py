@@ -5,8 +5,9 @@
 For each row: compile seconds (first call minus a steady call), wall seconds per one-second
 imagination (median of --repeats), physics steps per second and imagined robot-seconds per wall
 second (ISPS). With --raw, the cpu rows are paired with raw `mujoco.rollout` on the same model and
-threads, so the backend's overhead is visible. With --cycle G, a full mjx planning cycle of G
-generations is timed too. Prints the versions and device first, a table last.
+threads, so the backend's overhead is visible. With --cycle G, a whole planning cycle of G
+generations (one jitted call on the mjx and warp backends) is timed too. Prints the versions and
+device first, a table last.
 """
 
 from __future__ import annotations
@@ -42,7 +43,8 @@ def main(argv=None):
                          "e.g. auto,24/16 (the paper grid's stacked axis holds every terrain's slots)")
     ap.add_argument("--threads", type=int, default=None, help="cpu backend threads (default: all)")
     ap.add_argument("--raw", action="store_true", help="pair cpu rows with raw mujoco.rollout")
-    ap.add_argument("--cycle", type=int, default=0, help="also time an mjx planning cycle of G generations")
+    ap.add_argument("--cycle", type=int, default=0,
+                    help="also time a planning cycle of G generations (mjx and warp backends)")
     ap.add_argument("--physics", type=_csv(str), default=["default"],
                     help="imagination settings to compare: default (world.IMAGINED) or "
                          "TIMESTEP/ITERATIONS/LS_ITERATIONS/MAX_GEOM_PAIRS/MAX_CONTACT_POINTS[/CHASSIS]"
@@ -96,7 +98,7 @@ def main(argv=None):
                 if backend == "cpu" and args.raw:
                     row["raw_isps"] = raw_rollout_isps(im, state, rates, args.repeats)
                     row["vs_raw"] = row["isps"] / row["raw_isps"]
-                if backend == "mjx" and args.cycle:
+                if backend in ("mjx", "warp") and args.cycle:
                     row |= time_cycle(im, state, p, args.cycle, planner, jax)
                 rows.append(row)
                 print(json.dumps(row), flush=True)
