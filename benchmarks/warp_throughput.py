@@ -55,6 +55,10 @@ def main(argv=None):
 
     from mjx_imagine import imagine, terrain, world
 
+    try:
+        terrains = {name: terrain.resolve(name) for name in args.terrains}
+    except terrain.TerrainError as e:
+        ap.exit(2, f"warp_throughput: {e}\n")
     mjx = world.import_mjx()
     if not mjx.warp.WARP_INSTALLED:
         ap.exit(2, "warp_throughput: warp-lang is not installed (pip install 'mujoco-mjx[warp]')\n")
@@ -66,8 +70,7 @@ def main(argv=None):
     print(f"warp {warp.__version__}; buffers: {imagine.WARP_CONTACTS} contacts per robot (pooled), "
           f"{imagine.WARP_NJMAX} constraint rows per robot", flush=True)
     rows = []
-    for name in args.terrains:
-        t = terrain.resolve(name)
+    for name, t in terrains.items():
         ims = {"warp": imagine.Imagination(t, backend="warp")}
         if not args.no_jax:
             ims["jax"] = imagine.Imagination(t, backend="mjx")

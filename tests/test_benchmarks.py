@@ -217,7 +217,8 @@ def test_warp_throughput_refuses_bad_input(capsys):
 
     for bad, words in ((["--repeats", "0"], "--repeats must be positive"),
                        (["--populations", "0"], "--populations must be positive"),
-                       (["--check", "-1"], "--check must be 0 or more")):
+                       (["--check", "-1"], "--check must be 0 or more"),
+                       (["--terrains", "moon"], "unknown terrain 'moon'")):
         with pytest.raises(SystemExit) as e:
             warp_throughput.main(bad)
         err = capsys.readouterr().err
