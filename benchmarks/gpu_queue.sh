@@ -18,7 +18,7 @@
 #             robot axis (episodes.py), for up to GRID_S seconds; a rerun of the same command resumes,
 #             and GRID_RESUME=DIR (a fetched $OUT/r/grid, carried) resumes an earlier call's sweep
 #   warp      the warp backend (MJX's Warp implementation) beside the mjx backend (warp_throughput.py),
-#             flat and rectangles, p = 4,096 and 16,384, ranked against C MuJoCo on 4,096 candidates
+#             rectangles, p = 4,096 and 16,384, ranked against C MuJoCo on 4,096 candidates
 #             (no recompile); the planning cycle on both; warp's cost against course length
 #
 # Sizes can be shrunk for a dry run on a CPU: P_CYCLE, P_BASE, P_MJX, P_SMALL, P_PROFILE, REPEATS.
@@ -108,11 +108,11 @@ case "$part" in
     done
     ;;
   warp)
-    run warp 300 XLA_FLAGS= -- "$here/warp_throughput.py" --terrains flat,rectangles \
+    run warp 240 XLA_FLAGS= -- "$here/warp_throughput.py" --terrains rectangles \
       --populations "$p_cycle" --check "${p_cycle%%,*}" --repeats "$repeats"
-    run warp_cycle 200 XLA_FLAGS= -- "$here/rollout_throughput.py" --backends warp,mjx \
+    run warp_cycle 180 XLA_FLAGS= -- "$here/rollout_throughput.py" --backends warp,mjx \
       --terrains rectangles --populations "$p_cycle" --cycle 4 --repeats "$repeats"
-    run warp_length 150 XLA_FLAGS= -- "$here/rollout_throughput.py" --backends warp \
+    run warp_length 120 XLA_FLAGS= -- "$here/rollout_throughput.py" --backends warp \
       --terrains rectangles@10,rectangles@40,rectangles@160 --populations "${p_cycle##*,}" --repeats "$repeats"
     ;;
   grid)
