@@ -46,7 +46,7 @@ def test_each_world_reads_its_own_deepest_contact(warp_obstacle, obstacle):
     model, data = im.model, mujoco.MjData(im.model)
     free = world.capture(world.start(model)).qpos
     sunk = free.copy()
-    sunk[0] += 0.3  # the chassis slid into the box in front of it: centimetres deep
+    sunk[0] += 0.3  # the chassis slid 10 cm into the box in front of it
     depths = []
     for q in (free, sunk):
         data.qpos[:] = q
