@@ -32,9 +32,10 @@ from mjx_imagine.terrain import Terrain
 
 BACKENDS = ("auto", "mjx", "warp", "cpu")
 STEPS_PER_SECOND = constants.FRAME_RATE  # frames recorded per imagined second
-# MuJoCo Warp's preallocated buffers: contacts pooled over the population (a settled robot has 3,
-# one tangled among obstacles rarely 20) and constraint rows per robot (4 per pyramidal contact).
-# A robot whose step overflows either is flagged, never imagined with contacts missing.
+# MuJoCo Warp's preallocated buffers: contacts pooled over the population, and constraint rows per
+# robot. 200 robots set down among obstacles used at most 4.3 contacts each and 48 rows for any one
+# (results/benchmarks/cpu_warp_backend.log). A robot whose step fills either is flagged, never
+# imagined with contacts missing.
 WARP_CONTACTS = 32
 WARP_NJMAX = 160
 
