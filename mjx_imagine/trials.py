@@ -982,7 +982,8 @@ def fig5(grid: Grid, stats: dict, path: pathlib.Path) -> None:
     unfinished = sum(not r["finished"] for r in grid.rows)
     ax.set_title("Completion times per search, pooled over the grid (Fig. 5 analogue)"
                  + (f"\n{unfinished} unfinished runs not shown" if unfinished else ""), fontsize=10)
-    ax.legend(fontsize=8)
+    if any(times.values()):  # no search finished: nothing to name (and no matplotlib warning)
+        ax.legend(fontsize=8)
     fig.tight_layout()
     _savefig(fig, path)
     plt.close(fig)
