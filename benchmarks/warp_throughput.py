@@ -61,7 +61,7 @@ def main(argv=None):
         ap.exit(2, f"warp_throughput: {e}\n")
     mjx = world.import_mjx()
     if not mjx.warp.WARP_INSTALLED:
-        ap.exit(2, "warp_throughput: warp-lang is not installed (pip install 'mujoco-mjx[warp]')\n")
+        ap.exit(2, "warp_throughput: warp-lang is not installed (pip install -e '.[warp]' in the project)\n")
     import warp
 
     imagine.WARP_CONTACTS = args.contacts or imagine.WARP_CONTACTS

@@ -56,7 +56,7 @@ def resolve_backend(backend: str) -> str:
     if backend == "auto":
         return "mjx" if jax.default_backend() != "cpu" else "cpu"
     if backend == "warp" and not world.import_mjx().warp.WARP_INSTALLED:
-        raise cli.BadInput("the warp backend needs warp-lang: pip install 'mjx_imagine[warp]'")
+        raise cli.BadInput("the warp backend needs warp-lang: pip install -e '.[warp]' in the project")
     return backend
 
 
