@@ -1,6 +1,8 @@
 """The warp backend: the imagination on MJX's Warp implementation (MuJoCo Warp). Needs warp-lang (the
 test extra installs it); on a CPU Warp runs its CPU kernels, slowly, so populations here are tiny."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -8,7 +10,7 @@ import numpy as np
 import pytest
 from conftest import start_state
 
-from mjx_imagine import constants, guards, imagine, plan, planner, world
+from mjx_imagine import calibrate, constants, guards, imagine, plan, planner, world
 
 WARP = world.import_mjx().warp.WARP_INSTALLED
 needs_warp = pytest.mark.skipif(not WARP, reason="warp-lang is not installed")
@@ -81,6 +83,12 @@ def test_plan_cycle_on_warp(warp_obstacle, obstacle):
     again = warp_obstacle.imagine(s, np.clip(cycle.rates, -6, 6)[None].repeat(8, 0)).fitness
     np.testing.assert_allclose(again, cycle.fitness, atol=1e-4)
     assert cycle.fitness >= cycle.first_fitness.max() - 1e-6
+    # Calibration puts new knobs into the Warp model again; the compiled cycle serves it unchanged.
+    compiled = planner.plan_cycle_mjx._cache_size()
+    calibrate.apply(warp_obstacle, dataclasses.replace(warp_obstacle.physics, gravity=5.0))
+    weaker = planner.plan_cycle(warp_obstacle, s, jax.random.PRNGKey(0), "de", 2, 8)
+    assert planner.plan_cycle_mjx._cache_size() == compiled and weaker.fitness != cycle.fitness
+    calibrate.apply(warp_obstacle, world.IMAGINED)
 
 
 def test_warp_backend_without_warp_lang_exits_2(monkeypatch, capsys, tmp_path):
