@@ -62,7 +62,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from mjx_imagine import constants
+from mjx_imagine import constants, world
 
 PENETRATION_LIMIT = -0.05  # m: a contact deeper than this is a limb through an obstacle
 SATURATION_SECONDS = 0.5  # s: a motor at its force limit longer than this without a break
@@ -274,7 +274,7 @@ def penetration(d):
     """The deepest contact distance (<= 0, m); mjx keeps inactive candidates at dist > 0. MuJoCo
     Warp keeps the contacts of every world of a batch in one buffer, so on Warp data each world
     reads its own from the contact sensor of add_sensors, which must come first (sensordata[:2])."""
-    if getattr(getattr(d, "impl", None), "value", None) == "warp":
+    if world.is_warp(d):
         found, dist = d.sensordata[0], d.sensordata[1]
         return jnp.where(found > 0, jnp.minimum(dist, 0.0), 0.0)
     dist = _contact(d).dist

@@ -85,10 +85,6 @@ def fitness_of(dx, flagged):
 # mjx backend
 
 
-def _is_warp(mx) -> bool:
-    return getattr(mx.impl, "value", None) == "warp"
-
-
 def _warp_overflow(d):
     """bool: this step filled MuJoCo Warp's pooled contact buffer or the robot's constraint rows."""
     impl = d._impl
@@ -101,7 +97,7 @@ def _rollout_one(mx, d0, rates, steps_per_frame: int, record: bool):
     from mjx_imagine import pairs  # imports MJX: only where the mjx backend runs
 
     d = d0.replace(ctrl=rates.astype(d0.ctrl.dtype))
-    warp = _is_warp(mx)
+    warp = world.is_warp(mx)
     physics_step = world.import_mjx().step if warp else pairs.step
 
     def step(carry, _):

@@ -38,6 +38,11 @@ def import_mjx():
     return mjx
 
 
+def is_warp(x) -> bool:
+    """Whether an mjx.Model or mjx.Data is on MJX's Warp implementation (MuJoCo Warp)."""
+    return getattr(getattr(x, "impl", None), "value", None) == "warp"
+
+
 @dataclasses.dataclass(frozen=True)
 class Physics:
     """The knobs of one world. The paper changes gravity, viscosity and traction "merely by adjusting
