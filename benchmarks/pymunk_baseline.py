@@ -40,11 +40,10 @@ import multiprocessing
 import os
 import pathlib
 import platform
-import statistics
 import sys
-import time
 
 import numpy as np
+from rollout_throughput import _csv, timed
 
 FRICTION = 20.0  # the paper: every PyMunk surface "assigned a unitless friction of value 20"
 GRAVITY = 9.0  # the paper: "an acceleration due to gravity of 9"
@@ -54,12 +53,9 @@ SETTLE_SECONDS = 1.0  # as world.start
 PYMUNK_SLOP_PX = 0.1  # PyMunk's default collision slop, meant for pixel units
 GROUND_RADIUS = 0.01  # m: the ground segment's half thickness (its top lies at z = 0)
 ROBOT, TERRAIN = 0b10, 0b01  # collision categories: robots touch the terrain, never each other
+SLOW = 5.0  # s: a first call slower than this is timed once more, not --repeats times
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 MODEL = ROOT / "models" / "tumblebot.xml"
-
-
-def _csv(kind):
-    return lambda text: [kind(v) for v in text.split(",") if v]
 
 
 # ------------------------------------------------------------------------------------------------
@@ -320,20 +316,6 @@ def mujoco_start(model, tspec: dict, x: float):
 # ------------------------------------------------------------------------------------------------
 
 
-def timed(fn, repeats: int, slow: float = 5.0):
-    """(first call s, median steady call s, result of the last call); one steady call only where
-    the first took over `slow` seconds."""
-    t0 = time.perf_counter()
-    out = fn()
-    first = time.perf_counter() - t0
-    walls = []
-    for _ in range(repeats if first < slow else 1):
-        t0 = time.perf_counter()
-        out = fn()
-        walls.append(time.perf_counter() - t0)
-    return first, statistics.median(walls), out
-
-
 def row(engine, layout, tname, start_x, p, cores, device, wall, steps_per_second, compile_s=None,
         dx=None):
     r = {"engine": engine, "layout": layout, "terrain": tname, "start_x": start_x, "population": p,
@@ -418,7 +400,7 @@ def main(argv=None):
                     im = PymunkImagination(spec, tspec, state, substeps, layout, n)
                     try:
                         for p in pops:
-                            _, wall, dx = timed(lambda: im.imagine(rates_all[:p]), args.repeats)
+                            _, wall, dx = timed(lambda: im.imagine(rates_all[:p]), args.repeats, SLOW)
                             rows.append(row("pymunk", layout, tname, start_x, p, n, "cpu", wall,
                                             FRAMES * substeps, dx=dx))
                     finally:
@@ -432,7 +414,7 @@ def main(argv=None):
                 state = mujoco_start(world.real_world(t), tspec, start_x)
                 try:
                     for p in args.populations:
-                        _, wall, res = timed(lambda: im.imagine(state, rates_all[:p]), args.repeats)
+                        _, wall, res = timed(lambda: im.imagine(state, rates_all[:p]), args.repeats, SLOW)
                         rows.append(row("mujoco-cpu", "rollout", tname, start_x, p, n, "cpu", wall,
                                         im.nstep, dx=res.dx))
                 finally:
@@ -441,7 +423,7 @@ def main(argv=None):
             im = imagine.Imagination(t, world.IMAGINED, "mjx")
             state = mujoco_start(world.real_world(t), tspec, start_x)
             for p in mjx_pops:
-                first, wall, res = timed(lambda: im.imagine(state, rates_all[:p]), args.repeats)
+                first, wall, res = timed(lambda: im.imagine(state, rates_all[:p]), args.repeats, SLOW)
                 where = "all" if on_cpu else dev.platform
                 rows.append(row("mjx", "vmap", tname, start_x, p, where, im.device, wall, im.nstep,
                                 compile_s=max(0.0, first - wall), dx=res.dx))

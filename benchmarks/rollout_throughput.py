@@ -73,15 +73,7 @@ def main(argv=None):
             state = world.capture(world.start(im.model))
             for p in args.populations:
                 rates = np.random.default_rng(0).uniform(-6, 6, (p, 4))
-                t0 = time.perf_counter()
-                im.imagine(state, rates)
-                first = time.perf_counter() - t0
-                walls = []
-                for _ in range(args.repeats):
-                    t0 = time.perf_counter()
-                    im.imagine(state, rates)
-                    walls.append(time.perf_counter() - t0)
-                wall = statistics.median(walls)
+                first, wall, _ = timed(lambda: im.imagine(state, rates), args.repeats)
                 row = {
                     "terrain": tname, "backend": backend, "device": device if backend == "mjx" else im.device,
                     "population": p, "ngeom": int(im.model.ngeom), "timestep": im.model.opt.timestep,
@@ -107,6 +99,20 @@ def main(argv=None):
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"device": device, "rows": rows}, f, indent=1)
+
+
+def timed(fn, repeats: int, slow: float = float("inf")):
+    """(first call s, median steady call s, result of the last call); one steady call only where
+    the first took over `slow` seconds."""
+    t0 = time.perf_counter()
+    out = fn()
+    first = time.perf_counter() - t0
+    walls = []
+    for _ in range(repeats if first < slow else 1):
+        t0 = time.perf_counter()
+        out = fn()
+        walls.append(time.perf_counter() - t0)
+    return first, statistics.median(walls), out
 
 
 def header(jax, mujoco) -> str:

@@ -23,11 +23,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
-import time
 
 import numpy as np
-from rollout_throughput import _csv, header
+from rollout_throughput import _csv, header, timed
 
 
 def main(argv=None):
@@ -81,7 +79,9 @@ def main(argv=None):
                 row = {"terrain": name, "engine": engine, "device": device, "population": p,
                        "ngeom": int(im.model.ngeom), "timestep": im.model.opt.timestep,
                        "window": im.window is not None}
-                row |= timed(lambda r: im.imagine(state, r), rates, args.repeats, p, im.nstep)
+                first, wall, res = timed(lambda: im.imagine(state, rates), args.repeats)
+                row |= {"compile_s": max(0.0, first - wall), "wall_s": wall, "isps": p / wall,
+                        "steps_per_s": p * im.nstep / wall, "flagged": int(res.flagged.sum())}
                 rows.append(row)
                 print(json.dumps(row), flush=True)
         if args.check:
@@ -117,20 +117,6 @@ def buffer_use(mjx, im, state, rates) -> dict:
     nacon, nefc = (int(np.max(a)) for a in jax.jit(jax.vmap(one))(jnp.asarray(rates, d0.qpos.dtype)))
     return {"contacts_max": nacon, "contacts_alloc": size.naconmax, "nefc_max": nefc, "njmax": size.njmax,
             "full": nacon >= size.naconmax or nefc >= size.njmax}
-
-
-def timed(run, rates, repeats, p, nstep) -> dict:
-    t0 = time.perf_counter()
-    first_result = run(rates)
-    first = time.perf_counter() - t0
-    walls = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        run(rates)
-        walls.append(time.perf_counter() - t0)
-    wall = statistics.median(walls)
-    return {"compile_s": max(0.0, first - wall), "wall_s": wall, "steps_per_s": p * nstep / wall,
-            "isps": p / wall, "flagged": int(first_result.flagged.sum())}
 
 
 def agreement(t, settled, ims, n, x, imagine, world, mjx):
