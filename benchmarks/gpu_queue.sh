@@ -8,9 +8,9 @@
 #
 #   profile   where a step's time goes: its stages timed alone, kernels per stage, contacts per world
 #   cycle     the p = 16,384 planning-cycle row, and what --xla_gpu_deterministic_ops costs
-#   caps      the default (pair caps 4 box-box / 8 capsule-box, 16/8) against the previous 16/24
-#             caps, 6 and 4 contact points (they rank as 8 do: results/tuning/cpu-contact-points/),
-#             and a lower capsule-box cap
+#   caps      the default (planar box-box, pair caps 4 box-box / 8 capsule-box, 16/8) against the
+#             16/24 caps, the previous default (MJX's box-box), and 6 and 4 contact points (they rank
+#             as 8 do: results/tuning/cpu-contact-points/)
 #   baseline  the one-run PyMunk / cpu / mjx table on flat and rectangles (pymunk wheel needed)
 #   latency   per-step latency at small p (what bounds the batched grid) under XLA command-buffer
 #             settings that may capture the scan loops as CUDA graphs
@@ -91,7 +91,7 @@ case "$part" in
   caps)
     run caps 400 XLA_FLAGS= -- "$here/rollout_throughput.py" --backends mjx --terrains rectangles \
       --populations "$p_cycle" \
-      --physics default,0.005/4/4/16/24,0.005/4/4/16/6/box-box=4+capsule-box=8,0.005/4/4/16/4/box-box=4+capsule-box=8,0.005/4/4/16/8/box-box=4+capsule-box=4 \
+      --physics default,0.005/4/4/16/24,0.005/4/4/16/8/box-box=4+capsule-box=8,0.005/4/4/16/6/planar/box-box=4+capsule-box=8,0.005/4/4/16/4/planar/box-box=4+capsule-box=8 \
       --repeats "$repeats"
     ;;
   baseline)

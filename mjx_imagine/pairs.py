@@ -14,7 +14,8 @@ ranks the pairs of a group so capped by the exact distance from the other geom's
 less the other geom's bounding sphere: a lower bound on the gap, as the spheres' is, but a much
 tighter one. Groups without a cap of their own are culled as MJX culls them, so without pair caps
 this computes what mjx.step computes, bit for bit (tests/test_pairs.py): that also guards this copy
-of MJX's stage order against a change in MJX.
+of MJX's stage order against a change in MJX. With `world.Physics.box_box = "planar"` the box-box
+group runs planar.box_box in place of MJX's function.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ import itertools
 import jax
 import jax.numpy as jnp
 
-from mjx_imagine import world
+from mjx_imagine import planar, world
 
 world.import_mjx()  # mujoco.mjx's warp notice, swallowed before the private modules below import it
 from mujoco.mjx._src import collision_driver, constraint, forward, sensor, smooth, solver  # noqa: E402
@@ -57,6 +58,7 @@ def collision(m, d):
     default = collision_driver._numeric(m, "max_geom_pairs")
     max_points = collision_driver._numeric(m, "max_contact_points")
     caps = _caps(m)
+    planar_box = collision_driver._numeric(m, world.PLANAR_BOX_BOX) == 1
     groups = collision_driver._contact_groups(m, d)
     for key, contact in groups.items():
         types = tuple(key.types)
@@ -73,6 +75,8 @@ def collision(m, d):
             _, keep = jax.lax.top_k(-gap, k=cap)
             contact = jax.tree_util.tree_map(lambda x, keep=keep: x[keep], contact)
         func = collision_driver._COLLISION_FUNC[key.types]
+        if planar_box and types == (GeomType.BOX, GeomType.BOX):
+            func = planar.box_box
         dist, pos, frame = func(m, d, key, contact.geom)
         if func.ncon > 1:  # one entry per contact point the function returns
             contact = jax.tree_util.tree_map(lambda x, r=func.ncon: jnp.repeat(x, r, axis=0), contact)

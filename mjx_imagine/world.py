@@ -27,7 +27,9 @@ FINISH_RGBA = (1.0, 0.85, 0.0, 1.0)
 OBSTACLE_RGBA = (0.45, 0.42, 0.38, 1.0)
 OBSTACLE_HALF_DEPTH = 0.4  # obstacles span the plane (y) so the robot cannot pass beside them
 CHASSIS_COLLIDERS = ("box", "capsule")
+BOX_BOX = ("mjx", "planar")  # the mjx backend's box-box contacts: MJX's 3-D function or planar.box_box
 PAIR_TYPES = ("sphere", "capsule", "box")  # in MJX's geom type order, which names a pair's group
+PLANAR_BOX_BOX = "planar_box_box"  # the numeric that selects planar.box_box (pairs.py reads it)
 PAIR_CAP_PREFIX = "max_geom_pairs:"  # the numeric of a pair cap: "max_geom_pairs:box-box"
 
 
@@ -70,6 +72,9 @@ class Physics:
     # stage (pairs.py) keeps the pairs nearest by an exact distance to the box. Needs
     # max_contact_points, which then sets the contacts the solver sees whatever these caps.
     pair_caps: tuple[tuple[str, int], ...] = ()
+    # The mjx backend's box-box contacts (the chassis against box obstacles): "mjx" (MJX's 3-D
+    # function) or "planar" (planar.box_box: C MuJoCo's contact set for boxes turned about y only).
+    box_box: str = "mjx"
 
     def __post_init__(self):
         checks = {
@@ -104,6 +109,8 @@ class Physics:
         object.__setattr__(self, "pair_caps", tuple(sorted(caps)))
         if self.chassis not in CHASSIS_COLLIDERS:
             raise ValueError(f"chassis = {self.chassis!r} must be one of {', '.join(CHASSIS_COLLIDERS)}")
+        if self.box_box not in BOX_BOX:
+            raise ValueError(f"box_box = {self.box_box!r} must be one of {', '.join(BOX_BOX)}")
 
     @property
     def steps_per_frame(self) -> int:
@@ -126,8 +133,11 @@ REAL = Physics(timestep=0.0025)
 # Its caps (benchmarks/RESULTS.md, sixth session): 4 box-box pairs (chassis-obstacle) and 8 capsule-box
 # pairs (limb-obstacle), every other group 16, and the 8 deepest contacts. The same ranking accuracy
 # as without them (Spearman 0.986 against 0.987 on rectangles), at twice the throughput on an H100.
+# Its box-box contacts are planar.box_box's (C MuJoCo's set; MJX's own counts a corner twice): ranked
+# against the cpu backend from starts among the obstacles, Spearman 0.998-1.000 against 0.986-0.9998,
+# the mean dx error 2 to 5 times smaller (results/tuning/cpu-planar-box-box).
 IMAGINED = Physics(iterations=4, ls_iterations=4, max_geom_pairs=16, max_contact_points=8,
-                   pair_caps=(("box-box", 4), ("capsule-box", 8)))
+                   pair_caps=(("box-box", 4), ("capsule-box", 8)), box_box="planar")
 
 
 def build_spec(terrain: Terrain, physics: Physics) -> mujoco.MjSpec:
@@ -142,6 +152,8 @@ def build_spec(terrain: Terrain, physics: Physics) -> mujoco.MjSpec:
             spec.add_numeric(name=name, data=[getattr(physics, name)])
     for pair, cap in physics.pair_caps:
         spec.add_numeric(name=PAIR_CAP_PREFIX + pair, data=[cap])
+    if physics.box_box == "planar":
+        spec.add_numeric(name=PLANAR_BOX_BOX, data=[1])
 
     if physics.chassis == "capsule":
         box = spec.geom("chassis")
@@ -258,7 +270,7 @@ def start(model: mujoco.MjModel, x: float = 0.0, lift: float = 0.0) -> mujoco.Mj
     return data
 
 
-MJX_ONLY = ("max_geom_pairs", "max_contact_points", "pair_caps")  # knobs C MuJoCo ignores
+MJX_ONLY = ("max_geom_pairs", "max_contact_points", "pair_caps", "box_box")  # knobs C MuJoCo ignores
 
 
 def describe(physics: Physics) -> dict:
@@ -266,6 +278,8 @@ def describe(physics: Physics) -> dict:
     # As recorded before these knobs existed, so stored sweeps still resume.
     if d["chassis"] == "box":
         del d["chassis"]
+    if d["box_box"] == "mjx":
+        del d["box_box"]
     if d["pair_caps"]:
         d["pair_caps"] = dict(d["pair_caps"])  # the same after a trip through JSON
     else:

@@ -1,0 +1,105 @@
+"""planar.box_box: the chassis against a box obstacle, as C MuJoCo finds it, and in the imagination."""
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from mjx_imagine import guards, imagine, planar, world
+from mjx_imagine.terrain import Obstacle, Terrain
+
+# Float32 against C MuJoCo's float64 on the same poses: measured 3e-7 m at most.
+CONTACT_ATOL = 1e-5
+# The planar mjx imagination against the float64 cpu backend, the chassis on a box (the last test):
+# measured 1e-5 m over the first 10 frames and 3 mm over the second (MJX's box-box: 2.4 mm, 14 mm).
+FIRST_FRAMES_ATOL = 5e-4  # m (and rad) on the chassis
+SECOND_ATOL = 6e-3
+
+
+@pytest.fixture(scope="module")
+def ledge():
+    """One wide box right under the chassis's reach, so that random poses dig into it."""
+    return Terrain("rectangles", 0, 3.0, (Obstacle("box", 0.0, 0.3, (0.5, 0.3)),), name="ledge")
+
+
+def _c_contacts(model, data, chassis, box):
+    """C MuJoCo's chassis-box contacts: rows (dist, pos, normal from geom 1 to geom 2), sorted."""
+    rows = []
+    for c in data.contact[:data.ncon]:
+        if {c.geom1, c.geom2} == {chassis, box}:
+            sign = 1.0 if c.geom1 == chassis else -1.0  # orient every normal from chassis to box
+            rows.append([c.dist, *c.pos, *(sign * c.frame[:3])])
+    return np.array(sorted(rows, key=lambda r: tuple(np.round(r[1:4], 4))))
+
+
+def _geoms(model, data, chassis, box):
+    """planar._box_box's arguments, float32: the chassis's and the box's pos, mat and size."""
+    return [jnp.asarray(a, jnp.float32) for a in (
+        data.geom_xpos[chassis], data.geom_xmat[chassis].reshape(3, 3), model.geom_size[chassis],
+        data.geom_xpos[box], data.geom_xmat[box].reshape(3, 3), model.geom_size[box])]
+
+
+def test_planar_box_box_gives_c_mujocos_contacts(ledge):
+    model = world.real_world(ledge)
+    data = mujoco.MjData(model)
+    chassis, box = model.geom("chassis").id, model.geom("obstacle0").id
+    fn = jax.jit(planar._box_box)
+    rng = np.random.default_rng(0)
+    seen = {0: 0, 2: 0, 4: 0}
+    for _ in range(300):
+        data.qpos[:] = 0.0
+        data.qpos[:3] = rng.uniform(-0.8, 0.8), rng.uniform(-0.25, 0.0), rng.uniform(-np.pi, np.pi)
+        mujoco.mj_forward(model, data)
+        want = _c_contacts(model, data, chassis, box)
+        if len(want) and want[:, 0].min() < 2 * guards.PENETRATION_LIMIT:
+            continue  # sunk deeper than the guards let any imagined robot go
+        dist, pos, normal = map(np.asarray, fn(*_geoms(model, data, chassis, box)))
+        got = np.array(sorted((np.r_[d, p, n] for d, p, n in zip(dist, pos, normal) if d < 0),
+                              key=lambda r: tuple(np.round(r[1:4], 4))))
+        assert len(got) == len(want), (data.qpos[:3], want, got)
+        if len(want):
+            np.testing.assert_allclose(got, want, atol=CONTACT_ATOL)
+        seen[len(want)] += 1
+    # Poses of every kind were checked: apart, a corner in a face (2), an edge flat on a face (4).
+    assert min(seen.values()) >= 20, seen
+
+
+def test_mjx_box_box_repeats_a_corner(ledge):
+    # Why planar exists: MJX fills its 4 slots from a corner's 2 points, so the corner counts twice.
+    world.import_mjx()
+    from mujoco.mjx._src import collision_convex, mesh
+    from mujoco.mjx._src.collision_types import GeomInfo
+
+    model = world.real_world(ledge)
+    data = mujoco.MjData(model)
+    data.qpos[:3] = 0.2, -0.03, 0.3  # one corner of the chassis 5 cm into the top face
+    mujoco.mj_forward(model, data)
+    chassis, box = model.geom("chassis").id, model.geom("obstacle0").id
+    assert len(_c_contacts(model, data, chassis, box)) == 2
+    args = _geoms(model, data, chassis, box)
+    # As MJX's collider calls it: box infos built for a batch of pairs (here one), then vmapped.
+    infos = [mesh.box(GeomInfo(*(a[None] for a in args[k:k + 3]))) for k in (0, 3)]
+    axes = [jax.tree_util.tree_map(lambda _: None, i).replace(pos=0, mat=0, size=0, face=0, vert=0)
+            for i in infos]
+    theirs, _, _ = jax.vmap(collision_convex._box_box, in_axes=axes)(*infos)
+    ours, _, _ = planar._box_box(*args)
+    assert int((np.asarray(theirs) < 0).sum()) == 4 and int((np.asarray(ours) < 0).sum()) == 2
+
+
+def test_planar_imagination_agrees_with_cpu(ledge):
+    # The chassis lying on the box, legs up: every move it makes rubs or knocks the chassis on it.
+    model = world.real_world(ledge)
+    data = mujoco.MjData(model)
+    data.qpos[1] = -0.048  # chassis bottom 2 mm above the box's top
+    data.qpos[[3, 5]] = np.pi  # both hips turned over: the legs point up
+    mujoco.mj_forward(model, data)
+    s = world.capture(data)
+    rates = np.random.default_rng(0).uniform(-6, 6, (16, 4))
+    physics = world.IMAGINED
+    assert physics.box_box == "planar"
+    m = imagine.Imagination(ledge, physics, backend="mjx").imagine(s, rates, record=True)
+    c = imagine.Imagination(ledge, physics, backend="cpu").imagine(s, rates, record=True)
+    assert not m.flagged.any()
+    np.testing.assert_allclose(m.frames[:, :10, :3], c.frames[:, :10, :3], atol=FIRST_FRAMES_ATOL)
+    np.testing.assert_allclose(m.frames[:, :, :3], c.frames[:, :, :3], atol=SECOND_ATOL)
