@@ -66,7 +66,7 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 OUT = ROOT / "results" / "tuning"
 CACHE = pathlib.Path(os.environ.get("XDG_CACHE_HOME", pathlib.Path.home() / ".cache")) / "mjx_imagine_tuning"
 PERTURB = 1e-3  # rad on each motor joint for the floor row: about a joint encoder's error
-CURRENT = (0.005, 4, 4, "pyramidal", "grid", 16, 8, "box", "box-box=4+capsule-box=8")  # world.IMAGINED
+CURRENT = (0.005, 4, 4, "pyramidal", "grid", 16, 8, "planar", "box-box=4+capsule-box=8")  # world.IMAGINED
 
 
 def _csv(kind):
