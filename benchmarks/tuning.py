@@ -118,8 +118,8 @@ class Setting:
 def parse_setting(text: str, role: str = "grid") -> Setting:
     """"0.005/8/8", "0.005/8/8/elliptic", with MJX's contact caps (max_geom_pairs,
     max_contact_points; -1 = none) "0.005/8/8/pyramidal/16/24", with another chassis collider
-    "0.005/8/8/pyramidal/16/24/capsule" (or the box with planar.box_box: .../planar), and with caps for single pairs of geom types (pairs.py)
-    "0.005/4/4/pyramidal/16/8/box-box=4+capsule-box=8"."""
+    "0.005/8/8/pyramidal/16/24/capsule" (or the box with planar.box_box: .../planar), and with caps
+    for single pairs of geom types (pairs.py) "0.005/4/4/pyramidal/16/8/box-box=4+capsule-box=8"."""
     parts = text.split("/")
     pair_caps = parts.pop() if len(parts) >= 7 and "=" in parts[-1] else ""
     if len(parts) not in (3, 4, 6, 7) or (pair_caps and len(parts) < 6):
