@@ -54,11 +54,12 @@ def _pair(c1, ax1, h1, c2, ax2, h2):
     p0, p1 = centre - half, centre + half
     # Clip the incident edge p0 + s (p1 - p0), s in [0, 1], to the reference face's extent.
     u0, du = tangent @ (p0 - face), tangent @ (p1 - p0)
-    safe = jnp.where(jnp.abs(du) > 1e-9, du, 1.0)
+    oblique = jnp.abs(du) > 1e-9  # else the edge runs along the face's normal: all in or all out
+    safe = jnp.where(oblique, du, 1.0)
     s_a, s_b = (-extent - u0) / safe, (extent - u0) / safe
-    lo = jnp.where(jnp.abs(du) > 1e-9, jnp.maximum(jnp.minimum(s_a, s_b), 0.0), 0.0)
-    hi = jnp.where(jnp.abs(du) > 1e-9, jnp.minimum(jnp.maximum(s_a, s_b), 1.0), 1.0)
-    inside = (lo <= hi) & ((jnp.abs(du) > 1e-9) | (jnp.abs(u0) <= extent))
+    lo = jnp.where(oblique, jnp.maximum(jnp.minimum(s_a, s_b), 0.0), 0.0)
+    hi = jnp.where(oblique, jnp.minimum(jnp.maximum(s_a, s_b), 1.0), 1.0)
+    inside = (lo <= hi) & (oblique | (jnp.abs(u0) <= extent))
     points = p0 + jnp.stack([lo, hi])[:, None] * (p1 - p0)
     dist = (points - face) @ out  # < 0: the point is inside the reference box
     dist = jnp.where(inside & (dist < 0), dist, NO_CONTACT)
