@@ -18,7 +18,7 @@ import dataclasses
 import json
 
 import numpy as np
-from rollout_throughput import _csv, header
+from rollout_throughput import _csv, header, versus
 
 
 def main(argv=None):
@@ -31,7 +31,6 @@ def main(argv=None):
 
     import jax
     import mujoco
-    from scipy import stats
 
     from mjx_imagine import imagine, terrain, world
 
@@ -52,22 +51,15 @@ def main(argv=None):
             state = world.capture(world.start(cpu.model, x - cpu.offset[0], world.drop_lift(t, x)))
             ref = cpu.imagine(state, rates).dx
             for variant, im in ims.items():
-                res = im.imagine(state, rates)
-                ok = np.isfinite(ref) & ~res.flagged
-                err = np.abs(res.dx[ok] - ref[ok])
                 rows.append({"terrain": name, "start_x": x, "box_box": variant, "candidates": args.candidates,
-                             "device": device,
-                             "spearman": float(stats.spearmanr(res.dx[ok], ref[ok]).statistic),
-                             "max_abs_dx_err": float(err.max()), "mean_abs_dx_err": float(err.mean()),
-                             "flagged": int(np.sum(~ok)),
-                             "regret": float(np.nanmax(ref) - ref[np.argmax(res.fitness)])})
+                             "device": device} | versus(ref, im.imagine(state, rates)))
                 print(json.dumps(rows[-1]), flush=True)
         cpu.close()
     print(f"\n{'course':11} {'x':>4} {'box-box':8} {'Spearman':>8} {'max err m':>9} {'mean err m':>10} "
           f"{'flagged':>7} {'regret m':>8}")
     for r in rows:
         print(f"{r['terrain']:11} {r['start_x']:>4g} {r['box_box']:8} {r['spearman']:>8.4f} "
-              f"{r['max_abs_dx_err']:>9.3f} {r['mean_abs_dx_err']:>10.4f} {r['flagged']:>7} {r['regret']:>8.4f}")
+              f"{r['max_abs_dx_err']:>9.3f} {r['mean_abs_dx_err']:>10.4f} {r['flagged']:>7} {r['best_regret']:>8.4f}")
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"device": device, "rows": rows}, f, indent=1)

@@ -116,6 +116,21 @@ def timed(fn, repeats: int, slow: float = float("inf")):
     return first, statistics.median(walls), out
 
 
+def versus(ref_dx, res) -> dict:
+    """How an imagination's result `res` agrees with a reference's one-second dx for the same
+    candidates (robots the imagination flagged, or the reference did not finish, are left out):
+    Spearman, the largest and mean |dx| difference, the robots left out, and the regret of its pick
+    (the reference's best dx less the reference's dx of the imagination's best)."""
+    from scipy import stats
+
+    ok = np.isfinite(ref_dx) & ~res.flagged
+    err = np.abs(res.dx[ok] - ref_dx[ok])
+    return {"spearman": float(stats.spearmanr(res.dx[ok], ref_dx[ok]).statistic),
+            "max_abs_dx_err": float(err.max()), "mean_abs_dx_err": float(err.mean()),
+            "flagged": int(np.sum(~ok)),
+            "best_regret": float(np.nanmax(ref_dx) - ref_dx[np.argmax(res.fitness)])}
+
+
 def header(jax, mujoco) -> str:
     """Prints the versions, device and cores; returns the device as "platform:kind"."""
     device = f"{jax.devices()[0].platform}:{jax.devices()[0].device_kind}"

@@ -25,7 +25,7 @@ import argparse
 import json
 
 import numpy as np
-from rollout_throughput import _csv, header, timed
+from rollout_throughput import _csv, header, timed, versus
 
 
 def main(argv=None):
@@ -122,8 +122,6 @@ def buffer_use(mjx, im, state, rates) -> dict:
 def agreement(t, settled, ims, n, x, imagine, world, mjx):
     """Rank agreement with the cpu backend from the settled start and from a start at chassis x,
     then Warp's buffer use from the second start."""
-    from scipy import stats
-
     cpu = imagine.Imagination(t, backend="cpu")
     warp_im = ims["warp"]
     dropped = world.capture(world.start(warp_im.model, x - warp_im.offset[0], world.drop_lift(t, x)))
@@ -131,12 +129,7 @@ def agreement(t, settled, ims, n, x, imagine, world, mjx):
     for label, state in {"start": settled, f"x={x:g}": dropped}.items():
         ref = cpu.imagine(state, rates).dx
         for engine, im in ims.items():
-            res = im.imagine(state, rates)
-            ok = np.isfinite(ref) & ~res.flagged
-            yield {"check": label, "engine": engine, "candidates": n,
-                   "spearman": float(stats.spearmanr(res.dx[ok], ref[ok]).statistic),
-                   "max_abs_dx_err": float(np.max(np.abs(res.dx[ok] - ref[ok]))), "flagged": int(np.sum(~ok)),
-                   "best_regret": float(np.nanmax(ref) - ref[np.argmax(res.fitness)])}
+            yield {"check": label, "engine": engine, "candidates": n} | versus(ref, im.imagine(state, rates))
     cpu.close()
     yield {"buffers": f"x={x:g}", "candidates": n} | buffer_use(mjx, warp_im, dropped, rates)
 
