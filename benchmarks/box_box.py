@@ -1,14 +1,16 @@
-"""MJX's box-box contacts against planar.box_box: which imagines the chassis among boxes as C MuJoCo does.
+"""MJX's contact functions against planar.py's: which imagines the robot among boxes as C MuJoCo does.
 
     python benchmarks/box_box.py --terrains rectangles,staircase,alternator --starts 3,5 --candidates 200
 
 For each course and start (the robot set down at chassis x and settled, in the real world), the same
-random candidates are imagined by the mjx backend twice, world.IMAGINED with box_box "mjx" and with
-"planar" (nothing else differs), and once by the cpu backend (float64 C MuJoCo, the same timestep,
-solver effort and contacts but for MJX's caps). Per variant: Spearman of the one-second dx against
-the cpu backend's, the largest and mean |dx| difference, the robots flagged, and the regret of its
-pick (the cpu backend's best dx less that of the variant's best). The cost of the two functions is
-step_profile.py's collision stage, e.g. --physics default,0.005/4/4/16/8/box-box=4+capsule-box=8.
+random candidates are imagined by the mjx backend once per variant of world.IMAGINED (nothing else
+differs): "mjx" (MJX's box-box and capsule-box functions), "planar" (planar.box_box for the
+chassis) and "allplanar" (planar.capsule_box for the limbs too); and once by the cpu backend
+(float64 C MuJoCo, the same timestep, solver effort and contacts but for MJX's caps). Per variant:
+Spearman of the one-second dx against the cpu backend's, the largest and mean |dx| difference, the
+robots flagged, and the regret of its pick (the cpu backend's best dx less that of the variant's
+best). Their cost is step_profile.py's collision stage, e.g.
+--physics default,0.005/4/4/16/8/allplanar/box-box=4+capsule-box=8.
 """
 
 from __future__ import annotations
@@ -20,12 +22,15 @@ import json
 import numpy as np
 from rollout_throughput import _csv, header, versus
 
+VARIANTS = {"mjx": ("mjx", "mjx"), "planar": ("planar", "mjx"), "allplanar": ("planar", "planar")}  # box, capsule
+
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--terrains", type=_csv(str), default=["rectangles", "staircase", "alternator"])
     ap.add_argument("--starts", type=_csv(float), default=[3.0, 5.0], help="chassis x (m) of each start")
     ap.add_argument("--candidates", type=int, default=200)
+    ap.add_argument("--variants", type=_csv(str), default=list(VARIANTS), help=", ".join(VARIANTS))
     ap.add_argument("--json", default=None, help="write the rows to this file")
     args = ap.parse_args(argv)
 
@@ -40,26 +45,30 @@ def main(argv=None):
         ap.exit(2, f"box_box: {e}\n")
     if args.candidates < 3:
         ap.exit(2, "box_box: --candidates must be 3 or more\n")
+    if not args.variants or set(args.variants) - set(VARIANTS):
+        ap.exit(2, f"box_box: --variants must be some of {', '.join(VARIANTS)}\n")
     device = header(jax, mujoco)
     rates = np.random.default_rng(1).uniform(-6, 6, (args.candidates, 4))
     rows = []
     for name, t in courses.items():
         cpu = imagine.Imagination(t, backend="cpu")
-        ims = {v: imagine.Imagination(t, dataclasses.replace(world.IMAGINED, box_box=v), backend="mjx")
-               for v in world.BOX_BOX}
+        ims = {v: imagine.Imagination(t, dataclasses.replace(world.IMAGINED, box_box=VARIANTS[v][0],
+                                                             capsule_box=VARIANTS[v][1]), backend="mjx")
+               for v in args.variants}
         for x in args.starts:
             state = world.capture(world.start(cpu.model, x - cpu.offset[0], world.drop_lift(t, x)))
             ref = cpu.imagine(state, rates).dx
             for variant, im in ims.items():
-                rows.append({"terrain": name, "start_x": x, "box_box": variant, "candidates": args.candidates,
+                rows.append({"terrain": name, "start_x": x, "variant": variant, "box_box": VARIANTS[variant][0],
+                             "capsule_box": VARIANTS[variant][1], "candidates": args.candidates,
                              "device": device} | versus(ref, im.imagine(state, rates)))
                 print(json.dumps(rows[-1]), flush=True)
         cpu.close()
-    print(f"\n{'course':11} {'x':>4} {'box-box':8} {'Spearman':>8} {'max err m':>9} {'mean err m':>10} "
+    print(f"\n{'course':11} {'x':>4} {'variant':9} {'Spearman':>8} {'max err m':>9} {'mean err m':>10} "
           f"{'flagged':>7} {'regret m':>8}")
     for r in rows:
-        print(f"{r['terrain']:11} {r['start_x']:>4g} {r['box_box']:8} {r['spearman']:>8.4f} "
-              f"{r['max_abs_dx_err']:>9.3f} {r['mean_abs_dx_err']:>10.4f} {r['flagged']:>7} {r['best_regret']:>8.4f}")
+        print(f"{r['terrain']:11} {r['start_x']:>4g} {r['variant']:9} {r['spearman']:>8.4f} "
+              f"{r['max_abs_dx_err']:>9.5f} {r['mean_abs_dx_err']:>10.6f} {r['flagged']:>7} {r['best_regret']:>8.4f}")
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"device": device, "rows": rows}, f, indent=1)

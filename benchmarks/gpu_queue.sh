@@ -8,9 +8,10 @@
 #
 #   profile   where a step's time goes: its stages timed alone, kernels per stage, contacts per world
 #   cycle     the p = 16,384 planning-cycle row, and what --xla_gpu_deterministic_ops costs
-#   caps      the default (planar box-box, pair caps 4 box-box / 8 capsule-box, 16/8) against the
-#             16/24 caps, the previous default (MJX's box-box), and 6 and 4 contact points (they rank
-#             as 8 do: results/tuning/cpu-contact-points/)
+#   caps      the default (planar box-box and capsule-box, pair caps 4 box-box / 8 capsule-box, 16/8)
+#             against the 16/24 caps, the two previous defaults (planar box-box with MJX's
+#             capsule-box; both of MJX's functions), and 6 and 4 contact points (they rank as 8 do:
+#             results/tuning/cpu-contact-points/)
 #   baseline  the one-run PyMunk / cpu / mjx table on flat and rectangles (pymunk wheel needed)
 #   latency   per-step latency at small p (what bounds the batched grid) under XLA command-buffer
 #             settings that may capture the scan loops as CUDA graphs
@@ -89,9 +90,9 @@ case "$part" in
       --cycle 4 --repeats "$repeats"
     ;;
   caps)
-    run caps 400 XLA_FLAGS= -- "$here/rollout_throughput.py" --backends mjx --terrains rectangles \
+    run caps 450 XLA_FLAGS= -- "$here/rollout_throughput.py" --backends mjx --terrains rectangles \
       --populations "$p_cycle" \
-      --physics default,0.005/4/4/16/24,0.005/4/4/16/8/box-box=4+capsule-box=8,0.005/4/4/16/6/planar/box-box=4+capsule-box=8,0.005/4/4/16/4/planar/box-box=4+capsule-box=8 \
+      --physics default,0.005/4/4/16/24,0.005/4/4/16/8/planar/box-box=4+capsule-box=8,0.005/4/4/16/8/box-box=4+capsule-box=8,0.005/4/4/16/6/allplanar/box-box=4+capsule-box=8,0.005/4/4/16/4/allplanar/box-box=4+capsule-box=8 \
       --repeats "$repeats"
     ;;
   baseline)
@@ -157,7 +158,8 @@ for f in sorted(pathlib.Path(sys.argv[1]).glob("*.log")):
             engine += f" {x['layout']} x{x['cores']}"
         if "caps" in x:
             engine += f" {x['solver']} caps {x['caps']}" + (" capsule" if x.get("chassis") == "capsule" else "")
-            engine += " planar" if x.get("box_box") == "planar" else ""
+            engine += {"planar": " allplanar", "mjx": " planar"}[x.get("capsule_box", "mjx")] \
+                if x.get("box_box") == "planar" else ""
         cyc = x.get("cycle_wall_s")
         print(f"{f.stem:28} {x.get('terrain', ''):11} {engine:22} {x['population']:>6} {x['isps']:>9.0f} "
               f"{x['steps_per_s']:>9.3g} {(x.get('compile_s') or 0):>9.1f} {(f'{cyc:.3f}' if cyc else '-'):>8}")

@@ -66,7 +66,7 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 OUT = ROOT / "results" / "tuning"
 CACHE = pathlib.Path(os.environ.get("XDG_CACHE_HOME", pathlib.Path.home() / ".cache")) / "mjx_imagine_tuning"
 PERTURB = 1e-3  # rad on each motor joint for the floor row: about a joint encoder's error
-CURRENT = (0.005, 4, 4, "pyramidal", "grid", 16, 8, "planar", "box-box=4+capsule-box=8")  # world.IMAGINED
+CURRENT = (0.005, 4, 4, "pyramidal", "grid", 16, 8, "allplanar", "box-box=4+capsule-box=8")  # world.IMAGINED
 
 
 def _csv(kind):
@@ -82,7 +82,9 @@ class Setting:
     role: str = "grid"  # grid | reference | real | floor
     max_geom_pairs: int = -1  # MJX's contact caps (world.Physics; C MuJoCo ignores them)
     max_contact_points: int = -1
-    chassis: str = "box"  # world.Physics.chassis: the chassis's collider; "planar": box, planar box-box
+    # world.Physics.chassis: the chassis's collider; "planar": the box, with planar.box_box;
+    # "allplanar": also planar.capsule_box for the limbs
+    chassis: str = "box"
     pair_caps: str = ""  # world.Physics.pair_caps as written, e.g. "box-box=4+capsule-box=8"
 
     @property
@@ -100,7 +102,8 @@ class Setting:
     def label(self) -> str:
         c = "ell" if self.cone == "elliptic" else "pyr"
         caps = f", caps {self.max_geom_pairs}/{self.max_contact_points}" if self.capped else ""
-        caps += {"box": "", "capsule": ", capsule chassis", "planar": ", planar box-box"}[self.chassis]
+        caps += {"box": "", "capsule": ", capsule chassis", "planar": ", planar box-box",
+                 "allplanar": ", planar box-box and capsule-box"}[self.chassis]
         caps += f", pairs {self.pair_caps.replace('+', ' ')}" if self.pair_caps else ""
         tag = {"grid": "", "reference": " (reference)", "real": " (real world)",
                "floor": " (floor: reference, start off by 1e-3 rad)"}[self.role]
@@ -110,15 +113,17 @@ class Setting:
         return world.Physics(timestep=self.timestep, iterations=self.iterations,
                              ls_iterations=self.ls_iterations, max_geom_pairs=self.max_geom_pairs,
                              max_contact_points=self.max_contact_points,
-                             chassis="box" if self.chassis == "planar" else self.chassis,
-                             box_box="planar" if self.chassis == "planar" else "mjx",
+                             chassis="capsule" if self.chassis == "capsule" else "box",
+                             box_box="planar" if "planar" in self.chassis else "mjx",
+                             capsule_box="planar" if self.chassis == "allplanar" else "mjx",
                              pair_caps=world.parse_pair_caps(self.pair_caps))
 
 
 def parse_setting(text: str, role: str = "grid") -> Setting:
     """"0.005/8/8", "0.005/8/8/elliptic", with MJX's contact caps (max_geom_pairs,
     max_contact_points; -1 = none) "0.005/8/8/pyramidal/16/24", with another chassis collider
-    "0.005/8/8/pyramidal/16/24/capsule" (or the box with planar.box_box: .../planar), and with caps
+    "0.005/8/8/pyramidal/16/24/capsule" (or the box with planar.box_box: .../planar, and with
+    planar.capsule_box too: .../allplanar), and with caps
     for single pairs of geom types (pairs.py) "0.005/4/4/pyramidal/16/8/box-box=4+capsule-box=8"."""
     parts = text.split("/")
     pair_caps = parts.pop() if len(parts) >= 7 and "=" in parts[-1] else ""
@@ -130,8 +135,8 @@ def parse_setting(text: str, role: str = "grid") -> Setting:
         raise ValueError(f"cone must be pyramidal or elliptic, got {cone!r}")
     caps = (int(parts[4]), int(parts[5])) if len(parts) >= 6 else (-1, -1)
     chassis = parts[6] if len(parts) == 7 else "box"
-    if chassis not in ("box", "capsule", "planar"):
-        raise ValueError(f"chassis must be box, capsule or planar, got {chassis!r}")
+    if chassis not in ("box", "capsule", "planar", "allplanar"):
+        raise ValueError(f"chassis must be box, capsule, planar or allplanar, got {chassis!r}")
     return Setting(float(parts[0]), int(parts[1]), int(parts[2]), cone, role, *caps, chassis, pair_caps)
 
 
@@ -690,9 +695,9 @@ def main(argv=None):
             setting = parse_setting(key)
             r = next((r for r in rows if r["key"] == key and r["role"] == "grid"), None)
             if r is None and setting.capped:
-                # C MuJoCo ignores the caps and planar.box_box: the cpu columns are the plain setting's.
+                # C MuJoCo ignores the caps and the planar functions: the cpu columns are the plain setting's.
                 plain = dataclasses.replace(setting, max_geom_pairs=-1, max_contact_points=-1, pair_caps="",
-                                            chassis="box" if setting.chassis == "planar" else setting.chassis)
+                                            chassis="capsule" if setting.chassis == "capsule" else "box")
                 base = next((r for r in rows if r["key"] == plain.key and r["role"] == "grid"), None)
                 if base is not None:
                     r = {k: v for k, v in base.items() if k not in ("mjx", "mjx_isps")}

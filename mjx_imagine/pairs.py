@@ -15,7 +15,8 @@ less the other geom's bounding sphere: a lower bound on the gap, as the spheres'
 tighter one. Groups without a cap of their own are culled as MJX culls them, so without pair caps
 this computes what mjx.step computes, bit for bit (tests/test_pairs.py): that also guards this copy
 of MJX's stage order against a change in MJX. With `world.Physics.box_box = "planar"` the box-box
-group runs planar.box_box in place of MJX's function.
+group runs planar.box_box in place of MJX's function, and with `capsule_box = "planar"` the
+capsule-box group runs planar.capsule_box.
 """
 
 from __future__ import annotations
@@ -58,7 +59,8 @@ def collision(m, d):
     default = collision_driver._numeric(m, "max_geom_pairs")
     max_points = collision_driver._numeric(m, "max_contact_points")
     caps = _caps(m)
-    planar_box = collision_driver._numeric(m, world.PLANAR_BOX_BOX) == 1
+    swaps = {(GeomType.BOX, GeomType.BOX): (world.PLANAR_BOX_BOX, planar.box_box),
+             (GeomType.CAPSULE, GeomType.BOX): (world.PLANAR_CAPSULE_BOX, planar.capsule_box)}
     groups = collision_driver._contact_groups(m, d)
     for key, contact in groups.items():
         types = tuple(key.types)
@@ -75,8 +77,8 @@ def collision(m, d):
             _, keep = jax.lax.top_k(-gap, k=cap)
             contact = jax.tree_util.tree_map(lambda x, keep=keep: x[keep], contact)
         func = collision_driver._COLLISION_FUNC[key.types]
-        if planar_box and types == (GeomType.BOX, GeomType.BOX):
-            func = planar.box_box
+        if types in swaps and collision_driver._numeric(m, swaps[types][0]) == 1:
+            func = swaps[types][1]
         dist, pos, frame = func(m, d, key, contact.geom)
         if func.ncon > 1:  # one entry per contact point the function returns
             contact = jax.tree_util.tree_map(lambda x, r=func.ncon: jnp.repeat(x, r, axis=0), contact)

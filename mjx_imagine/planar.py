@@ -1,4 +1,5 @@
-"""Box-box contacts for a planar world: the chassis against the box obstacles, as C MuJoCo finds them.
+"""Contacts for a planar world, as C MuJoCo finds them: the chassis (box-box) and the limbs (capsule-box)
+against the box obstacles.
 
 Every box of these worlds turns about y only (the robot's planar joints) and is extruded along y, so
 two boxes meet as two rectangles of the x-z plane do, over the overlap of their y extents. MJX's
@@ -13,6 +14,17 @@ on the reference face, where C MuJoCo puts a contact midway between the two surf
 at most 2 points, each reported at both ends of the y overlap. That is C MuJoCo's contact set (depth
 and normal, position midway; tests/test_planar.py), in the same 4 slots as MJX's, at a fraction of
 the work. It is wrong for boxes turned about x or z, which these worlds never have.
+
+`capsule_box` is C MuJoCo's capsule-box function in the x-z plane of the box. A limb lies in that
+plane, well inside the obstacle's y extent, so its segment meets the box as a segment meets a
+rectangle, and of the box's 6 faces and 12 edges only 4 faces and the 4 edges along y (the
+rectangle's corners) can be nearest. C MuJoCo first pushes a segment that pierces the box out along
+the least-depth axis of box plus segment (the 2 face normals and the segment's own normal here),
+finds the segment's point nearest the box (an end over a face, or the point nearest a corner),
+and collides a sphere there; where the segment runs over a face, or crosses a corner towards one,
+it adds a second sphere, as far along the segment as it stays over the box; then it shifts the
+contacts back. MJX's function instead clips against all 6 faces and tests all 12 edges, and gives
+one contact where C MuJoCo gives two on some poses.
 """
 
 from __future__ import annotations
@@ -90,3 +102,104 @@ def box_box(m, d, key, geom):
 
 
 box_box.ncon = 4
+
+
+def _sphere_rect(c, r, s):
+    """C MuJoCo's sphere-box contact in the box's frame, 2-D (centre c, radius r, half sizes s):
+    (dist, position, unit normal from the sphere to the box), however far apart."""
+    clamped = jnp.clip(c, -s, s)
+    gap = jnp.linalg.norm(clamped - c)
+    outside = gap > 0
+    toward = (clamped - c) / jnp.where(outside, gap, 1.0)
+    # A centre inside leaves through the nearest face, first of -x, +x, -z, +z on a tie.
+    faces = jnp.abs(jnp.stack([-s[0] - c[0], s[0] - c[0], -s[1] - c[1], s[1] - c[1]]))
+    k = jnp.argmin(faces)
+    inward = jnp.zeros(2).at[k // 2].set(jnp.where(k % 2 == 1, -1.0, 1.0))
+    dist = jnp.where(outside, gap - r, -faces[k] - r)
+    pos = jnp.where(outside, 0.5 * (clamped + c + toward * r), c + inward * (0.5 * (r - faces[k])))
+    return dist, pos, jnp.where(outside, toward, inward)
+
+
+def _sphere_params(c, h, s):
+    """Where C MuJoCo puts its spheres on a segment c + t h (t in [-1, 1]) beside a rectangle of half
+    sizes s, box frame, 2-D: (t of the first, t of the second, whether there is a second)."""
+    ends = jnp.stack([c - h, c + h])
+    clamped = jnp.clip(ends, -s, s)
+    out = clamped != ends
+    # An end outside the box in one axis at most lies over a face (or inside): its distance counts.
+    far = (2 * (jnp.linalg.norm(h) + s.sum())) ** 2
+    d_end = jnp.where(out.sum(axis=1) <= 1, ((clamped - ends) ** 2).sum(axis=1), far)
+    end = (d_end[1] < d_end[0]).astype(jnp.int32)  # the first end on a tie
+    face = jnp.argmax(out[end])  # the axis of the face it lies over (if out at all)
+    over_face = out[end].any()
+    # The rectangle's corners (the box's edges along y), in C MuJoCo's order, each against the
+    # segment's nearest point.
+    corners = jnp.array([[-1.0, -1.0], [1.0, -1.0], [-1.0, 1.0], [1.0, 1.0]]) * s
+    t = jnp.clip((corners - c) @ h / (h @ h), -1.0, 1.0)
+    d_corner = ((corners - c - t[:, None] * h) ** 2).sum(axis=1)
+    k = jnp.argmin(d_corner)
+    at_corner = d_corner[k] < d_end[end] - 1e-15
+    t1 = jnp.where(at_corner, t[k], 2.0 * end - 1.0)
+
+    # Over a face: from that end toward the other, up to the first side line of the face crossed.
+    toward = 1.0 - 2.0 * end  # +1: the end at t = -1 is the nearer
+    side = 1 - face
+    h_side = jnp.where(h[side] != 0, h[side], 1.0)
+    cross = (jnp.stack([s[side], -s[side]]) - ends[end][side]) / h_side * toward
+    cross = jnp.where((h[side] != 0) & (cross > 0), cross, 2.0)
+    face_t2 = t1 + toward * jnp.minimum(2.0, cross.min())
+
+    # At a corner: a segment crossing it (its axis signs agree with the corner's in one axis only)
+    # goes on over the face it runs most along, toward the box, at most the box's width further.
+    flip = (h > 0) ^ (corners[k] > 0)
+    crossing = flip[0] != flip[1]
+    main = (jnp.abs(h[1]) > jnp.abs(h[0])).astype(jnp.int32)
+    onward = jnp.where(flip[main], 1.0, -1.0)
+    run = jnp.minimum(1.0 - onward * t1, 2 * s[main] / jnp.abs(h[main]))
+    corner_t2 = t1 + onward * run
+
+    t2 = jnp.where(at_corner, corner_t2, face_t2)
+    return t1, t2, jnp.where(at_corner, crossing, over_face)
+
+
+def _capsule_box(pos1, mat1, size1, pos2, mat2, size2):
+    """One capsule (geom 1) and a box turned about y, in 3-D: 2 contacts (dist, pos, normal from the
+    capsule to the box), each a sphere of the capsule's radius on its segment against the box."""
+    rot = mat2[XZ][:, XZ]  # the box's x and z axes (columns), in the world's x-z
+    r, half = size1[0], size1[1]
+    c = rot.T @ (pos1 - pos2)[XZ]
+    u = rot.T @ mat1[XZ, 2]
+    h, s = u * half, size2[XZ]
+    # A segment that pierces the box is first shifted out of it, just clear of touching, along the
+    # axis of least depth: the box's two face normals and the segment's own.
+    axes = jnp.stack([jnp.array([1.0, 0.0]), jnp.array([0.0, 1.0]), jnp.stack([u[1], -u[0]])])
+    along = axes @ c
+    depth = jnp.abs(axes) @ s + half * jnp.abs(axes @ u) - jnp.abs(along)
+    k = jnp.argmin(depth)
+    away = axes[k] * jnp.where(along[k] < 0, -1.0, 1.0)
+    shift = jnp.where(depth[k] > 0, depth[k] + r, 0.0)
+    c = c + away * shift
+    t1, t2, second = _sphere_params(c, h, s)
+    dist, pos, normal = [], [], []
+    for t, keep in ((t1, True), (t2, second)):
+        d, p, n = _sphere_rect(c + t * h, r, s)
+        d = d - shift  # shifted back
+        dist.append(jnp.where(keep & (d <= 0), d, NO_CONTACT))
+        xz = pos2[XZ] + rot @ (p - away * (0.5 * shift))
+        pos.append(jnp.stack([xz[0], pos1[1] + t * half * mat1[1, 2], xz[1]]))
+        n = rot @ n
+        normal.append(jnp.stack([n[0], 0.0, n[1]]))
+    return jnp.stack(dist), jnp.stack(pos), jnp.stack(normal)
+
+
+def capsule_box(m, d, key, geom):
+    """MJX's collider interface for the capsule-box pairs in `geom` (n, 2): 2 slots each."""
+    del key
+    g1, g2 = geom.T
+    dist, pos, n = jax.vmap(_capsule_box)(d.geom_xpos[g1], d.geom_xmat[g1], m.geom_size[g1],
+                                          d.geom_xpos[g2], d.geom_xmat[g2], m.geom_size[g2])
+    frame = jax.vmap(mjx_math.make_frame)(n.reshape(-1, 3))
+    return dist.reshape(-1), pos.reshape(-1, 3), frame
+
+
+capsule_box.ncon = 2

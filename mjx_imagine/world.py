@@ -28,8 +28,10 @@ OBSTACLE_RGBA = (0.45, 0.42, 0.38, 1.0)
 OBSTACLE_HALF_DEPTH = 0.4  # obstacles span the plane (y) so the robot cannot pass beside them
 CHASSIS_COLLIDERS = ("box", "capsule")
 BOX_BOX = ("mjx", "planar")  # the mjx backend's box-box contacts: MJX's 3-D function or planar.box_box
+CAPSULE_BOX = ("mjx", "planar")  # and its capsule-box contacts: MJX's function or planar.capsule_box
 PAIR_TYPES = ("sphere", "capsule", "box")  # in MJX's geom type order, which names a pair's group
 PLANAR_BOX_BOX = "planar_box_box"  # the numeric that selects planar.box_box (pairs.py reads it)
+PLANAR_CAPSULE_BOX = "planar_capsule_box"  # and planar.capsule_box
 PAIR_CAP_PREFIX = "max_geom_pairs:"  # the numeric of a pair cap: "max_geom_pairs:box-box"
 
 
@@ -75,6 +77,9 @@ class Physics:
     # The mjx backend's box-box contacts (the chassis against box obstacles): "mjx" (MJX's 3-D
     # function) or "planar" (planar.box_box: C MuJoCo's contact set for boxes turned about y only).
     box_box: str = "mjx"
+    # Its capsule-box contacts (the limbs against box obstacles): "mjx" or "planar"
+    # (planar.capsule_box: C MuJoCo's function, in the box's x-z plane).
+    capsule_box: str = "mjx"
 
     def __post_init__(self):
         checks = {
@@ -111,6 +116,8 @@ class Physics:
             raise ValueError(f"chassis = {self.chassis!r} must be one of {', '.join(CHASSIS_COLLIDERS)}")
         if self.box_box not in BOX_BOX:
             raise ValueError(f"box_box = {self.box_box!r} must be one of {', '.join(BOX_BOX)}")
+        if self.capsule_box not in CAPSULE_BOX:
+            raise ValueError(f"capsule_box = {self.capsule_box!r} must be one of {', '.join(CAPSULE_BOX)}")
 
     @property
     def steps_per_frame(self) -> int:
@@ -133,11 +140,12 @@ REAL = Physics(timestep=0.0025)
 # Its caps (benchmarks/RESULTS.md, sixth session): 4 box-box pairs (chassis-obstacle) and 8 capsule-box
 # pairs (limb-obstacle), every other group 16, and the 8 deepest contacts. The same ranking accuracy
 # as without them (Spearman 0.986 against 0.987 on rectangles), at twice the throughput on an H100.
-# Its box-box contacts are planar.box_box's (C MuJoCo's set; MJX's own counts a corner twice): ranked
-# against the cpu backend from starts among the obstacles, Spearman 0.998-1.000 against 0.986-0.9998,
-# the mean dx error 2 to 5 times smaller (results/tuning/cpu-planar-box-box).
+# Its box-box and capsule-box contacts are planar.py's, C MuJoCo's own (MJX's box-box counts a digging
+# corner twice; its capsule-box misses a second contact on some poses). Ranked against the cpu backend
+# from starts among the obstacles: Spearman 0.9998-1.0000 against 0.986-0.9998 with both of MJX's, and
+# the mean dx error 0.3 mm or less, against 3.5-11.5 mm (results/tuning/cpu-planar-capsule-box).
 IMAGINED = Physics(iterations=4, ls_iterations=4, max_geom_pairs=16, max_contact_points=8,
-                   pair_caps=(("box-box", 4), ("capsule-box", 8)), box_box="planar")
+                   pair_caps=(("box-box", 4), ("capsule-box", 8)), box_box="planar", capsule_box="planar")
 
 
 def build_spec(terrain: Terrain, physics: Physics) -> mujoco.MjSpec:
@@ -154,6 +162,8 @@ def build_spec(terrain: Terrain, physics: Physics) -> mujoco.MjSpec:
         spec.add_numeric(name=PAIR_CAP_PREFIX + pair, data=[cap])
     if physics.box_box == "planar":
         spec.add_numeric(name=PLANAR_BOX_BOX, data=[1])
+    if physics.capsule_box == "planar":
+        spec.add_numeric(name=PLANAR_CAPSULE_BOX, data=[1])
 
     if physics.chassis == "capsule":
         box = spec.geom("chassis")
@@ -270,7 +280,7 @@ def start(model: mujoco.MjModel, x: float = 0.0, lift: float = 0.0) -> mujoco.Mj
     return data
 
 
-MJX_ONLY = ("max_geom_pairs", "max_contact_points", "pair_caps", "box_box")  # knobs C MuJoCo ignores
+MJX_ONLY = ("max_geom_pairs", "max_contact_points", "pair_caps", "box_box", "capsule_box")  # C MuJoCo ignores these
 
 
 def describe(physics: Physics) -> dict:
@@ -278,8 +288,9 @@ def describe(physics: Physics) -> dict:
     # As recorded before these knobs existed, so stored sweeps still resume.
     if d["chassis"] == "box":
         del d["chassis"]
-    if d["box_box"] == "mjx":
-        del d["box_box"]
+    for name in ("box_box", "capsule_box"):
+        if d[name] == "mjx":
+            del d[name]
     if d["pair_caps"]:
         d["pair_caps"] = dict(d["pair_caps"])  # the same after a trip through JSON
     else:

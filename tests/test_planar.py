@@ -1,4 +1,5 @@
-"""planar.box_box: the chassis against a box obstacle, as C MuJoCo finds it, and in the imagination."""
+"""planar.box_box and planar.capsule_box: the chassis and the limbs against a box obstacle, as C MuJoCo
+finds them, and in the imagination."""
 
 import jax
 import jax.numpy as jnp
@@ -23,21 +24,30 @@ def ledge():
     return Terrain("rectangles", 0, 3.0, (Obstacle("box", 0.0, 0.3, (0.5, 0.3)),), name="ledge")
 
 
-def _c_contacts(model, data, chassis, box):
-    """C MuJoCo's chassis-box contacts: rows (dist, pos, normal from geom 1 to geom 2), sorted."""
-    rows = []
-    for c in data.contact[:data.ncon]:
-        if {c.geom1, c.geom2} == {chassis, box}:
-            sign = 1.0 if c.geom1 == chassis else -1.0  # orient every normal from chassis to box
-            rows.append([c.dist, *c.pos, *(sign * c.frame[:3])])
+def _sorted(rows):
     return np.array(sorted(rows, key=lambda r: tuple(np.round(r[1:4], 4))))
 
 
-def _geoms(model, data, chassis, box):
-    """planar._box_box's arguments, float32: the chassis's and the box's pos, mat and size."""
+def _c_contacts(model, data, geom, box):
+    """C MuJoCo's contacts of a geom with the box: rows (dist, pos, normal from geom to box), sorted."""
+    rows = []
+    for c in data.contact[:data.ncon]:
+        if {c.geom1, c.geom2} == {geom, box}:
+            sign = 1.0 if c.geom1 == geom else -1.0  # orient every normal from the geom to the box
+            rows.append([c.dist, *c.pos, *(sign * c.frame[:3])])
+    return _sorted(rows)
+
+
+def _geoms(model, data, geom, box):
+    """planar._box_box's and _capsule_box's arguments, float32: the geom's and the box's pos, mat, size."""
     return [jnp.asarray(a, jnp.float32) for a in (
-        data.geom_xpos[chassis], data.geom_xmat[chassis].reshape(3, 3), model.geom_size[chassis],
+        data.geom_xpos[geom], data.geom_xmat[geom].reshape(3, 3), model.geom_size[geom],
         data.geom_xpos[box], data.geom_xmat[box].reshape(3, 3), model.geom_size[box])]
+
+
+def _planar_contacts(dist, pos, normal):
+    """The contacts a planar function reports (its filled slots), as _c_contacts's rows."""
+    return _sorted([np.r_[d, p, n] for d, p, n in zip(*map(np.asarray, (dist, pos, normal))) if d <= 0])
 
 
 def test_planar_box_box_gives_c_mujocos_contacts(ledge):
@@ -54,14 +64,38 @@ def test_planar_box_box_gives_c_mujocos_contacts(ledge):
         want = _c_contacts(model, data, chassis, box)
         if len(want) and want[:, 0].min() < 2 * guards.PENETRATION_LIMIT:
             continue  # sunk deeper than the guards let any imagined robot go
-        dist, pos, normal = map(np.asarray, fn(*_geoms(model, data, chassis, box)))
-        got = np.array(sorted((np.r_[d, p, n] for d, p, n in zip(dist, pos, normal) if d < 0),
-                              key=lambda r: tuple(np.round(r[1:4], 4))))
+        got = _planar_contacts(*fn(*_geoms(model, data, chassis, box)))
         assert len(got) == len(want), (data.qpos[:3], want, got)
         if len(want):
             np.testing.assert_allclose(got, want, atol=CONTACT_ATOL)
         seen[len(want)] += 1
     # Poses of every kind were checked: apart, a corner in a face (2), an edge flat on a face (4).
+    assert min(seen.values()) >= 20, seen
+
+
+def test_planar_capsule_box_gives_c_mujocos_contacts(ledge):
+    model = world.real_world(ledge)
+    data = mujoco.MjData(model)
+    box = model.geom("obstacle0").id
+    limbs = [model.geom(name).id for name in world.LIMBS]
+    fn = jax.jit(planar._capsule_box)
+    rng = np.random.default_rng(0)
+    seen = {0: 0, 1: 0, 2: 0}
+    for _ in range(300):
+        data.qpos[:3] = rng.uniform(-0.9, 0.9), rng.uniform(-0.2, 0.3), rng.uniform(-np.pi, np.pi)
+        data.qpos[3:] = rng.uniform(-np.pi, np.pi, 4)  # the limbs every way over the box's faces and corners
+        mujoco.mj_forward(model, data)
+        for limb in limbs:
+            want = _c_contacts(model, data, limb, box)
+            if len(want) and want[:, 0].min() < 2 * guards.PENETRATION_LIMIT:
+                continue
+            got = _planar_contacts(*fn(*_geoms(model, data, limb, box)))
+            assert len(got) == len(want), (data.qpos, limb, want, got)
+            if len(want):
+                np.testing.assert_allclose(got, want, atol=CONTACT_ATOL)
+            seen[len(want)] += 1
+    # Poses of every kind: apart, one sphere (an end in a face, a corner under the limb), two (the
+    # limb along a face, or across a corner toward one), pierced limbs among them.
     assert min(seen.values()) >= 20, seen
 
 
