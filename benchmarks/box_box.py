@@ -4,8 +4,9 @@
 
 For each course and start (the robot set down at chassis x and settled, in the real world), the same
 random candidates are imagined by the mjx backend once per variant of world.IMAGINED (nothing else
-differs): "mjx" (MJX's box-box and capsule-box functions), "planar" (planar.box_box for the
-chassis) and "allplanar" (planar.capsule_box for the limbs too); and once by the cpu backend
+differs): "mjx" (MJX's functions), "planar" (planar.box_box for the chassis against boxes, the
+tenth session's default) and "allplanar" (all of planar.py's: the limbs against boxes and the
+chassis against the floor too, the default); and once by the cpu backend
 (float64 C MuJoCo, the same timestep, solver effort and contacts but for MJX's caps). Per variant:
 Spearman of the one-second dx against the cpu backend's, the largest and mean |dx| difference, the
 robots flagged, and the regret of its pick (the cpu backend's best dx less that of the variant's
@@ -22,7 +23,7 @@ import json
 import numpy as np
 from rollout_throughput import _csv, header, versus
 
-VARIANTS = {"mjx": ("mjx", "mjx"), "planar": ("planar", "mjx"), "allplanar": ("planar", "planar")}  # box, capsule
+VARIANTS = ("mjx", "planar", "allplanar")
 
 
 def main(argv=None):
@@ -48,19 +49,19 @@ def main(argv=None):
     if not args.variants or set(args.variants) - set(VARIANTS):
         ap.exit(2, f"box_box: --variants must be some of {', '.join(VARIANTS)}\n")
     device = header(jax, mujoco)
+    pairs = {"mjx": (), "planar": ("box-box",), "allplanar": world.PLANAR_PAIRS}
     rates = np.random.default_rng(1).uniform(-6, 6, (args.candidates, 4))
     rows = []
     for name, t in courses.items():
         cpu = imagine.Imagination(t, backend="cpu")
-        ims = {v: imagine.Imagination(t, dataclasses.replace(world.IMAGINED, box_box=VARIANTS[v][0],
-                                                             capsule_box=VARIANTS[v][1]), backend="mjx")
+        ims = {v: imagine.Imagination(t, dataclasses.replace(world.IMAGINED, planar=pairs[v]), backend="mjx")
                for v in args.variants}
         for x in args.starts:
             state = world.capture(world.start(cpu.model, x - cpu.offset[0], world.drop_lift(t, x)))
             ref = cpu.imagine(state, rates).dx
             for variant, im in ims.items():
-                rows.append({"terrain": name, "start_x": x, "variant": variant, "box_box": VARIANTS[variant][0],
-                             "capsule_box": VARIANTS[variant][1], "candidates": args.candidates,
+                rows.append({"terrain": name, "start_x": x, "variant": variant, "planar": list(pairs[variant]),
+                             "candidates": args.candidates,
                              "device": device} | versus(ref, im.imagine(state, rates)))
                 print(json.dumps(rows[-1]), flush=True)
         cpu.close()

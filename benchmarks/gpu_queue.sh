@@ -158,8 +158,8 @@ for f in sorted(pathlib.Path(sys.argv[1]).glob("*.log")):
             engine += f" {x['layout']} x{x['cores']}"
         if "caps" in x:
             engine += f" {x['solver']} caps {x['caps']}" + (" capsule" if x.get("chassis") == "capsule" else "")
-            engine += {"planar": " allplanar", "mjx": " planar"}[x.get("capsule_box", "mjx")] \
-                if x.get("box_box") == "planar" else ""
+            planar = x.get("planar", [])
+            engine += " allplanar" if len(planar) == 3 else " planar" if planar else ""
         cyc = x.get("cycle_wall_s")
         print(f"{f.stem:28} {x.get('terrain', ''):11} {engine:22} {x['population']:>6} {x['isps']:>9.0f} "
               f"{x['steps_per_s']:>9.3g} {(x.get('compile_s') or 0):>9.1f} {(f'{cyc:.3f}' if cyc else '-'):>8}")

@@ -49,7 +49,7 @@ def main(argv=None):
                     help="imagination settings to compare: default (world.IMAGINED) or "
                          "TIMESTEP/ITERATIONS/LS_ITERATIONS/MAX_GEOM_PAIRS/MAX_CONTACT_POINTS[/CHASSIS]"
                          "[/PAIR_CAPS] (-1 = no cap; CHASSIS box, capsule or planar (the box with "
-                         "planar.box_box), allplanar (planar.capsule_box too); PAIR_CAPS e.g. "
+                         "planar.box_box), allplanar (all of planar.py's functions); PAIR_CAPS e.g. "
                          "box-box=4+capsule-box=8), e.g. default,0.005/4/4/16/24/capsule")
     ap.add_argument("--json", default=None, help="write the rows to this file")
     args = ap.parse_args(argv)
@@ -84,8 +84,7 @@ def main(argv=None):
                     "solver": f"{physics.iterations}/{physics.ls_iterations}",
                     "caps": f"{physics.max_geom_pairs}/{physics.max_contact_points}"
                             + "".join(f" {pair}={cap}" for pair, cap in physics.pair_caps),
-                    "chassis": physics.chassis, "box_box": physics.box_box,
-                    "capsule_box": physics.capsule_box,
+                    "chassis": physics.chassis, "planar": list(physics.planar),
                     "compile_s": max(0.0, first - wall), "wall_s": wall,
                     "steps_per_s": p * im.nstep / wall, "isps": p / wall,
                 }
@@ -145,14 +144,13 @@ def imagination_physics(setting: str, world):
         return world.IMAGINED
     dt, it, ls, pairs, points, *rest = setting.split("/")
     caps = [c for r in rest if "=" in r for c in world.parse_pair_caps(r)]
-    # a chassis collider; "planar" for planar.box_box, "allplanar" for planar.capsule_box as well
+    # a chassis collider; "planar" for planar.box_box, "allplanar" for all of planar.py's functions
     flags = [r for r in rest if "=" not in r]
     chassis = [r for r in flags if r not in ("planar", "allplanar")]
+    planar = world.PLANAR_PAIRS if "allplanar" in flags else ("box-box",) if "planar" in flags else ()
     return world.Physics(timestep=float(dt), iterations=int(it), ls_iterations=int(ls),
                          max_geom_pairs=int(pairs), max_contact_points=int(points),
-                         chassis=chassis[0] if chassis else "box", pair_caps=tuple(caps),
-                         box_box="planar" if {"planar", "allplanar"} & set(flags) else "mjx",
-                         capsule_box="planar" if "allplanar" in flags else "mjx")
+                         chassis=chassis[0] if chassis else "box", pair_caps=tuple(caps), planar=planar)
 
 
 def course(name, terrain):

@@ -82,8 +82,8 @@ class Setting:
     role: str = "grid"  # grid | reference | real | floor
     max_geom_pairs: int = -1  # MJX's contact caps (world.Physics; C MuJoCo ignores them)
     max_contact_points: int = -1
-    # world.Physics.chassis: the chassis's collider; "planar": the box, with planar.box_box;
-    # "allplanar": also planar.capsule_box for the limbs
+    # world.Physics.chassis: the chassis's collider; "planar": the box, with planar.box_box (the
+    # tenth session's default); "allplanar": with every planar.py function (world.PLANAR_PAIRS)
     chassis: str = "box"
     pair_caps: str = ""  # world.Physics.pair_caps as written, e.g. "box-box=4+capsule-box=8"
 
@@ -103,7 +103,7 @@ class Setting:
         c = "ell" if self.cone == "elliptic" else "pyr"
         caps = f", caps {self.max_geom_pairs}/{self.max_contact_points}" if self.capped else ""
         caps += {"box": "", "capsule": ", capsule chassis", "planar": ", planar box-box",
-                 "allplanar": ", planar box-box and capsule-box"}[self.chassis]
+                 "allplanar": ", planar contacts"}[self.chassis]
         caps += f", pairs {self.pair_caps.replace('+', ' ')}" if self.pair_caps else ""
         tag = {"grid": "", "reference": " (reference)", "real": " (real world)",
                "floor": " (floor: reference, start off by 1e-3 rad)"}[self.role]
@@ -114,16 +114,15 @@ class Setting:
                              ls_iterations=self.ls_iterations, max_geom_pairs=self.max_geom_pairs,
                              max_contact_points=self.max_contact_points,
                              chassis="capsule" if self.chassis == "capsule" else "box",
-                             box_box="planar" if "planar" in self.chassis else "mjx",
-                             capsule_box="planar" if self.chassis == "allplanar" else "mjx",
+                             planar={"planar": ("box-box",), "allplanar": world.PLANAR_PAIRS}.get(self.chassis, ()),
                              pair_caps=world.parse_pair_caps(self.pair_caps))
 
 
 def parse_setting(text: str, role: str = "grid") -> Setting:
     """"0.005/8/8", "0.005/8/8/elliptic", with MJX's contact caps (max_geom_pairs,
     max_contact_points; -1 = none) "0.005/8/8/pyramidal/16/24", with another chassis collider
-    "0.005/8/8/pyramidal/16/24/capsule" (or the box with planar.box_box: .../planar, and with
-    planar.capsule_box too: .../allplanar), and with caps
+    "0.005/8/8/pyramidal/16/24/capsule" (or the box with planar.box_box: .../planar, and with all of
+    planar.py's functions: .../allplanar), and with caps
     for single pairs of geom types (pairs.py) "0.005/4/4/pyramidal/16/8/box-box=4+capsule-box=8"."""
     parts = text.split("/")
     pair_caps = parts.pop() if len(parts) >= 7 and "=" in parts[-1] else ""

@@ -14,9 +14,8 @@ ranks the pairs of a group so capped by the exact distance from the other geom's
 less the other geom's bounding sphere: a lower bound on the gap, as the spheres' is, but a much
 tighter one. Groups without a cap of their own are culled as MJX culls them, so without pair caps
 this computes what mjx.step computes, bit for bit (tests/test_pairs.py): that also guards this copy
-of MJX's stage order against a change in MJX. With `world.Physics.box_box = "planar"` the box-box
-group runs planar.box_box in place of MJX's function, and with `capsule_box = "planar"` the
-capsule-box group runs planar.capsule_box.
+of MJX's stage order against a change in MJX. The groups named in `world.Physics.planar` run
+planar.py's functions in place of MJX's: box_box, capsule_box and plane_box.
 """
 
 from __future__ import annotations
@@ -59,8 +58,9 @@ def collision(m, d):
     default = collision_driver._numeric(m, "max_geom_pairs")
     max_points = collision_driver._numeric(m, "max_contact_points")
     caps = _caps(m)
-    swaps = {(GeomType.BOX, GeomType.BOX): (world.PLANAR_BOX_BOX, planar.box_box),
-             (GeomType.CAPSULE, GeomType.BOX): (world.PLANAR_CAPSULE_BOX, planar.capsule_box)}
+    swaps = {(GeomType.BOX, GeomType.BOX): ("box-box", planar.box_box),
+             (GeomType.CAPSULE, GeomType.BOX): ("capsule-box", planar.capsule_box),
+             (GeomType.PLANE, GeomType.BOX): ("plane-box", planar.plane_box)}
     groups = collision_driver._contact_groups(m, d)
     for key, contact in groups.items():
         types = tuple(key.types)
@@ -77,7 +77,7 @@ def collision(m, d):
             _, keep = jax.lax.top_k(-gap, k=cap)
             contact = jax.tree_util.tree_map(lambda x, keep=keep: x[keep], contact)
         func = collision_driver._COLLISION_FUNC[key.types]
-        if types in swaps and collision_driver._numeric(m, swaps[types][0]) == 1:
+        if types in swaps and collision_driver._numeric(m, world.PLANAR_PREFIX + swaps[types][0]) == 1:
             func = swaps[types][1]
         dist, pos, frame = func(m, d, key, contact.geom)
         if func.ncon > 1:  # one entry per contact point the function returns

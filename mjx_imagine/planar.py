@@ -25,6 +25,10 @@ and collides a sphere there; where the segment runs over a face, or crosses a co
 it adds a second sphere, as far along the segment as it stays over the box; then it shifts the
 contacts back. MJX's function instead clips against all 6 faces and tests all 12 edges, and gives
 one contact where C MuJoCo gives two on some poses.
+
+`plane_box` is C MuJoCo's plane-box function for a box turned about y: a contact at each of the
+box's corners below its centre that lies below the plane, at both ends in y. MJX's keeps only the
+corners within 1 mm of the deepest, so a chassis tilted on the floor rests on one corner, not two.
 """
 
 from __future__ import annotations
@@ -88,20 +92,6 @@ def _box_box(pos1, mat1, size1, pos2, mat2, size2):
     pos4 = jnp.stack([jnp.array([p[0], y, p[1]]) for p in (mid[0], mid[1]) for y in (y_lo, y_hi)])
     n3 = jnp.array([normal[0], 0.0, normal[1]])
     return dist4, pos4, jnp.tile(n3, (4, 1))
-
-
-def box_box(m, d, key, geom):
-    """MJX's collider interface (collision_driver._COLLISION_FUNC): the contacts of every box pair in
-    `geom` (n, 2), 4 slots each, pair by pair."""
-    del key
-    g1, g2 = geom.T
-    dist, pos, n = jax.vmap(_box_box)(d.geom_xpos[g1], d.geom_xmat[g1], m.geom_size[g1],
-                                      d.geom_xpos[g2], d.geom_xmat[g2], m.geom_size[g2])
-    frame = jax.vmap(mjx_math.make_frame)(n.reshape(-1, 3))
-    return dist.reshape(-1), pos.reshape(-1, 3), frame
-
-
-box_box.ncon = 4
 
 
 def _sphere_rect(c, r, s):
@@ -170,8 +160,8 @@ def _capsule_box(pos1, mat1, size1, pos2, mat2, size2):
     c = rot.T @ (pos1 - pos2)[XZ]
     u = rot.T @ mat1[XZ, 2]
     h, s = u * half, size2[XZ]
-    # A segment that pierces the box is first shifted out of it, just clear of touching, along the
-    # axis of least depth: the box's two face normals and the segment's own.
+    # A segment that pierces the box is first shifted out along the axis of least depth (the box's
+    # two face normals and the segment's own) until the capsule's surface just touches the box.
     axes = jnp.stack([jnp.array([1.0, 0.0]), jnp.array([0.0, 1.0]), jnp.stack([u[1], -u[0]])])
     along = axes @ c
     depth = jnp.abs(axes) @ s + half * jnp.abs(axes @ u) - jnp.abs(along)
@@ -192,14 +182,41 @@ def _capsule_box(pos1, mat1, size1, pos2, mat2, size2):
     return jnp.stack(dist), jnp.stack(pos), jnp.stack(normal)
 
 
-def capsule_box(m, d, key, geom):
-    """MJX's collider interface for the capsule-box pairs in `geom` (n, 2): 2 slots each."""
-    del key
-    g1, g2 = geom.T
-    dist, pos, n = jax.vmap(_capsule_box)(d.geom_xpos[g1], d.geom_xmat[g1], m.geom_size[g1],
-                                          d.geom_xpos[g2], d.geom_xmat[g2], m.geom_size[g2])
-    frame = jax.vmap(mjx_math.make_frame)(n.reshape(-1, 3))
-    return dist.reshape(-1), pos.reshape(-1, 3), frame
+def _plane_box(pos1, mat1, size1, pos2, mat2, size2):
+    """A plane (geom 1, normal in x-z) and a box turned about y: C MuJoCo's contacts, 4 slots (dist,
+    pos, normal from the plane to the box): the box's two corners below its centre, at both y ends."""
+    del size1
+    n = mat1[:, 2]
+    rot = mat2[XZ][:, XZ]
+    corners = jnp.array([[-1.0, -1.0], [1.0, -1.0], [-1.0, 1.0], [1.0, 1.0]]) * size2[XZ]
+    offset = corners @ rot.T  # each corner from the box's centre, world x-z
+    low = offset @ n[XZ]  # the corner's height over the centre along the normal
+    below = jnp.argsort(low)[:2]  # the two of an opposite pair each that lie below the centre
+    dist = (pos2 - pos1) @ n + low[below]
+    out = []
+    for k in range(2):
+        for y in (-size2[1], size2[1]):
+            corner = pos2 + jnp.stack([offset[below[k], 0], y, offset[below[k], 1]])
+            out.append((jnp.where((dist[k] <= 0) & (low[below[k]] <= 0), dist[k], NO_CONTACT),
+                        corner - n * (0.5 * dist[k])))
+    return jnp.stack([d for d, _ in out]), jnp.stack([p for _, p in out]), jnp.tile(n, (4, 1))
 
 
-capsule_box.ncon = 2
+def _collider(pair, ncon):
+    """MJX's collider interface (collision_driver._COLLISION_FUNC) from a one-pair function: the
+    contacts of every pair in `geom` (n, 2), `ncon` slots each, pair by pair."""
+    def collide(m, d, key, geom):
+        del key
+        g1, g2 = geom.T
+        dist, pos, n = jax.vmap(pair)(d.geom_xpos[g1], d.geom_xmat[g1], m.geom_size[g1],
+                                      d.geom_xpos[g2], d.geom_xmat[g2], m.geom_size[g2])
+        frame = jax.vmap(mjx_math.make_frame)(n.reshape(-1, 3))
+        return dist.reshape(-1), pos.reshape(-1, 3), frame
+
+    collide.ncon = ncon
+    return collide
+
+
+box_box = _collider(_box_box, 4)  # the chassis against box obstacles
+capsule_box = _collider(_capsule_box, 2)  # the limbs against them
+plane_box = _collider(_plane_box, 4)  # the chassis against the floor

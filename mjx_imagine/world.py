@@ -27,11 +27,10 @@ FINISH_RGBA = (1.0, 0.85, 0.0, 1.0)
 OBSTACLE_RGBA = (0.45, 0.42, 0.38, 1.0)
 OBSTACLE_HALF_DEPTH = 0.4  # obstacles span the plane (y) so the robot cannot pass beside them
 CHASSIS_COLLIDERS = ("box", "capsule")
-BOX_BOX = ("mjx", "planar")  # the mjx backend's box-box contacts: MJX's 3-D function or planar.box_box
-CAPSULE_BOX = ("mjx", "planar")  # and its capsule-box contacts: MJX's function or planar.capsule_box
+# The geom type pairs whose contacts the mjx backend can take from planar.py instead of MJX's functions.
+PLANAR_PAIRS = ("box-box", "capsule-box", "plane-box")
 PAIR_TYPES = ("sphere", "capsule", "box")  # in MJX's geom type order, which names a pair's group
-PLANAR_BOX_BOX = "planar_box_box"  # the numeric that selects planar.box_box (pairs.py reads it)
-PLANAR_CAPSULE_BOX = "planar_capsule_box"  # and planar.capsule_box
+PLANAR_PREFIX = "planar:"  # the numeric that selects a planar function: "planar:box-box" (pairs.py)
 PAIR_CAP_PREFIX = "max_geom_pairs:"  # the numeric of a pair cap: "max_geom_pairs:box-box"
 
 
@@ -74,12 +73,10 @@ class Physics:
     # stage (pairs.py) keeps the pairs nearest by an exact distance to the box. Needs
     # max_contact_points, which then sets the contacts the solver sees whatever these caps.
     pair_caps: tuple[tuple[str, int], ...] = ()
-    # The mjx backend's box-box contacts (the chassis against box obstacles): "mjx" (MJX's 3-D
-    # function) or "planar" (planar.box_box: C MuJoCo's contact set for boxes turned about y only).
-    box_box: str = "mjx"
-    # Its capsule-box contacts (the limbs against box obstacles): "mjx" or "planar"
-    # (planar.capsule_box: C MuJoCo's function, in the box's x-z plane).
-    capsule_box: str = "mjx"
+    # The pairs of PLANAR_PAIRS whose contacts the mjx backend takes from planar.py (C MuJoCo's
+    # functions in the x-z plane: the chassis against box obstacles, the limbs against them, the
+    # chassis against the floor) rather than from MJX's 3-D functions.
+    planar: tuple[str, ...] = ()
 
     def __post_init__(self):
         checks = {
@@ -114,10 +111,10 @@ class Physics:
         object.__setattr__(self, "pair_caps", tuple(sorted(caps)))
         if self.chassis not in CHASSIS_COLLIDERS:
             raise ValueError(f"chassis = {self.chassis!r} must be one of {', '.join(CHASSIS_COLLIDERS)}")
-        if self.box_box not in BOX_BOX:
-            raise ValueError(f"box_box = {self.box_box!r} must be one of {', '.join(BOX_BOX)}")
-        if self.capsule_box not in CAPSULE_BOX:
-            raise ValueError(f"capsule_box = {self.capsule_box!r} must be one of {', '.join(CAPSULE_BOX)}")
+        unknown = set(self.planar) - set(PLANAR_PAIRS)
+        if unknown:
+            raise ValueError(f"planar pairs {', '.join(sorted(unknown))} must be among {', '.join(PLANAR_PAIRS)}")
+        object.__setattr__(self, "planar", tuple(p for p in PLANAR_PAIRS if p in self.planar))
 
     @property
     def steps_per_frame(self) -> int:
@@ -145,7 +142,7 @@ REAL = Physics(timestep=0.0025)
 # from starts among the obstacles: Spearman 0.9998-1.0000 against 0.986-0.9998 with both of MJX's, and
 # the mean dx error 0.3 mm or less, against 3.5-11.5 mm (results/tuning/cpu-planar-capsule-box).
 IMAGINED = Physics(iterations=4, ls_iterations=4, max_geom_pairs=16, max_contact_points=8,
-                   pair_caps=(("box-box", 4), ("capsule-box", 8)), box_box="planar", capsule_box="planar")
+                   pair_caps=(("box-box", 4), ("capsule-box", 8)), planar=PLANAR_PAIRS)
 
 
 def build_spec(terrain: Terrain, physics: Physics) -> mujoco.MjSpec:
@@ -160,10 +157,8 @@ def build_spec(terrain: Terrain, physics: Physics) -> mujoco.MjSpec:
             spec.add_numeric(name=name, data=[getattr(physics, name)])
     for pair, cap in physics.pair_caps:
         spec.add_numeric(name=PAIR_CAP_PREFIX + pair, data=[cap])
-    if physics.box_box == "planar":
-        spec.add_numeric(name=PLANAR_BOX_BOX, data=[1])
-    if physics.capsule_box == "planar":
-        spec.add_numeric(name=PLANAR_CAPSULE_BOX, data=[1])
+    for pair in physics.planar:
+        spec.add_numeric(name=PLANAR_PREFIX + pair, data=[1])
 
     if physics.chassis == "capsule":
         box = spec.geom("chassis")
@@ -280,7 +275,7 @@ def start(model: mujoco.MjModel, x: float = 0.0, lift: float = 0.0) -> mujoco.Mj
     return data
 
 
-MJX_ONLY = ("max_geom_pairs", "max_contact_points", "pair_caps", "box_box", "capsule_box")  # C MuJoCo ignores these
+MJX_ONLY = ("max_geom_pairs", "max_contact_points", "pair_caps", "planar")  # knobs C MuJoCo ignores
 
 
 def describe(physics: Physics) -> dict:
@@ -288,9 +283,10 @@ def describe(physics: Physics) -> dict:
     # As recorded before these knobs existed, so stored sweeps still resume.
     if d["chassis"] == "box":
         del d["chassis"]
-    for name in ("box_box", "capsule_box"):
-        if d[name] == "mjx":
-            del d[name]
+    if d["planar"]:
+        d["planar"] = list(d["planar"])  # the same after a trip through JSON
+    else:
+        del d["planar"]
     if d["pair_caps"]:
         d["pair_caps"] = dict(d["pair_caps"])  # the same after a trip through JSON
     else:

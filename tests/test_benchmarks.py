@@ -70,12 +70,12 @@ def test_settings_carry_contact_caps_into_physics():
     paired = tuning.parse_setting("0.005/4/4/pyramidal/16/8/box-box=4+capsule-box=8")
     assert paired.key == "0.005/4/4/pyramidal/16/8/box-box=4+capsule-box=8"
     assert paired.physics(world).pair_caps == (("box-box", 4), ("capsule-box", 8))
-    assert (paired.physics(world).box_box, paired.physics(world).capsule_box) == ("mjx", "mjx")
+    assert paired.physics(world).planar == ()
     box_only = tuning.parse_setting("0.005/4/4/pyramidal/16/8/planar/box-box=4+capsule-box=8").physics(world)
-    assert (box_only.box_box, box_only.capsule_box) == ("planar", "mjx")
+    assert box_only.planar == ("box-box",)
     current = tuning.parse_setting("0.005/4/4/pyramidal/16/8/allplanar/box-box=4+capsule-box=8")
     assert current.physics(world) == world.IMAGINED and current.key == tuning.Setting(*tuning.CURRENT).key
-    assert "planar box-box and capsule-box" in current.label
+    assert "planar contacts" in current.label
     import rollout_throughput
 
     assert rollout_throughput.imagination_physics("0.005/4/4/16/8/allplanar/box-box=4+capsule-box=8",

@@ -14,7 +14,7 @@ from mjx_imagine import pairs, terrain, world
 from mjx_imagine import window as windowing
 
 CAPS = (("box-box", 4), ("capsule-box", 8))
-PLAIN = dataclasses.replace(world.IMAGINED, pair_caps=(), box_box="mjx", capsule_box="mjx")  # MJX's cap, functions
+PLAIN = dataclasses.replace(world.IMAGINED, pair_caps=(), planar=())  # MJX's one cap and functions
 TOUCHING = 0.01  # m: a contact this close can act within a step or two
 STEPS = 40
 

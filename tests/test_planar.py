@@ -7,7 +7,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjx_imagine import guards, imagine, planar, world
+from mjx_imagine import guards, imagine, planar, terrain, world
 from mjx_imagine.terrain import Obstacle, Terrain
 
 # Float32 against C MuJoCo's float64 on the same poses: measured 3e-7 m at most.
@@ -99,6 +99,29 @@ def test_planar_capsule_box_gives_c_mujocos_contacts(ledge):
     assert min(seen.values()) >= 20, seen
 
 
+def test_planar_plane_box_gives_c_mujocos_contacts():
+    model = world.real_world(terrain.resolve("flat"))
+    data = mujoco.MjData(model)
+    floor = next(g for g in range(model.ngeom) if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_PLANE)
+    chassis = model.geom("chassis").id
+    fn = jax.jit(planar._plane_box)
+    rng = np.random.default_rng(0)
+    seen = {0: 0, 2: 0, 4: 0}
+    for _ in range(300):
+        data.qpos[:3] = rng.uniform(-0.5, 0.5), rng.uniform(-0.75, -0.3), rng.uniform(-np.pi, np.pi)
+        mujoco.mj_forward(model, data)
+        want = _c_contacts(model, data, floor, chassis)  # normals from the floor up to the chassis
+        if len(want) and want[:, 0].min() < 2 * guards.PENETRATION_LIMIT:
+            continue
+        got = _planar_contacts(*fn(*_geoms(model, data, floor, chassis)))
+        assert len(got) == len(want), (data.qpos[:3], want, got)
+        if len(want):
+            np.testing.assert_allclose(got, want, atol=CONTACT_ATOL)
+        seen[len(want)] += 1
+    # Apart, one corner under the floor, and two (a tilted chassis, where MJX's keeps only one).
+    assert min(seen.values()) >= 10, seen
+
+
 def test_mjx_box_box_repeats_a_corner(ledge):
     # Why planar exists: MJX fills its 4 slots from a corner's 2 points, so the corner counts twice.
     world.import_mjx()
@@ -121,6 +144,29 @@ def test_mjx_box_box_repeats_a_corner(ledge):
     assert int((np.asarray(theirs) < 0).sum()) == 4 and int((np.asarray(ours) < 0).sum()) == 2
 
 
+def test_mjx_plane_box_keeps_one_corner():
+    # Why plane_box exists: MJX keeps the corners within 1 mm of the deepest, so a chassis tilted on
+    # the floor rests on one corner where C MuJoCo (and planar) give it two.
+    mjx = world.import_mjx()
+    from mujoco.mjx._src import collision_driver
+    from mujoco.mjx._src.types import GeomType
+
+    model = world.real_world(terrain.resolve("flat"))
+    data = mujoco.MjData(model)
+    data.qpos[1:3] = -0.67, 0.05  # tilted 0.05 rad, both bottom corners 7 and 32 mm under the floor
+    mujoco.mj_forward(model, data)
+    floor = next(g for g in range(model.ngeom) if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_PLANE)
+    chassis = model.geom("chassis").id
+    assert len(_c_contacts(model, data, floor, chassis)) == 4
+    mx, dx = mjx.put_model(model), mjx.put_data(model, data)
+    key, group = next((k, c) for k, c in collision_driver._contact_groups(mx, dx).items()
+                      if tuple(k.types) == (GeomType.PLANE, GeomType.BOX))
+    assert group.geom.tolist() == [[floor, chassis]]
+    theirs, _, _ = collision_driver._COLLISION_FUNC[key.types](mx, dx, key, group.geom)
+    ours, _, _ = planar.plane_box(mx, dx, key, group.geom)
+    assert int((np.asarray(theirs) < 0).sum()) == 2 and int((np.asarray(ours) < 0).sum()) == 4
+
+
 def test_planar_imagination_agrees_with_cpu(ledge):
     # The chassis lying on the box, legs up: every move it makes rubs or knocks the chassis on it.
     model = world.real_world(ledge)
@@ -131,7 +177,7 @@ def test_planar_imagination_agrees_with_cpu(ledge):
     s = world.capture(data)
     rates = np.random.default_rng(0).uniform(-6, 6, (16, 4))
     physics = world.IMAGINED
-    assert physics.box_box == "planar"
+    assert physics.planar == world.PLANAR_PAIRS
     m = imagine.Imagination(ledge, physics, backend="mjx").imagine(s, rates, record=True)
     c = imagine.Imagination(ledge, physics, backend="cpu").imagine(s, rates, record=True)
     assert not m.flagged.any()
