@@ -32,6 +32,10 @@ from mujoco.mjx._src import collision_driver, constraint, forward, sensor, smoot
 from mujoco.mjx._src.types import GeomType, IntegratorType  # noqa: E402
 
 GEOM_TYPES = {"sphere": GeomType.SPHERE, "capsule": GeomType.CAPSULE, "box": GeomType.BOX}
+# The groups that world.Physics.planar can hand to planar.py: (its name there, the function).
+PLANAR = {(GeomType.BOX, GeomType.BOX): ("box-box", planar.box_box),
+          (GeomType.CAPSULE, GeomType.BOX): ("capsule-box", planar.capsule_box),
+          (GeomType.PLANE, GeomType.BOX): ("plane-box", planar.plane_box)}
 
 
 def _caps(m) -> dict:
@@ -58,9 +62,6 @@ def collision(m, d):
     default = collision_driver._numeric(m, "max_geom_pairs")
     max_points = collision_driver._numeric(m, "max_contact_points")
     caps = _caps(m)
-    swaps = {(GeomType.BOX, GeomType.BOX): ("box-box", planar.box_box),
-             (GeomType.CAPSULE, GeomType.BOX): ("capsule-box", planar.capsule_box),
-             (GeomType.PLANE, GeomType.BOX): ("plane-box", planar.plane_box)}
     groups = collision_driver._contact_groups(m, d)
     for key, contact in groups.items():
         types = tuple(key.types)
@@ -77,8 +78,8 @@ def collision(m, d):
             _, keep = jax.lax.top_k(-gap, k=cap)
             contact = jax.tree_util.tree_map(lambda x, keep=keep: x[keep], contact)
         func = collision_driver._COLLISION_FUNC[key.types]
-        if types in swaps and collision_driver._numeric(m, world.PLANAR_PREFIX + swaps[types][0]) == 1:
-            func = swaps[types][1]
+        if types in PLANAR and collision_driver._numeric(m, world.PLANAR_PREFIX + PLANAR[types][0]) == 1:
+            func = PLANAR[types][1]
         dist, pos, frame = func(m, d, key, contact.geom)
         if func.ncon > 1:  # one entry per contact point the function returns
             contact = jax.tree_util.tree_map(lambda x, r=func.ncon: jnp.repeat(x, r, axis=0), contact)

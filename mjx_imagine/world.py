@@ -111,6 +111,8 @@ class Physics:
         object.__setattr__(self, "pair_caps", tuple(sorted(caps)))
         if self.chassis not in CHASSIS_COLLIDERS:
             raise ValueError(f"chassis = {self.chassis!r} must be one of {', '.join(CHASSIS_COLLIDERS)}")
+        if isinstance(self.planar, str):
+            raise ValueError(f"planar = {self.planar!r} must be a tuple of pair names, e.g. ('box-box',)")
         unknown = set(self.planar) - set(PLANAR_PAIRS)
         if unknown:
             raise ValueError(f"planar pairs {', '.join(sorted(unknown))} must be among {', '.join(PLANAR_PAIRS)}")
@@ -137,10 +139,11 @@ REAL = Physics(timestep=0.0025)
 # Its caps (benchmarks/RESULTS.md, sixth session): 4 box-box pairs (chassis-obstacle) and 8 capsule-box
 # pairs (limb-obstacle), every other group 16, and the 8 deepest contacts. The same ranking accuracy
 # as without them (Spearman 0.986 against 0.987 on rectangles), at twice the throughput on an H100.
-# Its box-box and capsule-box contacts are planar.py's, C MuJoCo's own (MJX's box-box counts a digging
-# corner twice; its capsule-box misses a second contact on some poses). Ranked against the cpu backend
-# from starts among the obstacles: Spearman 0.9998-1.0000 against 0.986-0.9998 with both of MJX's, and
-# the mean dx error 0.3 mm or less, against 3.5-11.5 mm (results/tuning/cpu-planar-capsule-box).
+# Its contacts of boxes (box-box, capsule-box, plane-box) are planar.py's, C MuJoCo's own: MJX's
+# box-box counts a digging corner twice, its capsule-box misses a second contact on some poses, and
+# its plane-box rests a tilted chassis on one corner. Ranked against the cpu backend from starts
+# among the obstacles: Spearman 0.9998-1.0000 against 0.986-0.9998 with MJX's functions, and the
+# mean dx error 0.3 mm or less, against 3.5-11.5 mm (results/tuning/cpu-planar-contacts).
 IMAGINED = Physics(iterations=4, ls_iterations=4, max_geom_pairs=16, max_contact_points=8,
                    pair_caps=(("box-box", 4), ("capsule-box", 8)), planar=PLANAR_PAIRS)
 

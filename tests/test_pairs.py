@@ -106,3 +106,17 @@ def test_pair_caps_are_checked_and_recorded():
             world.Physics(max_contact_points=24, pair_caps=bad)
     with pytest.raises(ValueError, match="max_contact_points"):
         world.Physics(pair_caps={"box-box": 4})
+
+
+def test_planar_pairs_are_checked_and_recorded():
+    p = world.Physics(planar=["plane-box", "box-box"])
+    assert p.planar == ("box-box", "plane-box")  # world.PLANAR_PAIRS's order
+    d = world.describe(p)
+    assert json.loads(json.dumps(d)) == d and d["planar"] == ["box-box", "plane-box"]
+    assert "planar" not in world.describe(world.Physics())  # as recorded before the knob existed
+    model = world.imagination_model(terrain.generate("flat", 0, length=3.0), p)
+    assert model.numeric("planar:plane-box").data[0] == 1
+    assert all(model.numeric(i).name != "planar:capsule-box" for i in range(model.nnumeric))
+    for bad in ("box-box", ("sphere-box",)):
+        with pytest.raises(ValueError, match="planar"):
+            world.Physics(planar=bad)
