@@ -39,7 +39,7 @@ def _c_contacts(model, data, geom, box):
 
 
 def _geoms(model, data, geom, box):
-    """planar._box_box's and _capsule_box's arguments, float32: the geom's and the box's pos, mat, size."""
+    """A planar pair function's arguments, float32: the geom's and the other's pos, mat and size."""
     return [jnp.asarray(a, jnp.float32) for a in (
         data.geom_xpos[geom], data.geom_xmat[geom].reshape(3, 3), model.geom_size[geom],
         data.geom_xpos[box], data.geom_xmat[box].reshape(3, 3), model.geom_size[box])]
@@ -48,6 +48,21 @@ def _geoms(model, data, geom, box):
 def _planar_contacts(dist, pos, normal):
     """The contacts a planar function reports (its filled slots), as _c_contacts's rows."""
     return _sorted([np.r_[d, p, n] for d, p, n in zip(*map(np.asarray, (dist, pos, normal))) if d <= 0])
+
+
+def _check_pose(model, data, fn, pairs, seen):
+    """At data's pose, a planar function's contacts for each (geom, other) pair must be C MuJoCo's;
+    seen counts the poses checked by their number of contacts."""
+    mujoco.mj_forward(model, data)
+    for geom, other in pairs:
+        want = _c_contacts(model, data, geom, other)
+        if len(want) and want[:, 0].min() < 2 * guards.PENETRATION_LIMIT:
+            continue  # sunk deeper than the guards let any imagined robot go
+        got = _planar_contacts(*fn(*_geoms(model, data, geom, other)))
+        assert len(got) == len(want), (data.qpos.copy(), geom, want, got)
+        if len(want):
+            np.testing.assert_allclose(got, want, atol=CONTACT_ATOL)
+        seen[len(want)] += 1
 
 
 def test_planar_box_box_gives_c_mujocos_contacts(ledge):
@@ -60,15 +75,7 @@ def test_planar_box_box_gives_c_mujocos_contacts(ledge):
     for _ in range(300):
         data.qpos[:] = 0.0
         data.qpos[:3] = rng.uniform(-0.8, 0.8), rng.uniform(-0.25, 0.0), rng.uniform(-np.pi, np.pi)
-        mujoco.mj_forward(model, data)
-        want = _c_contacts(model, data, chassis, box)
-        if len(want) and want[:, 0].min() < 2 * guards.PENETRATION_LIMIT:
-            continue  # sunk deeper than the guards let any imagined robot go
-        got = _planar_contacts(*fn(*_geoms(model, data, chassis, box)))
-        assert len(got) == len(want), (data.qpos[:3], want, got)
-        if len(want):
-            np.testing.assert_allclose(got, want, atol=CONTACT_ATOL)
-        seen[len(want)] += 1
+        _check_pose(model, data, fn, [(chassis, box)], seen)
     # Poses of every kind were checked: apart, a corner in a face (2), an edge flat on a face (4).
     assert min(seen.values()) >= 20, seen
 
@@ -84,16 +91,7 @@ def test_planar_capsule_box_gives_c_mujocos_contacts(ledge):
     for _ in range(300):
         data.qpos[:3] = rng.uniform(-0.9, 0.9), rng.uniform(-0.2, 0.3), rng.uniform(-np.pi, np.pi)
         data.qpos[3:] = rng.uniform(-np.pi, np.pi, 4)  # the limbs every way over the box's faces and corners
-        mujoco.mj_forward(model, data)
-        for limb in limbs:
-            want = _c_contacts(model, data, limb, box)
-            if len(want) and want[:, 0].min() < 2 * guards.PENETRATION_LIMIT:
-                continue
-            got = _planar_contacts(*fn(*_geoms(model, data, limb, box)))
-            assert len(got) == len(want), (data.qpos, limb, want, got)
-            if len(want):
-                np.testing.assert_allclose(got, want, atol=CONTACT_ATOL)
-            seen[len(want)] += 1
+        _check_pose(model, data, fn, [(limb, box) for limb in limbs], seen)
     # Poses of every kind: apart, one sphere (an end in a face, a corner under the limb), two (the
     # limb along a face, or across a corner toward one), pierced limbs among them.
     assert min(seen.values()) >= 20, seen
@@ -109,15 +107,7 @@ def test_planar_plane_box_gives_c_mujocos_contacts():
     seen = {0: 0, 2: 0, 4: 0}
     for _ in range(300):
         data.qpos[:3] = rng.uniform(-0.5, 0.5), rng.uniform(-0.75, -0.3), rng.uniform(-np.pi, np.pi)
-        mujoco.mj_forward(model, data)
-        want = _c_contacts(model, data, floor, chassis)  # normals from the floor up to the chassis
-        if len(want) and want[:, 0].min() < 2 * guards.PENETRATION_LIMIT:
-            continue
-        got = _planar_contacts(*fn(*_geoms(model, data, floor, chassis)))
-        assert len(got) == len(want), (data.qpos[:3], want, got)
-        if len(want):
-            np.testing.assert_allclose(got, want, atol=CONTACT_ATOL)
-        seen[len(want)] += 1
+        _check_pose(model, data, fn, [(floor, chassis)], seen)  # normals from the floor up to the chassis
     # Apart, one corner under the floor, and two (a tilted chassis, where MJX's keeps only one).
     assert min(seen.values()) >= 10, seen
 
