@@ -1,5 +1,5 @@
 """Contacts for a planar world, as C MuJoCo finds them: the chassis (box-box) and the limbs (capsule-box)
-against the box obstacles.
+against the box obstacles, and the chassis on the floor (plane-box).
 
 Every box of these worlds turns about y only (the robot's planar joints) and is extruded along y, so
 two boxes meet as two rectangles of the x-z plane do, over the overlap of their y extents. MJX's
@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from mjx_imagine import world
 
@@ -42,6 +43,8 @@ world.import_mjx()  # mujoco.mjx's warp notice, swallowed before the private mod
 from mujoco.mjx._src import math as mjx_math  # noqa: E402
 
 XZ = slice(0, 3, 2)  # x and z of a 3-vector (numpy indexing: no array at import)
+# A rectangle's corners as signs of its half sizes, in C MuJoCo's order: (-x, -z), (+x, -z), ...
+CORNERS = np.array([[-1.0, -1.0], [1.0, -1.0], [-1.0, 1.0], [1.0, 1.0]])
 NO_CONTACT = 1.0  # the distance MJX gives an empty contact slot
 
 
@@ -122,9 +125,8 @@ def _sphere_params(c, h, s):
     end = (d_end[1] < d_end[0]).astype(jnp.int32)  # the first end on a tie
     face = jnp.argmax(out[end])  # the axis of the face it lies over (if out at all)
     over_face = out[end].any()
-    # The rectangle's corners (the box's edges along y), in C MuJoCo's order, each against the
-    # segment's nearest point.
-    corners = jnp.array([[-1.0, -1.0], [1.0, -1.0], [-1.0, 1.0], [1.0, 1.0]]) * s
+    # The rectangle's corners (the box's edges along y), each against the segment's nearest point.
+    corners = CORNERS * s
     t = jnp.clip((corners - c) @ h / (h @ h), -1.0, 1.0)
     d_corner = ((corners - c - t[:, None] * h) ** 2).sum(axis=1)
     k = jnp.argmin(d_corner)
@@ -188,7 +190,7 @@ def _plane_box(pos1, mat1, size1, pos2, mat2, size2):
     del size1
     n = mat1[:, 2]
     rot = mat2[XZ][:, XZ]
-    corners = jnp.array([[-1.0, -1.0], [1.0, -1.0], [-1.0, 1.0], [1.0, 1.0]]) * size2[XZ]
+    corners = CORNERS * size2[XZ]
     offset = corners @ rot.T  # each corner from the box's centre, world x-z
     low = offset @ n[XZ]  # the corner's height over the centre along the normal
     below = jnp.argsort(low)[:2]  # the two of an opposite pair each that lie below the centre
