@@ -21,7 +21,7 @@ import dataclasses
 import json
 
 import numpy as np
-from rollout_throughput import _csv, header, versus
+from rollout_throughput import _csv, header, planar_pairs, versus
 
 VARIANTS = ("mjx", "planar", "allplanar")
 
@@ -49,7 +49,7 @@ def main(argv=None):
     if not args.variants or set(args.variants) - set(VARIANTS):
         ap.exit(2, f"box_box: --variants must be some of {', '.join(VARIANTS)}\n")
     device = header(jax, mujoco)
-    pairs = {"mjx": (), "planar": ("box-box",), "allplanar": world.PLANAR_PAIRS}
+    pairs = {v: planar_pairs(v, world) for v in VARIANTS}
     rates = np.random.default_rng(1).uniform(-6, 6, (args.candidates, 4))
     rows = []
     for name, t in courses.items():

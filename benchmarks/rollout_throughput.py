@@ -139,15 +139,20 @@ def header(jax, mujoco) -> str:
     return device
 
 
+def planar_pairs(token: str, world) -> tuple[str, ...]:
+    """world.Physics.planar for a setting's token: "planar" the box-box pair (the tenth session's
+    default), "allplanar" every pair of world.PLANAR_PAIRS, any other token none."""
+    return {"planar": ("box-box",), "allplanar": world.PLANAR_PAIRS}.get(token, ())
+
+
 def imagination_physics(setting: str, world):
     if setting == "default":
         return world.IMAGINED
     dt, it, ls, pairs, points, *rest = setting.split("/")
     caps = [c for r in rest if "=" in r for c in world.parse_pair_caps(r)]
-    # a chassis collider; "planar" for planar.box_box, "allplanar" for all of planar.py's functions
-    flags = [r for r in rest if "=" not in r]
-    chassis = [r for r in flags if r not in ("planar", "allplanar")]
-    planar = world.PLANAR_PAIRS if "allplanar" in flags else ("box-box",) if "planar" in flags else ()
+    flags = [r for r in rest if "=" not in r]  # a chassis collider, and a planar_pairs token
+    chassis = [r for r in flags if not planar_pairs(r, world)]
+    planar = next(filter(None, (planar_pairs(r, world) for r in flags)), ())
     return world.Physics(timestep=float(dt), iterations=int(it), ls_iterations=int(ls),
                          max_geom_pairs=int(pairs), max_contact_points=int(points),
                          chassis=chassis[0] if chassis else "box", pair_caps=tuple(caps), planar=planar)

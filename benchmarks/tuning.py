@@ -61,6 +61,7 @@ import statistics
 import time
 
 import numpy as np
+from rollout_throughput import planar_pairs
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 OUT = ROOT / "results" / "tuning"
@@ -114,7 +115,7 @@ class Setting:
                              ls_iterations=self.ls_iterations, max_geom_pairs=self.max_geom_pairs,
                              max_contact_points=self.max_contact_points,
                              chassis="capsule" if self.chassis == "capsule" else "box",
-                             planar={"planar": ("box-box",), "allplanar": world.PLANAR_PAIRS}.get(self.chassis, ()),
+                             planar=planar_pairs(self.chassis, world),
                              pair_caps=world.parse_pair_caps(self.pair_caps))
 
 
