@@ -8,9 +8,9 @@
 #
 #   profile   where a step's time goes: its stages timed alone, kernels per stage, contacts per world
 #   cycle     the p = 16,384 planning-cycle row, and what --xla_gpu_deterministic_ops costs
-#   caps      the default (planar box-box and capsule-box, pair caps 4 box-box / 8 capsule-box, 16/8)
-#             against the 16/24 caps, the two previous defaults (planar box-box with MJX's
-#             capsule-box; both of MJX's functions), and 6 and 4 contact points (they rank as 8 do:
+#   caps      the default (planar box-box, capsule-box and plane-box; pair caps 4 box-box /
+#             8 capsule-box, 16/8) against the 16/24 caps, the two previous defaults (planar box-box
+#             alone; all of MJX's functions), and 6 and 4 contact points (they rank as 8 do:
 #             results/tuning/cpu-contact-points/)
 #   baseline  the one-run PyMunk / cpu / mjx table on flat and rectangles (pymunk wheel needed)
 #   latency   per-step latency at small p (what bounds the batched grid) under XLA command-buffer
