@@ -4,8 +4,12 @@
 # one that fails or overruns costs only itself. Logs and JSON rows go to $OUT/r/, packed as
 # $OUT/PART.tgz after each part (the device tool returns few files). A short table is printed last.
 #
-#   bash benchmarks/gpu_queue.sh PART [PART ...]   PART: profile | cycle | caps | baseline | latency | grid | warp
+#   bash benchmarks/gpu_queue.sh PART [PART ...]   PART: smoke | profile | cycle | caps | baseline | latency | grid | warp
 #
+#   smoke     does the imagination compile? (The eleventh session's one H200 call, jax 0.11.2 and
+#             mujoco-mjx 4.1.0, aborted in XLA's GEMM-fusion pass compiling the default at
+#             p = 16,384.) Rectangles, p = 256 and 16,384: the default, MJX's own functions
+#             (planar pairs off), and the default with XLA's Triton GEMM off. Run it first.
 #   profile   where a step's time goes: its stages timed alone, kernels per stage, contacts per world
 #   cycle     the p = 16,384 planning-cycle row, and what --xla_gpu_deterministic_ops costs
 #   caps      the default (planar box-box, capsule-box and plane-box; pair caps 4 box-box /
@@ -22,7 +26,7 @@
 #             rectangles, p = 4,096 and 16,384, ranked against C MuJoCo on 4,096 candidates
 #             (no recompile); the planning cycle on both; warp's cost against course length
 #
-# Sizes can be shrunk for a dry run on a CPU: P_CYCLE, P_BASE, P_MJX, P_SMALL, P_PROFILE, REPEATS.
+# Sizes can be shrunk for a dry run on a CPU: P_SMOKE, P_CYCLE, P_BASE, P_MJX, P_SMALL, P_PROFILE, REPEATS.
 #
 # On an offline GPU machine without mujoco: fetch the wheels here first
 # (../shared/device/wheels.sh pymunk cffi pycparser, into .whl/), carry .whl, and begin the command with
@@ -34,17 +38,18 @@
 # carry .warp/a with one call and .warp/b with the next on the same warm machine (ignored files stay
 # between calls), and unpack with: cat .warp/a/* .warp/b/* | xz -d | tar x -C /tmp/site
 set -uo pipefail
-[ $# -ge 1 ] || { echo "usage: gpu_queue.sh profile|cycle|caps|baseline|latency|grid|warp ..." >&2; exit 2; }
+[ $# -ge 1 ] || { echo "usage: gpu_queue.sh smoke|profile|cycle|caps|baseline|latency|grid|warp ..." >&2; exit 2; }
 for part in "$@"; do
   case "$part" in
-    profile|cycle|caps|baseline|latency|grid|warp) ;;
-    *) echo "unknown part $part (choose profile, cycle, caps, baseline, latency, grid or warp)" >&2; exit 2 ;;
+    smoke|profile|cycle|caps|baseline|latency|grid|warp) ;;
+    *) echo "unknown part $part (choose smoke, profile, cycle, caps, baseline, latency, grid or warp)" >&2; exit 2 ;;
   esac
 done
 out=${OUT:-/tmp/gpu_queue}
 r="$out/r"
 mkdir -p "$r"
 here=$(cd "$(dirname "$0")" && pwd)
+p_smoke=${P_SMOKE:-256,16384}
 p_cycle=${P_CYCLE:-4096,16384}
 p_base=${P_BASE:-256,4096}
 p_mjx=${P_MJX:-4096,16384}
@@ -76,6 +81,15 @@ run() {
 
 for part in "$@"; do
 case "$part" in
+  smoke)
+    for v in "default:default:" "mjx_functions:0.005/4/4/16/8/box-box=4+capsule-box=8:" \
+             "no_triton_gemm:default:--xla_gpu_enable_triton_gemm=false"; do
+      IFS=: read -r name setting flags <<< "$v"
+      run "smoke_$name" 150 "XLA_FLAGS=$flags" -- "$here/rollout_throughput.py" --backends mjx \
+        --terrains rectangles --populations "$p_smoke" --physics "$setting" --repeats 1
+      grep -m1 "Check failed" "$r/smoke_$name.log"
+    done
+    ;;
   profile)
     run profile_rectangles 240 XLA_FLAGS= -- "$here/step_profile.py" --terrains rectangles \
       --populations "$p_profile" --repeats "$repeats"

@@ -48,13 +48,21 @@ CORNERS = np.array([[-1.0, -1.0], [1.0, -1.0], [-1.0, 1.0], [1.0, 1.0]])
 NO_CONTACT = 1.0  # the distance MJX gives an empty contact slot
 
 
+def _dot(a, b):
+    """a @ b over the last axis, as a multiply and a sum: these vectors and 2x2 matrices are too small
+    for a matrix kernel, and no dot then reaches XLA's GPU GEMM-fusion pass (which aborted once while
+    compiling this imagination on an H200: benchmarks/RESULTS.md, eleventh session)."""
+    return (a * b).sum(-1)
+
+
 def _pair(c1, ax1, h1, c2, ax2, h2):
     """One pair of rectangles (centres (2,), axes (2, 2) as rows, half sizes (2,)), 2-D:
     (dist (2,), point (2, 2) on the incident box, unit normal from box 1 to box 2 (2,))."""
     axes = jnp.concatenate([ax1, ax2])  # the 4 candidate separating axes
     dc = c2 - c1
-    along = axes @ dc
-    overlap = (jnp.abs(axes @ ax1.T) @ h1 + jnp.abs(axes @ ax2.T) @ h2) - jnp.abs(along)
+    along = _dot(axes, dc)
+    overlap = (_dot(jnp.abs(_dot(axes[:, None], ax1)), h1) + _dot(jnp.abs(_dot(axes[:, None], ax2)), h2)
+               - jnp.abs(along))
     best = jnp.argmin(overlap)  # the axis of least overlap; box 1's first on a tie, as in MJX
     normal = axes[best] * jnp.where(along[best] < 0, -1.0, 1.0)  # from box 1 to box 2
     ref1 = best < 2
@@ -66,13 +74,13 @@ def _pair(c1, ax1, h1, c2, ax2, h2):
     face = c_ref + out * h_ref[k]
     tangent, extent = ax_ref[1 - k], h_ref[1 - k]
     # The incident face: the incident box's face most opposed to the reference face.
-    facing = ax_inc @ out
+    facing = _dot(ax_inc, out)
     j = jnp.argmax(jnp.abs(facing))
     centre = c_inc - ax_inc[j] * jnp.sign(facing[j]) * h_inc[j]
     half = ax_inc[1 - j] * h_inc[1 - j]
     p0, p1 = centre - half, centre + half
     # Clip the incident edge p0 + s (p1 - p0), s in [0, 1], to the reference face's extent.
-    u0, du = tangent @ (p0 - face), tangent @ (p1 - p0)
+    u0, du = _dot(tangent, p0 - face), _dot(tangent, p1 - p0)
     oblique = jnp.abs(du) > 1e-9  # else the edge runs along the face's normal: all in or all out
     safe = jnp.where(oblique, du, 1.0)
     s_a, s_b = (-extent - u0) / safe, (extent - u0) / safe
@@ -80,7 +88,7 @@ def _pair(c1, ax1, h1, c2, ax2, h2):
     hi = jnp.where(oblique, jnp.minimum(jnp.maximum(s_a, s_b), 1.0), 1.0)
     inside = (lo <= hi) & (oblique | (jnp.abs(u0) <= extent))
     points = p0 + jnp.stack([lo, hi])[:, None] * (p1 - p0)
-    dist = (points - face) @ out  # < 0: the point is inside the reference box
+    dist = _dot(points - face, out)  # < 0: the point is inside the reference box
     dist = jnp.where(inside & (dist < 0), dist, NO_CONTACT)
     return dist, points - out * (0.5 * dist[:, None]), normal
 
@@ -127,7 +135,7 @@ def _sphere_params(c, h, s):
     over_face = out[end].any()
     # The rectangle's corners (the box's edges along y), each against the segment's nearest point.
     corners = CORNERS * s
-    t = jnp.clip((corners - c) @ h / (h @ h), -1.0, 1.0)
+    t = jnp.clip(_dot(corners - c, h) / _dot(h, h), -1.0, 1.0)
     d_corner = ((corners - c - t[:, None] * h) ** 2).sum(axis=1)
     k = jnp.argmin(d_corner)
     at_corner = d_corner[k] < d_end[end] - 1e-15
@@ -159,14 +167,14 @@ def _capsule_box(pos1, mat1, size1, pos2, mat2, size2):
     capsule to the box), each a sphere of the capsule's radius on its segment against the box."""
     rot = mat2[XZ][:, XZ]  # the box's x and z axes (columns), in the world's x-z
     r, half = size1[0], size1[1]
-    c = rot.T @ (pos1 - pos2)[XZ]
-    u = rot.T @ mat1[XZ, 2]
+    c = _dot(rot.T, (pos1 - pos2)[XZ])
+    u = _dot(rot.T, mat1[XZ, 2])
     h, s = u * half, size2[XZ]
     # A segment that pierces the box is first shifted out along the axis of least depth (the box's
     # two face normals and the segment's own) until the capsule's surface just touches the box.
     axes = jnp.stack([jnp.array([1.0, 0.0]), jnp.array([0.0, 1.0]), jnp.stack([u[1], -u[0]])])
-    along = axes @ c
-    depth = jnp.abs(axes) @ s + half * jnp.abs(axes @ u) - jnp.abs(along)
+    along = _dot(axes, c)
+    depth = _dot(jnp.abs(axes), s) + half * jnp.abs(_dot(axes, u)) - jnp.abs(along)
     k = jnp.argmin(depth)
     away = axes[k] * jnp.where(along[k] < 0, -1.0, 1.0)
     shift = jnp.where(depth[k] > 0, depth[k] + r, 0.0)
@@ -177,9 +185,9 @@ def _capsule_box(pos1, mat1, size1, pos2, mat2, size2):
         d, p, n = _sphere_rect(c + t * h, r, s)
         d = d - shift  # shifted back
         dist.append(jnp.where(keep & (d <= 0), d, NO_CONTACT))
-        xz = pos2[XZ] + rot @ (p - away * (0.5 * shift))
+        xz = pos2[XZ] + _dot(rot, p - away * (0.5 * shift))
         pos.append(jnp.stack([xz[0], pos1[1] + t * half * mat1[1, 2], xz[1]]))
-        n = rot @ n
+        n = _dot(rot, n)
         normal.append(jnp.stack([n[0], 0.0, n[1]]))
     return jnp.stack(dist), jnp.stack(pos), jnp.stack(normal)
 
@@ -191,10 +199,10 @@ def _plane_box(pos1, mat1, size1, pos2, mat2, size2):
     n = mat1[:, 2]
     rot = mat2[XZ][:, XZ]
     corners = CORNERS * size2[XZ]
-    offset = corners @ rot.T  # each corner from the box's centre, world x-z
-    low = offset @ n[XZ]  # the corner's height over the centre along the normal
+    offset = _dot(corners[:, None], rot)  # each corner from the box's centre, world x-z
+    low = _dot(offset, n[XZ])  # the corner's height over the centre along the normal
     below = jnp.argsort(low)[:2]  # the two of an opposite pair each that lie below the centre
-    dist = (pos2 - pos1) @ n + low[below]
+    dist = _dot(pos2 - pos1, n) + low[below]
     out = []
     for k in range(2):
         for y in (-size2[1], size2[1]):
