@@ -59,6 +59,11 @@ def main(argv=None):
 
     from mjx_imagine import imagine, planner, terrain, world
 
+    try:
+        for setting in args.physics:
+            imagination_physics(setting, world)
+    except ValueError as e:
+        ap.exit(2, f"rollout_throughput: {e}\n")
     device = header(jax, mujoco)
     rows = []
     for tname, setting in [(t, s) for t in args.terrains for s in args.physics]:
@@ -148,6 +153,9 @@ def planar_pairs(token: str, world) -> tuple[str, ...]:
 def imagination_physics(setting: str, world):
     if setting == "default":
         return world.IMAGINED
+    if setting.count("/") < 4:
+        raise ValueError(f"a setting is default or TIMESTEP/ITERATIONS/LS_ITERATIONS/MAX_GEOM_PAIRS/"
+                         f"MAX_CONTACT_POINTS[/...], got {setting!r}")
     dt, it, ls, pairs, points, *rest = setting.split("/")
     caps = [c for r in rest if "=" in r for c in world.parse_pair_caps(r)]
     flags = [r for r in rest if "=" not in r]  # a chassis collider, and a planar_pairs token

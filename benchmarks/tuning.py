@@ -583,6 +583,13 @@ def main(argv=None):
     from mjx_imagine import terrain as terrain_mod
     from mjx_imagine import world
 
+    named = [args.reference, *(args.settings or [])]
+    named += [] if args.mjx_settings in ("auto", "all") else args.mjx_settings.split(",")
+    try:
+        for text in named:
+            parse_setting(text).physics(world)
+    except ValueError as e:
+        ap.exit(2, f"tuning: {e}\n")
     dev = jax.devices()[0]
     device = f"{dev.platform}:{dev.device_kind}"
     ncpu = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()

@@ -247,3 +247,20 @@ def test_warp_throughput_names_the_missing_extra(capsys, monkeypatch):
         warp_throughput.main(["--terrains", "flat"])
     err = capsys.readouterr().err
     assert e.value.code == 2 and "warp-lang is not installed" in err and err.count("\n") == 1
+
+
+def test_setting_strings_are_refused_in_one_line(capsys, tmp_path):
+    import box_box
+    import rollout_throughput
+
+    cases = ((rollout_throughput.main, ["--physics", "0.005/4/4/16/8/foo"], "chassis = 'foo'"),
+             (rollout_throughput.main, ["--physics", "0.005/4"], "a setting is default or"),
+             (tuning.main, ["--quick", "--settings", "0.005/4/4/pyramidal/16/8/foo", "--out", str(tmp_path)],
+              "chassis must be box, capsule, planar or allplanar"),
+             (box_box.main, ["--variants", "foo"], "--variants must be some of mjx, planar, allplanar"))
+    for main, argv, words in cases:
+        with pytest.raises(SystemExit) as e:
+            main(argv)
+        err = capsys.readouterr().err
+        assert e.value.code == 2 and words in err and err.count("\n") == 1, err
+    assert not any(tmp_path.iterdir())  # refused before anything was written
