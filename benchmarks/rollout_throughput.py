@@ -60,15 +60,14 @@ def main(argv=None):
     from mjx_imagine import imagine, planner, terrain, world
 
     try:
-        for setting in args.physics:
-            imagination_physics(setting, world)
+        physics_of = {setting: imagination_physics(setting, world) for setting in args.physics}
     except ValueError as e:
         ap.exit(2, f"rollout_throughput: {e}\n")
     device = header(jax, mujoco)
     rows = []
     for tname, setting in [(t, s) for t in args.terrains for s in args.physics]:
         t = course(tname, terrain)
-        physics = imagination_physics(setting, world)
+        physics = physics_of[setting]
         for backend, win, slots in [(b, w, k) for b in args.backends
                                     for w in (args.windows if b == "mjx" else ["off"])
                                     for k in (args.slots if b == "mjx" and w == "auto" else ["auto"])]:

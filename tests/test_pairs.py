@@ -120,3 +120,4 @@ def test_planar_pairs_are_checked_and_recorded():
     for bad in ("box-box", ("sphere-box",)):
         with pytest.raises(ValueError, match="planar"):
             world.Physics(planar=bad)
+    assert sorted(name for name, _ in pairs.PLANAR.values()) == sorted(world.PLANAR_PAIRS)  # each has its function
