@@ -37,11 +37,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_imagine import world
-
-world.import_mjx()  # mujoco.mjx's warp notice, swallowed before the private module below imports it
-from mujoco.mjx._src import math as mjx_math  # noqa: E402
-
 XZ = slice(0, 3, 2)  # x and z of a 3-vector (numpy indexing: no array at import)
 # A rectangle's corners as signs of its half sizes, in C MuJoCo's order: (-x, -z), (+x, -z), ...
 CORNERS = np.array([[-1.0, -1.0], [1.0, -1.0], [-1.0, 1.0], [1.0, 1.0]])
@@ -212,6 +207,14 @@ def _plane_box(pos1, mat1, size1, pos2, mat2, size2):
     return jnp.stack([d for d, _ in out]), jnp.stack([p for _, p in out]), jnp.tile(n, (4, 1))
 
 
+def _frame(n):
+    """Contact frames (k, 3, 3) for unit normals n (k, 3) in the x-z plane: the rows are the normal,
+    +y and their cross product, as mjx's math.make_frame builds them when n_y = 0 (without its
+    dot products and normalisations)."""
+    zero, one = jnp.zeros_like(n[:, 0]), jnp.ones_like(n[:, 0])
+    return jnp.stack([n, jnp.stack([zero, one, zero], -1), jnp.stack([-n[:, 2], zero, n[:, 0]], -1)], 1)
+
+
 def _collider(pair, ncon):
     """MJX's collider interface (collision_driver._COLLISION_FUNC) from a one-pair function: the
     contacts of every pair in `geom` (n, 2), `ncon` slots each, pair by pair."""
@@ -220,8 +223,7 @@ def _collider(pair, ncon):
         g1, g2 = geom.T
         dist, pos, n = jax.vmap(pair)(d.geom_xpos[g1], d.geom_xmat[g1], m.geom_size[g1],
                                       d.geom_xpos[g2], d.geom_xmat[g2], m.geom_size[g2])
-        frame = jax.vmap(mjx_math.make_frame)(n.reshape(-1, 3))
-        return dist.reshape(-1), pos.reshape(-1, 3), frame
+        return dist.reshape(-1), pos.reshape(-1, 3), _frame(n.reshape(-1, 3))
 
     collide.ncon = ncon
     return collide
