@@ -8,8 +8,9 @@
 #
 #   smoke     does the imagination compile? (The eleventh session's one H200 call, jax 0.11.2 and
 #             mujoco-mjx 4.1.0, aborted in XLA's GEMM-fusion pass compiling the default at
-#             p = 16,384.) Rectangles, p = 256 and 16,384: the default, MJX's own functions
-#             (planar pairs off), and the default with XLA's Triton GEMM off. Run it first.
+#             p = 16,384.) The default on rectangles, p = 256 and 16,384. Only if XLA aborts: MJX's
+#             own functions (planar pairs off), and the default with XLA's Triton GEMM off; if that
+#             one compiles, the later parts of the call run with Triton GEMM off. Run it first.
 #   profile   where a step's time goes: its stages timed alone, kernels per stage, contacts per world
 #   cycle     the p = 16,384 planning-cycle row, and what --xla_gpu_deterministic_ops costs
 #   caps      the default (planar box-box, capsule-box and plane-box; pair caps 4 box-box /
@@ -59,6 +60,7 @@ repeats=${REPEATS:-3}
 grid_s=${GRID_S:-540}
 grid_args=${GRID_ARGS:-}  # e.g. "--trials 1 --max-seconds 5" for a dry run
 grid_resume=${GRID_RESUME:-}
+xla=${XLA_FLAGS:-}  # every run's XLA flags start from these; smoke may add one
 
 python3 - <<'EOF' | tee "$r/versions.txt"
 import jax, mujoco, platform
@@ -82,35 +84,42 @@ run() {
 for part in "$@"; do
 case "$part" in
   smoke)
-    for v in "default:default:" "mjx_functions:0.005/4/4/16/8/box-box=4+capsule-box=8:" \
-             "no_triton_gemm:default:--xla_gpu_enable_triton_gemm=false"; do
-      IFS=: read -r name setting flags <<< "$v"
-      run "smoke_$name" 150 "XLA_FLAGS=$flags" -- "$here/rollout_throughput.py" --backends mjx \
-        --terrains rectangles --populations "$p_smoke" --physics "$setting" --repeats 1
-      grep -m1 "Check failed" "$r/smoke_$name.log"
-    done
+    # The default first; only if XLA aborts compiling it, MJX's own functions and Triton GEMM off.
+    smoke() {  # smoke NAME SETTING FLAGS: p_smoke on rectangles; prints XLA's check failure, if any
+      run "smoke_$1" 150 "XLA_FLAGS=$xla$3" -- "$here/rollout_throughput.py" --backends mjx \
+        --terrains rectangles --populations "$p_smoke" --physics "$2" --repeats 1
+      grep -m1 "Check failed" "$r/smoke_$1.log"
+    }
+    if smoke default default ""; then
+      smoke mjx_functions 0.005/4/4/16/8/box-box=4+capsule-box=8 ""
+      if ! smoke no_triton_gemm default " --xla_gpu_enable_triton_gemm=false" \
+          && grep -q '"isps"' "$r/smoke_no_triton_gemm.log"; then
+        xla="$xla --xla_gpu_enable_triton_gemm=false"
+        echo "   the parts after this one run with XLA_FLAGS=$xla"
+      fi
+    fi
     ;;
   profile)
-    run profile_rectangles 240 XLA_FLAGS= -- "$here/step_profile.py" --terrains rectangles \
+    run profile_rectangles 240 "XLA_FLAGS=$xla" -- "$here/step_profile.py" --terrains rectangles \
       --populations "$p_profile" --repeats "$repeats"
-    run profile_flat 100 XLA_FLAGS= -- "$here/step_profile.py" --terrains flat \
+    run profile_flat 100 "XLA_FLAGS=$xla" -- "$here/step_profile.py" --terrains flat \
       --populations "${p_profile##*,}" --repeats "$repeats"
     ;;
   cycle)
-    run cycle_default 240 XLA_FLAGS= -- "$here/rollout_throughput.py" --backends mjx \
+    run cycle_default 240 "XLA_FLAGS=$xla" -- "$here/rollout_throughput.py" --backends mjx \
       --terrains rectangles --populations "$p_cycle" --cycle 4 --repeats "$repeats"
-    run cycle_deterministic 240 XLA_FLAGS=--xla_gpu_deterministic_ops=true -- \
+    run cycle_deterministic 240 "XLA_FLAGS=$xla --xla_gpu_deterministic_ops=true" -- \
       "$here/rollout_throughput.py" --backends mjx --terrains rectangles --populations "$p_cycle" \
       --cycle 4 --repeats "$repeats"
     ;;
   caps)
-    run caps 450 XLA_FLAGS= -- "$here/rollout_throughput.py" --backends mjx --terrains rectangles \
+    run caps 450 "XLA_FLAGS=$xla" -- "$here/rollout_throughput.py" --backends mjx --terrains rectangles \
       --populations "$p_cycle" \
       --physics default,0.005/4/4/16/24,0.005/4/4/16/8/planar/box-box=4+capsule-box=8,0.005/4/4/16/8/box-box=4+capsule-box=8,0.005/4/4/16/6/allplanar/box-box=4+capsule-box=8,0.005/4/4/16/4/allplanar/box-box=4+capsule-box=8 \
       --repeats "$repeats"
     ;;
   baseline)
-    run baseline 560 XLA_FLAGS= -- "$here/pymunk_baseline.py" --populations "$p_base" \
+    run baseline 560 "XLA_FLAGS=$xla" -- "$here/pymunk_baseline.py" --populations "$p_base" \
       --shared-populations 30 --mjx-populations "$p_mjx" --mjx-terrains flat,rectangles \
       --repeats "$repeats"
     ;;
@@ -118,16 +127,16 @@ case "$part" in
     cb=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN
     for v in "default:" "no_command_buffers:--xla_gpu_enable_command_buffer=" \
              "while_graphs:--xla_gpu_enable_command_buffer=$cb,CONDITIONAL,WHILE"; do
-      run "latency_${v%%:*}" 80 "XLA_FLAGS=${v#*:}" -- "$here/rollout_throughput.py" --backends mjx \
+      run "latency_${v%%:*}" 80 "XLA_FLAGS=$xla ${v#*:}" -- "$here/rollout_throughput.py" --backends mjx \
         --terrains rectangles --populations "$p_small" --cycle 2 --repeats "$repeats"
     done
     ;;
   warp)
-    run warp 240 XLA_FLAGS= -- "$here/warp_throughput.py" --terrains rectangles \
+    run warp 240 "XLA_FLAGS=$xla" -- "$here/warp_throughput.py" --terrains rectangles \
       --populations "$p_cycle" --check "${p_cycle%%,*}" --repeats "$repeats"
-    run warp_cycle 180 XLA_FLAGS= -- "$here/rollout_throughput.py" --backends warp,mjx \
+    run warp_cycle 180 "XLA_FLAGS=$xla" -- "$here/rollout_throughput.py" --backends warp,mjx \
       --terrains rectangles --populations "$p_cycle" --cycle 4 --repeats "$repeats"
-    run warp_length 120 XLA_FLAGS= -- "$here/rollout_throughput.py" --backends warp \
+    run warp_length 120 "XLA_FLAGS=$xla" -- "$here/rollout_throughput.py" --backends warp \
       --terrains rectangles@10,rectangles@40,rectangles@160 --populations "${p_cycle##*,}" --repeats "$repeats"
     ;;
   grid)
@@ -137,7 +146,7 @@ case "$part" in
       echo "   resuming $(grep -c . "$r/grid/trials.jsonl") runs from $grid_resume"
     fi
     # shellcheck disable=SC2086
-    ( cd "$here/.." && timeout "$grid_s" python3 -m mjx_imagine.trials --backend mjx --out "$r/grid" \
+    ( cd "$here/.." && XLA_FLAGS="$xla" timeout "$grid_s" python3 -m mjx_imagine.trials --backend mjx --out "$r/grid" \
         --no-moves --no-report $grid_args ) > "$r/grid.log" 2>&1
     echo "   exit $? (grid.log)"
     ;;
