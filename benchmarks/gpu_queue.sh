@@ -27,6 +27,7 @@
 #             rectangles, p = 4,096 and 16,384, ranked against C MuJoCo on 4,096 candidates
 #             (no recompile); the planning cycle on both; warp's cost against course length
 #
+# CALL_S=N: the call's whole time; the grid then stops in time for the tables and the tarball.
 # Sizes can be shrunk for a dry run on a CPU: P_SMOKE, P_CYCLE, P_BASE, P_MJX, P_SMALL, P_PROFILE, REPEATS.
 #
 # On an offline GPU machine without mujoco: fetch the wheels here first
@@ -58,6 +59,7 @@ p_small=${P_SMALL:-30}
 p_profile=${P_PROFILE:-30,4096,16384}
 repeats=${REPEATS:-3}
 grid_s=${GRID_S:-540}
+call_s=${CALL_S:-}  # the whole call's seconds, if set: the grid stops 30 s before they run out
 grid_args=${GRID_ARGS:-}  # e.g. "--trials 1 --max-seconds 5" for a dry run
 grid_resume=${GRID_RESUME:-}
 xla=${XLA_FLAGS:-}  # every run's XLA flags start from these; smoke may add one
@@ -140,6 +142,8 @@ case "$part" in
       --terrains rectangles@10,rectangles@40,rectangles@160 --populations "${p_cycle##*,}" --repeats "$repeats"
     ;;
   grid)
+    [ -n "$call_s" ] && [ $((call_s - SECONDS - 30)) -lt "$grid_s" ] && grid_s=$((call_s - SECONDS - 30))
+    [ "$grid_s" -gt 0 ] || { echo "== grid: no time left in the call"; continue; }
     echo "== grid (limit ${grid_s}s)"
     if [ -n "$grid_resume" ]; then
       mkdir -p "$r/grid" && cp -r "$grid_resume"/. "$r/grid"/ || exit
