@@ -19,7 +19,10 @@ model), so that the profiled state is a robot mid-move among the obstacles, not 
 Each row gives device ms per call, its share of the stages' sum, and the number of kernels XLA
 compiled the timing loop to (fusions, library calls and unfused copies in the optimised HLO; the
 solver's own loop counts once, so its count is one iteration plus its set-up; "floor" gives the
-loop's own). "step" is the whole step plus
+loop's own), and the bytes and flops per world that XLA's cost analysis gives one call of the
+stage (inputs donated; the solver's loop again counted once): on a GPU at large p, where a step is
+bound by memory traffic rather than launches, bytes per world over the card's bandwidth bounds
+the steps per second. "step" is the whole step plus
 guards in one jit, as the rollout's scan body runs it; "floor" is the timing loop with nothing in it
 but its nudges; "rollout" is one real one-second imagination divided by its steps.
 Also reported: what the solver is handed (contact slots per world after the caps, contacts actually
@@ -125,6 +128,15 @@ def timed(fn, args, inner, repeats, jax, jnp):
     return compile_s, 1e3 * statistics.median(walls) / inner, kernel_count(f.as_text()), out
 
 
+def traffic(fn, args, p, jax):
+    """(bytes, flops) per world of one call of fn as XLA compiles it for this device, by XLA's own
+    cost analysis: inputs donated, so that state passed through unchanged is not counted as a copy.
+    A while loop's body counts once (the solver's iterations, like its kernels)."""
+    cost = jax.jit(fn, donate_argnums=(1, 2)).lower(*args).compile().cost_analysis()
+    cost = (cost[0] if isinstance(cost, list) else cost) or {}
+    return cost.get("bytes accessed", 0.0) / p, cost.get("flops", 0.0) / p
+
+
 def settled(im, state, rates, seconds, jax, jnp, mujoco):
     """The population after `seconds` of its rates, simulated by C MuJoCo on the imagination's own
     model (no compile), as a batched mjx.Data: robots mid-move, touching what they touch."""
@@ -170,7 +182,10 @@ def profile(im, p, settle_s, inner, repeats, jax, jnp, mjx, mujoco, guards, worl
         compile_s, ms, kernels, (out, _) = timed(jax.vmap(fn, in_axes=(None, 0, 0)),
                                                  (im.mx, start if whole_step else d, sat),
                                                  inner, repeats, jax, jnp)
-        rows.append({"stage": name, "ms": ms, "compile_s": compile_s, "kernels": kernels})
+        args = (im.mx, start if whole_step else d, sat)
+        nbytes, flops = traffic(jax.vmap(fn, in_axes=(None, 0, 0)), jax.tree.map(jnp.copy, args), p, jax)
+        rows.append({"stage": name, "ms": ms, "compile_s": compile_s, "kernels": kernels,
+                     "bytes_per_world": nbytes, "flops_per_world": flops})
         if name == "collision":
             after_collision = out._impl
         if not whole_step:
@@ -245,16 +260,21 @@ def print_table(results):
         print(f"\n{r['terrain']}  p={p}  solver {r['solver']}  caps {r['caps']}  {r['chassis']} chassis  slots "
               f"{r['contact_slots']}  touching {r['touching_mean']:.1f} (max {r['touching_max']})  "
               f"rows {r['efc_rows']}  solver iterations <= {r['solver_iterations_cap']}")
-        print(f"  {'stage':11s} {'ms':>8s} {'share':>6s} {'kernels':>7s} {'steps/s':>10s} {'compile s':>9s}")
+        print(f"  {'stage':11s} {'ms':>8s} {'share':>6s} {'kernels':>7s} {'steps/s':>10s} {'compile s':>9s} "
+              f"{'KB/world':>8s} {'kflop/world':>11s}")
 
         def line(name, s, share=""):
             k = "" if s.get("kernels") is None else s["kernels"]
             c = "" if s.get("compile_s") is None else f"{s['compile_s']:.1f}"
-            print(f"  {name:11s} {s['ms']:8.3f} {share:>6s} {k:>7} {p / s['ms'] * 1e3:10.3g} {c:>9s}")
+            kb = "" if s.get("bytes_per_world") is None else f"{s['bytes_per_world'] / 1e3:.1f}"
+            kf = "" if s.get("flops_per_world") is None else f"{s['flops_per_world'] / 1e3:.1f}"
+            print(f"  {name:11s} {s['ms']:8.3f} {share:>6s} {k:>7} {p / s['ms'] * 1e3:10.3g} {c:>9s} {kb:>8s} {kf:>11s}")
 
         for s in parts:
             line(s["stage"], s, f"{s['ms'] / total:.1%}")
-        line("sum", {"ms": total, "kernels": sum(s["kernels"] for s in parts)})
+        line("sum", {"ms": total, "kernels": sum(s["kernels"] for s in parts),
+                     "bytes_per_world": sum(s["bytes_per_world"] for s in parts),
+                     "flops_per_world": sum(s["flops_per_world"] for s in parts)})
         for name in ("step", "floor", "rollout"):
             line(name, stages[name])
     sys.stdout.flush()
