@@ -4,13 +4,16 @@
 # one that fails or overruns costs only itself. Logs and JSON rows go to $OUT/r/, packed as
 # $OUT/PART.tgz after each part (the device tool returns few files). A short table is printed last.
 #
-#   bash benchmarks/gpu_queue.sh PART [PART ...]   PART: smoke | profile | cycle | caps | baseline | latency | grid | warp
+#   bash benchmarks/gpu_queue.sh PART [PART ...]   PART: smoke | solver | profile | cycle | caps | baseline | latency | grid | warp
 #
 #   smoke     does the imagination compile? (The eleventh session's one H200 call, jax 0.11.2 and
 #             mujoco-mjx 4.1.0, aborted in XLA's GEMM-fusion pass compiling the default at
 #             p = 16,384.) The default on rectangles, p = 256 and 16,384. Only if XLA aborts: MJX's
 #             own functions (planar pairs off), and the default with XLA's Triton GEMM off; if that
 #             one compiles, the later parts of the call run with Triton GEMM off. Run it first.
+#   solver    fewer solver iterations: the default (4 Newton iterations, 4 line-search iterations)
+#             against 4/1, 3/2 and 3/1 (4/1 and 3/2 rank as 4/4 does on MJX:
+#             results/tuning/cpu-solver-iterations/), and 6 contact points; rectangles, p_cycle
 #   profile   where a step's time goes: its stages timed alone, kernels per stage, contacts per world
 #   cycle     the p = 16,384 planning-cycle row, and what --xla_gpu_deterministic_ops costs
 #   caps      the default (planar box-box, capsule-box and plane-box; pair caps 4 box-box /
@@ -40,11 +43,11 @@
 # carry .warp/a with one call and .warp/b with the next on the same warm machine (ignored files stay
 # between calls), and unpack with: cat .warp/a/* .warp/b/* | xz -d | tar x -C /tmp/site
 set -uo pipefail
-[ $# -ge 1 ] || { echo "usage: gpu_queue.sh smoke|profile|cycle|caps|baseline|latency|grid|warp ..." >&2; exit 2; }
+[ $# -ge 1 ] || { echo "usage: gpu_queue.sh smoke|solver|profile|cycle|caps|baseline|latency|grid|warp ..." >&2; exit 2; }
 for part in "$@"; do
   case "$part" in
-    smoke|profile|cycle|caps|baseline|latency|grid|warp) ;;
-    *) echo "unknown part $part (choose smoke, profile, cycle, caps, baseline, latency, grid or warp)" >&2; exit 2 ;;
+    smoke|solver|profile|cycle|caps|baseline|latency|grid|warp) ;;
+    *) echo "unknown part $part (choose smoke, solver, profile, cycle, caps, baseline, latency, grid or warp)" >&2; exit 2 ;;
   esac
 done
 out=${OUT:-/tmp/gpu_queue}
@@ -100,6 +103,12 @@ case "$part" in
         echo "   the parts after this one run with XLA_FLAGS=$xla"
       fi
     fi
+    ;;
+  solver)
+    run solver 300 "XLA_FLAGS=$xla" -- "$here/rollout_throughput.py" --backends mjx --terrains rectangles \
+      --populations "$p_cycle" \
+      --physics default,0.005/4/1/16/8/allplanar/box-box=4+capsule-box=8,0.005/3/2/16/8/allplanar/box-box=4+capsule-box=8,0.005/3/1/16/8/allplanar/box-box=4+capsule-box=8,0.005/4/4/16/6/allplanar/box-box=4+capsule-box=8 \
+      --repeats "$repeats"
     ;;
   profile)
     run profile_rectangles 240 "XLA_FLAGS=$xla" -- "$here/step_profile.py" --terrains rectangles \
