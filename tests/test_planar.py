@@ -112,6 +112,19 @@ def test_planar_plane_box_gives_c_mujocos_contacts():
     assert min(seen.values()) >= 10, seen
 
 
+def test_contact_frames_are_mjxs_for_normals_in_the_x_z_plane():
+    from mujoco.mjx._src import math as mjx_math
+
+    angle = np.random.default_rng(1).uniform(-np.pi, np.pi, 64)
+    angle[:4] = 0.0, np.pi / 2, np.pi, -np.pi / 2  # the axes themselves: tangents must not flip
+    n = jnp.asarray(np.stack([np.sin(angle), np.zeros_like(angle), np.cos(angle)], -1), jnp.float32)
+    frame = np.asarray(planar._frame(n))
+    np.testing.assert_allclose(frame, np.asarray(jax.vmap(mjx_math.make_frame)(n)), atol=1e-6)
+    # rows: the normal, then two tangents; orthonormal and right-handed, as C MuJoCo's contact frames
+    np.testing.assert_allclose(frame @ frame.transpose(0, 2, 1), np.broadcast_to(np.eye(3), frame.shape), atol=1e-6)
+    np.testing.assert_allclose(np.linalg.det(frame), 1.0, atol=1e-6)
+
+
 def test_mjx_box_box_repeats_a_corner(ledge):
     # Why planar exists: MJX fills its 4 slots from a corner's 2 points, so the corner counts twice.
     world.import_mjx()
