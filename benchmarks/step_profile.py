@@ -179,11 +179,9 @@ def profile(im, p, settle_s, inner, repeats, jax, jnp, mjx, mujoco, guards, worl
     start, rows = d, []
     for name, fn in stages(guards) + [("step", whole), ("floor", lambda m, d, s: (d, s))]:
         whole_step = name in ("step", "floor")
-        compile_s, ms, kernels, (out, _) = timed(jax.vmap(fn, in_axes=(None, 0, 0)),
-                                                 (im.mx, start if whole_step else d, sat),
-                                                 inner, repeats, jax, jnp)
-        args = (im.mx, start if whole_step else d, sat)
-        nbytes, flops = traffic(jax.vmap(fn, in_axes=(None, 0, 0)), jax.tree.map(jnp.copy, args), p, jax)
+        batched, args = jax.vmap(fn, in_axes=(None, 0, 0)), (im.mx, start if whole_step else d, sat)
+        compile_s, ms, kernels, (out, _) = timed(batched, args, inner, repeats, jax, jnp)
+        nbytes, flops = traffic(batched, jax.tree.map(jnp.copy, args), p, jax)
         rows.append({"stage": name, "ms": ms, "compile_s": compile_s, "kernels": kernels,
                      "bytes_per_world": nbytes, "flops_per_world": flops})
         if name == "collision":

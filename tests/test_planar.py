@@ -113,6 +113,7 @@ def test_planar_plane_box_gives_c_mujocos_contacts():
 
 
 def test_contact_frames_are_mjxs_for_normals_in_the_x_z_plane():
+    world.import_mjx()
     from mujoco.mjx._src import math as mjx_math
 
     angle = np.random.default_rng(1).uniform(-np.pi, np.pi, 64)
