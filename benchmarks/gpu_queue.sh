@@ -90,7 +90,7 @@ for part in "$@"; do
 case "$part" in
   smoke)
     # The default first; only if XLA aborts compiling it, MJX's own functions and Triton GEMM off.
-    smoke() {  # smoke NAME SETTING FLAGS: p_smoke on rectangles; prints XLA's check failure, if any
+    smoke() {  # smoke NAME SETTING FLAGS: p_smoke on rectangles; true (and prints it) if XLA aborted
       run "smoke_$1" 150 "XLA_FLAGS=$xla$3" -- "$here/rollout_throughput.py" --backends mjx \
         --terrains rectangles --populations "$p_smoke" --physics "$2" --repeats 1
       grep -m1 "Check failed" "$r/smoke_$1.log"
