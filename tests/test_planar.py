@@ -1,5 +1,5 @@
-"""planar.box_box and planar.capsule_box: the chassis and the limbs against a box obstacle, as C MuJoCo
-finds them, and in the imagination."""
+"""planar.py's contact functions: the chassis and the limbs against a box obstacle and the chassis on
+the floor, as C MuJoCo finds them, their contact frames, and the imagination they give."""
 
 import jax
 import jax.numpy as jnp
