@@ -85,7 +85,8 @@ def main(argv=None):
                     "obstacles": len(t.obstacles), "window": im.window is not None,
                     "slots": (len(im.window.box_ids), len(im.window.sphere_ids)) if im.window else None,
                     "devices": im.devices, "physics": setting,
-                    "solver": f"{physics.iterations}/{physics.ls_iterations}",
+                    "solver": "{0.iterations}/{0.ls_iterations}".format(
+                        physics.on_mjx if backend == "mjx" else physics),
                     "caps": f"{physics.max_geom_pairs}/{physics.max_contact_points}"
                             + "".join(f" {pair}={cap}" for pair, cap in physics.pair_caps),
                     "chassis": physics.chassis, "planar": list(physics.planar),

@@ -205,7 +205,7 @@ def profile(im, p, settle_s, inner, repeats, jax, jnp, mjx, mujoco, guards, worl
         "touching_mean": float(touching.mean()), "touching_max": int(touching.max()),
         "efc_rows": int(after_collision.efc_J.shape[-2]),
         # Under vmap the solver's while loop runs until every world has converged or hit the cap.
-        "solver_iterations_cap": int(im.model.opt.iterations),
+        "solver_iterations_cap": int(im.mx.opt.iterations),
     }
     return rows, solved
 
@@ -238,7 +238,7 @@ def main(argv=None):
         for p in args.populations:
             rows, solved = profile(im, p, args.settle, args.inner, args.repeats, jax, jnp, mjx, mujoco, guards, world)
             result = {"terrain": tname, "physics": setting, "population": p, "device": device,
-                      "solver": f"{physics.iterations}/{physics.ls_iterations}",
+                      "solver": f"{physics.on_mjx.iterations}/{physics.on_mjx.ls_iterations}",
                       "caps": f"{physics.max_geom_pairs}/{physics.max_contact_points}",
                       "chassis": physics.chassis, "stages": rows, **solved}
             results.append(result)

@@ -205,7 +205,7 @@ def make_imagination(terrain, setting: Setting, backend: str, nthread=None):
         im.model.opt.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
         if im.backend == "mjx":
             mjx = world.import_mjx()
-            im.mx = mjx.put_model(im.model, impl="jax")
+            im.mx = world.put_model(im.model)
             im.template = mjx.make_data(im.mx)
             im.mx, im.template = im.place((im.mx, im.template))
             if im.window is not None:

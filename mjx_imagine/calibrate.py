@@ -161,7 +161,7 @@ def apply(imagination: imagine.Imagination, physics: world.Physics) -> None:
         set_knobs(imagination.model, g, mu, nu_model)
         if needs_fluid:
             mjx = world.import_mjx()
-            imagination.mx = mjx.put_model(imagination.model, impl="jax")
+            imagination.mx = world.put_model(imagination.model)
             imagination.template = mjx.make_data(imagination.mx)
         else:
             imagination.mx = replace_knobs(imagination.mx, (g, mu, nu_model))
@@ -177,7 +177,7 @@ def ensure_fluid(imagination: imagine.Imagination) -> None:
     if imagination.backend == "mjx" and not has_fluid(imagination.mx):
         mjx = world.import_mjx()
         imagination.model.opt.viscosity = max(imagination.model.opt.viscosity, VISCOSITY_FLOOR)
-        imagination.mx = mjx.put_model(imagination.model, impl="jax")
+        imagination.mx = world.put_model(imagination.model)
         imagination.template = mjx.make_data(imagination.mx)
 
 

@@ -316,7 +316,7 @@ class MjxStudy:
 
         mjx = world.import_mjx()
         self.model = model
-        self.mx = mjx.put_model(model, impl="jax")
+        self.mx = world.put_model(model)
         self.d0 = mjx.put_data(model, start.data)
         self.start = start
         self.limbs = jax.numpy.asarray(limb_ids(model))

@@ -220,7 +220,7 @@ class Imagination:
         self.nstep = self.steps_per_frame * STEPS_PER_SECOND
         if self.backend == "mjx":
             mjx = world.import_mjx()
-            self.mx = mjx.put_model(self.model, impl="jax")  # not Warp, whatever MJX_GPU_DEFAULT_WARP says
+            self.mx = world.put_model(self.model)  # not Warp, whatever MJX_GPU_DEFAULT_WARP says
             self.template = mjx.make_data(self.mx)
             self.sharding = population_sharding(devices)
             self.devices = 1 if self.sharding is None else self.sharding.mesh.size

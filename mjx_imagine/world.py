@@ -32,6 +32,7 @@ PLANAR_PAIRS = ("box-box", "capsule-box", "plane-box")
 PAIR_TYPES = ("sphere", "capsule", "box")  # in MJX's geom type order, which names a pair's group
 PLANAR_PREFIX = "planar:"  # the numeric that selects a planar function: "planar:box-box" (pairs.py)
 PAIR_CAP_PREFIX = "max_geom_pairs:"  # the numeric of a pair cap: "max_geom_pairs:box-box"
+MJX_SOLVER = "mjx_solver"  # the numeric of Physics.mjx_solver: (iterations, ls_iterations)
 
 
 def import_mjx():
@@ -77,6 +78,11 @@ class Physics:
     # functions in the x-z plane: the chassis against box obstacles, the limbs against them, the
     # chassis against the floor) rather than from MJX's 3-D functions.
     planar: tuple[str, ...] = ()
+    # MJX's solver effort (iterations, ls_iterations) where it differs from C MuJoCo's; () = the
+    # same. Under vmap every robot pays for every line-search step the batch may take, and MJX's
+    # line search starts from the exact Newton step, so MJX needs fewer of them than C MuJoCo
+    # does to rank candidates alike (results/tuning/cpu-solver-iterations). The mjx backend only.
+    mjx_solver: tuple[int, ...] = ()
 
     def __post_init__(self):
         checks = {
@@ -117,6 +123,19 @@ class Physics:
         if unknown:
             raise ValueError(f"planar pairs {', '.join(sorted(unknown))} must be among {', '.join(PLANAR_PAIRS)}")
         object.__setattr__(self, "planar", tuple(p for p in PLANAR_PAIRS if p in self.planar))
+        solver = tuple(self.mjx_solver) if isinstance(self.mjx_solver, (tuple, list)) else None
+        if solver is None or solver and (len(solver) != 2 or not all(
+                isinstance(v, int) and v >= 1 for v in solver)):
+            raise ValueError(f"mjx_solver = {self.mjx_solver!r} must be () or (iterations, ls_iterations) >= 1")
+        object.__setattr__(self, "mjx_solver", solver)
+
+    @property
+    def on_mjx(self) -> Physics:
+        """These knobs as the mjx backend runs them: its solver effort in iterations/ls_iterations."""
+        if not self.mjx_solver:
+            return self
+        it, ls = self.mjx_solver
+        return dataclasses.replace(self, iterations=it, ls_iterations=ls, mjx_solver=())
 
     @property
     def steps_per_frame(self) -> int:
@@ -162,6 +181,8 @@ def build_spec(terrain: Terrain, physics: Physics) -> mujoco.MjSpec:
         spec.add_numeric(name=PAIR_CAP_PREFIX + pair, data=[cap])
     for pair in physics.planar:
         spec.add_numeric(name=PLANAR_PREFIX + pair, data=[1])
+    if physics.mjx_solver:
+        spec.add_numeric(name=MJX_SOLVER, data=list(physics.mjx_solver))
 
     if physics.chassis == "capsule":
         box = spec.geom("chassis")
@@ -217,9 +238,14 @@ def imagination_model(terrain: Terrain, physics: Physics = IMAGINED) -> mujoco.M
 
 
 def put_model(model: mujoco.MjModel):
-    """The imagination on the accelerator: mjx.Model (float32 unless jax_enable_x64)."""
-    mjx = import_mjx()
-    return mjx.put_model(model, impl="jax")
+    """The imagination on the accelerator: mjx.Model (float32 unless jax_enable_x64), with MJX's own
+    solver effort if the model names one (Physics.mjx_solver)."""
+    mx = import_mjx().put_model(model, impl="jax")
+    i = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_NUMERIC, MJX_SOLVER)
+    if i >= 0:
+        it, ls = (int(v) for v in model.numeric_data[model.numeric_adr[i]:][:2])
+        mx = mx.replace(opt=mx.opt.replace(iterations=it, ls_iterations=ls))
+    return mx
 
 
 class State(NamedTuple):
@@ -278,7 +304,7 @@ def start(model: mujoco.MjModel, x: float = 0.0, lift: float = 0.0) -> mujoco.Mj
     return data
 
 
-MJX_ONLY = ("max_geom_pairs", "max_contact_points", "pair_caps", "planar")  # knobs C MuJoCo ignores
+MJX_ONLY = ("max_geom_pairs", "max_contact_points", "pair_caps", "planar", "mjx_solver")  # knobs C MuJoCo ignores
 
 
 def describe(physics: Physics) -> dict:
@@ -294,4 +320,8 @@ def describe(physics: Physics) -> dict:
         d["pair_caps"] = dict(d["pair_caps"])  # the same after a trip through JSON
     else:
         del d["pair_caps"]
+    if d["mjx_solver"]:
+        d["mjx_solver"] = list(d["mjx_solver"])
+    else:
+        del d["mjx_solver"]
     return d

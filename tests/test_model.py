@@ -100,3 +100,22 @@ def test_physics_refuses_an_unknown_chassis_and_records_the_box_as_before():
         world.Physics(chassis="sphere")
     assert "chassis" not in world.describe(world.IMAGINED)  # stored sweeps still resume
     assert world.describe(world.Physics(chassis="capsule"))["chassis"] == "capsule"
+
+
+def test_mjx_solver_effort_reaches_the_mjx_model_only(flat):
+    """Physics.mjx_solver sets MJX's solver iterations; C MuJoCo (the cpu backend) keeps its own."""
+    p = world.Physics(iterations=4, ls_iterations=4, mjx_solver=(3, 1))
+    m = world.imagination_model(flat, p)
+    assert (m.opt.iterations, m.opt.ls_iterations) == (4, 4)
+    mx = world.put_model(m)
+    assert (mx.opt.iterations, mx.opt.ls_iterations) == (3, 1)
+    assert p.on_mjx == world.Physics(iterations=3, ls_iterations=1)
+    same = world.put_model(world.imagination_model(flat, world.Physics(iterations=4, ls_iterations=4)))
+    assert (same.opt.iterations, same.opt.ls_iterations) == (4, 4)
+    assert world.describe(p)["mjx_solver"] == [3, 1] and "mjx_solver" not in world.describe(world.Physics())
+
+
+@pytest.mark.parametrize("bad", [(3,), (0, 1), (3, 1, 1), (3.0, 1), 3, "31"])
+def test_physics_refuses_a_bad_mjx_solver(bad):
+    with pytest.raises(ValueError, match="mjx_solver"):
+        world.Physics(mjx_solver=bad)
