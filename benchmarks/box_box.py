@@ -7,11 +7,11 @@ random candidates are imagined by the mjx backend once per variant of world.IMAG
 differs): "mjx" (MJX's functions), "planar" (planar.box_box for the chassis against boxes, the
 tenth session's default) and "allplanar" (all of planar.py's: the limbs against boxes and the
 chassis against the floor too, the default); and once by the cpu backend
-(float64 C MuJoCo, the same timestep, solver effort and contacts but for MJX's caps). Per variant:
+(float64 C MuJoCo, the same timestep and contacts but for MJX's caps and solver effort). Per variant:
 Spearman of the one-second dx against the cpu backend's, the largest and mean |dx| difference, the
 robots flagged, and the regret of its pick (the cpu backend's best dx less that of the variant's
 best). Their cost is step_profile.py's collision stage, e.g.
---physics default,0.005/4/4/16/8/allplanar/box-box=4+capsule-box=8.
+--physics default,0.005/3/1/16/8/allplanar/box-box=4+capsule-box=8.
 """
 
 from __future__ import annotations

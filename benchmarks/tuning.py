@@ -37,7 +37,7 @@ settings (MJX: float32, its own line search, the obstacle window). With --backen
 each of the --mjx-settings is also run on the mjx backend: throughput at each of --populations (compile
 seconds from the first call) and its own Spearman against the same reference (the N candidates padded
 into population-sized calls, so no extra compile). The default "auto" list (at most --mjx-max) is the
-current default plus, per timestep, the fewest iterations on the accuracy plateau with the fewest
+current defaults plus, per timestep, the fewest iterations on the accuracy plateau with the fewest
 plateau line-search iterations and with 4: under vmap MJX's solver loop runs as long as its slowest
 robot needs and its line search always runs all ls_iterations, so on a GPU the caps cost time even
 where C MuJoCo's early exit makes them free. --reuse [JSON] takes the cpu rows from an earlier
@@ -67,7 +67,9 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 OUT = ROOT / "results" / "tuning"
 CACHE = pathlib.Path(os.environ.get("XDG_CACHE_HOME", pathlib.Path.home() / ".cache")) / "mjx_imagine_tuning"
 PERTURB = 1e-3  # rad on each motor joint for the floor row: about a joint encoder's error
-CURRENT = (0.005, 4, 4, "pyramidal", "grid", 16, 8, "allplanar", "box-box=4+capsule-box=8")  # world.IMAGINED
+# world.IMAGINED as C MuJoCo runs it (the cpu rows), and as MJX runs it (its solver: mjx_solver).
+CURRENT = (0.005, 4, 4, "pyramidal", "grid", 16, 8, "allplanar", "box-box=4+capsule-box=8")
+CURRENT_MJX = (0.005, 3, 1, "pyramidal", "grid", 16, 8, "allplanar", "box-box=4+capsule-box=8")
 
 
 def _csv(kind):
@@ -399,13 +401,14 @@ def plateau(rows) -> set[str]:
 
 
 def auto_mjx_settings(rows, limit: int) -> list[str]:
-    """The current default, and per timestep (pyramidal) the fewest iterations on the accuracy plateau
+    """The current defaults (MJX's and C MuJoCo's solver), and per timestep (pyramidal) the fewest
+    iterations on the accuracy plateau
     with the fewest plateau line-search iterations and with 4: the caps worth timing on MJX, where
     under vmap the solver loop runs as long as its slowest robot and the line search always runs
     its full ls_iterations."""
     grid_rows = [r for r in rows if r["role"] == "grid"]
     flat = plateau(rows)
-    keys = [Setting(*CURRENT).key]
+    keys = [Setting(*CURRENT_MJX).key, Setting(*CURRENT).key]
     for dt in sorted({r["timestep"] for r in grid_rows}):
         on = [r for r in grid_rows if r["timestep"] == dt and r["cone"] == "pyramidal" and r["key"] in flat]
         if not on:
@@ -435,7 +438,8 @@ def recommend(rows, speed_key="cpu_isps", slack: float = 0.02, noise: float = 0.
         m = (r.get("mjx") or {}).get("agreement") if speed_key == "mjx_isps" else None
         return m or r
 
-    cur = next((r for r in grid_rows if r["key"] == Setting(*CURRENT).key), None)
+    default = Setting(*(CURRENT_MJX if speed_key == "mjx_isps" else CURRENT)).key
+    cur = next((r for r in grid_rows if r["key"] == default), None)
     if cur is None:
         return None
     ok = [r for r in grid_rows if acc(r)["flagged"] == 0
@@ -482,7 +486,8 @@ def write_table(path, doc):
 
     for r in sorted(rows, key=order):
         mark = " *" if r["key"] in front else ""
-        cur = " (current default)" if r["key"] == Setting(*CURRENT).key and r["role"] == "grid" else ""
+        cur = {Setting(*CURRENT).key: " (current default)", Setting(*CURRENT_MJX).key: " (current mjx default)"
+               }.get(r["key"], "") if r["role"] == "grid" else ""
         cells = [f"{r['label']}{cur}{mark}", f"{r['spearman']:.3f}", f"{r['spearman_min']:.3f}",
                  f"{r['top1']:.2f}", f"{r['top10_hit']:.2f}", f"{r['top10_overlap']:.2f}",
                  f"{r['regret']:.3f}", f"{r['mean_abs_dx_err']:.3f}", f"{100 * r['flagged']:.1f}",

@@ -177,8 +177,8 @@ def table_md(rows: list[dict], rec: dict, settings: dict) -> str:
                          f"{v['seconds_recovered']:.2f} | {share} |")
     lines += ["", "Imagined defaults: gravity 9, traction (friction) 2, viscosity 0; the imagination "
               f"always uses its cheaper timestep ({world.IMAGINED.timestep:g} s) and "
-              f"{world.IMAGINED.iterations} solver iterations, the real world "
-              f"{world.REAL.timestep:g} s and {world.REAL.iterations}. Unfinished trials count at the time cap "
+              f"{world.IMAGINED.iterations} solver iterations ({world.IMAGINED.on_mjx.iterations} on MJX), "
+              f"the real world {world.REAL.timestep:g} s and {world.REAL.iterations}. Unfinished trials count at the time cap "
               f"({settings['max_seconds']:g} s)."]
     return "\n".join(lines) + "\n"
 

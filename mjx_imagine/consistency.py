@@ -879,7 +879,9 @@ def summary_md(summary: dict) -> str:
         "",
         f"Terrain {c['terrain']['name'] or c['terrain']['kind']} ({len(c['terrain']['obstacles'])} "
         f"obstacles kept near the start), {c['physics_name']} physics ({c['physics']['timestep']} s step, "
-        f"{c['physics']['iterations']} solver iterations). Start: the robot settled at x = {c['start']['x0']} m "
+        f"{c['physics']['iterations']} solver iterations"
+        + ("; MJX's {}/{}".format(*c['physics']['mjx_solver']) if c['physics'].get('mjx_solver') else "")
+        + f"). Start: the robot settled at x = {c['start']['x0']} m "
         f"and moved by {c['start']['warmup_seconds']} random second(s); a limb touches an obstacle: "
         f"{_fmt(c['start']['limb_touches_obstacle'])}. {len(summary['rates'])} trials of uniform random "
         f"rates; JAX backend {c['jax_backend']} ({c['device']}). Pixels: {PX:g} px = 1 m.",

@@ -163,8 +163,11 @@ REAL = Physics(timestep=0.0025)
 # its plane-box rests a tilted chassis on one corner. Ranked against the cpu backend from starts
 # among the obstacles: Spearman 0.9998-1.0000 against 0.986-0.9998 with MJX's functions, and the
 # mean dx error 0.3 mm or less, against 3.5-11.5 mm (results/tuning/cpu-planar-contacts).
+# C MuJoCo takes 4 Newton iterations and 4 line-search steps (with 1 or 2 steps it ranks 0.04 worse);
+# MJX takes 3 and 1, which rank as its 4/4 on all four courses (Spearman within 0.0004, the same
+# regret) at 13% more throughput on the CPU (results/tuning/cpu-solver-iterations).
 IMAGINED = Physics(iterations=4, ls_iterations=4, max_geom_pairs=16, max_contact_points=8,
-                   pair_caps=(("box-box", 4), ("capsule-box", 8)), planar=PLANAR_PAIRS)
+                   pair_caps=(("box-box", 4), ("capsule-box", 8)), planar=PLANAR_PAIRS, mjx_solver=(3, 1))
 
 
 def build_spec(terrain: Terrain, physics: Physics) -> mujoco.MjSpec:

@@ -1,5 +1,6 @@
 """Smoke tests of the benchmark scripts' building blocks (the benchmarks themselves are not timed here)."""
 
+import dataclasses
 import json
 import pathlib
 import sys
@@ -74,12 +75,15 @@ def test_settings_carry_contact_caps_into_physics():
     box_only = tuning.parse_setting("0.005/4/4/pyramidal/16/8/planar/box-box=4+capsule-box=8").physics(world)
     assert box_only.planar == ("box-box",)
     current = tuning.parse_setting("0.005/4/4/pyramidal/16/8/allplanar/box-box=4+capsule-box=8")
-    assert current.physics(world) == world.IMAGINED and current.key == tuning.Setting(*tuning.CURRENT).key
+    assert current.physics(world) == dataclasses.replace(world.IMAGINED, mjx_solver=())  # as C MuJoCo runs it
+    assert current.key == tuning.Setting(*tuning.CURRENT).key
     assert "planar contacts" in current.label
+    on_mjx = tuning.parse_setting("0.005/3/1/pyramidal/16/8/allplanar/box-box=4+capsule-box=8")
+    assert on_mjx.physics(world) == world.IMAGINED.on_mjx and on_mjx.key == tuning.Setting(*tuning.CURRENT_MJX).key
     import rollout_throughput
 
-    assert rollout_throughput.imagination_physics("0.005/4/4/16/8/allplanar/box-box=4+capsule-box=8",
-                                                  world) == world.IMAGINED
+    assert rollout_throughput.imagination_physics("0.005/3/1/16/8/allplanar/box-box=4+capsule-box=8",
+                                                  world) == world.IMAGINED.on_mjx
     assert rollout_throughput.imagination_physics("0.005/4/4/16/8/planar/box-box=4+capsule-box=8",
                                                   world) == box_only
     for bad in ("0.005/4/4/box-box=4", "0.005/4/4/pyramidal/16/8/box-box"):
@@ -95,7 +99,7 @@ def test_mjx_rule_judges_by_the_mjx_accuracy():
                 "ls_iterations": s.ls_iterations, "spearman": cpu_spearman, "mjx_isps": isps, **acc,
                 "mjx": {"agreement": acc | {"spearman": mjx_spearman}}}
 
-    current = tuning.Setting(*tuning.CURRENT)
+    current = tuning.Setting(*tuning.CURRENT_MJX)
     rows = [row(current.key, 0.99, 0.99, 1000.0),
             # twice as fast and as good on the cpu columns, but the mjx backend ranks worse
             row("0.01/4/4/pyramidal/16/24", 0.98, 0.95, 2000.0)]

@@ -1,6 +1,8 @@
 """planar.py's contact functions: the chassis and the limbs against a box obstacle and the chassis on
 the floor, as C MuJoCo finds them, their contact frames, and the imagination they give."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -180,7 +182,8 @@ def test_planar_imagination_agrees_with_cpu(ledge):
     mujoco.mj_forward(model, data)
     s = world.capture(data)
     rates = np.random.default_rng(0).uniform(-6, 6, (16, 4))
-    physics = world.IMAGINED
+    # Both backends at C MuJoCo's solver effort, so that only the contacts differ.
+    physics = dataclasses.replace(world.IMAGINED, mjx_solver=())
     assert physics.planar == world.PLANAR_PAIRS
     m = imagine.Imagination(ledge, physics, backend="mjx").imagine(s, rates, record=True)
     c = imagine.Imagination(ledge, physics, backend="cpu").imagine(s, rates, record=True)

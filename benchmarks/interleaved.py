@@ -1,0 +1,92 @@
+"""Imagination settings timed in turn, round after round, for a machine too noisy to time them apart.
+
+    python benchmarks/interleaved.py --backend mjx --terrain rectangles --population 256 --rounds 15 \
+        --physics default,0.005/4/4/16/8/allplanar/box-box=4+capsule-box=8
+
+Every setting gets its own compiled imagination first; then each round calls each of them once on
+the same candidates from the same state (the robot set down at chassis --x among the obstacles and
+settled). A shared machine's drift then lands on every setting of a round alike, and the per-round
+ratio of the first setting's wall time to each other's is the speed-up, whatever the drift. Reports
+each setting's median wall seconds, ISPS and physics steps per second, and the median (and range)
+of its per-round ratio. Prints the versions and device first, a table last.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+from rollout_throughput import _csv, course, header, imagination_physics
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--physics", type=_csv(str), required=True,
+                    help="settings as rollout_throughput.py takes them; the first is the baseline")
+    ap.add_argument("--backend", default="mjx", choices=("mjx", "cpu", "warp"))
+    ap.add_argument("--terrain", default="rectangles")
+    ap.add_argument("--population", type=int, default=256)
+    ap.add_argument("--rounds", type=int, default=15)
+    ap.add_argument("--x", type=float, default=1.5, help="chassis x (m) of the start state")
+    ap.add_argument("--json", default=None, help="write the rows to this file")
+    args = ap.parse_args(argv)
+    if len(args.physics) < 2 or args.rounds < 1 or args.population < 1:
+        ap.exit(2, "interleaved: give two or more --physics settings, --rounds >= 1 and --population >= 1\n")
+
+    import jax
+    import mujoco
+
+    from mjx_imagine import imagine, terrain, world
+
+    try:
+        physics = [imagination_physics(s, world) for s in args.physics]
+        t = course(args.terrain, terrain)
+    except ValueError as e:
+        ap.exit(2, f"interleaved: {e}\n")
+    device = header(jax, mujoco)
+    real = world.real_world(t)
+    state = world.capture(world.start(real, x=args.x, lift=world.drop_lift(t, args.x)))
+    rates = np.random.default_rng(0).uniform(-6, 6, (args.population, 4))
+    ims, compile_s = [], []
+    for p in physics:
+        im = imagine.Imagination(t, p, args.backend)
+        t0 = time.perf_counter()
+        im.imagine(state, rates)
+        compile_s.append(time.perf_counter() - t0)
+        ims.append(im)
+    walls = np.zeros((args.rounds, len(ims)))
+    for r in range(args.rounds):
+        for i, im in enumerate(ims):
+            t0 = time.perf_counter()
+            im.imagine(state, rates)
+            walls[r, i] = time.perf_counter() - t0
+        print(f"round {r + 1}/{args.rounds}: " + "  ".join(f"{w:.3f}" for w in walls[r]), flush=True)
+    ratio = walls[:, :1] / walls
+    rows = []
+    for i, (setting, im) in enumerate(zip(args.physics, ims)):
+        wall = float(np.median(walls[:, i]))
+        run = im.mx.opt if args.backend == "mjx" else im.model.opt
+        rows.append({"setting": setting, "solver": f"{run.iterations}/{run.ls_iterations}",
+                     "first_call_s": compile_s[i], "wall_s": wall, "isps": args.population / wall,
+                     "steps_per_s": args.population * im.nstep / wall,
+                     "ratio_median": float(np.median(ratio[:, i])), "ratio_min": float(ratio[:, i].min()),
+                     "ratio_max": float(ratio[:, i].max())})
+        im.close()
+    print(f"\n{args.terrain}  {args.backend}  p={args.population}  {args.rounds} rounds  {device}")
+    print(f"  {'setting':52s} {'solver':6s} {'first s':>7s} {'wall s':>7s} {'ISPS':>8s} {'steps/s':>9s} "
+          f"{'speed-up (min-max)':>20s}")
+    for r in rows:
+        print(f"  {r['setting'][:52]:52s} {r['solver']:6s} {r['first_call_s']:7.1f} {r['wall_s']:7.3f} "
+              f"{r['isps']:8.1f} {r['steps_per_s']:9.3g} {r['ratio_median']:7.3f} "
+              f"({r['ratio_min']:.2f}-{r['ratio_max']:.2f})")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"device": device, "terrain": args.terrain, "backend": args.backend,
+                       "population": args.population, "rounds": args.rounds, "walls": walls.tolist(),
+                       "rows": rows}, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
