@@ -6,7 +6,8 @@
 Every setting gets its own compiled imagination first; then each round calls each of them once on
 the same candidates from the same state (the robot set down at chassis --x among the obstacles and
 settled). A shared machine's drift then lands on every setting of a round alike, and the per-round
-ratio of the first setting's wall time to each other's is the speed-up, whatever the drift. Reports
+ratio of the first setting's wall time to another's is that one's speed relative to the first
+(above 1: faster), whatever the drift. Reports
 each setting's median wall seconds, ISPS and physics steps per second, and the median (and range)
 of its per-round ratio. Prints the versions and device first, a table last.
 """
@@ -76,10 +77,10 @@ def main(argv=None):
         im.close()
     print(f"\n{args.terrain}  {args.backend}  p={args.population}  {args.rounds} rounds  {device}")
     print(f"  {'setting':52s} {'solver':6s} {'first s':>7s} {'wall s':>7s} {'ISPS':>8s} {'steps/s':>9s} "
-          f"{'speed-up (min-max)':>20s}")
+          f"{'speed vs first (min-max)':>24s}")
     for r in rows:
         print(f"  {r['setting'][:52]:52s} {r['solver']:6s} {r['first_call_s']:7.1f} {r['wall_s']:7.3f} "
-              f"{r['isps']:8.1f} {r['steps_per_s']:9.3g} {r['ratio_median']:7.3f} "
+              f"{r['isps']:8.1f} {r['steps_per_s']:9.3g} {r['ratio_median']:11.3f} "
               f"({r['ratio_min']:.2f}-{r['ratio_max']:.2f})")
     if args.json:
         with open(args.json, "w") as f:

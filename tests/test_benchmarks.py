@@ -129,6 +129,19 @@ def test_throughput_smoke_run_compares_physics_settings(tmp_path):
     assert all(r["isps"] > 0 and r["vs_raw"] > 0 for r in rows)
 
 
+def test_interleaved_smoke_run_times_settings_round_by_round(tmp_path):
+    import interleaved
+
+    out = tmp_path / "rows.json"
+    interleaved.main(["--backend", "cpu", "--terrain", "flat", "--population", "4", "--rounds", "2",
+                      "--physics", "default,0.005/8/8/-1/-1", "--json", str(out)])
+    doc = json.loads(out.read_text())
+    assert np.array(doc["walls"]).shape == (2, 2) and [r["solver"] for r in doc["rows"]] == ["4/4", "8/8"]
+    base, other = doc["rows"]
+    assert base["ratio_median"] == 1.0 and other["ratio_min"] <= other["ratio_median"] <= other["ratio_max"]
+    assert all(r["isps"] > 0 and r["steps_per_s"] == pytest.approx(r["isps"] * 200) for r in doc["rows"])
+
+
 def test_scaling_smoke_run_writes_rows_table_and_figure(tmp_path):
     import scaling
 
@@ -255,9 +268,12 @@ def test_warp_throughput_names_the_missing_extra(capsys, monkeypatch):
 
 def test_setting_strings_are_refused_in_one_line(capsys, tmp_path):
     import box_box
+    import interleaved
     import rollout_throughput
 
     cases = ((rollout_throughput.main, ["--physics", "0.005/4/4/16/8/foo"], "chassis = 'foo'"),
+             (interleaved.main, ["--physics", "default"], "two or more --physics settings"),
+             (interleaved.main, ["--physics", "default,0.005/4"], "a setting is default or"),
              (rollout_throughput.main, ["--physics", "0.005/4"], "a setting is default or"),
              (tuning.main, ["--quick", "--settings", "0.005/4/4/pyramidal/16/8/foo", "--out", str(tmp_path)],
               "chassis must be box, capsule, planar or allplanar"),
