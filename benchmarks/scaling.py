@@ -4,7 +4,8 @@
         --trials 3 -g 2 --backend mjx --out results/scaling
 
 Runs the planner for every (terrain, p, trial) with small g, appends one JSON line per finished run
-to OUT/runs.jsonl (a rerun resumes), then writes OUT/table.md and OUT/scaling.png: real seconds to
+to OUT/runs.jsonl (a rerun resumes; runs there of other settings, such as another -g, backend,
+time cap or imagination physics, are refused rather than mixed in), then writes OUT/table.md and OUT/scaling.png: real seconds to
 the finish and wall seconds per planning cycle against p. Each trial's terrain is generated from its
 seed, so every p meets the same courses.
 """
@@ -40,17 +41,30 @@ def main(argv=None):
 
     from mjx_imagine import imagine, planner, terrain, window, world
 
+    try:
+        backend = imagine.resolve_backend(args.backend)
+    except ValueError as e:  # an unknown backend, or warp without warp-lang
+        ap.exit(2, f"scaling: {e}\n")
+    # What every run in OUT shares (as JSON gives it back), so that a resumed study stays one study.
+    settings = json.loads(json.dumps({"generations": args.generations, "algo": args.algo,
+                                      "backend": backend, "max_seconds": args.max_seconds,
+                                      "physics": world.describe(world.IMAGINED)}))
     out = pathlib.Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     log = out / "runs.jsonl"
     done = set()
     if log.exists():
         for line in log.read_text().splitlines():
             try:
                 r = json.loads(line)
-                done.add((r["terrain_kind"], r["population"], r["trial"]))
-            except (json.JSONDecodeError, KeyError):
-                pass  # a line cut by an interrupted run
+                key = (r["terrain_kind"], r["population"], r["trial"])
+            except (json.JSONDecodeError, KeyError, TypeError):
+                continue  # a line cut by an interrupted run
+            differ = [k for k in settings if r.get(k) != settings[k]]
+            if differ:
+                ap.exit(2, f"scaling: {log} holds runs of other settings ({', '.join(differ)} differ); "
+                           "give another --out\n")
+            done.add(key)
+    out.mkdir(parents=True, exist_ok=True)
     print(f"jax {jax.__version__} on {jax.devices()[0].device_kind}", file=sys.stderr)
     for kind in args.terrains:
         for p in args.populations:
@@ -63,8 +77,8 @@ def main(argv=None):
                 if im is not None and im.window is not None:
                     im.retarget(t)
                 else:
-                    im = imagine.Imagination(t, backend=args.backend,
-                                             slots=window.SLOTS.get(kind) if args.backend != "cpu" else None)
+                    im = imagine.Imagination(t, backend=backend,
+                                             slots=window.SLOTS.get(kind) if backend != "cpu" else None)
                 cfg = planner.PlanConfig(algo=args.algo, generations=args.generations, population=p,
                                          seed=trial, backend=im.backend, max_seconds=args.max_seconds)
                 if compile_s is None:
@@ -72,8 +86,7 @@ def main(argv=None):
                 t0 = time.perf_counter()
                 rec = planner.run_episode(t, cfg, imagination=im)
                 planned = [m for m in rec["moves"] if m["kind"] == "plan"]
-                row = {"terrain_kind": kind, "population": p, "trial": trial,
-                       "generations": args.generations, "algo": args.algo, "backend": rec["backend"],
+                row = {"terrain_kind": kind, "population": p, "trial": trial, **settings,
                        "device": rec["device"], "finished": rec["finished"],
                        "real_seconds": rec["real_seconds"], "wall_seconds": time.perf_counter() - t0,
                        "cycle_wall_seconds": rec["planning_wall_seconds"] / max(1, len(planned)),

@@ -142,7 +142,7 @@ def test_interleaved_smoke_run_times_settings_round_by_round(tmp_path):
     assert all(r["isps"] > 0 and r["steps_per_s"] == pytest.approx(r["isps"] * 200) for r in doc["rows"])
 
 
-def test_scaling_smoke_run_writes_rows_table_and_figure(tmp_path):
+def test_scaling_smoke_run_writes_rows_table_and_figure(tmp_path, capsys):
     import scaling
 
     argv = ["--backend", "cpu", "--populations", "4", "--terrains", "flat", "--trials", "1",
@@ -152,7 +152,14 @@ def test_scaling_smoke_run_writes_rows_table_and_figure(tmp_path):
     assert len(rows) == 1 and rows[0]["real_seconds"] <= 2.0 + 1e-9 and rows[0]["compile_seconds"] >= 0
     assert (tmp_path / "scaling.png").read_bytes()[:4] == b"\x89PNG"
     scaling.main(argv)  # a rerun resumes: nothing new
-    assert len((tmp_path / "runs.jsonl").read_text().splitlines()) == 1
+    log = (tmp_path / "runs.jsonl").read_text()
+    assert len(log.splitlines()) == 1
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:  # other settings are refused, not mixed in
+        scaling.main([*argv, "-g", "2"])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and "generations differ" in err and err.count("\n") == 1
+    assert (tmp_path / "runs.jsonl").read_text() == log
 
 
 def test_step_profile_counts_kernels_outside_fused_computations():
