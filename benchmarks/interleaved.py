@@ -7,9 +7,9 @@ Every setting gets its own compiled imagination first; then each round calls eac
 the same candidates from the same state (the robot set down at chassis --x among the obstacles and
 settled). A shared machine's drift then lands on every setting of a round alike, and the per-round
 ratio of the first setting's wall time to another's is that one's speed relative to the first
-(above 1: faster), whatever the drift. Reports
-each setting's median wall seconds, ISPS and physics steps per second, and the median (and range)
-of its per-round ratio. Prints the versions and device first, a table last.
+(above 1: faster), whatever the drift. Reports each setting's median wall seconds, ISPS and physics
+steps per second, the median (and range) of its per-round ratio, and its compile seconds (the
+first call less the median one). Prints the versions and device first, a table last.
 """
 
 from __future__ import annotations
@@ -50,12 +50,12 @@ def main(argv=None):
     real = world.real_world(t)
     state = world.capture(world.start(real, x=args.x, lift=world.drop_lift(t, args.x)))
     rates = np.random.default_rng(0).uniform(-6, 6, (args.population, 4))
-    ims, compile_s = [], []
+    ims, first = [], []
     for p in physics:
         im = imagine.Imagination(t, p, args.backend)
         t0 = time.perf_counter()
         im.imagine(state, rates)
-        compile_s.append(time.perf_counter() - t0)
+        first.append(time.perf_counter() - t0)
         ims.append(im)
     walls = np.zeros((args.rounds, len(ims)))
     for r in range(args.rounds):
@@ -70,16 +70,17 @@ def main(argv=None):
         wall = float(np.median(walls[:, i]))
         run = im.mx.opt if args.backend == "mjx" else im.model.opt
         rows.append({"setting": setting, "solver": f"{run.iterations}/{run.ls_iterations}",
-                     "first_call_s": compile_s[i], "wall_s": wall, "isps": args.population / wall,
+                     "compile_s": max(0.0, first[i] - wall), "first_call_s": first[i], "wall_s": wall,
+                     "isps": args.population / wall,
                      "steps_per_s": args.population * im.nstep / wall,
                      "ratio_median": float(np.median(ratio[:, i])), "ratio_min": float(ratio[:, i].min()),
                      "ratio_max": float(ratio[:, i].max())})
         im.close()
     print(f"\n{args.terrain}  {args.backend}  p={args.population}  {args.rounds} rounds  {device}")
-    print(f"  {'setting':52s} {'solver':6s} {'first s':>7s} {'wall s':>7s} {'ISPS':>8s} {'steps/s':>9s} "
+    print(f"  {'setting':52s} {'solver':6s} {'compile s':>9s} {'wall s':>7s} {'ISPS':>8s} {'steps/s':>9s} "
           f"{'speed vs first (min-max)':>24s}")
     for r in rows:
-        print(f"  {r['setting'][:52]:52s} {r['solver']:6s} {r['first_call_s']:7.1f} {r['wall_s']:7.3f} "
+        print(f"  {r['setting'][:52]:52s} {r['solver']:6s} {r['compile_s']:9.1f} {r['wall_s']:7.3f} "
               f"{r['isps']:8.1f} {r['steps_per_s']:9.3g} {r['ratio_median']:11.3f} "
               f"({r['ratio_min']:.2f}-{r['ratio_max']:.2f})")
     if args.json:

@@ -76,6 +76,7 @@ def main(argv=None):
                                      window="auto" if win == "auto" else None,
                                      slots=None if slots == "auto" else tuple(map(int, slots.split("/"))))
             state = world.capture(world.start(im.model))
+            run = physics.on_mjx if backend == "mjx" else physics  # the solver effort it runs at
             for p in args.populations:
                 rates = np.random.default_rng(0).uniform(-6, 6, (p, 4))
                 first, wall, _ = timed(lambda: im.imagine(state, rates), args.repeats)
@@ -85,8 +86,7 @@ def main(argv=None):
                     "obstacles": len(t.obstacles), "window": im.window is not None,
                     "slots": (len(im.window.box_ids), len(im.window.sphere_ids)) if im.window else None,
                     "devices": im.devices, "physics": setting,
-                    "solver": "{0.iterations}/{0.ls_iterations}".format(
-                        physics.on_mjx if backend == "mjx" else physics),
+                    "solver": f"{run.iterations}/{run.ls_iterations}",
                     "caps": f"{physics.max_geom_pairs}/{physics.max_contact_points}"
                             + "".join(f" {pair}={cap}" for pair, cap in physics.pair_caps),
                     "chassis": physics.chassis, "planar": list(physics.planar),

@@ -4,10 +4,10 @@
         --trials 3 -g 2 --backend mjx --out results/scaling
 
 Runs the planner for every (terrain, p, trial) with small g, appends one JSON line per finished run
-to OUT/runs.jsonl (a rerun resumes; runs there of other settings, such as another -g, backend,
-time cap or imagination physics, are refused rather than mixed in), then writes OUT/table.md and OUT/scaling.png: real seconds to
-the finish and wall seconds per planning cycle against p. Each trial's terrain is generated from its
-seed, so every p meets the same courses.
+to OUT/runs.jsonl, then writes OUT/table.md and OUT/scaling.png: real seconds to the finish and wall
+seconds per planning cycle against p. A rerun resumes; runs in OUT of other settings (another -g,
+search, backend, time cap or imagination physics) are refused rather than mixed in. Each trial's
+terrain is generated from its seed, so every p meets the same courses.
 """
 
 from __future__ import annotations

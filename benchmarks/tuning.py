@@ -402,10 +402,9 @@ def plateau(rows) -> set[str]:
 
 def auto_mjx_settings(rows, limit: int) -> list[str]:
     """The current defaults (MJX's and C MuJoCo's solver), and per timestep (pyramidal) the fewest
-    iterations on the accuracy plateau
-    with the fewest plateau line-search iterations and with 4: the caps worth timing on MJX, where
-    under vmap the solver loop runs as long as its slowest robot and the line search always runs
-    its full ls_iterations."""
+    iterations on the accuracy plateau with the fewest plateau line-search iterations and with 4:
+    the caps worth timing on MJX, where under vmap the solver loop runs as long as its slowest
+    robot and the line search always runs its full ls_iterations."""
     grid_rows = [r for r in rows if r["role"] == "grid"]
     flat = plateau(rows)
     keys = [Setting(*CURRENT_MJX).key, Setting(*CURRENT).key]

@@ -139,7 +139,8 @@ def test_interleaved_smoke_run_times_settings_round_by_round(tmp_path):
     assert np.array(doc["walls"]).shape == (2, 2) and [r["solver"] for r in doc["rows"]] == ["4/4", "8/8"]
     base, other = doc["rows"]
     assert base["ratio_median"] == 1.0 and other["ratio_min"] <= other["ratio_median"] <= other["ratio_max"]
-    assert all(r["isps"] > 0 and r["steps_per_s"] == pytest.approx(r["isps"] * 200) for r in doc["rows"])
+    assert all(r["isps"] > 0 and r["steps_per_s"] == pytest.approx(r["isps"] * 200) and r["compile_s"] >= 0
+               for r in doc["rows"])
 
 
 def test_scaling_smoke_run_writes_rows_table_and_figure(tmp_path, capsys):
