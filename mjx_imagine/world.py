@@ -165,7 +165,7 @@ REAL = Physics(timestep=0.0025)
 # mean dx error 0.3 mm or less, against 3.5-11.5 mm (results/tuning/cpu-planar-contacts).
 # C MuJoCo takes 4 Newton iterations and 4 line-search steps (with 1 or 2 steps it ranks 0.04 worse);
 # MJX takes 3 and 1, which rank as its 4/4 on all four courses (Spearman within 0.0004, the same
-# regret) at 13% more throughput on the CPU (results/tuning/cpu-solver-iterations).
+# regret) at 8% (rectangles) to 29% (flat) more throughput on a CPU (results/tuning/cpu-solver-iterations).
 IMAGINED = Physics(iterations=4, ls_iterations=4, max_geom_pairs=16, max_contact_points=8,
                    pair_caps=(("box-box", 4), ("capsule-box", 8)), planar=PLANAR_PAIRS, mjx_solver=(3, 1))
 
