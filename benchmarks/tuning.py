@@ -69,7 +69,7 @@ CACHE = pathlib.Path(os.environ.get("XDG_CACHE_HOME", pathlib.Path.home() / ".ca
 PERTURB = 1e-3  # rad on each motor joint for the floor row: about a joint encoder's error
 # world.IMAGINED as C MuJoCo runs it (the cpu rows), and as MJX runs it (its solver: mjx_solver).
 CURRENT = (0.005, 4, 4, "pyramidal", "grid", 16, 8, "allplanar", "box-box=4+capsule-box=8")
-CURRENT_MJX = (0.005, 3, 1, "pyramidal", "grid", 16, 8, "allplanar", "box-box=4+capsule-box=8")
+CURRENT_MJX = (CURRENT[0], 3, 1, *CURRENT[3:])
 
 
 def _csv(kind):

@@ -123,11 +123,11 @@ class Physics:
         if unknown:
             raise ValueError(f"planar pairs {', '.join(sorted(unknown))} must be among {', '.join(PLANAR_PAIRS)}")
         object.__setattr__(self, "planar", tuple(p for p in PLANAR_PAIRS if p in self.planar))
-        solver = tuple(self.mjx_solver) if isinstance(self.mjx_solver, (tuple, list)) else None
-        if solver is None or solver and (len(solver) != 2 or not all(
-                isinstance(v, int) and v >= 1 for v in solver)):
-            raise ValueError(f"mjx_solver = {self.mjx_solver!r} must be () or (iterations, ls_iterations) >= 1")
-        object.__setattr__(self, "mjx_solver", solver)
+        solver = self.mjx_solver
+        if not isinstance(solver, (tuple, list)) or solver and (
+                len(solver) != 2 or not all(isinstance(v, int) and v >= 1 for v in solver)):
+            raise ValueError(f"mjx_solver = {solver!r} must be () or (iterations, ls_iterations) >= 1")
+        object.__setattr__(self, "mjx_solver", tuple(solver))
 
     @property
     def on_mjx(self) -> Physics:
