@@ -11,8 +11,10 @@
 #             p = 16,384.) The default on rectangles, p = 256 and 16,384. Only if XLA aborts: MJX's
 #             own functions (planar pairs off), and the default with XLA's Triton GEMM off; if that
 #             one compiles, the later parts of the call run with Triton GEMM off. Run it first.
-#   solver    MJX's solver effort: the default (3 Newton iterations, 1 line-search iteration)
-#             against the twelfth session's 4/4, 4/1 and 3/2 (all rank alike on MJX:
+#   solver    MJX's solver effort: the default (3 Newton iterations, 1 line-search iteration,
+#             Cholesky written out) against the same with jax's library Cholesky and with the dot
+#             products written out too (linalg.py), and against the twelfth session's 4/4, 4/1
+#             and 3/2 (all rank alike on MJX:
 #             results/tuning/cpu-solver-iterations/), and 6 contact points; rectangles, p_cycle
 #   profile   where a step's time goes: its stages timed alone, kernels per stage, contacts per world
 #   cycle     the p = 16,384 planning-cycle row, and what --xla_gpu_deterministic_ops costs
@@ -96,7 +98,7 @@ case "$part" in
       grep -m1 "Check failed" "$r/smoke_$1.log"
     }
     if smoke default default ""; then
-      smoke mjx_functions 0.005/3/1/16/8/box-box=4+capsule-box=8 ""
+      smoke mjx_functions 0.005/3/1/16/8/unrolled:cholesky/box-box=4+capsule-box=8 ""
       if ! smoke no_triton_gemm default " --xla_gpu_enable_triton_gemm=false" \
           && grep -q '"isps"' "$r/smoke_no_triton_gemm.log"; then
         xla="$xla --xla_gpu_enable_triton_gemm=false"
@@ -105,9 +107,9 @@ case "$part" in
     fi
     ;;
   solver)
-    run solver 300 "XLA_FLAGS=$xla" -- "$here/rollout_throughput.py" --backends mjx --terrains rectangles \
+    run solver 400 "XLA_FLAGS=$xla" -- "$here/rollout_throughput.py" --backends mjx --terrains rectangles \
       --populations "$p_cycle" \
-      --physics default,0.005/4/4/16/8/allplanar/box-box=4+capsule-box=8,0.005/4/1/16/8/allplanar/box-box=4+capsule-box=8,0.005/3/2/16/8/allplanar/box-box=4+capsule-box=8,0.005/3/1/16/6/allplanar/box-box=4+capsule-box=8 \
+      --physics default,0.005/3/1/16/8/allplanar/box-box=4+capsule-box=8,0.005/3/1/16/8/allplanar/unrolled:cholesky+dot/box-box=4+capsule-box=8,0.005/4/4/16/8/allplanar/unrolled:cholesky/box-box=4+capsule-box=8,0.005/4/1/16/8/allplanar/unrolled:cholesky/box-box=4+capsule-box=8,0.005/3/2/16/8/allplanar/unrolled:cholesky/box-box=4+capsule-box=8,0.005/3/1/16/6/allplanar/unrolled:cholesky/box-box=4+capsule-box=8 \
       --repeats "$repeats"
     ;;
   profile)
@@ -126,7 +128,7 @@ case "$part" in
   caps)
     run caps 450 "XLA_FLAGS=$xla" -- "$here/rollout_throughput.py" --backends mjx --terrains rectangles \
       --populations "$p_cycle" \
-      --physics default,0.005/3/1/16/24,0.005/3/1/16/8/planar/box-box=4+capsule-box=8,0.005/3/1/16/8/box-box=4+capsule-box=8,0.005/3/1/16/6/allplanar/box-box=4+capsule-box=8,0.005/3/1/16/4/allplanar/box-box=4+capsule-box=8 \
+      --physics default,0.005/3/1/16/24/unrolled:cholesky,0.005/3/1/16/8/planar/unrolled:cholesky/box-box=4+capsule-box=8,0.005/3/1/16/8/unrolled:cholesky/box-box=4+capsule-box=8,0.005/3/1/16/6/allplanar/unrolled:cholesky/box-box=4+capsule-box=8,0.005/3/1/16/4/allplanar/unrolled:cholesky/box-box=4+capsule-box=8 \
       --repeats "$repeats"
     ;;
   baseline)

@@ -9,7 +9,9 @@ settled). A shared machine's drift then lands on every setting of a round alike,
 ratio of the first setting's wall time to another's is that one's speed relative to the first
 (above 1: faster), whatever the drift. Reports each setting's median wall seconds, ISPS and physics
 steps per second, the median (and range) of its per-round ratio, and its compile seconds (the
-first call less the median one). Prints the versions and device first, a table last.
+first call less the median one); and how its candidates' fitness agrees with the first setting's
+(Spearman rank correlation, largest difference), for settings that should compute the same.
+Prints the versions and device first, a table last.
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ def main(argv=None):
 
     import jax
     import mujoco
+    from scipy import stats
 
     from mjx_imagine import imagine, terrain, world
 
@@ -50,11 +53,11 @@ def main(argv=None):
     real = world.real_world(t)
     state = world.capture(world.start(real, x=args.x, lift=world.drop_lift(t, args.x)))
     rates = np.random.default_rng(0).uniform(-6, 6, (args.population, 4))
-    ims, first = [], []
+    ims, first, fitness = [], [], []
     for p in physics:
         im = imagine.Imagination(t, p, args.backend)
         t0 = time.perf_counter()
-        im.imagine(state, rates)
+        fitness.append(np.asarray(im.imagine(state, rates).fitness, np.float64))
         first.append(time.perf_counter() - t0)
         ims.append(im)
     walls = np.zeros((args.rounds, len(ims)))
@@ -74,15 +77,18 @@ def main(argv=None):
                      "isps": args.population / wall,
                      "steps_per_s": args.population * im.nstep / wall,
                      "ratio_median": float(np.median(ratio[:, i])), "ratio_min": float(ratio[:, i].min()),
-                     "ratio_max": float(ratio[:, i].max())})
+                     "ratio_max": float(ratio[:, i].max()),
+                     "spearman_vs_first": float(stats.spearmanr(fitness[0], fitness[i])[0]),
+                     "max_dfitness_vs_first": float(np.abs(fitness[i] - fitness[0]).max())})
         im.close()
     print(f"\n{args.terrain}  {args.backend}  p={args.population}  {args.rounds} rounds  {device}")
     print(f"  {'setting':52s} {'solver':6s} {'compile s':>9s} {'wall s':>7s} {'ISPS':>8s} {'steps/s':>9s} "
-          f"{'speed vs first (min-max)':>24s}")
+          f"{'speed vs first (min-max)':>24s} {'Spearman':>8s} {'max dfit m':>10s}")
     for r in rows:
         print(f"  {r['setting'][:52]:52s} {r['solver']:6s} {r['compile_s']:9.1f} {r['wall_s']:7.3f} "
               f"{r['isps']:8.1f} {r['steps_per_s']:9.3g} {r['ratio_median']:11.3f} "
-              f"({r['ratio_min']:.2f}-{r['ratio_max']:.2f})")
+              f"({r['ratio_min']:.2f}-{r['ratio_max']:.2f})  {r['spearman_vs_first']:8.5f} "
+              f"{r['max_dfitness_vs_first']:10.2g}")
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"device": device, "terrain": args.terrain, "backend": args.backend,

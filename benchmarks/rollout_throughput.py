@@ -48,8 +48,9 @@ def main(argv=None):
     ap.add_argument("--physics", type=_csv(str), default=["default"],
                     help="imagination settings to compare: default (world.IMAGINED) or "
                          "TIMESTEP/ITERATIONS/LS_ITERATIONS/MAX_GEOM_PAIRS/MAX_CONTACT_POINTS[/CHASSIS]"
-                         "[/PAIR_CAPS] (-1 = no cap; CHASSIS box, capsule or planar (the box with "
-                         "planar.box_box), allplanar (all of planar.py's functions); PAIR_CAPS e.g. "
+                         "[/unrolled:KINDS][/PAIR_CAPS] (-1 = no cap; CHASSIS box, capsule or planar (the "
+                         "box with planar.box_box), allplanar (all of planar.py's functions); KINDS "
+                         "cholesky, dot or cholesky+dot (linalg.py); PAIR_CAPS e.g. "
                          "box-box=4+capsule-box=8), e.g. default,0.005/4/4/16/24/capsule")
     ap.add_argument("--json", default=None, help="write the rows to this file")
     args = ap.parse_args(argv)
@@ -158,12 +159,16 @@ def imagination_physics(setting: str, world):
                          f"MAX_CONTACT_POINTS[/...], got {setting!r}")
     dt, it, ls, pairs, points, *rest = setting.split("/")
     caps = [c for r in rest if "=" in r for c in world.parse_pair_caps(r)]
-    flags = [r for r in rest if "=" not in r]  # a chassis collider, and a planar_pairs token
-    chassis = [r for r in flags if not planar_pairs(r, world)]
+    # a chassis collider, a planar_pairs token, "unrolled:KIND[+KIND]" (world.Physics.unrolled)
+    flags = [r for r in rest if "=" not in r]
+    prefix = world.UNROLLED_PREFIX  # the setting's token is the numeric's name: unrolled:cholesky
+    unrolled = [k for r in flags if r.startswith(prefix) for k in r.removeprefix(prefix).split("+")]
+    chassis = [r for r in flags if not planar_pairs(r, world) and not r.startswith(prefix)]
     planar = next(filter(None, (planar_pairs(r, world) for r in flags)), ())
     return world.Physics(timestep=float(dt), iterations=int(it), ls_iterations=int(ls),
                          max_geom_pairs=int(pairs), max_contact_points=int(points),
-                         chassis=chassis[0] if chassis else "box", pair_caps=tuple(caps), planar=planar)
+                         chassis=chassis[0] if chassis else "box", pair_caps=tuple(caps), planar=planar,
+                         unrolled=tuple(unrolled))
 
 
 def course(name, terrain):

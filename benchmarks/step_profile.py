@@ -69,7 +69,7 @@ def stages(guards):
     from mjx_imagine import pairs
 
     def keep(f):
-        return lambda m, d, s: (f(m, d), s)
+        return lambda m, d, s: (pairs.unrolled(m, f)(d), s)
 
     def smooth_stage(m, d):
         for f in (smooth.kinematics, smooth.com_pos, smooth.camlight, smooth.tendon, smooth.crb,
@@ -215,7 +215,8 @@ def main(argv=None):
     ap.add_argument("--populations", type=_csv(int), default=[30, 4096, 16384])
     ap.add_argument("--terrains", type=_csv(str), default=["rectangles", "flat"])
     ap.add_argument("--physics", type=_csv(str), default=["default"],
-                    help="default (world.IMAGINED) or TIMESTEP/ITERATIONS/LS_ITERATIONS/PAIRS/POINTS[/CHASSIS]")
+                    help="default (world.IMAGINED) or TIMESTEP/ITERATIONS/LS_ITERATIONS/PAIRS/POINTS[/FLAGS...]"
+                         " (rollout_throughput.py)")
     ap.add_argument("--settle", type=float, default=0.5, help="seconds of random motion before profiling")
     ap.add_argument("--inner", type=int, default=20, help="stage calls per timed loop")
     ap.add_argument("--repeats", type=int, default=5, help="timed loops per stage (median)")

@@ -118,7 +118,9 @@ class Setting:
                              max_contact_points=self.max_contact_points,
                              chassis="capsule" if self.chassis == "capsule" else "box",
                              planar=planar_pairs(self.chassis, world),
-                             pair_caps=world.parse_pair_caps(self.pair_caps))
+                             pair_caps=world.parse_pair_caps(self.pair_caps),
+                             # not a setting: the imagination's own Cholesky, within rounding of jax's
+                             unrolled=world.IMAGINED.unrolled)
 
 
 def parse_setting(text: str, role: str = "grid") -> Setting:

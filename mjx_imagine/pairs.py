@@ -25,7 +25,7 @@ import itertools
 import jax
 import jax.numpy as jnp
 
-from mjx_imagine import planar, world
+from mjx_imagine import linalg, planar, world
 
 world.import_mjx()  # mujoco.mjx's warp notice, swallowed before the private modules below import it
 from mujoco.mjx._src import collision_driver, constraint, forward, sensor, smooth, solver  # noqa: E402
@@ -104,6 +104,13 @@ def collision(m, d):
     return d.tree_replace({"_impl.contact": contact})
 
 
+def unrolled(m, fn):
+    """fn(m, d) as a function of d, with the small linear algebra the model names written out
+    (world.Physics.unrolled, linalg.py)."""
+    kinds = [k for k in linalg.KINDS if collision_driver._numeric(m, world.UNROLLED_PREFIX + k) == 1]
+    return linalg.unrolled(lambda d: fn(m, d), kinds) if kinds else lambda d: fn(m, d)
+
+
 def _fwd_position(m, d):
     d = smooth.kinematics(m, d)
     d = smooth.com_pos(m, d)
@@ -118,9 +125,14 @@ def _fwd_position(m, d):
 
 
 def step(m, d):
-    """mjx.step (Euler integrator, JAX implementation) with `collision` as its collision stage."""
+    """mjx.step (Euler integrator, JAX implementation) with `collision` as its collision stage, and
+    its small linear algebra written out if the model asks for it (world.Physics.unrolled)."""
     if m.opt.integrator != IntegratorType.EULER:
         raise ValueError("the imagination integrates with Euler")
+    return unrolled(m, _step)(d)
+
+
+def _step(m, d):
     d = _fwd_position(m, d)
     d = sensor.sensor_pos(m, d)
     d = forward.fwd_velocity(m, d)

@@ -33,6 +33,8 @@ PAIR_TYPES = ("sphere", "capsule", "box")  # in MJX's geom type order, which nam
 PLANAR_PREFIX = "planar:"  # the numeric that selects a planar function: "planar:box-box" (pairs.py)
 PAIR_CAP_PREFIX = "max_geom_pairs:"  # the numeric of a pair cap: "max_geom_pairs:box-box"
 MJX_SOLVER = "mjx_solver"  # the numeric of Physics.mjx_solver: (iterations, ls_iterations)
+UNROLLED_PREFIX = "unrolled:"  # the numeric that has linalg.py write a kind out: "unrolled:cholesky"
+UNROLLED_KINDS = ("cholesky", "dot")  # linalg.KINDS (linalg.py imports jax: world.py does not)
 
 
 def import_mjx():
@@ -83,6 +85,10 @@ class Physics:
     # line search starts from the exact Newton step, so MJX needs fewer of them than C MuJoCo
     # does to rank candidates alike (results/tuning/cpu-solver-iterations). The mjx backend only.
     mjx_solver: tuple[int, ...] = ()
+    # The mjx backend's small linear algebra written out as elementwise arithmetic that XLA fuses
+    # (linalg.py), rather than a library call or GEMM kernel each: the same numbers but for
+    # rounding. Kinds among UNROLLED_KINDS: "cholesky" (factorizations and triangular solves), "dot".
+    unrolled: tuple[str, ...] = ()
 
     def __post_init__(self):
         checks = {
@@ -128,6 +134,9 @@ class Physics:
                 len(solver) != 2 or not all(isinstance(v, int) and v >= 1 for v in solver)):
             raise ValueError(f"mjx_solver = {solver!r} must be () or (iterations, ls_iterations) >= 1")
         object.__setattr__(self, "mjx_solver", tuple(solver))
+        if isinstance(self.unrolled, str) or set(self.unrolled) - set(UNROLLED_KINDS):
+            raise ValueError(f"unrolled = {self.unrolled!r} must be a tuple among {', '.join(UNROLLED_KINDS)}")
+        object.__setattr__(self, "unrolled", tuple(k for k in UNROLLED_KINDS if k in self.unrolled))
 
     @property
     def on_mjx(self) -> Physics:
@@ -166,8 +175,12 @@ REAL = Physics(timestep=0.0025)
 # C MuJoCo takes 4 Newton iterations and 4 line-search steps (with 1 or 2 steps it ranks 0.04 worse);
 # MJX takes 3 and 1, which rank as its 4/4 on all four courses (Spearman within 0.0004, the same
 # regret) at 8% (rectangles) to 29% (flat) more throughput on a CPU (results/tuning/cpu-solver-iterations).
+# MJX's Cholesky factors and solves are written out (linalg.py): fitness within rounding of jax's
+# library calls, at 1.08-1.17x their throughput on a CPU and 1.27-1.45x on an H100; the dot
+# products written out too gain nothing more (benchmarks/RESULTS.md, fourteenth session).
 IMAGINED = Physics(iterations=4, ls_iterations=4, max_geom_pairs=16, max_contact_points=8,
-                   pair_caps=(("box-box", 4), ("capsule-box", 8)), planar=PLANAR_PAIRS, mjx_solver=(3, 1))
+                   pair_caps=(("box-box", 4), ("capsule-box", 8)), planar=PLANAR_PAIRS, mjx_solver=(3, 1),
+                   unrolled=("cholesky",))
 
 
 def build_spec(terrain: Terrain, physics: Physics) -> mujoco.MjSpec:
@@ -186,6 +199,8 @@ def build_spec(terrain: Terrain, physics: Physics) -> mujoco.MjSpec:
         spec.add_numeric(name=PLANAR_PREFIX + pair, data=[1])
     if physics.mjx_solver:
         spec.add_numeric(name=MJX_SOLVER, data=list(physics.mjx_solver))
+    for kind in physics.unrolled:
+        spec.add_numeric(name=UNROLLED_PREFIX + kind, data=[1])
 
     if physics.chassis == "capsule":
         box = spec.geom("chassis")
@@ -307,7 +322,8 @@ def start(model: mujoco.MjModel, x: float = 0.0, lift: float = 0.0) -> mujoco.Mj
     return data
 
 
-MJX_ONLY = ("max_geom_pairs", "max_contact_points", "pair_caps", "planar", "mjx_solver")  # knobs C MuJoCo ignores
+# The knobs C MuJoCo ignores.
+MJX_ONLY = ("max_geom_pairs", "max_contact_points", "pair_caps", "planar", "mjx_solver", "unrolled")
 
 
 def describe(physics: Physics) -> dict:
@@ -327,4 +343,8 @@ def describe(physics: Physics) -> dict:
         d["mjx_solver"] = list(d["mjx_solver"])
     else:
         del d["mjx_solver"]
+    if d["unrolled"]:
+        d["unrolled"] = list(d["unrolled"])
+    else:
+        del d["unrolled"]
     return d

@@ -82,9 +82,13 @@ def test_settings_carry_contact_caps_into_physics():
     assert on_mjx.physics(world) == world.IMAGINED.on_mjx and on_mjx.key == tuning.Setting(*tuning.CURRENT_MJX).key
     import rollout_throughput
 
-    assert rollout_throughput.imagination_physics("0.005/3/1/16/8/allplanar/box-box=4+capsule-box=8",
+    assert rollout_throughput.imagination_physics("0.005/3/1/16/8/allplanar/unrolled:cholesky/box-box=4+capsule-box=8",
                                                   world) == world.IMAGINED.on_mjx
-    assert rollout_throughput.imagination_physics("0.005/4/4/16/8/planar/box-box=4+capsule-box=8",
+    library = rollout_throughput.imagination_physics("0.005/3/1/16/8/allplanar/box-box=4+capsule-box=8", world)
+    assert library == dataclasses.replace(world.IMAGINED.on_mjx, unrolled=())
+    both = rollout_throughput.imagination_physics("0.005/3/1/16/8/unrolled:dot+cholesky", world)
+    assert both.unrolled == ("cholesky", "dot")
+    assert rollout_throughput.imagination_physics("0.005/4/4/16/8/planar/unrolled:cholesky/box-box=4+capsule-box=8",
                                                   world) == box_only
     for bad in ("0.005/4/4/box-box=4", "0.005/4/4/pyramidal/16/8/box-box"):
         with pytest.raises(ValueError):
@@ -139,6 +143,8 @@ def test_interleaved_smoke_run_times_settings_round_by_round(tmp_path):
     assert np.array(doc["walls"]).shape == (2, 2) and [r["solver"] for r in doc["rows"]] == ["4/4", "8/8"]
     base, other = doc["rows"]
     assert base["ratio_median"] == 1.0 and other["ratio_min"] <= other["ratio_median"] <= other["ratio_max"]
+    assert base["spearman_vs_first"] == pytest.approx(1.0) and base["max_dfitness_vs_first"] == 0.0
+    assert -1.0 <= other["spearman_vs_first"] <= 1.0 and other["max_dfitness_vs_first"] >= 0.0
     assert all(r["isps"] > 0 and r["steps_per_s"] == pytest.approx(r["isps"] * 200) and r["compile_s"] >= 0
                for r in doc["rows"])
 

@@ -10,11 +10,12 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjx_imagine import pairs, terrain, world
+from mjx_imagine import linalg, pairs, terrain, world
 from mjx_imagine import window as windowing
 
 CAPS = (("box-box", 4), ("capsule-box", 8))
-PLAIN = dataclasses.replace(world.IMAGINED, pair_caps=(), planar=())  # MJX's one cap and functions
+# MJX's one cap, functions and Cholesky
+PLAIN = dataclasses.replace(world.IMAGINED, pair_caps=(), planar=(), unrolled=())
 TOUCHING = 0.01  # m: a contact this close can act within a step or two
 STEPS = 40
 
@@ -70,6 +71,21 @@ def test_without_pair_caps_it_is_mjx_step(course, states):
     ours, theirs = run(pairs.step), run(mjx.step)
     np.testing.assert_array_equal(np.asarray(ours.qpos), np.asarray(theirs.qpos))
     np.testing.assert_array_equal(np.asarray(ours.qvel), np.asarray(theirs.qvel))
+
+
+@pytest.mark.parametrize("kinds", [("cholesky",), ("cholesky", "dot")])
+def test_unrolled_is_mjx_step_rewritten(course, states, kinds):
+    """The knob changes only the linear algebra: mjx.step rewritten by linalg.unrolled is the same,
+    bit for bit, and within float32 rounding of MJX's own after one step."""
+    mjx = world.import_mjx()
+    mx = mjx.put_model(slotted(course, dataclasses.replace(PLAIN, unrolled=kinds), 4.0))
+    d = batch(mx, *(s[::8] for s in states))
+    ours = jax.jit(jax.vmap(lambda d: pairs.step(mx, d)))(d)
+    theirs = jax.jit(jax.vmap(linalg.unrolled(lambda d: mjx.step(mx, d), kinds)))(d)
+    library = jax.jit(jax.vmap(lambda d: mjx.step(mx, d)))(d)
+    np.testing.assert_array_equal(np.asarray(ours.qvel), np.asarray(theirs.qvel))
+    assert not np.array_equal(np.asarray(ours.qacc), np.asarray(library.qacc))  # it is not jax's code
+    np.testing.assert_allclose(np.asarray(ours.qvel), np.asarray(library.qvel), rtol=1e-4, atol=1e-4)
 
 
 def touching(model, qpos, qvel):
