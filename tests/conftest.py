@@ -1,6 +1,9 @@
 """Shared fixtures: small terrains and one imagination per backend, built (and for mjx, compiled)
 once per test module."""
 
+import collections
+
+import jax
 import numpy as np
 import pytest
 
@@ -35,3 +38,21 @@ def start_state(t, physics=world.IMAGINED):
 @pytest.fixture(scope="session")
 def rates64():
     return np.random.default_rng(0).uniform(-6, 6, (64, 4))
+
+
+def primitives(fn, *args) -> collections.Counter:
+    """How often each primitive occurs in fn's jaxpr, nested jaxprs (loops, conditionals, calls)
+    included."""
+    counts = collections.Counter()
+
+    def walk(jaxpr):
+        for eqn in jaxpr.eqns:
+            counts[eqn.primitive.name] += 1
+            for p in eqn.params.values():
+                for sub in p if isinstance(p, tuple) else (p,):
+                    if hasattr(sub, "jaxpr"):
+                        walk(sub.jaxpr)
+                    elif hasattr(sub, "eqns"):
+                        walk(sub)
+    walk(jax.make_jaxpr(fn)(*args).jaxpr)
+    return counts

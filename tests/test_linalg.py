@@ -6,6 +6,7 @@ import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 import numpy as np
 import pytest
+from conftest import primitives
 
 from mjx_imagine import linalg, world
 
@@ -15,23 +16,6 @@ CLOSE = {"rtol": 1e-4, "atol": 1e-5}
 def spd(rng, n, batch=()):
     a = rng.normal(size=(*batch, n, n))
     return (a @ np.swapaxes(a, -1, -2) + n * np.eye(n)).astype(np.float32)
-
-
-def primitives(fn, *args):
-    """The names of the primitives in fn's jaxpr, nested jaxprs included."""
-    names = set()
-
-    def walk(jaxpr):
-        for eqn in jaxpr.eqns:
-            names.add(eqn.primitive.name)
-            for p in eqn.params.values():
-                for sub in p if isinstance(p, tuple) else (p,):
-                    if hasattr(sub, "jaxpr"):
-                        walk(sub.jaxpr)
-                    elif hasattr(sub, "eqns"):
-                        walk(sub)
-    walk(jax.make_jaxpr(fn)(*args).jaxpr)
-    return names
 
 
 @pytest.mark.parametrize("n", [1, 2, 7, 16])
@@ -45,7 +29,8 @@ def test_cholesky_factor_and_solve(n):
         ours, theirs = linalg.unrolled(solve, ["cholesky"])(a, b), solve(a, b)
         np.testing.assert_allclose(ours[0], theirs[0], **CLOSE)  # the factor, in jax's layout
         np.testing.assert_allclose(ours[1], theirs[1], **CLOSE)
-        assert not {"cholesky", "triangular_solve"} & primitives(linalg.unrolled(solve, ["cholesky"]), a, b)
+        written = primitives(linalg.unrolled(solve, ["cholesky"]), a, b)
+        assert not {"cholesky", "triangular_solve"} & written.keys()
 
 
 @pytest.mark.parametrize("left_side", [True, False])
@@ -91,7 +76,8 @@ def test_inside_loops_and_under_vmap():
 
     ours = jax.jit(jax.vmap(linalg.unrolled(iterate)))
     np.testing.assert_allclose(ours(a, b), jax.vmap(iterate)(a, b), rtol=1e-4, atol=1e-4)
-    assert not {"dot_general", "cholesky", "triangular_solve"} & primitives(linalg.unrolled(iterate), a[0], b[0])
+    written = primitives(linalg.unrolled(iterate), a[0], b[0])
+    assert not {"dot_general", "cholesky", "triangular_solve"} & written.keys()
 
 
 def test_limits_and_failures_as_jax():

@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+from conftest import primitives
 
 from mjx_imagine import linalg, pairs, terrain, world
 from mjx_imagine import window as windowing
@@ -73,11 +74,12 @@ def test_without_pair_caps_it_is_mjx_step(course, states):
     np.testing.assert_array_equal(np.asarray(ours.qvel), np.asarray(theirs.qvel))
 
 
-@pytest.mark.parametrize("kinds", [("cholesky",), ("cholesky", "dot")])
-def test_unrolled_is_mjx_step_rewritten(course, states, kinds):
-    """The knob changes only the linear algebra: mjx.step rewritten by linalg.unrolled is the same,
-    bit for bit, and within float32 rounding of MJX's own after one step."""
+def test_unrolled_is_mjx_step_rewritten(course, states):
+    """The knob changes only the linear algebra: with the imagination's kinds written out, pairs.step
+    is mjx.step rewritten by linalg.unrolled, bit for bit, and within float32 rounding of MJX's own
+    after one step."""
     mjx = world.import_mjx()
+    kinds = world.IMAGINED.unrolled
     mx = mjx.put_model(slotted(course, dataclasses.replace(PLAIN, unrolled=kinds), 4.0))
     d = batch(mx, *(s[::8] for s in states))
     ours = jax.jit(jax.vmap(lambda d: pairs.step(mx, d)))(d)
@@ -86,6 +88,31 @@ def test_unrolled_is_mjx_step_rewritten(course, states, kinds):
     np.testing.assert_array_equal(np.asarray(ours.qvel), np.asarray(theirs.qvel))
     assert not np.array_equal(np.asarray(ours.qacc), np.asarray(library.qacc))  # it is not jax's code
     np.testing.assert_allclose(np.asarray(ours.qvel), np.asarray(library.qvel), rtol=1e-4, atol=1e-4)
+
+
+def traced(kinds):
+    """The primitives of pairs.step on a small course with `kinds` written out (traced, not compiled)."""
+    mjx = world.import_mjx()
+    t = terrain.generate("rectangles", 0, length=3.0, count=3)
+    mx = mjx.put_model(world.imagination_model(t, dataclasses.replace(PLAIN, unrolled=kinds)))
+    return primitives(lambda d: pairs.step(mx, d), mjx.make_data(mx))
+
+
+@pytest.fixture(scope="module")
+def library():
+    counts = traced(())  # PLAIN's: mjx.step's own (test_without_pair_caps_it_is_mjx_step)
+    assert counts["cholesky"] and counts["triangular_solve"] and counts["dot_general"]
+    return counts
+
+
+@pytest.mark.parametrize("kinds", [("cholesky",), ("dot",), ("cholesky", "dot")])
+def test_unrolled_writes_out_the_kinds_the_model_names(library, kinds):
+    """pairs.step keeps the library primitives of the kinds not named and none of those named, but
+    dot products too large to write out."""
+    ours = traced(kinds)
+    assert (ours["cholesky"] + ours["triangular_solve"] == 0) == ("cholesky" in kinds)
+    assert (ours["dot_general"] < library["dot_general"]) == ("dot" in kinds)
+    assert ours["dot_general"] <= library["dot_general"]
 
 
 def touching(model, qpos, qvel):
