@@ -91,29 +91,48 @@ def _warp_overflow(d):
     return jnp.any(impl.nacon >= impl.naconmax) | jnp.any(impl.nefc >= impl.njmax)
 
 
+# mjx.Data's integration state: all a step reads of the step before (besides its inputs, which a
+# rollout holds fixed).
+STATE = ("time", "qpos", "qvel", "act", "history", "qacc_warmstart", "plugin_state", "plastic")
+
+
+def _zeros_batched_as(x, dtype):
+    """Zeros shaped as x and, under vmap, batched as x is (jnp.zeros_like's are shared: a scan
+    carrying them would find them batched after its first trace, and trace again)."""
+    return jnp.where(False, x, 0).astype(dtype)  # XLA folds the select away
+
+
 def _rollout_one(mx, d0, rates, steps_per_frame: int, record: bool):
     """One imagined robot for one second: (50 frames x steps_per_frame) mjx steps, with the guards
-    (guards.py) checked at every step; a robot that trips one is flagged."""
+    (guards.py) checked at every step; a robot that trips one is flagged.
+
+    The scans carry d0 with the state of the step before: the rest of d0 stays as it came, so under
+    vmap whatever is shared there stays shared. With d0's STATE batched (rollout_population
+    broadcasts a shared start), the carry is batched from the first step, and vmap batches the
+    scans' bodies, the whole physics step, in one pass rather than two (a second trace's time)."""
     from mjx_imagine import pairs  # imports MJX: only where the mjx backend runs
 
     d = d0.replace(ctrl=rates.astype(d0.ctrl.dtype))
     warp = world.is_warp(mx)
     physics_step = world.import_mjx().step if warp else pairs.step
+    state = [k for k in STATE if hasattr(d, k)]
 
     def step(carry, _):
         d, code, saturated = carry
-        d = physics_step(mx, d)
-        new, saturated = guards.step_flags(mx, d, saturated)
+        d_next = physics_step(mx, d)
+        new, saturated = guards.step_flags(mx, d_next, saturated)
         if warp:
             # Contacts or constraint rows left out: this step's physics is incomplete, as bad as NaN.
-            new = jnp.where((new == guards.OK) & _warp_overflow(d), guards.NONFINITE, new)
-        return (d, guards.first_flag(code, new), saturated), None
+            new = jnp.where((new == guards.OK) & _warp_overflow(d_next), guards.NONFINITE, new)
+        else:  # MuJoCo Warp's step keeps its buffers in place: it carries the whole Data
+            d_next = d.replace(**{k: getattr(d_next, k) for k in state})
+        return (d_next, guards.first_flag(code, new), saturated), None
 
     def frame(carry, _):
         carry, _ = jax.lax.scan(step, carry, None, length=steps_per_frame)
         return carry, (carry[0].qpos if record else None)
 
-    init = (d, jnp.zeros((), jnp.int32), jnp.zeros(mx.nu, jnp.int32))
+    init = (d, _zeros_batched_as(d.time, jnp.int32), _zeros_batched_as(d.ctrl, jnp.int32))
     (d, code, _), frames = jax.lax.scan(frame, init, None, length=STEPS_PER_SECOND)
     return d.qpos, code != guards.OK, frames
 
@@ -141,8 +160,10 @@ def rollout_population(mx, d0, rates, steps_per_frame: int, record: bool, shardi
         if pad:
             rates = jnp.concatenate([rates, jnp.broadcast_to(rates[:1], (pad, rates.shape[1]))])
         rates = jax.lax.with_sharding_constraint(rates, sharding)
-    out = jax.vmap(_rollout_one, in_axes=(None, None, 0, None, None))(
-        mx, d0, rates, steps_per_frame, record)
+    # Each robot its own start state (see _rollout_one); the rest of d0 shared.
+    n = rates.shape[0]
+    starts = {k: jnp.broadcast_to(getattr(d0, k), (n, *getattr(d0, k).shape)) for k in STATE if hasattr(d0, k)}
+    out = jax.vmap(lambda s, r: _rollout_one(mx, d0.replace(**s), r, steps_per_frame, record))(starts, rates)
     return jax.tree.map(lambda a: a[:p], out)
 
 

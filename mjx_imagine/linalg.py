@@ -106,7 +106,20 @@ def _rewritten(closed: core.ClosedJaxpr, rules) -> core.ClosedJaxpr:
     return jax.make_jaxpr(lambda *xs: _eval(closed.jaxpr, closed.consts, xs, rules))(*args)
 
 
+def _uses(value, rules) -> bool:
+    """Whether a parameter holds a jaxpr with a primitive that `rules` rewrites, at any depth."""
+    if isinstance(value, tuple):
+        return any(_uses(v, rules) for v in value)
+    if isinstance(value, core.ClosedJaxpr):
+        value = value.jaxpr
+    if not isinstance(value, core.Jaxpr):
+        return False
+    return any(e.primitive in rules or any(_uses(v, rules) for v in e.params.values()) for e in value.eqns)
+
+
 def _param(value, rules):
+    if not _uses(value, rules):  # most loops and calls: kept as traced, not traced again
+        return value
     if isinstance(value, core.ClosedJaxpr):
         return _rewritten(value, rules)
     if isinstance(value, core.Jaxpr):

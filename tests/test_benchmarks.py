@@ -298,3 +298,12 @@ def test_setting_strings_are_refused_in_one_line(capsys, tmp_path):
         err = capsys.readouterr().err
         assert e.value.code == 2 and words in err and err.count("\n") == 1, err
     assert not any(tmp_path.iterdir())  # refused before anything was written
+
+
+@pytest.mark.parametrize("argv", [["--terrains", "nowhere"], ["--populations", "0"]])
+def test_startup_refuses_bad_input(argv, capsys):
+    import startup
+
+    with pytest.raises(SystemExit) as e:
+        startup.main(argv)
+    assert e.value.code == 2 and capsys.readouterr().err.startswith("startup: ")
