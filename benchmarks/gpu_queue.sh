@@ -16,7 +16,8 @@
 #             products written out too (linalg.py), and against the twelfth session's 4/4, 4/1
 #             and 3/2 (all rank alike on MJX:
 #             results/tuning/cpu-solver-iterations/), and 6 contact points; rectangles, p_cycle
-#   profile   where a step's time goes: its stages timed alone, kernels per stage, contacts per world
+#   profile   where a step's time goes: its stages timed alone, kernels per stage, contacts per world;
+#             and the imagination's start-up (startup.py: trace, lower and compile seconds)
 #   cycle     the p = 16,384 planning-cycle row, and what --xla_gpu_deterministic_ops costs
 #   caps      the default (planar box-box, capsule-box and plane-box; pair caps 4 box-box /
 #             8 capsule-box, 16/8) against the 16/24 caps, the two previous defaults (planar box-box
@@ -117,6 +118,7 @@ case "$part" in
       --populations "$p_profile" --repeats "$repeats"
     run profile_flat 100 "XLA_FLAGS=$xla" -- "$here/step_profile.py" --terrains flat \
       --populations "${p_profile##*,}" --repeats "$repeats"
+    run startup 150 "XLA_FLAGS=$xla" -- "$here/startup.py" --terrains rectangles --populations "$p_cycle"
     ;;
   cycle)
     run cycle_default 240 "XLA_FLAGS=$xla" -- "$here/rollout_throughput.py" --backends mjx \
@@ -180,6 +182,7 @@ fi
 for f in "$r"/profile_*.log; do
   [ -e "$f" ] && sed -n '/^$/,$p' "$f"
 done
+[ -e "$r/startup.log" ] && tail -n 3 "$r/startup.log"
 # The table reads the rows each benchmark prints as it goes, so a run cut off by its limit still shows.
 python3 - "$r" <<'EOF'
 import json, pathlib, sys
