@@ -6,7 +6,7 @@ Each row builds an imagination, then traces, lowers and compiles imagine.imagine
 population, timing each stage apart (jit's trace, lower and compile), and reports XLA's own
 estimate of the bytes the compiled program accesses (a check that two versions compiled the same
 program). A planner or benchmark pays these seconds once per model structure and population size;
-tracing and lowering are host work, the same on a GPU machine as here. Prints the versions and
+tracing and lowering are host work, done by the CPU of a GPU machine too. Prints the versions and
 device first, a table last.
 """
 

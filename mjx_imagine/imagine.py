@@ -96,9 +96,14 @@ def _warp_overflow(d):
 STATE = ("time", "qpos", "qvel", "act", "history", "qacc_warmstart", "plugin_state", "plastic")
 
 
+def _state(d) -> dict:
+    """d's STATE fields (those this MJX version has)."""
+    return {k: getattr(d, k) for k in STATE if hasattr(d, k)}
+
+
 def _zeros_batched_as(x, dtype):
     """Zeros shaped as x and, under vmap, batched as x is (jnp.zeros_like's are shared: a scan
-    carrying them would find them batched after its first trace, and trace again)."""
+    carrying them would find them batched only after batching its body once, and batch it again)."""
     return jnp.where(False, x, 0).astype(dtype)  # XLA folds the select away
 
 
@@ -106,16 +111,16 @@ def _rollout_one(mx, d0, rates, steps_per_frame: int, record: bool):
     """One imagined robot for one second: (50 frames x steps_per_frame) mjx steps, with the guards
     (guards.py) checked at every step; a robot that trips one is flagged.
 
-    The scans carry d0 with the state of the step before: the rest of d0 stays as it came, so under
-    vmap whatever is shared there stays shared. With d0's STATE batched (rollout_population
-    broadcasts a shared start), the carry is batched from the first step, and vmap batches the
-    scans' bodies, the whole physics step, in one pass rather than two (a second trace's time)."""
+    On the mjx backend the scans carry d0 with each step's state written into it, the rest of d0
+    left as it came, so under vmap whatever is shared there stays shared. With d0's STATE batched
+    (rollout_population broadcasts a shared start), the carry is batched from the first step, and
+    vmap batches the scans' bodies, the whole physics step, in one pass rather than two. MuJoCo
+    Warp's step keeps its buffers in place: on the warp backend the scans carry its whole Data."""
     from mjx_imagine import pairs  # imports MJX: only where the mjx backend runs
 
     d = d0.replace(ctrl=rates.astype(d0.ctrl.dtype))
     warp = world.is_warp(mx)
     physics_step = world.import_mjx().step if warp else pairs.step
-    state = [k for k in STATE if hasattr(d, k)]
 
     def step(carry, _):
         d, code, saturated = carry
@@ -124,8 +129,8 @@ def _rollout_one(mx, d0, rates, steps_per_frame: int, record: bool):
         if warp:
             # Contacts or constraint rows left out: this step's physics is incomplete, as bad as NaN.
             new = jnp.where((new == guards.OK) & _warp_overflow(d_next), guards.NONFINITE, new)
-        else:  # MuJoCo Warp's step keeps its buffers in place: it carries the whole Data
-            d_next = d.replace(**{k: getattr(d_next, k) for k in state})
+        else:
+            d_next = d.replace(**_state(d_next))
         return (d_next, guards.first_flag(code, new), saturated), None
 
     def frame(carry, _):
@@ -162,7 +167,7 @@ def rollout_population(mx, d0, rates, steps_per_frame: int, record: bool, shardi
         rates = jax.lax.with_sharding_constraint(rates, sharding)
     # Each robot its own start state (see _rollout_one); the rest of d0 shared.
     n = rates.shape[0]
-    starts = {k: jnp.broadcast_to(getattr(d0, k), (n, *getattr(d0, k).shape)) for k in STATE if hasattr(d0, k)}
+    starts = {k: jnp.broadcast_to(v, (n, *v.shape)) for k, v in _state(d0).items()}
     out = jax.vmap(lambda s, r: _rollout_one(mx, d0.replace(**s), r, steps_per_frame, record))(starts, rates)
     return jax.tree.map(lambda a: a[:p], out)
 
