@@ -18,7 +18,8 @@
 #             results/tuning/cpu-solver-iterations/), and 6 contact points; rectangles, p_cycle
 #   profile   where a step's time goes: its stages timed alone, kernels per stage, contacts per world;
 #             and the imagination's start-up (startup.py: trace, lower and compile seconds)
-#   cycle     the p = 16,384 planning-cycle row, and what --xla_gpu_deterministic_ops costs
+#   cycle     the planning-cycle rows (p = 4,096 and 16,384 with 4 generations; 16,384 and 65,536 with
+#             one, which also gives throughput past p = 16,384), and what --xla_gpu_deterministic_ops costs
 #   caps      the default (planar box-box, capsule-box and plane-box; pair caps 4 box-box /
 #             8 capsule-box, 16/8) against the 16/24 caps, the two previous defaults (planar box-box
 #             alone; all of MJX's functions), and 6 and 4 contact points (they rank as 8 do:
@@ -34,7 +35,7 @@
 #             (no recompile); the planning cycle on both; warp's cost against course length
 #
 # CALL_S=N: the call's whole time; the grid then stops in time for the tables and the tarball.
-# Sizes can be shrunk for a dry run on a CPU: P_SMOKE, P_CYCLE, P_BASE, P_MJX, P_SMALL, P_PROFILE, REPEATS.
+# Sizes can be shrunk for a dry run on a CPU: P_SMOKE, P_CYCLE, P_LARGE, P_BASE, P_MJX, P_SMALL, P_PROFILE, REPEATS.
 #
 # On an offline GPU machine without mujoco: fetch the wheels here first
 # (../shared/device/wheels.sh pymunk cffi pycparser, into .whl/), carry .whl, and begin the command with
@@ -61,6 +62,7 @@ p_smoke=${P_SMOKE:-256,16384}
 p_cycle=${P_CYCLE:-4096,16384}
 p_base=${P_BASE:-256,4096}
 p_mjx=${P_MJX:-4096,16384}
+p_large=${P_LARGE:-16384,65536}
 p_small=${P_SMALL:-30}
 p_profile=${P_PROFILE:-30,4096,16384}
 repeats=${REPEATS:-3}
@@ -123,6 +125,9 @@ case "$part" in
   cycle)
     run cycle_default 240 "XLA_FLAGS=$xla" -- "$here/rollout_throughput.py" --backends mjx \
       --terrains rectangles --populations "$p_cycle" --cycle 4 --repeats "$repeats"
+    # 16,384 robot-seconds in one generation, and throughput past p = 16,384
+    run cycle_one 240 "XLA_FLAGS=$xla" -- "$here/rollout_throughput.py" --backends mjx \
+      --terrains rectangles --populations "$p_large" --cycle 1 --repeats "$repeats"
     run cycle_deterministic 240 "XLA_FLAGS=$xla --xla_gpu_deterministic_ops=true" -- \
       "$here/rollout_throughput.py" --backends mjx --terrains rectangles --populations "$p_cycle" \
       --cycle 4 --repeats "$repeats"
