@@ -43,9 +43,11 @@
 #     --target /tmp/site .whl/*.whl && export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1 || exit;
 # The warp part also needs warp-lang 1.19.0 (the version mujoco-mjx 4.1.0 pins). Installed without
 # warp-clang.so (CPU kernels only), examples and tests, it packs to an 80 MB tar.xz, more than one call
-# carries (64 MiB with the tree). So split it in two (split -n 2 into .warp/a and .warp/b, git-ignored),
-# carry .warp/a with one call and .warp/b with the next on the same warm machine (ignored files stay
-# between calls), and unpack with: cat .warp/a/* .warp/b/* | xz -d | tar x -C /tmp/site
+# carries (64 MiB with the tree). So split it in two, git-ignored: the first 33 MB into .warp/a, small
+# enough to travel beside .whl (19 MB), the rest into .warp/b (head -c 33000000 and tail -c +33000001).
+# Carry .whl and .warp/a with one call and .warp/b with the next on the same warm machine (ignored files
+# stay between calls; it is given back after 30 s idle), and unpack with:
+#   cat .warp/a/* .warp/b/* | xz -d | tar x -C /tmp/site
 set -uo pipefail
 [ $# -ge 1 ] || { echo "usage: gpu_queue.sh smoke|solver|profile|cycle|caps|baseline|latency|grid|warp ..." >&2; exit 2; }
 for part in "$@"; do
