@@ -42,9 +42,9 @@ def main(argv=None):
     device = header(jax, mujoco)
     rows = []
     for t in courses:
+        im = imagine.Imagination(t, world.IMAGINED, "mjx")
+        state = world.capture(world.start(world.real_world(t), x=1.5, lift=world.drop_lift(t, 1.5)))
         for p in args.populations:
-            im = imagine.Imagination(t, world.IMAGINED, "mjx")
-            state = world.capture(world.start(world.real_world(t), x=1.5, lift=world.drop_lift(t, 1.5)))
             rates = im.place(jnp.asarray(np.random.default_rng(0).uniform(-6, 6, (p, 4)), jnp.float32))
             # A fresh wrapper each row: jit's own cache would otherwise hand back an earlier trace.
             fn = jax.jit(imagine.imagine_mjx.__wrapped__, static_argnames=("steps_per_frame", "record",
