@@ -3,7 +3,7 @@
     python benchmarks/box_box.py --terrains rectangles,staircase,alternator --starts 3,5 --candidates 200
 
 For each course and start (the robot set down at chassis x and settled, in the real world), the same
-random candidates are imagined by the mjx backend once per variant of world.IMAGINED (nothing else
+random candidates are imagined by the mjx backend once per variant of IMAGINED (nothing else
 differs): "mjx" (MJX's functions), "planar" (planar.box_box for the chassis against boxes, the
 tenth session's default) and "allplanar" (all of planar.py's: the limbs against boxes and the
 chassis against the floor too, the default); and once by the cpu backend
@@ -23,6 +23,8 @@ import json
 import numpy as np
 from rollout_throughput import _csv, header, planar_pairs, versus
 
+from mjx_imagine.config import IMAGINED
+
 VARIANTS = ("mjx", "planar", "allplanar")
 
 
@@ -38,7 +40,8 @@ def main(argv=None):
     import jax
     import mujoco
 
-    from mjx_imagine import imagine, terrain, world
+    from mjx_imagine import terrain, world
+    from mjx_imagine.imagination import imagine
 
     try:
         courses = {name: terrain.resolve(name) for name in args.terrains}
@@ -49,12 +52,12 @@ def main(argv=None):
     if not args.variants or set(args.variants) - set(VARIANTS):
         ap.exit(2, f"box_box: --variants must be some of {', '.join(VARIANTS)}\n")
     device = header(jax, mujoco)
-    pairs = {v: planar_pairs(v, world) for v in VARIANTS}
+    pairs = {v: planar_pairs(v) for v in VARIANTS}
     rates = np.random.default_rng(1).uniform(-6, 6, (args.candidates, 4))
     rows = []
     for name, t in courses.items():
         cpu = imagine.Imagination(t, backend="cpu")
-        ims = {v: imagine.Imagination(t, dataclasses.replace(world.IMAGINED, planar=pairs[v]), backend="mjx")
+        ims = {v: imagine.Imagination(t, dataclasses.replace(IMAGINED, planar=pairs[v]), backend="mjx")
                for v in args.variants}
         for x in args.starts:
             state = world.capture(world.start(cpu.model, x - cpu.offset[0], world.drop_lift(t, x)))

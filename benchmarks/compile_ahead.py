@@ -28,8 +28,9 @@ CHILD = "--child"
 
 
 def child(args) -> dict:
-    from mjx_imagine import episodes, terrain
-    from mjx_imagine.planner import PlanConfig
+    from mjx_imagine import terrain
+    from mjx_imagine.config import PlanConfig
+    from mjx_imagine.planning import batched as episodes
 
     ahead = args.way == "ahead"
     episodes._ahead = lambda: ahead

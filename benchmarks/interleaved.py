@@ -42,10 +42,11 @@ def main(argv=None):
     import mujoco
     from scipy import stats
 
-    from mjx_imagine import imagine, terrain, world
+    from mjx_imagine import terrain, world
+    from mjx_imagine.imagination import imagine
 
     try:
-        physics = [imagination_physics(s, world) for s in args.physics]
+        physics = [imagination_physics(s) for s in args.physics]
         t = course(args.terrain, terrain)
     except ValueError as e:
         ap.exit(2, f"interleaved: {e}\n")

@@ -67,7 +67,11 @@ _WARM: set = set()
 
 def run_one(job: dict) -> dict:
     """Plans one episode; returns the study's row."""
-    from mjx_imagine import imagine, planner, terrain
+    from mjx_imagine import terrain
+    from mjx_imagine.config import PlanConfig
+    from mjx_imagine.imagination import imagine
+    from mjx_imagine.planning.cycle import plan_cycle
+    from mjx_imagine.planning.episode import run_episode
 
     t = terrain.generate(job["terrain"], job["trial"])
     im = _IMAGINATIONS.get((job["terrain"], job["trial"]))
@@ -83,14 +87,14 @@ def run_one(job: dict) -> dict:
 
         state = world.capture(world.start(im.model))
         for seeds in (None, np.zeros((1, 4))):
-            planner.plan_cycle(im, state, jax.random.key(0), *cycle, seeds=seeds)
+            plan_cycle(im, state, jax.random.key(0), *cycle, seeds=seeds)
         _WARM.add(cycle)
     use_memory, warm = VARIANTS[job["variant"]]
-    config = planner.PlanConfig(algo=job["algo"], generations=job["generations"],
+    config = PlanConfig(algo=job["algo"], generations=job["generations"],
                                 population=job["population"], seed=job["trial"], backend="cpu",
                                 max_seconds=job["max_seconds"],
                                 memory=job["memory_k"] if use_memory else 0, warm_start=warm)
-    rec = planner.run_episode(t, config, imagination=im)
+    rec = run_episode(t, config, imagination=im)
     plans = [m for m in rec["moves"] if m["kind"] == "plan"]
     seen, reused = set(), 0
     for m in plans:

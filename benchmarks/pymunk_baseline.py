@@ -45,10 +45,12 @@ import sys
 import numpy as np
 from rollout_throughput import _csv, timed
 
+from mjx_imagine.config import IMAGINED
+
 FRICTION = 20.0  # the paper: every PyMunk surface "assigned a unitless friction of value 20"
 GRAVITY = 9.0  # the paper: "an acceleration due to gravity of 9"
 FRAMES = 50  # frames per one-second move
-SUBSTEP = 0.005  # s: the imagination's timestep (world.IMAGINED)
+SUBSTEP = 0.005  # s: the imagination's timestep (IMAGINED)
 SETTLE_SECONDS = 1.0  # as world.start
 PYMUNK_SLOP_PX = 0.1  # PyMunk's default collision slop, meant for pixel units
 GROUND_RADIUS = 0.01  # m: the ground segment's half thickness (its top lies at z = 0)
@@ -379,7 +381,8 @@ def main(argv=None):
         print("note: JAX sees only a CPU, where MJX is slow: mjx rows are flat ground at small p "
               "(pass --mjx-terrains / --mjx-populations for more)", flush=True)
 
-    from mjx_imagine import imagine, world
+    from mjx_imagine import world
+    from mjx_imagine.imagination import imagine
 
     spec = robot_spec()
     rng = np.random.default_rng(0)
@@ -410,7 +413,7 @@ def main(argv=None):
         t = terrain_mod.resolve(tname)
         if "cpu" in args.engines:
             for n in cores:
-                im = imagine.Imagination(t, world.IMAGINED, "cpu", nthread=n)
+                im = imagine.Imagination(t, IMAGINED, "cpu", nthread=n)
                 state = mujoco_start(world.real_world(t), tspec, start_x)
                 try:
                     for p in args.populations:
@@ -420,7 +423,7 @@ def main(argv=None):
                 finally:
                     im.close()
         if "mjx" in args.engines and tname in mjx_terrains:
-            im = imagine.Imagination(t, world.IMAGINED, "mjx")
+            im = imagine.Imagination(t, IMAGINED, "mjx")
             state = mujoco_start(world.real_world(t), tspec, start_x)
             for p in mjx_pops:
                 first, wall, res = timed(lambda: im.imagine(state, rates_all[:p]), args.repeats, SLOW)

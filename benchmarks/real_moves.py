@@ -41,7 +41,8 @@ def main(argv=None):
     import mujoco
     import numpy as np
 
-    from mjx_imagine import planner, terrain, world
+    from mjx_imagine import terrain, world
+    from mjx_imagine.planning.real import execute, execute_stepwise
 
     device = header(jax, mujoco)
     cores = os.cpu_count() or 1
@@ -50,8 +51,8 @@ def main(argv=None):
     for name in args.terrains:
         course = terrain.resolve(name)
         rates = np.random.default_rng(0).uniform(-6, 6, (args.moves, 4))
-        for way, sensors, run in (("stepwise", False, planner.execute_stepwise),
-                                  ("rollout", True, planner.execute)):
+        for way, sensors, run in (("stepwise", False, execute_stepwise),
+                                  ("rollout", True, execute)):
             model = world.real_world(course, guard_sensors=sensors)
             data = world.start(model)
             start = world.capture(data)
@@ -73,7 +74,7 @@ def main(argv=None):
                 world.restore(m, d, start)
 
             def one(i):
-                planner.execute(models[i], datas[i], rates[i])
+                execute(models[i], datas[i], rates[i])
 
             with concurrent.futures.ThreadPoolExecutor(n) as pool:
                 t0 = time.perf_counter()

@@ -22,6 +22,8 @@ import time
 
 import numpy as np
 
+from mjx_imagine.config import IMAGINED, PLANAR_PAIRS, UNROLLED_PREFIX, Physics, parse_pair_caps
+
 
 def _csv(kind):
     return lambda text: [kind(v) for v in text.split(",") if v]
@@ -46,7 +48,7 @@ def main(argv=None):
     ap.add_argument("--cycle", type=int, default=0,
                     help="also time a planning cycle of G generations (mjx and warp backends)")
     ap.add_argument("--physics", type=_csv(str), default=["default"],
-                    help="imagination settings to compare: default (world.IMAGINED) or "
+                    help="imagination settings to compare: default (IMAGINED) or "
                          "TIMESTEP/ITERATIONS/LS_ITERATIONS/MAX_GEOM_PAIRS/MAX_CONTACT_POINTS[/CHASSIS]"
                          "[/unrolled:KINDS][/PAIR_CAPS] (-1 = no cap; CHASSIS box, capsule or planar (the "
                          "box with planar.box_box), allplanar (all of planar.py's functions); KINDS "
@@ -58,10 +60,11 @@ def main(argv=None):
     import jax
     import mujoco
 
-    from mjx_imagine import imagine, planner, terrain, world
+    from mjx_imagine import terrain, world
+    from mjx_imagine.imagination import imagine
 
     try:
-        physics_of = {setting: imagination_physics(setting, world) for setting in args.physics}
+        physics_of = {setting: imagination_physics(setting) for setting in args.physics}
     except ValueError as e:
         ap.exit(2, f"rollout_throughput: {e}\n")
     device = header(jax, mujoco)
@@ -98,7 +101,7 @@ def main(argv=None):
                     row["raw_isps"] = raw_rollout_isps(im, state, rates, args.repeats)
                     row["vs_raw"] = row["isps"] / row["raw_isps"]
                 if backend in ("mjx", "warp") and args.cycle:
-                    row |= time_cycle(im, state, p, args.cycle, planner, jax)
+                    row |= time_cycle(im, state, p, args.cycle)
                 rows.append(row)
                 print(json.dumps(row), flush=True)
             im.close()
@@ -145,27 +148,27 @@ def header(jax, mujoco) -> str:
     return device
 
 
-def planar_pairs(token: str, world) -> tuple[str, ...]:
-    """world.Physics.planar for a setting's token: "planar" the box-box pair (the tenth session's
-    default), "allplanar" every pair of world.PLANAR_PAIRS, any other token none."""
-    return {"planar": ("box-box",), "allplanar": world.PLANAR_PAIRS}.get(token, ())
+def planar_pairs(token: str) -> tuple[str, ...]:
+    """Physics.planar for a setting's token: "planar" the box-box pair (the tenth session's
+    default), "allplanar" every pair of PLANAR_PAIRS, any other token none."""
+    return {"planar": ("box-box",), "allplanar": PLANAR_PAIRS}.get(token, ())
 
 
-def imagination_physics(setting: str, world):
+def imagination_physics(setting: str):
     if setting == "default":
-        return world.IMAGINED
+        return IMAGINED
     if setting.count("/") < 4:
         raise ValueError(f"a setting is default or TIMESTEP/ITERATIONS/LS_ITERATIONS/MAX_GEOM_PAIRS/"
                          f"MAX_CONTACT_POINTS[/...], got {setting!r}")
     dt, it, ls, pairs, points, *rest = setting.split("/")
-    caps = [c for r in rest if "=" in r for c in world.parse_pair_caps(r)]
-    # a chassis collider, a planar_pairs token, "unrolled:KIND[+KIND]" (world.Physics.unrolled)
+    caps = [c for r in rest if "=" in r for c in parse_pair_caps(r)]
+    # a chassis collider, a planar_pairs token, "unrolled:KIND[+KIND]" (Physics.unrolled)
     flags = [r for r in rest if "=" not in r]
-    prefix = world.UNROLLED_PREFIX  # the setting's token is the numeric's name: unrolled:cholesky
+    prefix = UNROLLED_PREFIX  # the setting's token is the numeric's name: unrolled:cholesky
     unrolled = [k for r in flags if r.startswith(prefix) for k in r.removeprefix(prefix).split("+")]
-    chassis = [r for r in flags if not planar_pairs(r, world) and not r.startswith(prefix)]
-    planar = next(filter(None, (planar_pairs(r, world) for r in flags)), ())
-    return world.Physics(timestep=float(dt), iterations=int(it), ls_iterations=int(ls),
+    chassis = [r for r in flags if not planar_pairs(r) and not r.startswith(prefix)]
+    planar = next(filter(None, (planar_pairs(r) for r in flags)), ())
+    return Physics(timestep=float(dt), iterations=int(it), ls_iterations=int(ls),
                          max_geom_pairs=int(pairs), max_contact_points=int(points),
                          chassis=chassis[0] if chassis else "box", pair_caps=tuple(caps), planar=planar,
                          unrolled=tuple(unrolled))
@@ -184,9 +187,9 @@ def raw_rollout_isps(im, state, rates, repeats):
     import mujoco
     from mujoco import rollout
 
-    from mjx_imagine import imagine
+    from mjx_imagine.imagination import cpu
 
-    init = imagine.full_state(im.model, mujoco.MjData(im.model), state)[None]
+    init = cpu.full_state(im.model, mujoco.MjData(im.model), state)[None]
     control = np.ascontiguousarray(rates[:, None, :])
     datas = [mujoco.MjData(im.model) for _ in range(im.nthread)]
     with rollout.Rollout(nthread=im.nthread) as pool:
@@ -199,13 +202,17 @@ def raw_rollout_isps(im, state, rates, repeats):
     return len(rates) / statistics.median(walls)
 
 
-def time_cycle(im, state, p, generations, planner, jax):
+def time_cycle(im, state, p, generations):
+    import jax
+
+    from mjx_imagine.planning.cycle import plan_cycle
+
     key = jax.random.key(0)
     t0 = time.perf_counter()
-    planner.plan_cycle(im, state, key, "de", generations, p)
+    plan_cycle(im, state, key, "de", generations, p)
     first = time.perf_counter() - t0
     t0 = time.perf_counter()
-    planner.plan_cycle(im, state, jax.random.key(1), "de", generations, p)
+    plan_cycle(im, state, jax.random.key(1), "de", generations, p)
     wall = time.perf_counter() - t0
     return {"cycle_generations": generations, "cycle_wall_s": wall,
             "cycle_compile_s": max(0.0, first - wall), "cycle_isps": p * generations / wall}

@@ -20,6 +20,8 @@ import statistics
 import sys
 import time
 
+from mjx_imagine.config import IMAGINED, describe
+
 
 def _csv(kind):
     return lambda text: [kind(v) for v in text.split(",") if v]
@@ -39,7 +41,10 @@ def main(argv=None):
 
     import jax
 
-    from mjx_imagine import imagine, planner, terrain, window, world
+    from mjx_imagine import terrain
+    from mjx_imagine.config import PlanConfig
+    from mjx_imagine.imagination import imagine, window
+    from mjx_imagine.planning.episode import run_episode
 
     try:
         backend = imagine.resolve_backend(args.backend)
@@ -48,7 +53,7 @@ def main(argv=None):
     # What every run in OUT shares (as JSON gives it back), so that a resumed study stays one study.
     settings = json.loads(json.dumps({"generations": args.generations, "algo": args.algo,
                                       "backend": backend, "max_seconds": args.max_seconds,
-                                      "physics": world.describe(world.IMAGINED)}))
+                                      "physics": describe(IMAGINED)}))
     out = pathlib.Path(args.out)
     log = out / "runs.jsonl"
     done = set()
@@ -79,12 +84,12 @@ def main(argv=None):
                 else:
                     im = imagine.Imagination(t, backend=backend,
                                              slots=window.SLOTS.get(kind) if backend != "cpu" else None)
-                cfg = planner.PlanConfig(algo=args.algo, generations=args.generations, population=p,
+                cfg = PlanConfig(algo=args.algo, generations=args.generations, population=p,
                                          seed=trial, backend=im.backend, max_seconds=args.max_seconds)
                 if compile_s is None:
-                    compile_s = warm_up(im, cfg, planner, world, jax)
+                    compile_s = warm_up(im, cfg)
                 t0 = time.perf_counter()
-                rec = planner.run_episode(t, cfg, imagination=im)
+                rec = run_episode(t, cfg, imagination=im)
                 planned = [m for m in rec["moves"] if m["kind"] == "plan"]
                 row = {"terrain_kind": kind, "population": p, "trial": trial, **settings,
                        "device": rec["device"], "finished": rec["finished"],
@@ -99,14 +104,19 @@ def main(argv=None):
     report(out, log)
 
 
-def warm_up(im, cfg, planner, world, jax) -> float:
+def warm_up(im, cfg) -> float:
     """Compiles the planning cycle for this imagination and p (two calls: first minus second), so
     that the episodes' wall seconds per cycle exclude compilation."""
+    import jax
+
+    from mjx_imagine import world
+    from mjx_imagine.planning.cycle import plan_cycle
+
     state = world.capture(world.start(im.model))
     walls = []
     for i in range(2):
         t0 = time.perf_counter()
-        planner.plan_cycle(im, state, jax.random.key(i), cfg.algo, cfg.generations, cfg.population)
+        plan_cycle(im, state, jax.random.key(i), cfg.algo, cfg.generations, cfg.population)
         walls.append(time.perf_counter() - t0)
     return max(0.0, walls[0] - walls[1])
 

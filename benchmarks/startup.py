@@ -2,7 +2,7 @@
 
     python benchmarks/startup.py --terrains flat,rectangles --populations 64 --json out.json
 
-Each row builds an imagination, then traces, lowers and compiles imagine.imagine_mjx for one
+Each row builds an imagination, then traces, lowers and compiles kernel.imagine_population for one
 population, timing each stage apart (jit's trace, lower and compile), and reports XLA's own
 estimate of the bytes the compiled program accesses (a check that two versions compiled the same
 program). A planner or benchmark pays these seconds once per model structure and population size;
@@ -17,6 +17,8 @@ import json
 import time
 
 from rollout_throughput import _csv, course, header
+
+from mjx_imagine.config import IMAGINED
 
 
 def main(argv=None):
@@ -33,7 +35,8 @@ def main(argv=None):
     import mujoco
     import numpy as np
 
-    from mjx_imagine import imagine, terrain, world
+    from mjx_imagine import terrain, world
+    from mjx_imagine.imagination import imagine, kernel
 
     try:
         courses = [course(name, terrain) for name in args.terrains]
@@ -42,12 +45,12 @@ def main(argv=None):
     device = header(jax, mujoco)
     rows = []
     for t in courses:
-        im = imagine.Imagination(t, world.IMAGINED, "mjx")
+        im = imagine.Imagination(t, IMAGINED, "mjx")
         state = world.capture(world.start(world.real_world(t), x=1.5, lift=world.drop_lift(t, 1.5)))
         for p in args.populations:
             rates = im.place(jnp.asarray(np.random.default_rng(0).uniform(-6, 6, (p, 4)), jnp.float32))
             # A fresh wrapper each row: jit's own cache would otherwise hand back an earlier trace.
-            fn = jax.jit(imagine.imagine_mjx.__wrapped__, static_argnames=("steps_per_frame", "record",
+            fn = jax.jit(kernel.imagine_population.__wrapped__, static_argnames=("steps_per_frame", "record",
                                                                            "sharding"))
             t0 = time.perf_counter()
             traced = fn.trace(im.mx, im.start(state), rates, steps_per_frame=im.steps_per_frame)

@@ -66,7 +66,7 @@ def stages(guards):
     from mujoco.mjx._src import forward as fwd
     from mujoco.mjx._src import smooth, solver
 
-    from mjx_imagine import pairs
+    from mjx_imagine.physics import pairs
 
     def keep(f):
         return lambda m, d, s: (pairs.unrolled(m, f)(d), s)
@@ -142,10 +142,10 @@ def settled(im, state, rates, seconds, jax, jnp, mujoco):
     model (no compile), as a batched mjx.Data: robots mid-move, touching what they touch."""
     from mujoco import rollout
 
-    from mjx_imagine import imagine
+    from mjx_imagine.imagination import cpu
 
     d0 = im.start(state)  # centres the obstacle window first: the C rollout must meet the obstacles
-    init = imagine.full_state(im.model, mujoco.MjData(im.model), state)[None]
+    init = cpu.full_state(im.model, mujoco.MjData(im.model), state)[None]
     nthread = os.cpu_count() or 1
     with rollout.Rollout(nthread=nthread) as pool:
         states, _ = pool.rollout(im.model, [mujoco.MjData(im.model) for _ in range(nthread)],
@@ -163,7 +163,7 @@ def settled(im, state, rates, seconds, jax, jnp, mujoco):
 
 
 def profile(im, p, settle_s, inner, repeats, jax, jnp, mjx, mujoco, guards, world):
-    from mjx_imagine import pairs
+    from mjx_imagine.physics import pairs
 
     state = world.capture(world.start(im.model))
     rates = np.random.default_rng(0).uniform(-6, 6, (p, 4))
@@ -215,7 +215,7 @@ def main(argv=None):
     ap.add_argument("--populations", type=_csv(int), default=[30, 4096, 16384])
     ap.add_argument("--terrains", type=_csv(str), default=["rectangles", "flat"])
     ap.add_argument("--physics", type=_csv(str), default=["default"],
-                    help="default (world.IMAGINED) or TIMESTEP/ITERATIONS/LS_ITERATIONS/PAIRS/POINTS[/FLAGS...]"
+                    help="default (IMAGINED) or TIMESTEP/ITERATIONS/LS_ITERATIONS/PAIRS/POINTS[/FLAGS...]"
                          " (rollout_throughput.py)")
     ap.add_argument("--settle", type=float, default=0.5, help="seconds of random motion before profiling")
     ap.add_argument("--inner", type=int, default=20, help="stage calls per timed loop")
@@ -227,14 +227,16 @@ def main(argv=None):
     import jax.numpy as jnp
     import mujoco
 
-    from mjx_imagine import guards, imagine, terrain, world
+    from mjx_imagine import terrain, world
+    from mjx_imagine.imagination import imagine
+    from mjx_imagine.physics import guards, mjx_model
 
-    mjx = world.import_mjx()
+    mjx = mjx_model.import_mjx()
 
     device = header(jax, mujoco)
     results = []
     for tname, setting in [(t, s) for t in args.terrains for s in args.physics]:
-        physics = imagination_physics(setting, world)
+        physics = imagination_physics(setting)
         im = imagine.Imagination(course(tname, terrain), physics, "mjx")
         for p in args.populations:
             rows, solved = profile(im, p, args.settle, args.inner, args.repeats, jax, jnp, mjx, mujoco, guards, world)

@@ -9,7 +9,7 @@ Each setting (timestep, solver iterations, line-search iterations, friction cone
 random candidates (uniform in [-6, 6]^4, held for one second) from a few start states on the rectangles
 course: the settled start (x = 0) and the robot dropped among the obstacles at x = 2, 4, 6 and settled,
 or (suffix "m", e.g. "3m") dropped, settled and then moved for one second at random rates, so it is in
-motion. Every start state comes from the real world (world.REAL). Fitness is the chassis dx over the
+motion. Every start state comes from the real world (REAL). Fitness is the chassis dx over the
 second (flagged candidates get the worst fitness, as in planning). Against a high-accuracy reference
 (--reference, default timestep 0.001, 100 iterations, 50 line-search iterations) each setting gets,
 per start state and then averaged over the states:
@@ -20,14 +20,14 @@ per start state and then averaged over the states:
   the setting costs the planner;
 - mean |dx err|: mean |dx - reference dx| over candidates flagged by neither (m); flagged: the share
   of candidates flagged as exploded or non-finite;
-- Spearman vs real: the same rank correlation against world.REAL (what the planner's real world runs);
+- Spearman vs real: the same rank correlation against REAL (what the planner's real world runs);
 - solver its: the constraint solver's iterations per step actually used (mean/max over a sample of
   candidates stepped one by one): what the iteration caps really bound;
 - cpu ISPS: imagined robot-seconds per wall second of the cpu backend, timed apart from the accuracy
   runs in --timing-rounds round-robin rounds over all settings (each round a fresh order and the next
   start state) and taken as the median, so that load drift on a shared machine hits every setting
   alike.
-Two context rows: "real" is world.REAL (what the planner's real world runs), and "floor" is the
+Two context rows: "real" is REAL (what the planner's real world runs), and "floor" is the
 reference itself started from states perturbed by 1e-3 rad (an encoder's error) on each motor joint:
 a setting that agrees with the reference about as well as that is as good as the real robot's state
 estimate allows.
@@ -63,11 +63,13 @@ import time
 import numpy as np
 from rollout_throughput import planar_pairs
 
+from mjx_imagine.config import IMAGINED, REAL, Physics, parse_pair_caps
+
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 OUT = ROOT / "results" / "tuning"
 CACHE = pathlib.Path(os.environ.get("XDG_CACHE_HOME", pathlib.Path.home() / ".cache")) / "mjx_imagine_tuning"
 PERTURB = 1e-3  # rad on each motor joint for the floor row: about a joint encoder's error
-# world.IMAGINED as C MuJoCo runs it (the cpu rows), and as MJX runs it (its solver: mjx_solver).
+# IMAGINED as C MuJoCo runs it (the cpu rows), and as MJX runs it (its solver: mjx_solver).
 CURRENT = (0.005, 4, 4, "pyramidal", "grid", 16, 8, "allplanar", "box-box=4+capsule-box=8")
 CURRENT_MJX = (CURRENT[0], 3, 1, *CURRENT[3:])
 
@@ -83,12 +85,12 @@ class Setting:
     ls_iterations: int
     cone: str = "pyramidal"
     role: str = "grid"  # grid | reference | real | floor
-    max_geom_pairs: int = -1  # MJX's contact caps (world.Physics; C MuJoCo ignores them)
+    max_geom_pairs: int = -1  # MJX's contact caps (Physics; C MuJoCo ignores them)
     max_contact_points: int = -1
-    # world.Physics.chassis: the chassis's collider; "planar": the box, with planar.box_box (the
-    # tenth session's default); "allplanar": with every planar.py function (world.PLANAR_PAIRS)
+    # Physics.chassis: the chassis's collider; "planar": the box, with planar.box_box (the
+    # tenth session's default); "allplanar": with every planar.py function (PLANAR_PAIRS)
     chassis: str = "box"
-    pair_caps: str = ""  # world.Physics.pair_caps as written, e.g. "box-box=4+capsule-box=8"
+    pair_caps: str = ""  # Physics.pair_caps as written, e.g. "box-box=4+capsule-box=8"
 
     @property
     def capped(self) -> bool:
@@ -112,15 +114,15 @@ class Setting:
                "floor": " (floor: reference, start off by 1e-3 rad)"}[self.role]
         return f"dt {self.timestep:g}, it {self.iterations}, ls {self.ls_iterations}, {c}{caps}{tag}"
 
-    def physics(self, world):
-        return world.Physics(timestep=self.timestep, iterations=self.iterations,
+    def physics(self):
+        return Physics(timestep=self.timestep, iterations=self.iterations,
                              ls_iterations=self.ls_iterations, max_geom_pairs=self.max_geom_pairs,
                              max_contact_points=self.max_contact_points,
                              chassis="capsule" if self.chassis == "capsule" else "box",
-                             planar=planar_pairs(self.chassis, world),
-                             pair_caps=world.parse_pair_caps(self.pair_caps),
+                             planar=planar_pairs(self.chassis),
+                             pair_caps=parse_pair_caps(self.pair_caps),
                              # not a setting: the imagination's own Cholesky, within rounding of jax's
-                             unrolled=world.IMAGINED.unrolled)
+                             unrolled=IMAGINED.unrolled)
 
 
 def parse_setting(text: str, role: str = "grid") -> Setting:
@@ -162,7 +164,7 @@ def start_state(terrain, spec: str, seed: int = 0):
 
     from mjx_imagine import world
 
-    model = world.real_world(terrain, world.REAL)
+    model = world.real_world(terrain, REAL)
     moving = spec.endswith("m")
     x = float(spec[:-1] if moving else spec)
     data = world.start(model, x, world.drop_lift(terrain, x))
@@ -201,15 +203,16 @@ def perturbed(state):
 def make_imagination(terrain, setting: Setting, backend: str, nthread=None):
     import mujoco
 
-    from mjx_imagine import imagine, world
+    from mjx_imagine.imagination import imagine
+    from mjx_imagine.physics import mjx_model
 
-    im = imagine.Imagination(terrain, setting.physics(world), backend, nthread=nthread)
+    im = imagine.Imagination(terrain, setting.physics(), backend, nthread=nthread)
     if setting.cone == "elliptic":
         # Physics has no cone knob: set it on the compiled model (and re-place the mjx copy).
         im.model.opt.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
         if im.backend == "mjx":
-            mjx = world.import_mjx()
-            im.mx = world.put_model(im.model)
+            mjx = mjx_model.import_mjx()
+            im.mx = mjx_model.put_model(im.model)
             im.template = mjx.make_data(im.mx)
             im.mx, im.template = im.place((im.mx, im.template))
             if im.window is not None:
@@ -469,7 +472,7 @@ def write_table(path, doc):
         "",
     ]
     if doc.get("start_states"):
-        lines += ["Start states (real world, world.REAL):", ""]
+        lines += ["Start states (real world, REAL):", ""]
         lines += [f"- `{k}` ({start_meaning(k)}): {v}" for k, v in doc["start_states"].items()] + [""]
     head = ["setting", "Spearman", "min Spearman", "top-1", "top-10 hit", "top-10 overlap", "regret m",
             "mean abs dx err m", "flagged %", "Spearman vs real", "solver its mean/max", "cpu ISPS"]
@@ -506,7 +509,7 @@ def write_table(path, doc):
               "timestep and cone, nothing flagged): more solver iterations buy nothing there. "
               "regret: reference dx of the reference's best candidate minus that of the setting's best. "
               "floor: the reference against itself from starts off by 1e-3 rad per motor joint. "
-              "Spearman vs real: against world.REAL instead of the reference. solver its: constraint-"
+              "Spearman vs real: against REAL instead of the reference. solver its: constraint-"
               "solver iterations per step actually used (C MuJoCo, a sample of candidates)."]
     for key, name in (("cpu_isps", "cpu"),) + ((("mjx_isps", "mjx"),) if mjx_ps else ()):
         rec = recommend(rows, key)
@@ -587,13 +590,12 @@ def main(argv=None):
     import mujoco
 
     from mjx_imagine import terrain as terrain_mod
-    from mjx_imagine import world
 
     named = [args.reference, *(args.settings or [])]
     named += [] if args.mjx_settings in ("auto", "all") else args.mjx_settings.split(",")
     try:
         for text in named:
-            parse_setting(text).physics(world)
+            parse_setting(text).physics()
     except ValueError as e:
         ap.exit(2, f"tuning: {e}\n")
     dev = jax.devices()[0]
@@ -621,7 +623,7 @@ def main(argv=None):
     for name, d in described.items():
         print(f"start {name}: {d}", flush=True)
     reference = parse_setting(args.reference, "reference")
-    real = Setting(world.REAL.timestep, world.REAL.iterations, world.REAL.ls_iterations, role="real")
+    real = Setting(REAL.timestep, REAL.iterations, REAL.ls_iterations, role="real")
     floor = dataclasses.replace(reference, role="floor")
     if args.settings:
         settings = [parse_setting(s) for s in args.settings]

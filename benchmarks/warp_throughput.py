@@ -51,13 +51,15 @@ def main(argv=None):
     import jax
     import mujoco
 
-    from mjx_imagine import imagine, terrain, world
+    from mjx_imagine import terrain, world
+    from mjx_imagine.imagination import imagine
+    from mjx_imagine.physics import mjx_model
 
     try:
         terrains = {name: terrain.resolve(name) for name in args.terrains}
     except terrain.TerrainError as e:
         ap.exit(2, f"warp_throughput: {e}\n")
-    mjx = world.import_mjx()
+    mjx = mjx_model.import_mjx()
     if not mjx.warp.WARP_INSTALLED:
         ap.exit(2, "warp_throughput: warp-lang is not installed (pip install -e '.[warp]' in the project)\n")
     import warp

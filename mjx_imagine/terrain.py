@@ -20,6 +20,8 @@ from typing import Callable
 
 import numpy as np
 
+from mjx_imagine.errors import TerrainError
+
 KINDS = ("flat", "rectangles", "spheres", "staircase", "alternator")
 SHAPES = {"box": 2, "sphere": 1}  # shape -> number of size values (box: half x, half z; sphere: radius)
 FORMAT = "mjx_imagine.terrain/1"
@@ -31,8 +33,6 @@ MAX_SIZE = 20.0
 START_CLEARANCE = 1.0  # no obstacle starts within this distance of the robot's start at x = 0
 
 
-class TerrainError(ValueError):
-    """A terrain file or request that cannot be used; the message names the problem."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -230,10 +230,10 @@ def save(terrain: Terrain, path) -> pathlib.Path:
 
 
 def load(path) -> Terrain:
-    from mjx_imagine import cli
+    from mjx_imagine.io import read_json
 
     path = pathlib.Path(path)
-    d = cli.read_json(path, "terrain", TerrainError)
+    d = read_json(path, "terrain", TerrainError)
     try:
         return from_dict(d)
     except TerrainError as e:
@@ -258,57 +258,7 @@ def resolve(name_or_path: str) -> Terrain:
     )
 
 
-# ----------------------------------------------------------------------------------------------
-# Command line.
-
-
-def main(argv=None) -> int:
-    from mjx_imagine import cli
-
-    parser = cli.Parser(prog="python -m mjx_imagine.terrain", description=__doc__.split("\n")[0])
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=cli.Parser)
-    g = sub.add_parser("generate", help="generate a terrain file from a kind and a seed")
-    g.add_argument("--kind", required=True, choices=KINDS)
-    g.add_argument("--seed", type=int, default=0)
-    g.add_argument("--length", type=cli.positive_float, default=None, help="course length L_x (m)")
-    g.add_argument("--out", required=True, help="terrain file to write (.json)")
-    g.add_argument("--force", action="store_true", help="overwrite an existing file")
-    sub.add_parser("list", help="list the shipped terrains")
-    s = sub.add_parser("show", help="draw a terrain (or --all five kinds) to a PNG")
-    s.add_argument("terrain", nargs="?", help="shipped terrain name or terrain file")
-    s.add_argument("--all", action="store_true", help="draw the five shipped kinds side by side")
-    s.add_argument("--out", required=True, help="PNG file to write")
-    args = parser.parse_args(argv)
-
-    with cli.bad_input():
-        if args.command == "generate":
-            out = pathlib.Path(args.out)
-            if out.exists() and not args.force:
-                raise cli.BadInput(f"{out} exists; pass --force to overwrite it")
-            if not out.parent.is_dir():
-                raise cli.BadInput(f"directory {str(out.parent)!r} does not exist")
-            params = {} if args.length is None else {"length": args.length}
-            t = generate(args.kind, args.seed, **params)
-            save(t, out)
-            print(f"{out}: {t.kind}, seed {t.seed}, L_x = {t.length} m, {len(t.obstacles)} obstacles")
-        elif args.command == "list":
-            for name in available():
-                t = load(TERRAIN_DIR / f"{name}.json")
-                print(f"{name:12s} {t.kind:11s} seed {t.seed:<4d} L_x {t.length:6.2f} m  "
-                      f"{len(t.obstacles):3d} obstacles")
-        else:
-            from mjx_imagine import render
-
-            if args.all == bool(args.terrain):
-                raise cli.BadInput("give either a terrain or --all")
-            terrains = [resolve(k) for k in KINDS] if args.all else [resolve(args.terrain)]
-            render.terrain_figure(terrains, args.out)
-            print(args.out)
-    return 0
-
-
 if __name__ == "__main__":
-    # Run the package's copy of this module, whose TerrainError is the one cli.bad_input catches.
-    from mjx_imagine import terrain as _terrain
+    from mjx_imagine.cli.terrain import main
 
-    sys.exit(_terrain.main())
+    sys.exit(main())

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from mjx_imagine import terrain, world
+from mjx_imagine.config import IMAGINED
 from mjx_imagine.terrain import Obstacle, Terrain
 
 
@@ -30,7 +31,7 @@ def trap():
                                           Obstacle("box", 0.55, 1.0, (0.1, 1.0))), name="trap")
 
 
-def start_state(t, physics=world.IMAGINED):
+def start_state(t, physics=IMAGINED):
     model = world.imagination_model(t, physics)
     return world.capture(world.start(model))
 

@@ -11,17 +11,22 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjx_imagine import adapt, calibrate, imagine, planner, world
-from mjx_imagine.world import Physics
+from mjx_imagine import world
+from mjx_imagine.config import REAL, Physics, PlanConfig
+from mjx_imagine.imagination import imagine, knobs
+from mjx_imagine.physics import mjx_model
+from mjx_imagine.planning import calibrate
+from mjx_imagine.planning.episode import run_episode
+from mjx_imagine.studies import adapt
 
 IMAGINED = Physics(gravity=9, iterations=8, ls_iterations=8)
 
 
 def episode(t, real, imagined=IMAGINED, calibrate=True, seconds=8.0, **kw):
-    config = planner.PlanConfig(algo="random", generations=2, population=16, backend="cpu",
+    config = PlanConfig(algo="random", generations=2, population=16, backend="cpu",
                                 max_seconds=seconds, real_physics=real, imagined_physics=imagined,
                                 calibrate=calibrate, **kw)
-    return planner.run_episode(t, config)
+    return run_episode(t, config)
 
 
 def real_move(model, data, rates):
@@ -69,14 +74,14 @@ def test_calibration_beats_the_mismatched_imagination(flat):
 # slips a little differently), so it gets a factor; viscosity's drag is smooth and lands within 25%.
 @pytest.mark.parametrize("knob, value, factor", [("friction", 0.3, 1.6), ("viscosity", 10.0, 1.25)])
 def test_calibration_recovers_traction_and_viscosity(flat, knob, value, factor):
-    real = dataclasses.replace(world.REAL, **{knob: value})
-    record = episode(flat, real, imagined=world.IMAGINED, seconds=5.0)
+    real = dataclasses.replace(REAL, **{knob: value})
+    record = episode(flat, real, imagined=IMAGINED, seconds=5.0)
     estimates = [m["calibration"][knob] for m in record["moves"]]
     assert all(value / factor < e < value * factor for e in estimates[1:]), estimates
 
 
 def test_matched_world_keeps_its_knobs(flat):
-    record = episode(flat, world.REAL, imagined=world.IMAGINED, seconds=4.0)
+    record = episode(flat, REAL, imagined=IMAGINED, seconds=4.0)
     last = record["moves"][-1]["calibration"]
     assert abs(last["gravity"] - 9.0) < 0.15 * 9.0
     assert last["viscosity"] < 0.5
@@ -128,18 +133,18 @@ def test_knobs_reach_the_compiled_models(flat):
     assert model.opt.viscosity == 0.5
     assert np.all(model.geom_friction[:, 0] == 0.3)
     assert model.opt.timestep == 0.0025
-    mx = world.put_model(world.imagination_model(flat, dataclasses.replace(physics, timestep=0.005)))
+    mx = mjx_model.put_model(world.imagination_model(flat, dataclasses.replace(physics, timestep=0.005)))
     assert np.allclose(mx.opt.gravity, [0, 0, -4.0])
     assert float(mx.opt.viscosity) == pytest.approx(0.5)
     assert np.allclose(mx.geom_friction[:, 0], 0.3)
-    assert calibrate.has_fluid(mx)
+    assert knobs.has_fluid(mx)
 
 
 def test_apply_updates_the_mjx_imagination_without_changing_its_shape(flat):
     imagination = imagine.Imagination(flat, IMAGINED, "mjx")
-    assert not calibrate.has_fluid(imagination.mx)
+    assert not knobs.has_fluid(imagination.mx)
     calibrate.ensure_fluid(imagination)  # once: viscosity will be calibrated
-    assert calibrate.has_fluid(imagination.mx)
+    assert knobs.has_fluid(imagination.mx)
     leaves = [(x.shape, x.dtype) for x in (imagination.mx.opt.gravity, imagination.mx.geom_friction,
                                            imagination.mx.opt.viscosity)]
     mx = imagination.mx
@@ -147,8 +152,8 @@ def test_apply_updates_the_mjx_imagination_without_changing_its_shape(flat):
                                                      viscosity=0.0))
     assert np.allclose(imagination.mx.opt.gravity, [0, 0, -4.0])
     assert np.allclose(imagination.mx.geom_friction[:, 0], 0.5)
-    assert float(imagination.mx.opt.viscosity) == pytest.approx(calibrate.VISCOSITY_FLOOR)
-    assert calibrate.has_fluid(imagination.mx)
+    assert float(imagination.mx.opt.viscosity) == pytest.approx(knobs.VISCOSITY_FLOOR)
+    assert knobs.has_fluid(imagination.mx)
     assert imagination.physics.viscosity == 0.0 and imagination.physics.gravity == 4.0
     assert np.allclose(imagination.model.opt.gravity, [0, 0, -4.0])
     assert [(x.shape, x.dtype) for x in (imagination.mx.opt.gravity, imagination.mx.geom_friction,
@@ -178,8 +183,8 @@ def test_mjx_calibration_update_is_one_vmapped_call(flat):
 
 
 def test_with_knobs_is_traced(flat):
-    mx = world.put_model(world.imagination_model(flat, IMAGINED))
-    out = calibrate.with_knobs(mx, jnp.array([4.0, 0.3, 1.0]))
+    mx = mjx_model.put_model(world.imagination_model(flat, IMAGINED))
+    out = knobs.with_knobs(mx, jnp.array([4.0, 0.3, 1.0]))
     assert np.allclose(out.opt.gravity, [0, 0, -4.0])
     assert np.allclose(out.geom_friction[:, 0], 0.3) and np.allclose(out.geom_friction[:, 1:],
                                                                        mx.geom_friction[:, 1:])

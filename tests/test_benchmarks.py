@@ -12,6 +12,8 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent / "benchma
 
 import tuning  # noqa: E402
 
+from mjx_imagine.config import IMAGINED
+
 
 def test_pymunk_robot_is_read_from_the_mjcf():
     pytest.importorskip("pymunk")
@@ -58,11 +60,10 @@ def test_tuning_smoke_run_writes_json_and_table(tmp_path):
 
 
 def test_settings_carry_contact_caps_into_physics():
-    from mjx_imagine import world
 
     s = tuning.parse_setting("0.005/4/4/pyramidal/16/24")
     assert s.capped and s.key == "0.005/4/4/pyramidal/16/24" and "caps 16/24" in s.label
-    p = s.physics(world)
+    p = s.physics()
     assert (p.iterations, p.max_geom_pairs, p.max_contact_points) == (4, 16, 24)
     plain = tuning.parse_setting("0.005/4/4")
     assert not plain.capped and plain.key == "0.005/4/4/pyramidal"
@@ -70,29 +71,27 @@ def test_settings_carry_contact_caps_into_physics():
         tuning.parse_setting("0.005/4/4/pyramidal/16")
     paired = tuning.parse_setting("0.005/4/4/pyramidal/16/8/box-box=4+capsule-box=8")
     assert paired.key == "0.005/4/4/pyramidal/16/8/box-box=4+capsule-box=8"
-    assert paired.physics(world).pair_caps == (("box-box", 4), ("capsule-box", 8))
-    assert paired.physics(world).planar == ()
-    box_only = tuning.parse_setting("0.005/4/4/pyramidal/16/8/planar/box-box=4+capsule-box=8").physics(world)
+    assert paired.physics().pair_caps == (("box-box", 4), ("capsule-box", 8))
+    assert paired.physics().planar == ()
+    box_only = tuning.parse_setting("0.005/4/4/pyramidal/16/8/planar/box-box=4+capsule-box=8").physics()
     assert box_only.planar == ("box-box",)
     current = tuning.parse_setting("0.005/4/4/pyramidal/16/8/allplanar/box-box=4+capsule-box=8")
-    assert current.physics(world) == dataclasses.replace(world.IMAGINED, mjx_solver=())  # as C MuJoCo runs it
+    assert current.physics() == dataclasses.replace(IMAGINED, mjx_solver=())  # as C MuJoCo runs it
     assert current.key == tuning.Setting(*tuning.CURRENT).key
     assert "planar contacts" in current.label
     on_mjx = tuning.parse_setting("0.005/3/1/pyramidal/16/8/allplanar/box-box=4+capsule-box=8")
-    assert on_mjx.physics(world) == world.IMAGINED.on_mjx and on_mjx.key == tuning.Setting(*tuning.CURRENT_MJX).key
+    assert on_mjx.physics() == IMAGINED.on_mjx and on_mjx.key == tuning.Setting(*tuning.CURRENT_MJX).key
     import rollout_throughput
 
-    assert rollout_throughput.imagination_physics("0.005/3/1/16/8/allplanar/unrolled:cholesky/box-box=4+capsule-box=8",
-                                                  world) == world.IMAGINED.on_mjx
-    library = rollout_throughput.imagination_physics("0.005/3/1/16/8/allplanar/box-box=4+capsule-box=8", world)
-    assert library == dataclasses.replace(world.IMAGINED.on_mjx, unrolled=())
-    both = rollout_throughput.imagination_physics("0.005/3/1/16/8/unrolled:dot+cholesky", world)
+    assert rollout_throughput.imagination_physics("0.005/3/1/16/8/allplanar/unrolled:cholesky/box-box=4+capsule-box=8") == IMAGINED.on_mjx
+    library = rollout_throughput.imagination_physics("0.005/3/1/16/8/allplanar/box-box=4+capsule-box=8")
+    assert library == dataclasses.replace(IMAGINED.on_mjx, unrolled=())
+    both = rollout_throughput.imagination_physics("0.005/3/1/16/8/unrolled:dot+cholesky")
     assert both.unrolled == ("cholesky", "dot")
-    assert rollout_throughput.imagination_physics("0.005/4/4/16/8/planar/unrolled:cholesky/box-box=4+capsule-box=8",
-                                                  world) == box_only
+    assert rollout_throughput.imagination_physics("0.005/4/4/16/8/planar/unrolled:cholesky/box-box=4+capsule-box=8") == box_only
     for bad in ("0.005/4/4/box-box=4", "0.005/4/4/pyramidal/16/8/box-box"):
         with pytest.raises(ValueError):
-            tuning.parse_setting(bad).physics(world)
+            tuning.parse_setting(bad).physics()
 
 
 def test_mjx_rule_judges_by_the_mjx_accuracy():
@@ -204,12 +203,11 @@ def test_step_profile_loop_nudges_are_numerically_a_no_op():
 
 
 def test_settings_carry_the_chassis_collider():
-    from mjx_imagine import world
 
     s = tuning.parse_setting("0.005/4/4/pyramidal/16/24/capsule")
     assert s.key == "0.005/4/4/pyramidal/16/24/capsule" and "capsule chassis" in s.label
-    assert s.physics(world).chassis == "capsule"
-    assert tuning.parse_setting("0.005/4/4/pyramidal/16/24").physics(world).chassis == "box"
+    assert s.physics().chassis == "capsule"
+    assert tuning.parse_setting("0.005/4/4/pyramidal/16/24").physics().chassis == "box"
     with pytest.raises(ValueError, match="chassis"):
         tuning.parse_setting("0.005/4/4/pyramidal/16/24/sphere")
 
@@ -269,9 +267,9 @@ def test_warp_throughput_refuses_bad_input(capsys):
 
 
 def test_warp_throughput_names_the_missing_extra(capsys, monkeypatch):
-    from mjx_imagine import world
+    from mjx_imagine.physics import mjx_model
 
-    monkeypatch.setattr(world.import_mjx().warp, "WARP_INSTALLED", False)
+    monkeypatch.setattr(mjx_model.import_mjx().warp, "WARP_INSTALLED", False)
     import warp_throughput
 
     with pytest.raises(SystemExit) as e:

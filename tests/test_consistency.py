@@ -8,9 +8,11 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjx_imagine import consistency as C
-from mjx_imagine import constants, guards, world
+from mjx_imagine import constants, world
 from mjx_imagine import terrain as T
+from mjx_imagine.config import REAL
+from mjx_imagine.physics import guards, mjx_model
+from mjx_imagine.studies import consistency as C
 
 PX = constants.PIXELS_PER_METRE
 
@@ -18,7 +20,7 @@ PX = constants.PIXELS_PER_METRE
 @pytest.fixture(scope="module")
 def setup():
     """The study's model and start state on the rectangles terrain."""
-    _, model, start = C.study_setup(C.study_terrain("rectangles"), world.REAL, 0)
+    _, model, start = C.study_setup(C.study_terrain("rectangles"), REAL, 0)
     return model, start
 
 
@@ -30,7 +32,7 @@ def test_start_state_has_a_limb_on_an_obstacle(setup):
 
 def test_crop_keeps_every_obstacle_within_reach():
     whole = C.study_terrain("rectangles")
-    terrain, model, start = C.study_setup(whole, world.REAL, 0)
+    terrain, model, start = C.study_setup(whole, REAL, 0)
     assert 0 < len(terrain.obstacles) < len(whole.obstacles)
     x = start.data.qpos[0]
     for o in whole.obstacles:
@@ -239,7 +241,7 @@ def test_mjx_step_flags_nonfinite(setup):
     import jax.numpy as jnp
 
     model, start = setup
-    mjx = world.import_mjx()
+    mjx = mjx_model.import_mjx()
     mx = mjx.put_model(model)
     d = mjx.put_data(model, start.data)
     sat = jnp.zeros(model.nu, jnp.int32)

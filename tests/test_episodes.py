@@ -3,8 +3,11 @@
 import numpy as np
 import pytest
 
-from mjx_imagine import episodes, imagine, planner, terrain, window
-from mjx_imagine.planner import PlanConfig
+from mjx_imagine import terrain
+from mjx_imagine.config import PlanConfig
+from mjx_imagine.imagination import imagine, window
+from mjx_imagine.planning import batched as episodes
+from mjx_imagine.planning.episode import run_episode
 
 # Both paths run the same float32 program per robot (vmapped over the stacked robot axis or over one
 # population); XLA may fuse them differently, so real moves are compared to a tolerance, over a short
@@ -32,7 +35,7 @@ def runs(jobs):
     single = []
     for t, cfg in jobs:
         im = imagine.Imagination(t, cfg.imagined_physics, "mjx", slots=slots)
-        single.append(planner.run_episode(t, cfg, imagination=im))
+        single.append(run_episode(t, cfg, imagination=im))
     # floor = 4: the 11 robots compact to an axis of 4 whenever only the PSO episode plans.
     lowered, used, lower = [], set(), episodes._Stack._lower
 

@@ -7,7 +7,8 @@ import pytest
 from conftest import start_state
 from scipy.stats import spearmanr
 
-from mjx_imagine import constants, imagine
+from mjx_imagine import constants
+from mjx_imagine.imagination import imagine, kernel
 
 # Parity tolerances. Over 0.2 s float32 MJX and float64 C agree to well under a millimetre; over a
 # full second contacts amplify rounding differences, so we ask only that they rank candidates alike.
@@ -56,11 +57,11 @@ def test_non_finite_candidate_is_flagged_and_never_wins(flat):
     s = start_state(flat)
     im = imagine.Imagination(flat, backend="mjx")
     rates = np.array([[1.4, -1.4, 6.0, 5.8], [np.nan, 0, 0, 0], [0, 0, 0, 0]])
-    d0 = imagine.mjx_start(im.mx, im.template, s)
-    qpos, flagged, _ = imagine.imagine_mjx(im.mx, d0, jnp.asarray(rates, jnp.float32), im.steps_per_frame)
+    d0 = kernel.start_data(im.mx, im.template, s)
+    qpos, flagged, _ = kernel.imagine_population(im.mx, d0, jnp.asarray(rates, jnp.float32), im.steps_per_frame)
     flagged = np.asarray(flagged)
     assert flagged.tolist() == [False, True, False]
-    fitness = np.asarray(imagine.fitness_of(qpos[:, 0] - s.qpos[0], flagged))
+    fitness = np.asarray(kernel.fitness_of(qpos[:, 0] - s.qpos[0], flagged))
     assert fitness[1] == constants.WORST_FITNESS and np.argmax(fitness) == 0
 
 

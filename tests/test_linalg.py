@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from conftest import primitives
 
-from mjx_imagine import linalg, world
+from mjx_imagine.config import UNROLLED_KINDS, Physics
+from mjx_imagine.physics import linalg
 
 CLOSE = {"rtol": 1e-4, "atol": 1e-5}
 
@@ -91,5 +92,5 @@ def test_limits_and_failures_as_jax():
     with pytest.raises(ValueError, match="among"):
         linalg.unrolled(factor, ["qr"])
     with pytest.raises(ValueError, match="among"):
-        world.Physics(unrolled=("qr",))
-    assert tuple(linalg.KINDS) == world.UNROLLED_KINDS  # the names world.py checks without importing jax
+        Physics(unrolled=("qr",))
+    assert tuple(linalg.KINDS) == UNROLLED_KINDS  # the names world.py checks without importing jax

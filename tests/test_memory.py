@@ -9,9 +9,15 @@ import numpy as np
 import pytest
 from conftest import start_state
 
-from mjx_imagine import cli, imagine, planner, search, world
-from mjx_imagine.memory import Memory, MemoryFileError
-from mjx_imagine.planner import PlanConfig
+from mjx_imagine import world
+from mjx_imagine.config import PlanConfig
+from mjx_imagine.errors import InputError
+from mjx_imagine.imagination import imagine
+from mjx_imagine.planning import search
+from mjx_imagine.planning.cycle import plan_cycle
+from mjx_imagine.planning.episode import run_episode
+from mjx_imagine.planning.memory import Memory, MemoryFileError
+from mjx_imagine.planning.real import execute
 
 # Motions that move the robot forward from the settled start on flat ground (about 0.75 to 0.95 m
 # in one second; test_favourites_move_forward checks it), found by a uniform random search.
@@ -130,15 +136,15 @@ def test_malformed_memory_file_is_refused(tmp_path, case):
     with pytest.raises(MemoryFileError) as e:
         Memory.load(path)
     message = str(e.value)
-    assert isinstance(e.value, cli.BadInput) and "\n" not in message
+    assert isinstance(e.value, InputError) and "\n" not in message
     assert str(path) in message
 
 
 def test_missing_memory_file_and_bad_capacity_override(tmp_path):
-    with pytest.raises(cli.BadInput, match="does not exist"):
+    with pytest.raises(InputError, match="does not exist"):
         Memory.load(tmp_path / "nowhere.json")
     path = Memory(2, [([0, 0, 0, 0], 0.1)]).save(tmp_path / "m.json")
-    with pytest.raises(cli.BadInput, match="capacity"):
+    with pytest.raises(InputError, match="capacity"):
         Memory.load(path, capacity=0)
 
 
@@ -162,7 +168,7 @@ def test_malformed_memory_file_exits_2_through_the_cli(tmp_path):
 def test_seeded_candidates_are_evaluated_in_the_first_generation(flat, flat_cpu, algo):
     state = start_state(flat)
     seeds = np.array([[1.4, -1.4, 6.0, 5.8], [-3.3, 0.1, 2.7, -6.0]])
-    cycle = planner.plan_cycle(flat_cpu, state, jax.random.key(0), algo, generations=2,
+    cycle = plan_cycle(flat_cpu, state, jax.random.key(0), algo, generations=2,
                                population=5, seeds=seeds)
     assert cycle.first_rates.shape == (5, 4) and cycle.first_fitness.shape == (5,)
     np.testing.assert_array_equal(cycle.first_rates[:2], seeds.astype(np.float32))
@@ -171,7 +177,7 @@ def test_seeded_candidates_are_evaluated_in_the_first_generation(flat, flat_cpu,
     assert cycle.fitness >= cycle.first_fitness.max()  # the winner is at least the best seed
     # More seeds than robots: the first p are used.
     many = np.tile(seeds, (4, 1))
-    cycle = planner.plan_cycle(flat_cpu, state, jax.random.key(0), algo, 1, 3, seeds=many)
+    cycle = plan_cycle(flat_cpu, state, jax.random.key(0), algo, 1, 3, seeds=many)
     np.testing.assert_array_equal(cycle.first_rates, many[:3].astype(np.float32))
 
 
@@ -183,14 +189,14 @@ def test_favourites_move_forward(flat, flat_cpu):
     for rates in FAVOURITES:
         data = world.start(real_model)
         x0 = data.qpos[0]
-        planner.execute(real_model, data, rates)
+        execute(real_model, data, rates)
         assert data.qpos[0] - x0 > 0.7, rates
 
 
 @pytest.mark.parametrize("algo", sorted(search.SEARCHES))
 def test_run_with_a_memory_file_picks_a_favourite_first(flat, flat_cpu, favourites_file, algo):
     k = len(FAVOURITES)
-    rec = planner.run_episode(flat, PlanConfig(algo=algo, generations=1, population=k + 1,
+    rec = run_episode(flat, PlanConfig(algo=algo, generations=1, population=k + 1,
                                                backend="cpu", max_seconds=2,
                                                memory_file=str(favourites_file)),
                               imagination=flat_cpu)
@@ -206,7 +212,7 @@ def test_run_with_a_memory_file_picks_a_favourite_first(flat, flat_cpu, favourit
 
 
 def test_memory_and_warm_start_in_a_run(flat, flat_cpu):
-    rec = planner.run_episode(flat, PlanConfig(algo="de", generations=2, population=6, backend="cpu",
+    rec = run_episode(flat, PlanConfig(algo="de", generations=2, population=6, backend="cpu",
                                                max_seconds=4, memory=2, warm_start=True),
                               imagination=flat_cpu)
     plans = [m for m in rec["moves"] if m["kind"] == "plan"]
@@ -223,7 +229,7 @@ def test_memory_and_warm_start_in_a_run(flat, flat_cpu):
 
 
 def _plan_has_memory_flags() -> bool:
-    from mjx_imagine import plan
+    from mjx_imagine.cli import plan
 
     return any("--memory-file" in a.option_strings for a in plan.build_parser()._actions)
 
@@ -234,7 +240,7 @@ needs_plan_flags = pytest.mark.skipif(not _plan_has_memory_flags(),
 
 @needs_plan_flags
 def test_plan_refuses_a_malformed_memory_file_before_writing(tmp_path, capsys):
-    from mjx_imagine import plan
+    from mjx_imagine.cli import plan
 
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"capacity": 2, "entries": [{"rates": [0, 0, 0], "real_dx": 0.1}]}))
@@ -250,7 +256,7 @@ def test_plan_refuses_a_malformed_memory_file_before_writing(tmp_path, capsys):
 
 @needs_plan_flags
 def test_plan_saves_the_memory_and_a_later_run_carries_it(tmp_path, favourites_file):
-    from mjx_imagine import plan
+    from mjx_imagine.cli import plan
 
     k = len(FAVOURITES)
     out = tmp_path / "carried"

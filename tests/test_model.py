@@ -3,6 +3,8 @@ import numpy as np
 import pytest
 
 from mjx_imagine import world
+from mjx_imagine.config import CHASSIS_COLLIDERS, IMAGINED, Physics, describe
+from mjx_imagine.physics import mjx_model
 
 
 def test_masses_actuators_joints_gravity(flat):
@@ -34,10 +36,10 @@ def test_robot_never_touches_itself_and_finish_line_is_not_solid(flat):
 
 
 def test_knobs_reach_both_worlds(flat):
-    real = world.real_world(flat, world.Physics(gravity=4.0, friction=0.5, viscosity=0.1))
+    real = world.real_world(flat, Physics(gravity=4.0, friction=0.5, viscosity=0.1))
     assert real.opt.gravity[2] == -4.0 and real.opt.viscosity == 0.1
     assert np.all(real.geom_friction[:, 0] == 0.5)
-    mx = world.put_model(world.imagination_model(flat, world.Physics(gravity=7.0)))
+    mx = mjx_model.put_model(world.imagination_model(flat, Physics(gravity=7.0)))
     assert float(mx.opt.gravity[2]) == -7.0
 
 
@@ -48,22 +50,23 @@ def test_settled_start_is_at_rest(flat):
 
 
 def test_contact_caps_reach_the_mjx_model_and_bound_its_contacts():
-    from mjx_imagine import terrain, window
+    from mjx_imagine import terrain
+    from mjx_imagine.imagination import window
 
     rect = terrain.resolve("rectangles")
     slotted = window.slot_terrain(rect, window.slots_for(rect))
-    mjx = world.import_mjx()
-    uncapped = world.Physics(iterations=4, ls_iterations=4)
+    mjx = mjx_model.import_mjx()
+    uncapped = Physics(iterations=4, ls_iterations=4)
     plain = world.imagination_model(slotted, uncapped)
     assert plain.nnumeric == 0
-    capped = world.imagination_model(slotted, world.IMAGINED)
-    assert world.IMAGINED.max_contact_points >= 1 and world.IMAGINED.max_geom_pairs >= 1
-    assert capped.numeric("max_contact_points").data[0] == world.IMAGINED.max_contact_points
-    assert capped.numeric("max_geom_pairs").data[0] == world.IMAGINED.max_geom_pairs
+    capped = world.imagination_model(slotted, IMAGINED)
+    assert IMAGINED.max_contact_points >= 1 and IMAGINED.max_geom_pairs >= 1
+    assert capped.numeric("max_contact_points").data[0] == IMAGINED.max_contact_points
+    assert capped.numeric("max_geom_pairs").data[0] == IMAGINED.max_geom_pairs
     # The solver sees at most max_contact_points contacts instead of every potential one.
     n_plain = mjx.make_data(mjx.put_model(plain))._impl.contact.dist.shape[0]
     n_capped = mjx.make_data(mjx.put_model(capped))._impl.contact.dist.shape[0]
-    assert n_capped == world.IMAGINED.max_contact_points < n_plain
+    assert n_capped == IMAGINED.max_contact_points < n_plain
     # C MuJoCo ignores the caps: the real engine steps the capped model exactly as the plain one.
     a, b = world.start(plain), world.start(capped)
     np.testing.assert_array_equal(a.qpos, b.qpos)
@@ -73,15 +76,15 @@ def test_contact_caps_reach_the_mjx_model_and_bound_its_contacts():
                                  {"max_contact_points": 2.5}])
 def test_physics_refuses_bad_contact_caps(bad):
     with pytest.raises(ValueError, match=next(iter(bad))):
-        world.Physics(**bad)
+        Physics(**bad)
 
 
 def test_capsule_chassis_keeps_the_box_inertia_and_rests_at_the_box_height(flat):
     """Upside down on the floor (legs in the air), the chassis lies on its collider: a capsule as high
     as the box and as long, so both come to rest with the chassis centre one half-height up."""
     heights = {}
-    for chassis in world.CHASSIS_COLLIDERS:
-        m = world.real_world(flat, world.Physics(timestep=0.0025, chassis=chassis))
+    for chassis in CHASSIS_COLLIDERS:
+        m = world.real_world(flat, Physics(timestep=0.0025, chassis=chassis))
         assert m.body("chassis").mass[0] == 5.0
         np.testing.assert_allclose(m.body("chassis").inertia, [1 / 30, 0.120833, 0.120833], rtol=1e-4)
         d = mujoco.MjData(m)
@@ -97,25 +100,25 @@ def test_capsule_chassis_keeps_the_box_inertia_and_rests_at_the_box_height(flat)
 
 def test_physics_refuses_an_unknown_chassis_and_records_the_box_as_before():
     with pytest.raises(ValueError, match="chassis"):
-        world.Physics(chassis="sphere")
-    assert "chassis" not in world.describe(world.IMAGINED)  # stored sweeps still resume
-    assert world.describe(world.Physics(chassis="capsule"))["chassis"] == "capsule"
+        Physics(chassis="sphere")
+    assert "chassis" not in describe(IMAGINED)  # stored sweeps still resume
+    assert describe(Physics(chassis="capsule"))["chassis"] == "capsule"
 
 
 def test_mjx_solver_effort_reaches_the_mjx_model_only(flat):
     """Physics.mjx_solver sets MJX's solver iterations; C MuJoCo (the cpu backend) keeps its own."""
-    p = world.Physics(iterations=4, ls_iterations=4, mjx_solver=(3, 1))
+    p = Physics(iterations=4, ls_iterations=4, mjx_solver=(3, 1))
     m = world.imagination_model(flat, p)
     assert (m.opt.iterations, m.opt.ls_iterations) == (4, 4)
-    mx = world.put_model(m)
+    mx = mjx_model.put_model(m)
     assert (mx.opt.iterations, mx.opt.ls_iterations) == (3, 1)
-    assert p.on_mjx == world.Physics(iterations=3, ls_iterations=1)
-    same = world.put_model(world.imagination_model(flat, world.Physics(iterations=4, ls_iterations=4)))
+    assert p.on_mjx == Physics(iterations=3, ls_iterations=1)
+    same = mjx_model.put_model(world.imagination_model(flat, Physics(iterations=4, ls_iterations=4)))
     assert (same.opt.iterations, same.opt.ls_iterations) == (4, 4)
-    assert world.describe(p)["mjx_solver"] == [3, 1] and "mjx_solver" not in world.describe(world.Physics())
+    assert describe(p)["mjx_solver"] == [3, 1] and "mjx_solver" not in describe(Physics())
 
 
 @pytest.mark.parametrize("bad", [(3,), (0, 1), (3, 1, 1), (3.0, 1), 3, "31"])
 def test_physics_refuses_a_bad_mjx_solver(bad):
     with pytest.raises(ValueError, match="mjx_solver"):
-        world.Physics(mjx_solver=bad)
+        Physics(mjx_solver=bad)

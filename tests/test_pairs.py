@@ -11,12 +11,14 @@ import numpy as np
 import pytest
 from conftest import primitives
 
-from mjx_imagine import linalg, pairs, terrain, world
-from mjx_imagine import window as windowing
+from mjx_imagine import terrain, world
+from mjx_imagine.config import IMAGINED, PLANAR_PAIRS, Physics, describe
+from mjx_imagine.imagination import window as windowing
+from mjx_imagine.physics import linalg, mjx_model, pairs
 
 CAPS = (("box-box", 4), ("capsule-box", 8))
 # MJX's one cap, functions and Cholesky
-PLAIN = dataclasses.replace(world.IMAGINED, pair_caps=(), planar=(), unrolled=())
+PLAIN = dataclasses.replace(IMAGINED, pair_caps=(), planar=(), unrolled=())
 TOUCHING = 0.01  # m: a contact this close can act within a step or two
 STEPS = 40
 
@@ -53,14 +55,14 @@ def states(course):
 
 
 def batch(mx, qpos, qvel):
-    mjx = world.import_mjx()
+    mjx = mjx_model.import_mjx()
     d = mjx.make_data(mx)
     return jax.vmap(lambda q, v: d.replace(qpos=q, qvel=v))(
         jnp.asarray(qpos, d.qpos.dtype), jnp.asarray(qvel, d.qvel.dtype))
 
 
 def test_without_pair_caps_it_is_mjx_step(course, states):
-    mjx = world.import_mjx()
+    mjx = mjx_model.import_mjx()
     mx = mjx.put_model(slotted(course, PLAIN, 4.0))
     d = batch(mx, *(s[::8] for s in states))
 
@@ -78,8 +80,8 @@ def test_unrolled_is_mjx_step_rewritten(course, states):
     """The knob changes only the linear algebra: with the imagination's kinds written out, pairs.step
     is mjx.step rewritten by linalg.unrolled, bit for bit, and within float32 rounding of MJX's own
     after one step."""
-    mjx = world.import_mjx()
-    kinds = world.IMAGINED.unrolled
+    mjx = mjx_model.import_mjx()
+    kinds = IMAGINED.unrolled
     mx = mjx.put_model(slotted(course, dataclasses.replace(PLAIN, unrolled=kinds), 4.0))
     d = batch(mx, *(s[::8] for s in states))
     ours = jax.jit(jax.vmap(lambda d: pairs.step(mx, d)))(d)
@@ -92,7 +94,7 @@ def test_unrolled_is_mjx_step_rewritten(course, states):
 
 def traced(kinds):
     """The primitives of pairs.step on a small course with `kinds` written out (traced, not compiled)."""
-    mjx = world.import_mjx()
+    mjx = mjx_model.import_mjx()
     t = terrain.generate("rectangles", 0, length=3.0, count=3)
     mx = mjx.put_model(world.imagination_model(t, dataclasses.replace(PLAIN, unrolled=kinds)))
     return primitives(lambda d: pairs.step(mx, d), mjx.make_data(mx))
@@ -117,7 +119,7 @@ def test_unrolled_writes_out_the_kinds_the_model_names(library, kinds):
 
 def touching(model, qpos, qvel):
     """Per state, the sorted (dist, geom1, geom2) of its contacts closer than TOUCHING."""
-    mx = world.import_mjx().put_model(model)
+    mx = mjx_model.import_mjx().put_model(model)
     d = jax.jit(jax.vmap(lambda d: pairs._fwd_position(mx, d)))(batch(mx, qpos, qvel))
     c = d._impl.contact
     dist, geom = np.asarray(c.dist), np.asarray(c.geom)
@@ -137,30 +139,30 @@ def test_pair_caps_keep_every_touching_contact(course, states):
 
 
 def test_pair_caps_are_checked_and_recorded():
-    p = world.Physics(max_geom_pairs=16, max_contact_points=24, pair_caps={"box-capsule": 8, "box-box": 4})
+    p = Physics(max_geom_pairs=16, max_contact_points=24, pair_caps={"box-capsule": 8, "box-box": 4})
     assert p.pair_caps == (("box-box", 4), ("capsule-box", 8))  # MJX's type order, sorted
-    d = world.describe(p)
-    assert json.loads(json.dumps(d)) == d == world.describe(dataclasses.replace(p))
-    assert "pair_caps" not in world.describe(world.Physics())
+    d = describe(p)
+    assert json.loads(json.dumps(d)) == d == describe(dataclasses.replace(p))
+    assert "pair_caps" not in describe(Physics())
     model = world.imagination_model(terrain.generate("flat", 0, length=3.0), p)
     assert model.numeric("max_geom_pairs:capsule-box").data[0] == 8
     for bad in ({"box-plane": 2}, {"box": 2}, {"box-box": 0}):
         with pytest.raises(ValueError, match="pair cap"):
-            world.Physics(max_contact_points=24, pair_caps=bad)
+            Physics(max_contact_points=24, pair_caps=bad)
     with pytest.raises(ValueError, match="max_contact_points"):
-        world.Physics(pair_caps={"box-box": 4})
+        Physics(pair_caps={"box-box": 4})
 
 
 def test_planar_pairs_are_checked_and_recorded():
-    p = world.Physics(planar=["plane-box", "box-box"])
-    assert p.planar == ("box-box", "plane-box")  # world.PLANAR_PAIRS's order
-    d = world.describe(p)
+    p = Physics(planar=["plane-box", "box-box"])
+    assert p.planar == ("box-box", "plane-box")  # PLANAR_PAIRS's order
+    d = describe(p)
     assert json.loads(json.dumps(d)) == d and d["planar"] == ["box-box", "plane-box"]
-    assert "planar" not in world.describe(world.Physics())  # as recorded before the knob existed
+    assert "planar" not in describe(Physics())  # as recorded before the knob existed
     model = world.imagination_model(terrain.generate("flat", 0, length=3.0), p)
     assert model.numeric("planar:plane-box").data[0] == 1
     assert all(model.numeric(i).name != "planar:capsule-box" for i in range(model.nnumeric))
     for bad in ("box-box", ("sphere-box",)):
         with pytest.raises(ValueError, match="planar"):
-            world.Physics(planar=bad)
-    assert sorted(name for name, _ in pairs.PLANAR.values()) == sorted(world.PLANAR_PAIRS)  # each has its function
+            Physics(planar=bad)
+    assert sorted(name for name, _ in pairs.PLANAR.values()) == sorted(PLANAR_PAIRS)  # each has its function

@@ -9,7 +9,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjx_imagine import guards, imagine, planar, terrain, world
+from mjx_imagine import terrain, world
+from mjx_imagine.config import IMAGINED, PLANAR_PAIRS
+from mjx_imagine.imagination import imagine
+from mjx_imagine.physics import guards, mjx_model, planar
 from mjx_imagine.terrain import Obstacle, Terrain
 
 # Float32 against C MuJoCo's float64 on the same poses: measured 3e-7 m at most.
@@ -115,7 +118,7 @@ def test_planar_plane_box_gives_c_mujocos_contacts():
 
 
 def test_contact_frames_are_mjxs_for_normals_in_the_x_z_plane():
-    world.import_mjx()
+    mjx_model.import_mjx()
     from mujoco.mjx._src import math as mjx_math
 
     angle = np.random.default_rng(1).uniform(-np.pi, np.pi, 64)
@@ -130,7 +133,7 @@ def test_contact_frames_are_mjxs_for_normals_in_the_x_z_plane():
 
 def test_mjx_box_box_repeats_a_corner(ledge):
     # Why planar exists: MJX fills its 4 slots from a corner's 2 points, so the corner counts twice.
-    world.import_mjx()
+    mjx_model.import_mjx()
     from mujoco.mjx._src import collision_convex, mesh
     from mujoco.mjx._src.collision_types import GeomInfo
 
@@ -153,7 +156,7 @@ def test_mjx_box_box_repeats_a_corner(ledge):
 def test_mjx_plane_box_keeps_one_corner():
     # Why plane_box exists: MJX keeps the corners within 1 mm of the deepest, so a chassis tilted on
     # the floor rests on one corner where C MuJoCo (and planar) give it two.
-    mjx = world.import_mjx()
+    mjx = mjx_model.import_mjx()
     from mujoco.mjx._src import collision_driver
     from mujoco.mjx._src.types import GeomType
 
@@ -183,8 +186,8 @@ def test_planar_imagination_agrees_with_cpu(ledge):
     s = world.capture(data)
     rates = np.random.default_rng(0).uniform(-6, 6, (16, 4))
     # Both backends at C MuJoCo's solver effort, so that only the contacts differ.
-    physics = dataclasses.replace(world.IMAGINED, mjx_solver=())
-    assert physics.planar == world.PLANAR_PAIRS
+    physics = dataclasses.replace(IMAGINED, mjx_solver=())
+    assert physics.planar == PLANAR_PAIRS
     m = imagine.Imagination(ledge, physics, backend="mjx").imagine(s, rates, record=True)
     c = imagine.Imagination(ledge, physics, backend="cpu").imagine(s, rates, record=True)
     assert not m.flagged.any()

@@ -6,16 +6,21 @@ import sys
 
 import numpy as np
 import pytest
+from mujoco import rollout as mj_rollout
 
-from mjx_imagine import guards, planner, search, terrain, world
-from mjx_imagine.planner import PlanConfig
+from mjx_imagine import constants, terrain, world
+from mjx_imagine.config import PlanConfig
+from mjx_imagine.physics import guards
+from mjx_imagine.planning import search
+from mjx_imagine.planning.episode import WALL_CLOCK_FIELDS, run_episode
+from mjx_imagine.planning.real import execute, execute_stepwise, sector
 
 FLAT_LIMIT = 15.0  # real seconds to cross 3 m of flat ground with g = 3, p = 8
 
 
 @pytest.mark.parametrize("algo", sorted(search.SEARCHES))
 def test_crosses_flat_ground(flat, algo):
-    rec = planner.run_episode(flat, PlanConfig(algo=algo, generations=3, population=8, backend="cpu",
+    rec = run_episode(flat, PlanConfig(algo=algo, generations=3, population=8, backend="cpu",
                                                max_seconds=FLAT_LIMIT))
     assert rec["finished"], rec["real_seconds"]
     assert rec["real_seconds"] <= FLAT_LIMIT
@@ -26,7 +31,7 @@ def test_crosses_flat_ground(flat, algo):
 
 
 def test_stuck_rule_fires_in_a_trap(trap):
-    rec = planner.run_episode(trap, PlanConfig(generations=2, population=6, backend="cpu",
+    rec = run_episode(trap, PlanConfig(generations=2, population=6, backend="cpu",
                                                max_seconds=14))
     assert not rec["finished"] and rec["real_seconds"] == pytest.approx(14.0)
     assert rec["stuck_events"] >= 1
@@ -39,18 +44,18 @@ def test_stuck_rule_fires_in_a_trap(trap):
 
 def test_same_seed_same_record(flat):
     cfg = PlanConfig(algo="de", generations=2, population=5, backend="cpu", max_seconds=6, seed=3)
-    a, b = planner.run_episode(flat, cfg), planner.run_episode(flat, cfg)
+    a, b = run_episode(flat, cfg), run_episode(flat, cfg)
     for r in (a, b):
-        for k in planner.WALL_CLOCK_FIELDS:
+        for k in WALL_CLOCK_FIELDS:
             r.pop(k)
     assert a == b
-    c = planner.run_episode(flat, PlanConfig(algo="de", generations=2, population=5, backend="cpu",
+    c = run_episode(flat, PlanConfig(algo="de", generations=2, population=5, backend="cpu",
                                              max_seconds=6, seed=4))
     assert c["moves"][0]["rates"] != a["moves"][0]["rates"]
 
 
 def test_reverse_and_repeat_option(trap):
-    rec = planner.run_episode(trap, PlanConfig(generations=1, population=2, backend="cpu",
+    rec = run_episode(trap, PlanConfig(generations=1, population=2, backend="cpu",
                                                max_seconds=6, reverse_and_repeat=True))
     kinds = [m["kind"] for m in rec["moves"]]
     assert "reverse" in kinds
@@ -60,9 +65,9 @@ def test_reverse_and_repeat_option(trap):
 
 
 def test_sectors():
-    assert planner.sector(1, 0) == "right" and planner.sector(1, 1.5) == "right"
-    assert planner.sector(0, 1) == "up" and planner.sector(-1, 0) == "left"
-    assert planner.sector(0, -1) == "down" and planner.sector(1, -1.5) == "right"
+    assert sector(1, 0) == "right" and sector(1, 1.5) == "right"
+    assert sector(0, 1) == "up" and sector(-1, 0) == "left"
+    assert sector(0, -1) == "down" and sector(1, -1.5) == "right"
 
 
 def plan(*args):
@@ -117,14 +122,14 @@ def test_cli_bad_input(tmp_path, args):
 def test_guard_trip_rolls_back_and_replaces_the_move(flat, monkeypatch):
     # A guard that trips once, mid-way through the second real move.
     calls = {"n": 0}
-    real_trip = planner.guards.first_trip
+    real_trip = guards.first_trip
 
     def first_trip(*args):
         calls["n"] += 1
         return (50, "speed: injected") if calls["n"] == 2 else real_trip(*args)
 
-    monkeypatch.setattr(planner.guards, "first_trip", first_trip)
-    rec = planner.run_episode(flat, PlanConfig(generations=2, population=6, backend="cpu",
+    monkeypatch.setattr(guards, "first_trip", first_trip)
+    rec = run_episode(flat, PlanConfig(generations=2, population=6, backend="cpu",
                                                max_seconds=15))
     assert rec["finished"] and rec["guard_events"] == 1
     assert rec["guard_log"][0]["move"] == 1 and "injected" in rec["guard_log"][0]["reason"]
@@ -140,9 +145,9 @@ def test_rollout_execute_is_the_stepwise_loop(trip, monkeypatch):
     guards are tightened so that each kind of trip happens."""
     course = terrain.generate("rectangles", 2, length=8.0)
     models = [world.real_world(course), world.real_world(course, guard_sensors=True)]
-    assert not guards.has_sensors(models[0]) and guards.has_sensors(models[1])
+    assert not world.has_sensors(models[0]) and world.has_sensors(models[1])
     if trip == "speed":
-        monkeypatch.setattr(planner.constants, "MAX_SPEED", 3.0)
+        monkeypatch.setattr(constants, "MAX_SPEED", 3.0)
     elif trip == "penetration":
         monkeypatch.setattr(guards, "PENETRATION_LIMIT", -0.004)
     elif trip == "saturation":
@@ -155,8 +160,8 @@ def test_rollout_execute_is_the_stepwise_loop(trip, monkeypatch):
     for _ in range(6):
         rates = rng.uniform(-6, 6, 4)
         before = world.capture(datas[0])
-        (fa, ra), (fb, rb) = planner.execute_stepwise(models[0], datas[0], rates), \
-            planner.execute(models[1], datas[1], rates)
+        (fa, ra), (fb, rb) = execute_stepwise(models[0], datas[0], rates), \
+            execute(models[1], datas[1], rates)
         assert ra == rb and np.array_equal(fa, fb)
         reasons.append(ra)
         if ra is not None:  # rolled back, as Episode.finish does
@@ -176,20 +181,20 @@ def test_rollout_execute_agrees_on_divergence_and_early_stops(monkeypatch):
     datas = [world.start(m) for m in models]
     for d in datas:
         d.qvel[0] = 1e11  # beyond MuJoCo's mjMAXVAL: reset as diverging
-    a, b = planner.execute_stepwise(models[0], datas[0], [1, 2, 3, 4]), \
-        planner.execute(models[1], datas[1], [1, 2, 3, 4])
+    a, b = execute_stepwise(models[0], datas[0], [1, 2, 3, 4]), \
+        execute(models[1], datas[1], [1, 2, 3, 4])
     assert a[1] == b[1] == "nonfinite: MuJoCo reset a diverging simulation" and len(a[0]) == len(b[0]) == 0
 
     datas = [world.start(m) for m in models]
-    real_rollout = planner.mj_rollout.rollout
+    real_rollout = mj_rollout.rollout
 
     def stopped(*args, **kwargs):
         states, sensordata = real_rollout(*args, **kwargs)
         states[:, 100:] = states[:, 99:100]  # as rollout leaves a trajectory it stopped at a warning
         return states, sensordata
 
-    monkeypatch.setattr(planner.mj_rollout, "rollout", stopped)
-    a, b = planner.execute_stepwise(models[0], datas[0], [1, 2, 3, 4]), \
-        planner.execute(models[1], datas[1], [1, 2, 3, 4])
+    monkeypatch.setattr(mj_rollout, "rollout", stopped)
+    a, b = execute_stepwise(models[0], datas[0], [1, 2, 3, 4]), \
+        execute(models[1], datas[1], [1, 2, 3, 4])
     assert a[1] is None and b[1] is None and np.array_equal(a[0], b[0])
     assert np.array_equal(datas[0].qpos, datas[1].qpos) and datas[0].time == datas[1].time

@@ -7,8 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_imagine import search
 from mjx_imagine.constants import RATE_LIMIT
+from mjx_imagine.planning import search
 
 P, G = 12, 15
 TARGET = jnp.array([3.0, -2.0, 1.0, 4.5])

@@ -12,24 +12,31 @@ import pytest
 SCRIPT = textwrap.dedent("""
     import json
     import jax, jax.numpy as jnp
-    from mjx_imagine import episodes, imagine, planner, terrain, world
+    from mjx_imagine import terrain
+    from mjx_imagine.planning import batched as episodes
+    from mjx_imagine.imagination import imagine
+    from mjx_imagine.imagination import kernel
+    from mjx_imagine.config import PlanConfig
+    from mjx_imagine.planning.cycle import plan_cycle
+    from mjx_imagine.planning.episode import run_episode
+    from mjx_imagine import world
     t = terrain.generate("flat", 0, length=3.0)
     state = world.capture(world.start(world.imagination_model(t)))
     out = {"devices": len(jax.devices())}
     for n in (1, 4):
         im = imagine.Imagination(t, backend="mjx", devices=n)
         # p = 6 is not a multiple of 4 devices: padded inside, exactly 6 fitness values out.
-        c = planner.plan_cycle(im, state, jax.random.key(0), "de", 2, 6)
-        hlo = imagine.imagine_mjx.lower(im.mx, im.start(state), im.place(jnp.zeros((6, 4))),
+        c = plan_cycle(im, state, jax.random.key(0), "de", 2, 6)
+        hlo = kernel.imagine_population.lower(im.mx, im.start(state), im.place(jnp.zeros((6, 4))),
                                         im.steps_per_frame, False, im.sharding).as_text()
         out[n] = {"rates": c.rates.tolist(), "fitness": c.fitness,
                   "first_fitness": c.first_fitness.tolist(), "devices": im.devices,
                   "mesh": 0 if im.sharding is None else im.sharding.mesh.size,
                   "sharded_hlo": ('"population"=4' in hlo and "sharding_constraint" in hlo)}
     # Stacked episodes: 2 x 6 robots on one axis split over the 4 devices, against one by one.
-    jobs = [(t, planner.PlanConfig(algo="de", generations=2, population=6, backend="mjx",
+    jobs = [(t, PlanConfig(algo="de", generations=2, population=6, backend="mjx",
                                    max_seconds=1, seed=k)) for k in (0, 1)]
-    one = [planner.run_episode(t, c, imagination=imagine.Imagination(t, backend="mjx", devices=1))
+    one = [run_episode(t, c, imagination=imagine.Imagination(t, backend="mjx", devices=1))
            for t, c in jobs]
     stacked = episodes.run_batched(jobs, devices=4)
     out["stacked"] = {"devices": [r["devices"] for r in stacked],

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from mjx_imagine import terrain, trials
+from mjx_imagine import terrain
+from mjx_imagine.studies import trials
 
 # Short courses and tiny searches: every run takes well under a second on two CPU cores.
 GRID = ["--configs", "2x2,3x2", "--terrains", "flat", "--algos", "random,de", "--length", "1.5",

@@ -10,9 +10,15 @@ import numpy as np
 import pytest
 from conftest import start_state
 
-from mjx_imagine import calibrate, constants, guards, imagine, plan, planner, world
+from mjx_imagine import constants, world
+from mjx_imagine.cli import plan
+from mjx_imagine.config import IMAGINED
+from mjx_imagine.imagination import imagine
+from mjx_imagine.physics import guards, mjx_model
+from mjx_imagine.planning import calibrate
+from mjx_imagine.planning.cycle import plan_cycle, plan_cycle_mjx
 
-WARP = world.import_mjx().warp.WARP_INSTALLED
+WARP = mjx_model.import_mjx().warp.WARP_INSTALLED
 needs_warp = pytest.mark.skipif(not WARP, reason="warp-lang is not installed")
 
 # Float32 Warp against float64 C MuJoCo, the same timestep and solver effort: over the first 10
@@ -44,7 +50,7 @@ def test_warp_agrees_with_cpu(warp_obstacle, obstacle):
 @needs_warp
 def test_each_world_reads_its_own_deepest_contact(warp_obstacle, obstacle):
     # MuJoCo Warp pools the contacts of a batch; the guard must still see each robot's own.
-    im, mjx = warp_obstacle, world.import_mjx()
+    im, mjx = warp_obstacle, mjx_model.import_mjx()
     model, data = im.model, mujoco.MjData(im.model)
     free = world.capture(world.start(model)).qpos
     sunk = free.copy()
@@ -77,22 +83,22 @@ def test_a_full_contact_buffer_is_flagged(obstacle, monkeypatch):
 @needs_warp
 def test_plan_cycle_on_warp(warp_obstacle, obstacle):
     s = start_state(obstacle)
-    cycle = planner.plan_cycle(warp_obstacle, s, jax.random.PRNGKey(0), "de", 2, 8)
+    cycle = plan_cycle(warp_obstacle, s, jax.random.PRNGKey(0), "de", 2, 8)
     assert np.all(np.abs(cycle.last_rates) <= constants.RATE_LIMIT)
     # The winner's fitness is what the imagination gives it when asked again.
     again = warp_obstacle.imagine(s, np.clip(cycle.rates, -6, 6)[None].repeat(8, 0)).fitness
     np.testing.assert_allclose(again, cycle.fitness, atol=1e-4)
     assert cycle.fitness >= cycle.first_fitness.max() - 1e-6
     # Calibration puts new knobs into the Warp model again; the compiled cycle serves it unchanged.
-    compiled = planner.plan_cycle_mjx._cache_size()
+    compiled = plan_cycle_mjx._cache_size()
     calibrate.apply(warp_obstacle, dataclasses.replace(warp_obstacle.physics, gravity=5.0))
-    weaker = planner.plan_cycle(warp_obstacle, s, jax.random.PRNGKey(0), "de", 2, 8)
-    assert planner.plan_cycle_mjx._cache_size() == compiled and weaker.fitness != cycle.fitness
-    calibrate.apply(warp_obstacle, world.IMAGINED)
+    weaker = plan_cycle(warp_obstacle, s, jax.random.PRNGKey(0), "de", 2, 8)
+    assert plan_cycle_mjx._cache_size() == compiled and weaker.fitness != cycle.fitness
+    calibrate.apply(warp_obstacle, IMAGINED)
 
 
 def test_warp_backend_without_warp_lang_exits_2(monkeypatch, capsys, tmp_path):
-    monkeypatch.setattr(world.import_mjx().warp, "WARP_INSTALLED", False)
+    monkeypatch.setattr(mjx_model.import_mjx().warp, "WARP_INSTALLED", False)
     with pytest.raises(SystemExit) as e:
         plan.main(["--terrain", "flat", "--backend", "warp", "--out", str(tmp_path / "run")])
     err = capsys.readouterr().err

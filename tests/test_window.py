@@ -5,7 +5,9 @@ import jax
 import numpy as np
 import pytest
 
-from mjx_imagine import imagine, planner, terrain, window, world
+from mjx_imagine import terrain, world
+from mjx_imagine.imagination import imagine, window
+from mjx_imagine.planning.cycle import plan_cycle, plan_cycle_mjx
 
 # The same geoms in the same places, the rest parked far away: only the order of contacts in the
 # float32 solve differs. Over one second, contact-rich motion amplifies that rounding, so most
@@ -59,11 +61,11 @@ def test_window_is_smaller_than_the_course(course, both):
 def test_moving_the_window_does_not_recompile(course, both):
     _, im = both
     key = jax.random.key(0)
-    planner.plan_cycle(im, dropped_at(course, 1.0), key, "random", 1, P)
-    before = planner.plan_cycle_mjx._cache_size()
+    plan_cycle(im, dropped_at(course, 1.0), key, "random", 1, P)
+    before = plan_cycle_mjx._cache_size()
     for x in (2.5, 4.0, 9.0):
         s = dropped_at(course, x)
-        c = planner.plan_cycle(im, s, key, "random", 1, P)
+        c = plan_cycle(im, s, key, "random", 1, P)
         assert im.window.centre == pytest.approx(s.qpos[0] + im.offset[0])
         assert np.isfinite(c.fitness)
-    assert planner.plan_cycle_mjx._cache_size() == before
+    assert plan_cycle_mjx._cache_size() == before

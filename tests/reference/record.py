@@ -16,6 +16,8 @@ import subprocess
 import sys
 import tempfile
 
+from mjx_imagine.config import IMAGINED, REAL
+
 HERE = pathlib.Path(__file__).resolve().parent
 # Fields that measure the machine, not the robot: dropped before comparing.
 MACHINE_FIELDS = {"wall_seconds", "planning_wall_seconds", "device", "session", "ended_at",
@@ -46,16 +48,18 @@ def episode(kind: str, kwargs: dict) -> dict:
     """One episode's run record (wall-clock fields stripped)."""
     import dataclasses
 
-    from mjx_imagine import planner, terrain, world
+    from mjx_imagine import terrain
+    from mjx_imagine.config import PlanConfig
+    from mjx_imagine.planning.episode import run_episode
 
     kwargs = dict(kwargs)
     imagined = kwargs.pop("imagined", {})
     both = kwargs.pop("both", {})
-    config = planner.PlanConfig(
-        real_physics=dataclasses.replace(world.REAL, **both),
-        imagined_physics=dataclasses.replace(world.IMAGINED, **both, **imagined),
+    config = PlanConfig(
+        real_physics=dataclasses.replace(REAL, **both),
+        imagined_physics=dataclasses.replace(IMAGINED, **both, **imagined),
         **SIZE, **kwargs)
-    return strip(planner.run_episode(terrain.resolve(kind), config))
+    return strip(run_episode(terrain.resolve(kind), config))
 
 
 def command(*args: str) -> pathlib.Path:

@@ -1,15 +1,13 @@
 """Planning by imagination: the paper's Algorithm 1, the real-world loop.
 
 Before every one-second move the robot copies its real state into the imagination, searches motor
-rates over g generations of p imagined robots, and executes the fittest rates in the real world (C
-MuJoCo, float64). When it is stuck it moves randomly to get free. `run_episode` returns the record
-that `python -m mjx_imagine.plan` writes as run.json.
+rates over g generations of p imagined robots (cycle.py), and executes the fittest rates in the real
+world (real.py: C MuJoCo, float64). When it is stuck it moves randomly to get free. `run_episode`
+returns the record that `python -m mjx_imagine.plan` writes as run.json.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import functools
 import math
 import os
 import sys
@@ -17,188 +15,15 @@ import time
 from typing import Callable, NamedTuple
 
 import jax
-import jax.numpy as jnp
-import mujoco
 import numpy as np
-from mujoco import rollout as mj_rollout
 
-from mjx_imagine import __version__, constants, guards, imagine, search, world
+from mjx_imagine import __version__, constants, world
+from mjx_imagine.config import PlanConfig, describe
+from mjx_imagine.imagination.imagine import Imagination, chassis_offset
+from mjx_imagine.planning import search
+from mjx_imagine.planning.cycle import Cycle, plan_cycle
+from mjx_imagine.planning.real import execute, sector
 from mjx_imagine.terrain import Terrain
-
-
-@dataclasses.dataclass(frozen=True)
-class PlanConfig:
-    algo: str = "random"
-    generations: int = 4
-    population: int = 32
-    seed: int = 0
-    backend: str = "auto"
-    max_seconds: float = 300.0  # the time cap in real seconds
-    real_physics: world.Physics = world.REAL
-    imagined_physics: world.Physics = world.IMAGINED
-    reverse_and_repeat: bool = False  # the paper's early behaviour, off for its trials
-    memory: int = 0  # K favourite motions seeded into every cycle's first generation (0 = off)
-    memory_file: str | None = None  # favourite motions carried over from an earlier run
-    warm_start: bool = False  # seed the previous cycle's winner (and DE/PSO: its population)
-    calibrate: bool = False  # estimate the imagination's physics from every real move
-
-    def __post_init__(self):
-        if self.algo not in search.SEARCHES:
-            raise ValueError(f"unknown algo {self.algo!r} (choose from {', '.join(search.SEARCHES)})")
-        if self.generations < 1 or self.population < 1:
-            raise ValueError("generations and population must be >= 1")
-        imagine.resolve_backend(self.backend)  # an unknown one, or warp without warp-lang, is refused
-        if not (self.max_seconds > 0 and math.isfinite(self.max_seconds)):
-            raise ValueError("max_seconds must be a positive number")
-
-
-class Cycle(NamedTuple):
-    """One planning cycle's outcome."""
-
-    rates: np.ndarray  # (4,) the fittest rates I_F
-    fitness: float  # their imagined dx
-    history: np.ndarray  # (g,) best fitness after each generation
-    last_rates: np.ndarray  # (p, 4) the final generation (for drawing the imagined population)
-    first_rates: np.ndarray  # (p, 4) the first generation (seeded candidates included)
-    first_fitness: np.ndarray  # (p,) its fitness
-
-
-# ------------------------------------------------------------------------------------------------
-# One planning cycle
-
-
-@functools.partial(jax.jit, static_argnames=("algo", "generations", "population", "steps_per_frame",
-                                             "sharding"))
-def plan_cycle_mjx(mx, d0, key, seeds, mask, algo: str, generations: int, population: int,
-                   steps_per_frame: int, sharding=None):
-    """All g generations of one planning cycle as one jitted function on the mjx backend; with a
-    sharding, each generation's rollout is split over the devices (the search's ask/tell run on the
-    same arrays unchanged)."""
-    s = search.make(algo)
-    k_init, key = jax.random.split(key)
-    state = search.seed(s.init(k_init, population), seeds, mask)
-
-    def generation(state, k):
-        k_ask, k_tell = jax.random.split(k)
-        rates, state = s.ask(k_ask, state)
-        qpos, flagged, _ = imagine.rollout_population(mx, d0, rates, steps_per_frame, False, sharding)
-        fitness = imagine.fitness_of(qpos[:, 0] - d0.qpos[0], flagged)
-        state = s.tell(k_tell, rates, fitness, state)
-        return state, (state.best_fitness, rates, fitness)
-
-    state, (history, rates, fitness) = jax.lax.scan(generation, state,
-                                                    jax.random.split(key, generations))
-    return state.best_rates, state.best_fitness, history, state.population, rates[0], fitness[0]
-
-
-@functools.lru_cache(maxsize=None)
-def _jitted(algo: str):
-    s = search.make(algo)
-    return jax.jit(s.init, static_argnums=1), jax.jit(s.ask), jax.jit(s.tell)
-
-
-def seed_arrays(seeds, population: int):
-    """(p, 4) seeds and (p,) mask from up to p known rate vectors (None or (k, 4))."""
-    padded = np.zeros((population, constants.N_MOTORS), np.float32)
-    mask = np.zeros(population, bool)
-    if seeds is not None and len(seeds):
-        seeds = np.asarray(seeds, np.float32)[:population]
-        padded[:len(seeds)], mask[:len(seeds)] = seeds, True
-    return jnp.asarray(padded), jnp.asarray(mask)
-
-
-def plan_cycle(imagination: imagine.Imagination, state: world.State, key, algo: str,
-               generations: int, population: int, seeds=None) -> Cycle:
-    """Search g generations of p imagined robots from `state`; returns the fittest.
-
-    seeds: optional (k, 4) rate vectors placed in the first generation (k <= p are used)."""
-    padded, mask = seed_arrays(seeds, population)
-    if imagination.backend in ("mjx", "warp"):
-        d0 = imagination.start(state, population)
-        key, padded, mask = imagination.place((key, padded, mask))
-        out = plan_cycle_mjx(imagination.mx, d0, key, padded, mask, algo, generations, population,
-                             imagination.steps_per_frame, imagination.sharding)
-        rates, fitness, history, last, first, first_fitness = (np.asarray(a, np.float64) for a in out)
-        return Cycle(rates, float(fitness), history, last, first, first_fitness)
-    init, ask, tell = _jitted(algo)
-    k_init, key = jax.random.split(key)
-    s = search.seed(init(k_init, population), padded, mask)
-    history, first = [], None
-    for k in jax.random.split(key, generations):
-        k_ask, k_tell = jax.random.split(k)
-        rates, s = ask(k_ask, s)
-        # float32 rates from JAX can round a hair past 6 when widened; clip to the exact bounds.
-        rates_np = np.clip(np.asarray(rates, np.float64), -constants.RATE_LIMIT, constants.RATE_LIMIT)
-        fitness = imagination.imagine(state, rates_np).fitness
-        s = tell(k_tell, rates, jnp.asarray(fitness, jnp.float32), s)
-        history.append(float(s.best_fitness))
-        first = first or (rates_np, fitness)
-    return Cycle(np.asarray(s.best_rates, np.float64), float(s.best_fitness), np.array(history),
-                 np.asarray(s.population, np.float64), *first)
-
-
-# ------------------------------------------------------------------------------------------------
-# The real world
-
-
-def sector(dx: float, dz: float) -> str:
-    """Fig. 2: the direction of a move; the rightward sector is the widest."""
-    angle = math.degrees(math.atan2(dz, dx)) % 360.0
-    if angle <= constants.RIGHT_HALF_ANGLE or angle >= 360.0 - constants.RIGHT_HALF_ANGLE:
-        return "right"
-    if angle <= constants.UP_LEFT_BOUNDARY:
-        return "up"
-    if angle <= 360.0 - constants.UP_LEFT_BOUNDARY:
-        return "left"
-    return "down"
-
-
-def execute(model: mujoco.MjModel, data: mujoco.MjData, rates):
-    """Runs the real world for one second with `rates`, the guards checking every physics step.
-    Returns (qpos at each 50 Hz frame (50, nq), None), or (the frames before the first failing step,
-    reason) if a guard trips; the caller then rolls the data back.
-
-    A model with the guards' sensors (world.real_world(..., guard_sensors=True)) runs the second as
-    one mujoco.rollout call, C from start to end, and the guards are applied to every step
-    afterwards (guards.first_trip): the same motion, the same trips and reasons as checking after
-    each step from Python, in a third of the time. Other models are stepped one step at a time."""
-    if not guards.has_sensors(model):
-        return execute_stepwise(model, data, rates)
-    nstep = round(constants.MOVE_SECONDS / model.opt.timestep)
-    full = mujoco.mjtState.mjSTATE_FULLPHYSICS
-    state = np.empty(mujoco.mj_stateSize(model, full))
-    mujoco.mj_getState(model, data, state, full)
-    warmstart = data.qacc_warmstart.copy()
-    control = np.broadcast_to(np.asarray(rates, np.float64), (1, nstep, model.nu))
-    states, sensordata = mj_rollout.rollout(model, data, state[None], control,
-                                            initial_warmstart=warmstart[None])
-    reset = guards.diverged(data)  # rollout starts from a reset MjData: the second's own warnings
-    if not reset and states[0, -1, 0] != guards.step_times(state[0], model.opt.timestep, nstep)[-1]:
-        # rollout stopped early at a warning the guards do not judge: redo the second step by step.
-        mujoco.mj_setState(model, data, state, full)
-        data.qacc_warmstart[:] = warmstart
-        return execute_stepwise(model, data, rates)
-    step, reason = guards.first_trip(model, states[0], sensordata[0], state[0], reset)
-    spf = nstep // constants.FRAME_RATE
-    frames = states[0, spf - 1::spf, 1:1 + model.nq]
-    return (frames, None) if reason is None else (frames[:step // spf], reason)
-
-
-def execute_stepwise(model: mujoco.MjModel, data: mujoco.MjData, rates):
-    """execute() one physics step at a time, guards.check() after each (stops at the first trip)."""
-    steps_per_frame = round(constants.MOVE_SECONDS / model.opt.timestep) // constants.FRAME_RATE
-    data.ctrl[:] = rates
-    frames = np.empty((constants.FRAME_RATE, model.nq))
-    saturated = guards.fresh(model)
-    for f in range(constants.FRAME_RATE):
-        for _ in range(steps_per_frame):
-            mujoco.mj_step(model, data)
-            ok, reason, saturated = guards.check(model, data, saturated)
-            if not ok:
-                return frames[:f], reason
-        frames[f] = data.qpos
-    return frames, None
-
 
 GUARD_RETRIES = 3  # replacement moves tried after a guard trips, before standing still for a second
 
@@ -222,7 +47,7 @@ class Episode:
     """
 
     def __init__(self, terrain: Terrain, config: PlanConfig = PlanConfig(),
-                 imagination: imagine.Imagination | None = None,
+                 imagination: Imagination | None = None,
                  progress: Callable[[str], None] | None = None,
                  on_move: Callable[..., None] | None = None):
         self.wall0 = time.perf_counter()
@@ -231,7 +56,7 @@ class Episode:
         self.progress, self.on_move = progress, on_move
         self.real_model = world.real_world(terrain, config.real_physics, guard_sensors=True)
         self.data = world.start(self.real_model)
-        self.offset = imagine.chassis_offset(self.real_model)
+        self.offset = chassis_offset(self.real_model)
         self.key = jax.random.key(config.seed)
         self.moves: list[dict] = []
         self.stuck = self.stuck_events = self.recovery_left = 0
@@ -241,12 +66,12 @@ class Episode:
         self.previous: Cycle | None = None
         self.memory = self.calibrator = None
         if config.memory or config.memory_file:
-            from mjx_imagine import memory as favourites
+            from mjx_imagine.planning import memory as favourites
 
             self.memory = (favourites.Memory.load(config.memory_file, config.memory or None)
                            if config.memory_file else favourites.Memory(config.memory))
         if config.calibrate:
-            from mjx_imagine import calibrate
+            from mjx_imagine.planning import calibrate
 
             self.calibrator = calibrate.Calibrator(terrain, config.imagined_physics)
         self._next = None
@@ -359,7 +184,7 @@ class Episode:
         real_seconds = self.real_seconds if self.finished else float(self.data.time)
         extra = {} if self.memory is None else {"memory": self.memory.to_dict()}
         if self.calibrator is not None:
-            from mjx_imagine import calibrate
+            from mjx_imagine.planning import calibrate
 
             extra["calibration"] = calibrate.settings(self.calibrator)
         return extra | {
@@ -386,8 +211,8 @@ class Episode:
             "guard_log": self.guard_log,
             "reverse_and_repeat": config.reverse_and_repeat,
             "max_seconds": config.max_seconds,
-            "physics": {"real": world.describe(config.real_physics),
-                        "imagined": world.describe(config.imagined_physics)},
+            "physics": {"real": describe(config.real_physics),
+                        "imagined": describe(config.imagined_physics)},
             "pixels_per_metre": constants.PIXELS_PER_METRE,
             "fidelity": fidelity(self.moves),
             "moves": self.moves,
@@ -397,13 +222,13 @@ class Episode:
 def run_episode(terrain: Terrain, config: PlanConfig = PlanConfig(),
                 progress: Callable[[str], None] | None = None,
                 on_move: Callable[..., None] | None = None,
-                imagination: imagine.Imagination | None = None) -> dict:
+                imagination: Imagination | None = None) -> dict:
     """Algorithm 1 from the start line to the finish line (or the time cap); returns the run record.
 
     on_move(move, real_frames (50, nq), ghost_frames (p, 50, nq) | None, fittest_index | None) is
     called after every real move (the video recorder uses it); ghosts are imagined only then.
     """
-    imagination = imagination or imagine.Imagination(terrain, config.imagined_physics, config.backend)
+    imagination = imagination or Imagination(terrain, config.imagined_physics, config.backend)
     episode = Episode(terrain, config, imagination, progress, on_move)
     while not episode.done:
         request = episode.begin()

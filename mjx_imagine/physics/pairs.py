@@ -9,12 +9,12 @@ at most. And a box slot's bounding sphere is a poor guide to which pairs are nea
 obstacle's 0.8 m depth, and a long, low box's sphere reaches far above it.
 
 `step` is MJX's step, stage for stage, with a collision stage that reads a cap for each pair of
-geom types (`world.Physics.pair_caps`, stored as numerics such as `max_geom_pairs:box-box`). It
+geom types (`Physics.pair_caps`, stored as numerics such as `max_geom_pairs:box-box`). It
 ranks the pairs of a group so capped by the exact distance from the other geom's centre to the box,
 less the other geom's bounding sphere: a lower bound on the gap, as the spheres' is, but a much
 tighter one. Groups without a cap of their own are culled as MJX culls them, so without pair caps
 this computes what mjx.step computes, bit for bit (tests/test_pairs.py): that also guards this copy
-of MJX's stage order against a change in MJX. The groups named in `world.Physics.planar` run
+of MJX's stage order against a change in MJX. The groups named in `Physics.planar` run
 planar.py's functions in place of MJX's: box_box, capsule_box and plane_box.
 """
 
@@ -25,24 +25,25 @@ import itertools
 import jax
 import jax.numpy as jnp
 
-from mjx_imagine import linalg, planar, world
+from mjx_imagine.config import PAIR_CAP_PREFIX, PAIR_TYPES, PLANAR_PREFIX, UNROLLED_PREFIX
+from mjx_imagine.physics import linalg, mjx_model, planar
 
-world.import_mjx()  # mujoco.mjx's warp notice, swallowed before the private modules below import it
+mjx_model.import_mjx()  # mujoco.mjx's warp notice, swallowed before the private modules below import it
 from mujoco.mjx._src import collision_driver, constraint, forward, sensor, smooth, solver  # noqa: E402
 from mujoco.mjx._src.types import GeomType, IntegratorType  # noqa: E402
 
 GEOM_TYPES = {"sphere": GeomType.SPHERE, "capsule": GeomType.CAPSULE, "box": GeomType.BOX}
-# The groups that world.Physics.planar can hand to planar.py: (its name there, the function).
+# The groups that Physics.planar can hand to planar.py: (its name there, the function).
 PLANAR = {(GeomType.BOX, GeomType.BOX): ("box-box", planar.box_box),
           (GeomType.CAPSULE, GeomType.BOX): ("capsule-box", planar.capsule_box),
           (GeomType.PLANE, GeomType.BOX): ("plane-box", planar.plane_box)}
 
 
 def _caps(m) -> dict:
-    """{MJX group key types: cap} from the model's pair-cap numerics (world.Physics.pair_caps)."""
+    """{MJX group key types: cap} from the model's pair-cap numerics (Physics.pair_caps)."""
     out = {}
-    for a, b in itertools.combinations_with_replacement(world.PAIR_TYPES, 2):
-        cap = collision_driver._numeric(m, f"{world.PAIR_CAP_PREFIX}{a}-{b}")
+    for a, b in itertools.combinations_with_replacement(PAIR_TYPES, 2):
+        cap = collision_driver._numeric(m, f"{PAIR_CAP_PREFIX}{a}-{b}")
         if cap > -1:
             out[(GEOM_TYPES[a], GEOM_TYPES[b])] = cap
     return out
@@ -78,7 +79,7 @@ def collision(m, d):
             _, keep = jax.lax.top_k(-gap, k=cap)
             contact = jax.tree_util.tree_map(lambda x, keep=keep: x[keep], contact)
         func = collision_driver._COLLISION_FUNC[key.types]
-        if types in PLANAR and collision_driver._numeric(m, world.PLANAR_PREFIX + PLANAR[types][0]) == 1:
+        if types in PLANAR and collision_driver._numeric(m, PLANAR_PREFIX + PLANAR[types][0]) == 1:
             func = PLANAR[types][1]
         dist, pos, frame = func(m, d, key, contact.geom)
         if func.ncon > 1:  # one entry per contact point the function returns
@@ -106,8 +107,8 @@ def collision(m, d):
 
 def unrolled(m, fn):
     """fn(m, d) as a function of d, with the small linear algebra the model names written out
-    (world.Physics.unrolled, linalg.py)."""
-    kinds = [k for k in linalg.KINDS if collision_driver._numeric(m, world.UNROLLED_PREFIX + k) == 1]
+    (Physics.unrolled, linalg.py)."""
+    kinds = [k for k in linalg.KINDS if collision_driver._numeric(m, UNROLLED_PREFIX + k) == 1]
     return linalg.unrolled(lambda d: fn(m, d), kinds) if kinds else lambda d: fn(m, d)
 
 
@@ -126,7 +127,7 @@ def _fwd_position(m, d):
 
 def step(m, d):
     """mjx.step (Euler integrator, JAX implementation) with `collision` as its collision stage, and
-    its small linear algebra written out if the model asks for it (world.Physics.unrolled)."""
+    its small linear algebra written out if the model asks for it (Physics.unrolled)."""
     if m.opt.integrator != IntegratorType.EULER:
         raise ValueError("the imagination integrates with Euler")
     return unrolled(m, _step)(d)

@@ -63,6 +63,7 @@ import mujoco
 import numpy as np
 
 from mjx_imagine import constants, world
+from mjx_imagine.physics import mjx_model
 
 PENETRATION_LIMIT = -0.05  # m: a contact deeper than this is a limb through an obstacle
 SATURATION_SECONDS = 0.5  # s: a motor at its force limit longer than this without a break
@@ -179,28 +180,6 @@ def check(model: mujoco.MjModel, data: mujoco.MjData, saturated_steps):
 # ------------------------------------------------------------------------------------------------
 # CPU after the fact: one mujoco.rollout of the real world, with the guards' sensors
 
-CONTACT_SENSOR = "guard_contact"
-FORCE_SENSOR = "guard_force"  # + actuator index
-_FOUND, _DIST, _MINDIST = 1, 8, 1  # the contact sensor's data bits and its reduction (mjtConDataField)
-
-
-def add_sensors(spec: mujoco.MjSpec) -> None:
-    """Sensors for what check() reads and mujoco.rollout does not return: the deepest contact (a
-    contact sensor matching every contact, its count and the smallest distance) and each motor's
-    force. Sensors read the physics without changing it."""
-    contact = spec.add_sensor()
-    contact.name, contact.type = CONTACT_SENSOR, mujoco.mjtSensor.mjSENS_CONTACT
-    contact.intprm = [_FOUND | _DIST, _MINDIST, 1]
-    for i, actuator in enumerate(spec.actuators):
-        force = spec.add_sensor()
-        force.name, force.type = f"{FORCE_SENSOR}{i}", mujoco.mjtSensor.mjSENS_ACTUATORFRC
-        force.objtype, force.objname = mujoco.mjtObj.mjOBJ_ACTUATOR, actuator.name
-
-
-def has_sensors(model: mujoco.MjModel) -> bool:
-    return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, CONTACT_SENSOR) >= 0
-
-
 def first_trip(model: mujoco.MjModel, states, sensordata, time0: float, reset: bool):
     """The first step of one rollout at which check() fails -> (step index, reason), or (None, None).
 
@@ -229,14 +208,14 @@ def first_trip(model: mujoco.MjModel, states, sensordata, time0: float, reset: b
     if fast.any():
         k = int(np.argmax(fast))
         first[SPEED] = (k, f"speed: |qvel| = {speed[k]:.3g} > {constants.MAX_SPEED:g}")
-    c = model.sensor(CONTACT_SENSOR).adr[0]
+    c = model.sensor(world.CONTACT_SENSOR).adr[0]
     found, dist = sensordata[:, c], sensordata[:, c + 1]
     depth = np.where(found > 0, np.minimum(dist, 0.0), 0.0)
     deep = depth < PENETRATION_LIMIT
     if deep.any():
         k = int(np.argmax(deep))
         first[PENETRATION] = (k, f"penetration: contact {depth[k]:.3g} m < {PENETRATION_LIMIT:g} m")
-    adr = [model.sensor(f"{FORCE_SENSOR}{i}").adr[0] for i in range(model.nu)]
+    adr = [model.sensor(f"{world.FORCE_SENSOR}{i}").adr[0] for i in range(model.nu)]
     run = saturated_runs(at_limit(model, sensordata[:, adr]))
     long = run.max(axis=1, initial=0) * dt > SATURATION_SECONDS
     if long.any():
@@ -274,7 +253,7 @@ def penetration(d):
     """The deepest contact distance (<= 0, m); mjx keeps inactive candidates at dist > 0. MuJoCo
     Warp keeps the contacts of every world of a batch in one buffer, so on Warp data each world
     reads its own from the contact sensor of add_sensors, which must come first (sensordata[:2])."""
-    if world.is_warp(d):
+    if mjx_model.is_warp(d):
         found, dist = d.sensordata[0], d.sensordata[1]
         return jnp.where(found > 0, jnp.minimum(dist, 0.0), 0.0)
     dist = _contact(d).dist

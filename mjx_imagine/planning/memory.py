@@ -27,15 +27,14 @@ import pathlib
 
 import numpy as np
 
-from mjx_imagine import cli
 from mjx_imagine.constants import N_MOTORS, RATE_LIMIT
+from mjx_imagine.errors import MemoryFileError
+from mjx_imagine.io import read_json
 
 FORMAT = "mjx_imagine.memory/1"
 MAX_CAPACITY = 1024  # far above any population the planner uses; keeps a memory file small
 
 
-class MemoryFileError(cli.BadInput):
-    """A memory file that is missing or malformed (the CLI exits 2 with this one-line message)."""
 
 
 def _capacity(value) -> int:
@@ -179,11 +178,11 @@ class Memory:
 
     @classmethod
     def load(cls, path, capacity: int | None = None) -> "Memory":
-        """Reads a memory file; raises MemoryFileError (a cli.BadInput: exit 2) with one clear line
+        """Reads a memory file; raises MemoryFileError (an InputError: exit 2) with one clear line
         for a missing, unreadable or malformed file or a bad capacity. capacity=None keeps the
         file's."""
         path = pathlib.Path(path)
-        d = cli.read_json(path, "memory", MemoryFileError)
+        d = read_json(path, "memory", MemoryFileError)
         try:
             return cls.from_dict(d, capacity)
         except ValueError as e:

@@ -27,9 +27,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_imagine import constants, imagine, planner, search
-from mjx_imagine import window as windowing
-from mjx_imagine.planner import Cycle, Episode, PlanConfig
+from mjx_imagine import constants
+from mjx_imagine.config import PlanConfig
+from mjx_imagine.imagination import kernel
+from mjx_imagine.imagination import window as windowing
+from mjx_imagine.imagination.imagine import Imagination
+from mjx_imagine.planning import search
+from mjx_imagine.planning.cycle import Cycle, cycle_keys, seed_arrays
+from mjx_imagine.planning.episode import Episode, Request
 from mjx_imagine.terrain import Terrain
 
 WINDOW_FIELDS = ("geom_pos", "geom_size", "geom_rbound", "geom_aabb")
@@ -101,9 +106,9 @@ def _begin(s: search.Search, c: Cohort, cycles: Cycles, b: Begin) -> Cycles:
     """Starts the cycles flagged in b as plan_cycle_mjx does: the same keys, draws and seeds."""
 
     def fresh(key_data, seeds, mask):
-        k_init, key = jax.random.split(jax.random.wrap_key_data(key_data))
+        k_init, keys = cycle_keys(jax.random.wrap_key_data(key_data), c.generations)
         state = search.seed(s.init(k_init, c.population), seeds, mask)
-        return state, jax.random.key_data(jax.random.split(key, c.generations))
+        return state, jax.random.key_data(keys)
 
     state, keys = jax.vmap(fresh)(b.key, b.seeds, b.mask)
     started = cycles._replace(search=state, keys=keys, generation=jnp.zeros_like(cycles.generation))
@@ -117,8 +122,7 @@ def _rollout_robots(mx, template, starts, fields, owners, rates, steps_per_frame
     def one(owner, rate):
         d0 = template.replace(**{k: v[owner] for k, v in starts.items()})
         m = mx.replace(**{k: v[owner] for k, v in fields.items()})
-        qpos, flagged, _ = imagine._rollout_one(m, d0, rate, steps_per_frame, False)
-        return imagine.fitness_of(qpos[0] - d0.qpos[0], flagged)
+        return kernel.rollout(m, d0, rate, steps_per_frame).fitness
 
     return jax.vmap(one)(owners, rates)
 
@@ -268,7 +272,7 @@ def _run_stacked(jobs, progress, devices, floor, movers):
     slots = [windowing.slots_for(t) for t, _ in jobs]
     slots = (max(s[0] for s in slots), max(s[1] for s in slots))
     # One imagination (model, template, sharding) for the whole group; each episode its window.
-    im = imagine.Imagination(jobs[0][0], jobs[0][1].imagined_physics, "mjx", devices=devices,
+    im = Imagination(jobs[0][0], jobs[0][1].imagined_physics, "mjx", devices=devices,
                              window=windowing.HALF_WIDTH, slots=slots)
     windows = [windowing.Window(t, im.model, windowing.HALF_WIDTH) for t, _ in jobs]
     episodes = [Episode(t, c) for t, c in jobs]
@@ -307,7 +311,7 @@ def _advance(jobs, im, windows, episodes, stack, progress, movers):
         ended = stack.dispatch() if planning else []
         calls += bool(planning)
         if previous is not None:
-            # The real moves, on host threads: each is one mujoco.rollout (planner.execute), which
+            # The real moves, on host threads: each is one mujoco.rollout (real.execute), which
             # runs without the GIL, and each touches only its own episode.
             ended_cycles = stack.results(*previous)
 
@@ -331,7 +335,7 @@ def _advance(jobs, im, windows, episodes, stack, progress, movers):
 class _Stack:
     """The host side of `generation`: which episodes plan, their inputs, and their results."""
 
-    def __init__(self, jobs, im: imagine.Imagination, floor: int):
+    def __init__(self, jobs, im: Imagination, floor: int):
         self.im, self.floor = im, floor
         cohorts: dict[tuple, list[int]] = {}
         for i, (_, c) in enumerate(jobs):
@@ -352,7 +356,7 @@ class _Stack:
         self.waiting = [False] * len(jobs)  # its cycle ended at the last call, not yet read
         self.left = [0] * len(jobs)  # generations left in the cycle (the device counts the same)
         n, t = len(jobs), im.template
-        self.starts = {k: np.zeros((n,) + np.shape(getattr(t, k)), np.float32) for k in imagine.START_FIELDS}
+        self.starts = {k: np.zeros((n,) + np.shape(getattr(t, k)), np.float32) for k in kernel.START_FIELDS}
         self.fields = {k: np.repeat(np.asarray(getattr(im.model, k), np.float32)[None], n, 0)
                        for k in WINDOW_FIELDS}
         # Placed where the model is, as generation's results are: the same signature every call.
@@ -375,15 +379,15 @@ class _Stack:
                              np.zeros((c.episodes, c.population, constants.N_MOTORS), np.float32),
                              np.zeros((c.episodes, c.population), bool)) for c in self.spec]
 
-    def start(self, i: int, request: planner.Request, window: dict) -> None:
+    def start(self, i: int, request: Request, window: dict) -> None:
         """Episode i's next cycle starts at the next call, from request.state in this window."""
         k, b = self.slot[i], self.begins[self.cohort_of[i]]
         e, cohort = self.local[i], self.spec[self.cohort_of[i]]
-        for name in imagine.START_FIELDS:
+        for name in kernel.START_FIELDS:
             self.starts[name][k] = getattr(request.state, name)
         for name, value in window.items():
             self.fields[name][k] = value
-        seeds, mask = planner.seed_arrays(request.seeds, cohort.population)
+        seeds, mask = seed_arrays(request.seeds, cohort.population)
         b.starting[e] = True
         b.key[e] = np.asarray(jax.random.key_data(request.key))
         b.seeds[e], b.mask[e] = np.asarray(seeds), np.asarray(mask)

@@ -5,18 +5,16 @@ its own motor rates for one second.
     result = imagination.imagine(world.capture(data), rates)   # rates: (p, 4) -> result.fitness: (p,)
 
 Three backends share that signature:
-- mjx: jit(vmap(scan(pairs.step))) (MJX's step with a cap per pair of geom types) with the mjx.Model
-  passed as an argument, so one compilation serves every call with the same model structure and
-  population size;
-- warp: the same jitted program on MJX's Warp implementation (MuJoCo Warp, the `warp` extra; a CUDA
-  GPU for speed): the full course and every contact, no window and no caps, since Warp has a real
+- mjx: the rollout kernel (kernel.py: jit(vmap(scan(pairs.step)))) with the mjx.Model passed as an
+  argument, so one compilation serves every call with the same model structure and population size;
+- warp: the same kernel on MJX's Warp implementation (MuJoCo Warp, the `warp` extra; a CUDA GPU for
+  speed): the full course and every contact, no window and no caps, since Warp has a real
   broadphase; it ranks candidates nearest to C MuJoCo (benchmarks/RESULTS.md);
-- cpu: the same population through mujoco.rollout's thread pool on the float64 C engine.
+- cpu: the same population through mujoco.rollout's thread pool on the float64 C engine (cpu.py).
 """
 
 from __future__ import annotations
 
-import functools
 import os
 from typing import NamedTuple
 
@@ -26,17 +24,21 @@ import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
-from mjx_imagine import cli, constants, guards, world
-from mjx_imagine import window as windowing
+from mjx_imagine import constants, world
+from mjx_imagine.config import BACKENDS, IMAGINED, Physics
+from mjx_imagine.errors import InputError
+from mjx_imagine.imagination import cpu, kernel, knobs
+from mjx_imagine.imagination import window as windowing
+from mjx_imagine.physics import mjx_model
 from mjx_imagine.terrain import Terrain
 
-BACKENDS = ("auto", "mjx", "warp", "cpu")
-STEPS_PER_SECOND = constants.FRAME_RATE  # frames recorded per imagined second
 # MuJoCo Warp's preallocated buffers: contacts pooled over the population, and constraint rows per
 # robot. 200 robots set down among obstacles used at most 4.3 contacts each and 48 rows for any one
 # (results/benchmarks/cpu_warp_backend.log). A robot whose step fills either is flagged, never
 # imagined with contacts missing.
 WARP_CONTACTS = 32
+
+
 WARP_NJMAX = 160
 
 
@@ -55,8 +57,8 @@ def resolve_backend(backend: str) -> str:
         raise ValueError(f"unknown backend {backend!r} (choose from {', '.join(BACKENDS)})")
     if backend == "auto":
         return "mjx" if jax.default_backend() != "cpu" else "cpu"
-    if backend == "warp" and not world.import_mjx().warp.WARP_INSTALLED:
-        raise cli.BadInput("the warp backend needs warp-lang: pip install -e '.[warp]' in the project")
+    if backend == "warp" and not mjx_model.import_mjx().warp.WARP_INSTALLED:
+        raise InputError("the warp backend needs warp-lang: pip install -e '.[warp]' in the project")
     return backend
 
 
@@ -76,140 +78,10 @@ def chassis_offset(model: mujoco.MjModel) -> np.ndarray:
     return np.array([b[0], b[2], 0.0])
 
 
-def fitness_of(dx, flagged):
-    """The paper's fitness: chassis dx in +x; a flagged robot gets the worst."""
-    return jnp.where(flagged | ~jnp.isfinite(dx), constants.WORST_FITNESS, dx)
-
-
-# ------------------------------------------------------------------------------------------------
-# mjx backend
-
-
-def _warp_overflow(d):
-    """bool: this step filled MuJoCo Warp's pooled contact buffer or the robot's constraint rows."""
-    impl = d._impl
-    return jnp.any(impl.nacon >= impl.naconmax) | jnp.any(impl.nefc >= impl.njmax)
-
-
-# mjx.Data's integration state: all a step reads of the step before (besides its inputs, which a
-# rollout holds fixed).
-STATE = ("time", "qpos", "qvel", "act", "history", "qacc_warmstart", "plugin_state", "plastic")
-
-
-def _state(d) -> dict:
-    """d's STATE fields (those this MJX version has)."""
-    return {k: getattr(d, k) for k in STATE if hasattr(d, k)}
-
-
-def _zeros_batched_as(x, dtype):
-    """Zeros shaped as x and, under vmap, batched as x is (jnp.zeros_like's are shared: a scan
-    carrying them would find them batched only after batching its body once, and batch it again)."""
-    return jnp.where(False, x, 0).astype(dtype)  # XLA folds the select away
-
-
-def _rollout_one(mx, d0, rates, steps_per_frame: int, record: bool):
-    """One imagined robot for one second: (50 frames x steps_per_frame) mjx steps, with the guards
-    (guards.py) checked at every step; a robot that trips one is flagged.
-
-    On the mjx backend the scans carry d0 with each step's state written into it, the rest of d0
-    left as it came, so under vmap whatever is shared there stays shared. With d0's STATE batched
-    (rollout_population broadcasts a shared start), the carry is batched from the first step, and
-    vmap batches the scans' bodies, the whole physics step, in one pass rather than two. MuJoCo
-    Warp's step keeps its buffers in place: on the warp backend the scans carry its whole Data."""
-    from mjx_imagine import pairs  # imports MJX: only where the mjx backend runs
-
-    d = d0.replace(ctrl=rates.astype(d0.ctrl.dtype))
-    warp = world.is_warp(mx)
-    physics_step = world.import_mjx().step if warp else pairs.step
-
-    def step(carry, _):
-        d, code, saturated = carry
-        d_next = physics_step(mx, d)
-        new, saturated = guards.step_flags(mx, d_next, saturated)
-        if warp:
-            # Contacts or constraint rows left out: this step's physics is incomplete, as bad as NaN.
-            new = jnp.where((new == guards.OK) & _warp_overflow(d_next), guards.NONFINITE, new)
-        else:
-            d_next = d.replace(**_state(d_next))
-        return (d_next, guards.first_flag(code, new), saturated), None
-
-    def frame(carry, _):
-        carry, _ = jax.lax.scan(step, carry, None, length=steps_per_frame)
-        return carry, (carry[0].qpos if record else None)
-
-    init = (d, _zeros_batched_as(d.time, jnp.int32), _zeros_batched_as(d.ctrl, jnp.int32))
-    (d, code, _), frames = jax.lax.scan(frame, init, None, length=STEPS_PER_SECOND)
-    return d.qpos, code != guards.OK, frames
-
-
-def population_sharding(devices: int | None = None):
-    """A NamedSharding of the population axis over the first `devices` devices (all local devices
-    of every host after jax.distributed.initialize), or None with a single device."""
-    available = jax.devices()
-    n = len(available) if devices is None else devices
-    if not 1 <= n <= len(available):
-        raise ValueError(f"devices must be between 1 and {len(available)}, got {n}")
-    if n == 1:
-        return None
-    mesh = jax.sharding.Mesh(np.array(available[:n]), ("population",))
-    return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("population"))
-
-
-def rollout_population(mx, d0, rates, steps_per_frame: int, record: bool, sharding=None):
-    """vmap of _rollout_one over rates (p, 4). With a sharding, the population is padded to a
-    multiple of the device count (copies of the first robot) and split across the devices; the
-    padding is dropped again, so exactly p results come back."""
-    p = rates.shape[0]
-    if sharding is not None:
-        pad = -p % sharding.mesh.size
-        if pad:
-            rates = jnp.concatenate([rates, jnp.broadcast_to(rates[:1], (pad, rates.shape[1]))])
-        rates = jax.lax.with_sharding_constraint(rates, sharding)
-    # Each robot its own start state (see _rollout_one); the rest of d0 shared.
-    n = rates.shape[0]
-    starts = {k: jnp.broadcast_to(v, (n, *v.shape)) for k, v in _state(d0).items()}
-    out = jax.vmap(lambda s, r: _rollout_one(mx, d0.replace(**s), r, steps_per_frame, record))(starts, rates)
-    return jax.tree.map(lambda a: a[:p], out)
-
-
-@functools.partial(jax.jit, static_argnames=("steps_per_frame", "record", "sharding"))
-def imagine_mjx(mx, d0, rates, steps_per_frame: int, record: bool = False, sharding=None):
-    """rates: (p, 4) -> (final qpos (p, nq), flagged (p,), frames (p, 50, nq) or None).
-
-    d0 is an mjx.Data holding the start state, shared (not batched) by the whole population."""
-    return rollout_population(mx, d0, rates, steps_per_frame, record, sharding)
-
-
-START_FIELDS = ("time", "qpos", "qvel", "act", "qacc_warmstart")  # what the real state sets
-
-
-def mjx_start(mx, template, state: world.State):
-    """The real state copied into an mjx.Data (the template fixes shapes and dtypes)."""
-    dtype = template.qpos.dtype
-    return template.replace(**{k: jnp.asarray(getattr(state, k), dtype) for k in START_FIELDS})
-
-
-# ------------------------------------------------------------------------------------------------
-# cpu backend
-
-
-_FULL = mujoco.mjtState.mjSTATE_FULLPHYSICS
-
-
-def full_state(model: mujoco.MjModel, data: mujoco.MjData, state: world.State) -> np.ndarray:
-    world.restore(model, data, state)
-    out = np.empty(mujoco.mj_stateSize(model, _FULL))
-    mujoco.mj_getState(model, data, out, _FULL)
-    return out
-
-
-# ------------------------------------------------------------------------------------------------
-
-
 class Imagination:
     """The robot's imagination of one terrain: a model per backend and a batched `imagine`."""
 
-    def __init__(self, terrain: Terrain, physics: world.Physics = world.IMAGINED,
+    def __init__(self, terrain: Terrain, physics: Physics = IMAGINED,
                  backend: str = "auto", nthread: int | None = None, devices: int | None = None,
                  window: float | str | None = "auto", slots: tuple[int, int] | None = None):
         """devices: how many JAX devices the mjx backend spreads the population over (default
@@ -243,12 +115,12 @@ class Imagination:
             self.model = world.imagination_model(terrain, physics)
         self.offset = chassis_offset(self.model)
         self.steps_per_frame = physics.steps_per_frame
-        self.nstep = self.steps_per_frame * STEPS_PER_SECOND
+        self.nstep = self.steps_per_frame * kernel.STEPS_PER_SECOND
         if self.backend == "mjx":
-            mjx = world.import_mjx()
-            self.mx = world.put_model(self.model)  # not Warp, whatever MJX_GPU_DEFAULT_WARP says
+            mjx = mjx_model.import_mjx()
+            self.mx = mjx_model.put_model(self.model)  # not Warp, whatever MJX_GPU_DEFAULT_WARP says
             self.template = mjx.make_data(self.mx)
-            self.sharding = population_sharding(devices)
+            self.sharding = kernel.population_sharding(devices)
             self.devices = 1 if self.sharding is None else self.sharding.mesh.size
             self.mx, self.template = self.place((self.mx, self.template))
         elif self.backend == "warp":
@@ -278,7 +150,7 @@ class Imagination:
 
     def reput(self) -> None:
         """The warp backend's mjx.Model from self.model again, after its fields were changed."""
-        mx = world.import_mjx().put_model(self.model, impl="warp")
+        mx = mjx_model.import_mjx().put_model(self.model, impl="warp")
         # Warp prints from its kernels when the 4 solver iterations end short of tolerance (the
         # imagination's chosen effort) or a buffer fills (flagged instead: _warp_overflow).
         self.mx = mx.replace(opt=mx.opt.replace(_impl=mx.opt._impl.replace(warn_overflow=0)))
@@ -288,7 +160,7 @@ class Imagination:
         if self.backend != "warp":
             return self.template
         if population not in self._templates:
-            self._templates[population] = world.import_mjx().make_data(
+            self._templates[population] = mjx_model.import_mjx().make_data(
                 self.model, impl="warp", naconmax=population * WARP_CONTACTS, njmax=WARP_NJMAX)
         return self._templates[population]
 
@@ -303,7 +175,7 @@ class Imagination:
         """The real state as the mjx.Data every imagined robot starts from (the warp backend needs
         the population's size)."""
         self.follow(state)
-        return self.place(mjx_start(self.mx, self.template_for(population), state))
+        return self.place(kernel.start_data(self.template_for(population), state))
 
     def retarget(self, terrain: Terrain) -> None:
         """Imagines another terrain with the same model and compiled program: windowed only, and
@@ -332,6 +204,36 @@ class Imagination:
             self.mx = self.place(self.mx.replace(
                 **{k: jnp.asarray(v, dtype) for k, v in fields.items()}))
 
+    def set_physics(self, physics: Physics) -> None:
+        """Imagines with the gravity, friction and viscosity of `physics` from now on (every
+        backend; no recompilation unless an mjx imagination without fluid meets a positive
+        viscosity for the first time). The warp backend's calibration hypotheses run on C MuJoCo."""
+        g, mu, nu = physics.gravity, physics.friction, physics.viscosity
+        if self.backend == "mjx":
+            needs_fluid = nu > 0 and not knobs.has_fluid(self.mx)
+            nu_model = max(nu, knobs.VISCOSITY_FLOOR) if (needs_fluid or knobs.has_fluid(self.mx)) else nu
+            knobs.set_knobs(self.model, g, mu, nu_model)
+            if needs_fluid:
+                self._put()
+            else:
+                self.mx = knobs.replace_knobs(self.mx, (g, mu, nu_model))
+        else:
+            knobs.set_knobs(self.model, g, mu, nu)
+            if self.backend == "warp":
+                self.reput()
+        self.physics = physics
+
+    def ensure_fluid(self) -> None:
+        """An mjx imagination that can be given a viscosity later without recompiling again."""
+        if self.backend == "mjx" and not knobs.has_fluid(self.mx):
+            self.model.opt.viscosity = max(self.model.opt.viscosity, knobs.VISCOSITY_FLOOR)
+            self._put()
+
+    def _put(self) -> None:
+        """The mjx backend's mjx.Model and start template from self.model again."""
+        self.mx = mjx_model.put_model(self.model)
+        self.template = mjx_model.import_mjx().make_data(self.mx)
+
     def close(self):
         if self.backend == "cpu" and self._pool is not None:
             self._pool.close()
@@ -342,42 +244,27 @@ class Imagination:
         rates = check_rates(rates)
         if self.backend in ("mjx", "warp"):
             d0 = self.start(state, len(rates))
-            qpos, flagged, frames = imagine_mjx(self.mx, d0, self.place(jnp.asarray(rates)),
-                                                self.steps_per_frame, record, self.sharding)
-            qpos = np.asarray(qpos, np.float64)
-            flagged = np.asarray(flagged)
-            frames = None if frames is None else np.asarray(frames, np.float64)
+            out = kernel.imagine_population(self.mx, d0, self.place(jnp.asarray(rates)),
+                                            self.steps_per_frame, record, self.sharding)
+            qpos = np.asarray(out.qpos, np.float64)
+            flagged = np.asarray(out.flagged)
+            frames = None if out.frames is None else np.asarray(out.frames, np.float64)
         else:
             qpos, flagged, frames = self._imagine_cpu(state, rates, record)
         dx = qpos[:, 0] - state.qpos[0]
         flagged = flagged | ~np.isfinite(dx)
-        fitness = np.asarray(fitness_of(jnp.asarray(dx), jnp.asarray(flagged)), np.float64)
+        fitness = np.asarray(kernel.fitness_of(jnp.asarray(dx), jnp.asarray(flagged)), np.float64)
         final = qpos[:, :3] + self.offset
         return Imagined(fitness, dx, final, flagged, frames)
 
     def _imagine_cpu(self, state, rates, record):
         self.follow(state)
-        init = full_state(self.model, self._scratch, state)
+        init = cpu.full_state(self.model, self._scratch, state)
         control = np.ascontiguousarray(rates[:, None, :])
         states, _ = self._pool.rollout(
             self.model, self._datas, init[None], control, nstep=self.nstep,
             initial_warmstart=state.qacc_warmstart[None])
         qpos = states[:, -1, self._qpos]
-        qvel = states[:, :, self._qvel]
-        # C MuJoCo resets a diverging simulation (time jumps back); count that as an explosion too.
-        times = states[:, :, 0]
-        reset = np.any(np.diff(times, axis=1) <= 0, axis=1) | (times[:, 0] <= state.time)
-        with np.errstate(invalid="ignore"):
-            peak = np.max(np.abs(qvel), axis=(1, 2))
-        # A motor pinned at its force limit too long (from the states: rollout has no forces).
-        p = len(rates)
-        ctrl = np.broadcast_to(rates[:, None, :], (p, self.nstep, rates.shape[1]))
-        qvel_before = np.concatenate(
-            [np.broadcast_to(state.qvel, (p, 1, self.model.nv)), qvel[:, :-1]], axis=1)
-        with np.errstate(invalid="ignore"):
-            pinned = guards.saturated_too_long(
-                guards.servo_saturation(self.model, ctrl, qvel_before), self.model.opt.timestep)
-        flagged = reset | ~np.isfinite(peak) | (peak > constants.MAX_SPEED) | \
-            ~np.all(np.isfinite(qpos), axis=1) | pinned
+        flagged = cpu.flagged(self.model, states, rates, state)
         frames = states[:, self.steps_per_frame - 1::self.steps_per_frame, self._qpos] if record else None
         return qpos, flagged, frames

@@ -74,12 +74,15 @@ import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
-from mjx_imagine import constants, imagine, world
+from mjx_imagine import constants, world
+from mjx_imagine.config import IMAGINED, Physics
+from mjx_imagine.imagination import cpu, kernel
+from mjx_imagine.imagination import knobs as knobs_of
+from mjx_imagine.imagination.imagine import Imagination
 from mjx_imagine.terrain import Terrain
 
 KNOBS = ("gravity", "friction", "viscosity")
 VISCOSITY_SCALE = 0.1  # Pa s: below this the medium hardly touches this robot (log(v + scale) axis)
-VISCOSITY_FLOOR = 1e-6  # Pa s kept in an mjx imagination so that its fluid code stays compiled in
 PITCH_METRES = 0.25  # a radian of chassis pitch counts as the chassis half-length in the loss
 LOSS_FLOOR = 0.005  # m: RMS error below which moves are "explained" (the cheaper imagination's own)
 
@@ -113,72 +116,16 @@ def chassis_loss(imagined, real) -> np.ndarray:
 # Applying knobs to models
 
 
-def set_knobs(model: mujoco.MjModel, gravity: float, friction: float, viscosity: float) -> None:
-    """Writes the three knobs into an MjModel the way world.compile_world does."""
-    model.opt.gravity[:] = (0.0, 0.0, -gravity)
-    model.geom_friction[:, 0] = friction
-    model.opt.viscosity = viscosity
 
 
-def with_knobs(mx, knobs):
-    """An mjx.Model with (gravity, friction, viscosity) = knobs (3,) in its traced leaves."""
-    dtype = mx.opt.gravity.dtype
-    knobs = jnp.asarray(knobs, dtype)
-    zero = jnp.zeros((), dtype)
-    return mx.tree_replace({
-        "opt.gravity": jnp.stack([zero, zero, -knobs[0]]),
-        "geom_friction": mx.geom_friction.at[:, 0].set(knobs[1].astype(mx.geom_friction.dtype)),
-        "opt.viscosity": knobs[2].astype(mx.opt.viscosity.dtype),
-    })
 
 
-def replace_knobs(mx, knobs):
-    """with_knobs outside jit, for keeps: the new leaves are committed to the old leaves' devices,
-    since jit tells committed from uncommitted arguments apart and would compile again."""
-    new = with_knobs(mx, knobs)
-    put = lambda x, like: jax.device_put(x, like.sharding)  # noqa: E731
-    return new.tree_replace({
-        "opt.gravity": put(new.opt.gravity, mx.opt.gravity),
-        "geom_friction": put(new.geom_friction, mx.geom_friction),
-        "opt.viscosity": put(new.opt.viscosity, mx.opt.viscosity),
-    })
 
 
-def has_fluid(mx) -> bool:
-    """Whether an mjx.Model was compiled with fluid forces (static: see the module docstring)."""
-    impl = getattr(mx.opt, "_impl", None)
-    return bool(getattr(impl, "has_fluid_params", True))
 
 
-def apply(imagination: imagine.Imagination, physics: world.Physics) -> None:
-    """Puts the knobs of `physics` into the imagination in place (every backend, no recompilation
-    unless an mjx imagination without fluid meets a positive viscosity for the first time). The
-    warp backend's hypotheses run on the cpu path (float64 C MuJoCo, the same MjModel)."""
-    g, mu, nu = physics.gravity, physics.friction, physics.viscosity
-    if imagination.backend == "mjx":
-        needs_fluid = nu > 0 and not has_fluid(imagination.mx)
-        nu_model = max(nu, VISCOSITY_FLOOR) if (needs_fluid or has_fluid(imagination.mx)) else nu
-        set_knobs(imagination.model, g, mu, nu_model)
-        if needs_fluid:
-            mjx = world.import_mjx()
-            imagination.mx = world.put_model(imagination.model)
-            imagination.template = mjx.make_data(imagination.mx)
-        else:
-            imagination.mx = replace_knobs(imagination.mx, (g, mu, nu_model))
-    else:
-        set_knobs(imagination.model, g, mu, nu)
-        if imagination.backend == "warp":
-            imagination.reput()
-    imagination.physics = physics
 
 
-def ensure_fluid(imagination: imagine.Imagination) -> None:
-    """An mjx imagination that can be given a viscosity later without recompiling again."""
-    if imagination.backend == "mjx" and not has_fluid(imagination.mx):
-        mjx = world.import_mjx()
-        imagination.model.opt.viscosity = max(imagination.model.opt.viscosity, VISCOSITY_FLOOR)
-        imagination.mx = world.put_model(imagination.model)
-        imagination.template = mjx.make_data(imagination.mx)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -193,8 +140,8 @@ def hypotheses_mjx(mx, d0, rates, knobs, steps_per_frame: int):
     viscosity -> chassis frames (n, 50, 3) and flagged (n,)."""
 
     def one(d, r, k):
-        _, flagged, frames = imagine._rollout_one(with_knobs(mx, k), d, r, steps_per_frame, True)
-        return frames[:, :3], flagged
+        out = kernel.rollout(knobs_of.with_knobs(mx, k), d, r, steps_per_frame, record=True)
+        return out.frames[:, :3], out.flagged
 
     return jax.vmap(one)(d0, rates, knobs)
 
@@ -207,10 +154,10 @@ def _rows_cpu(imagination, moves, h, knobs):
     models = []
     for i in range(h):
         m = copy.copy(model)
-        set_knobs(m, *knobs[i * k])
+        knobs_of.set_knobs(m, *knobs[i * k])
         models.extend([m] * k)
     scratch = mujoco.MjData(model)
-    init = np.tile(np.stack([imagine.full_state(model, scratch, m[0]) for m in moves]), (h, 1))
+    init = np.tile(np.stack([cpu.full_state(model, scratch, m[0]) for m in moves]), (h, 1))
     warm = np.tile(np.stack([m[0].qacc_warmstart for m in moves]), (h, 1))
     control = np.tile(np.stack([m[1] for m in moves])[:, None, :], (h, 1, 1))
     nthread = min(os.cpu_count() or 1, h * k)
@@ -219,19 +166,13 @@ def _rows_cpu(imagination, moves, h, knobs):
     states, _ = mj_rollout.rollout(models, datas, init, np.ascontiguousarray(control),
                                    nstep=spf * constants.FRAME_RATE, initial_warmstart=warm)
     qpos = states[:, spf - 1::spf, 1:1 + model.nq]
-    times = states[:, :, 0]
-    reset = np.any(np.diff(times, axis=1) <= 0, axis=1)
-    with np.errstate(invalid="ignore"):
-        qvel = states[:, :, 1 + model.nq:1 + model.nq + model.nv]
-        peak = np.max(np.abs(qvel), axis=(1, 2))
-    flagged = reset | ~np.isfinite(peak) | (peak > constants.MAX_SPEED) | \
-        ~np.all(np.isfinite(qpos), axis=(1, 2))
-    return qpos[:, :, :3], flagged
+    starts = [m[0] for _ in range(h) for m in moves]
+    return qpos[:, :, :3], cpu.flagged(model, states, control[:, 0], starts)
 
 
 def _rows_mjx(imagination, moves, h, knobs):
     """mjx backend: h hypotheses x the moves, one jitted vmap -> (frames (h*k, 50, 3), flagged)."""
-    d0s = [imagine.mjx_start(imagination.mx, imagination.template, m[0]) for m in moves]
+    d0s = [kernel.start_data(imagination.template, m[0]) for m in moves]
     d0 = jax.tree.map(lambda *xs: jnp.tile(jnp.stack(xs), (h,) + (1,) * xs[0].ndim), *d0s)
     dtype = imagination.template.qpos.dtype
     rates = np.tile(np.array([m[1] for m in moves]), (h, 1))
@@ -240,7 +181,7 @@ def _rows_mjx(imagination, moves, h, knobs):
     return np.asarray(frames, np.float64), np.asarray(flagged)
 
 
-def imagine_hypotheses(imagination: imagine.Imagination, moves, knobs) -> np.ndarray:
+def imagine_hypotheses(imagination: Imagination, moves, knobs) -> np.ndarray:
     """Loss of every hypothesis on every move, in one batched call.
 
     moves: list of (before State, rates (4,), real frames (50, nq)); knobs: (h, 3) gravity, friction,
@@ -270,7 +211,7 @@ def gradient_refine(imagination, moves, knobs, names, steps: int, learning_rate:
     import optax
 
     k = len(moves)
-    d0s = [imagine.mjx_start(imagination.mx, imagination.template, m[0]) for m in moves]
+    d0s = [kernel.start_data(imagination.template, m[0]) for m in moves]
     d0 = jax.tree.map(lambda *xs: jnp.stack(xs), *d0s)
     dtype = imagination.template.qpos.dtype
     rates = jnp.asarray(np.array([m[1] for m in moves]), dtype)
@@ -342,7 +283,7 @@ class Calibrator:
     relative loss improvement a knob needs before it moves; gradient_steps: optax refinement of the
     winner through the MJX rollout (mjx backend only; default off, see the module docstring)."""
 
-    def __init__(self, terrain: Terrain | None, imagined_physics: world.Physics = world.IMAGINED,
+    def __init__(self, terrain: Terrain | None, imagined_physics: Physics = IMAGINED,
                  knobs=KNOBS, window: int = 4, line_levels: int | None = None,
                  tolerance: float = 0.1, gradient_steps: int = 0):
         knobs = tuple(knobs)
@@ -398,7 +339,7 @@ class Calibrator:
             log = np.log(np.nan_to_num(loss, posinf=1.0) + LOSS_FLOOR ** 2)
         return np.where(exploded, np.inf, np.exp(log @ weight / weight.sum()))
 
-    def update(self, imagination: imagine.Imagination, before: world.State, rates,
+    def update(self, imagination: Imagination, before: world.State, rates,
                frames) -> dict:
         """Learns from the move just observed and updates `imagination` in place (a move that was not
         a simulated second, such as a frozen guard hold, is skipped: "skipped": True).
@@ -417,7 +358,7 @@ class Calibrator:
             # robot without physics): it teaches nothing about the knobs. Keep the estimate.
             return self._record(float("nan"), float("nan"), 0, t0, skipped=True)
         if imagination.backend == "mjx" and "viscosity" in self.knobs:
-            ensure_fluid(imagination)
+            imagination.ensure_fluid()
         self.moves.append((before, np.asarray(rates, np.float64).copy(), frames.copy()))
         self.moves = self.moves[-self.window:]
         knobs, tags = self.hypotheses()
@@ -431,7 +372,7 @@ class Calibrator:
             if refined_loss < chosen:
                 new, chosen = dict(zip(KNOBS, refined)), refined_loss
         self.estimate = new
-        apply(imagination, dataclasses.replace(imagination.physics, **new))
+        imagination.set_physics(dataclasses.replace(imagination.physics, **new))
         return self._record(chosen, loss_before, len(knobs), t0)
 
     def _record(self, loss, loss_before, hypotheses, t0, skipped=False) -> dict:

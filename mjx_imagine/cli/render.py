@@ -1,0 +1,78 @@
+"""python -m mjx_imagine.render: plots of a run, and stills of its video."""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import sys
+
+import numpy as np
+
+from mjx_imagine import cli, constants
+from mjx_imagine.errors import InputError
+from mjx_imagine.render.draw import _check_out, run_plot
+
+
+def _load_run(path) -> dict:
+    try:
+        record = json.loads(pathlib.Path(path).read_text())
+    except FileNotFoundError:
+        raise InputError(f"run record {str(path)!r} does not exist") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise InputError(f"cannot read run record {str(path)!r}: {e}") from None
+    moves = record.get("moves") if isinstance(record, dict) else None
+    keys = ("t", "x", "real_dx")
+    if not isinstance(moves, list) or not all(isinstance(m, dict) and all(k in m for k in keys)
+                                              for m in moves):
+        raise InputError(f"{str(path)!r} is not a run record (a 'moves' list with t, x and real_dx)")
+    return record
+
+
+def main(argv=None) -> int:
+    parser = cli.Parser(prog="python -m mjx_imagine.render",
+                        description="plots of a run, and stills of its video")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=cli.Parser)
+    p = sub.add_parser("plot", help="chassis x over time and imagined vs real dx, from a run.json")
+    p.add_argument("run", help="run.json, or the directory holding it")
+    p.add_argument("--out", required=True, help="PNG file to write")
+    s = sub.add_parser("still", help="one frame of a run's video as a PNG")
+    s.add_argument("video", help="run.mp4 / run.gif, or the directory holding it")
+    s.add_argument("--time", type=cli.nonnegative_float, default=None,
+                   help="simulated seconds into the video (default: the middle)")
+    s.add_argument("--out", required=True, help="PNG file to write")
+    args = parser.parse_args(argv)
+
+    with cli.bad_input():
+        out = _check_out(args.out)
+        if args.command == "plot":
+            run = pathlib.Path(args.run)
+            info = run_plot(_load_run(run / "run.json" if run.is_dir() else run), out)
+            print(f"{out}: {info['moves']} moves, mean |imagined - real| dx "
+                  f"{info['mean_abs_error']:.3f} m over {info['planned']} planned moves")
+        else:
+            import imageio.v3 as iio
+
+            video = pathlib.Path(args.video)
+            if video.is_dir():
+                found = [video / n for n in ("run.mp4", "run.gif") if (video / n).exists()]
+                if not found:
+                    raise InputError(f"no run.mp4 or run.gif in {str(video)!r}")
+                video = found[0]
+            try:
+                n = iio.improps(video, index=None).shape[0]
+                index = n // 2 if args.time is None else round(args.time * constants.FRAME_RATE) - 1
+                if not 0 <= index < n:
+                    raise InputError(f"--time {args.time} is beyond the video's "
+                                       f"{n / constants.FRAME_RATE:g} s")
+                frame = iio.imread(video, index=index)
+            except InputError:
+                raise
+            except Exception as e:  # imageio raises many kinds for unreadable files
+                raise InputError(f"cannot read video {str(video)!r}: {e}") from None
+            iio.imwrite(out, np.asarray(frame)[..., :3])
+            print(f"{out}: frame {index + 1} of {n} from {video}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,14 @@
+"""The library's input errors: what a user can fix. The command line turns each into exit status 2
+and its message as one line (cli.bad_input); the library never exits."""
+
+
+class InputError(ValueError):
+    """Input the user can fix; the message is shown as is."""
+
+
+class TerrainError(InputError):
+    """A terrain name, file or description that cannot be used."""
+
+
+class MemoryFileError(InputError):
+    """A favourite-motions file that cannot be used."""

@@ -1,0 +1,106 @@
+"""One planning cycle: g generations of p imagined robots from one real state, the fittest kept.
+
+On the mjx and warp backends the whole cycle is one jitted program over the rollout kernel; on the
+cpu backend each generation is one call of the imagination. Both draw the same keys in the same
+order (cycle_keys), so a search behaves alike on every backend.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mjx_imagine import constants, world
+from mjx_imagine.imagination import kernel
+from mjx_imagine.imagination.imagine import Imagination
+from mjx_imagine.planning import search
+
+
+class Cycle(NamedTuple):
+    """One planning cycle's outcome."""
+
+    rates: np.ndarray  # (4,) the fittest rates I_F
+    fitness: float  # their imagined dx
+    history: np.ndarray  # (g,) best fitness after each generation
+    last_rates: np.ndarray  # (p, 4) the final generation (for drawing the imagined population)
+    first_rates: np.ndarray  # (p, 4) the first generation (seeded candidates included)
+    first_fitness: np.ndarray  # (p,) its fitness
+
+
+def cycle_keys(key, generations: int):
+    """The key schedule of one cycle: (the search's init key, one key per generation); each
+    generation's key splits into (ask, tell)."""
+    k_init, key = jax.random.split(key)
+    return k_init, jax.random.split(key, generations)
+
+
+@functools.partial(jax.jit, static_argnames=("algo", "generations", "population", "steps_per_frame",
+                                             "sharding"))
+def plan_cycle_mjx(mx, d0, key, seeds, mask, algo: str, generations: int, population: int,
+                   steps_per_frame: int, sharding=None):
+    """All g generations of one planning cycle as one jitted function on the mjx backend; with a
+    sharding, each generation's rollout is split over the devices (the search's ask/tell run on the
+    same arrays unchanged)."""
+    s = search.make(algo)
+    k_init, keys = cycle_keys(key, generations)
+    state = search.seed(s.init(k_init, population), seeds, mask)
+
+    def generation(state, k):
+        k_ask, k_tell = jax.random.split(k)
+        rates, state = s.ask(k_ask, state)
+        fitness = kernel.population(mx, d0, rates, steps_per_frame, False, sharding).fitness
+        state = s.tell(k_tell, rates, fitness, state)
+        return state, (state.best_fitness, rates, fitness)
+
+    state, (history, rates, fitness) = jax.lax.scan(generation, state, keys)
+    return state.best_rates, state.best_fitness, history, state.population, rates[0], fitness[0]
+
+
+@functools.lru_cache(maxsize=None)
+def _jitted(algo: str):
+    s = search.make(algo)
+    return jax.jit(s.init, static_argnums=1), jax.jit(s.ask), jax.jit(s.tell)
+
+
+def seed_arrays(seeds, population: int):
+    """(p, 4) seeds and (p,) mask from up to p known rate vectors (None or (k, 4))."""
+    padded = np.zeros((population, constants.N_MOTORS), np.float32)
+    mask = np.zeros(population, bool)
+    if seeds is not None and len(seeds):
+        seeds = np.asarray(seeds, np.float32)[:population]
+        padded[:len(seeds)], mask[:len(seeds)] = seeds, True
+    return jnp.asarray(padded), jnp.asarray(mask)
+
+
+def plan_cycle(imagination: Imagination, state: world.State, key, algo: str,
+               generations: int, population: int, seeds=None) -> Cycle:
+    """Search g generations of p imagined robots from `state`; returns the fittest.
+
+    seeds: optional (k, 4) rate vectors placed in the first generation (k <= p are used)."""
+    padded, mask = seed_arrays(seeds, population)
+    if imagination.backend in ("mjx", "warp"):
+        d0 = imagination.start(state, population)
+        key, padded, mask = imagination.place((key, padded, mask))
+        out = plan_cycle_mjx(imagination.mx, d0, key, padded, mask, algo, generations, population,
+                             imagination.steps_per_frame, imagination.sharding)
+        rates, fitness, history, last, first, first_fitness = (np.asarray(a, np.float64) for a in out)
+        return Cycle(rates, float(fitness), history, last, first, first_fitness)
+    init, ask, tell = _jitted(algo)
+    k_init, keys = cycle_keys(key, generations)
+    s = search.seed(init(k_init, population), padded, mask)
+    history, first = [], None
+    for k in keys:
+        k_ask, k_tell = jax.random.split(k)
+        rates, s = ask(k_ask, s)
+        # float32 rates from JAX can round a hair past 6 when widened; clip to the exact bounds.
+        rates_np = np.clip(np.asarray(rates, np.float64), -constants.RATE_LIMIT, constants.RATE_LIMIT)
+        fitness = imagination.imagine(state, rates_np).fitness
+        s = tell(k_tell, rates, jnp.asarray(fitness, jnp.float32), s)
+        history.append(float(s.best_fitness))
+        first = first or (rates_np, fitness)
+    return Cycle(np.asarray(s.best_rates, np.float64), float(s.best_fitness), np.array(history),
+                 np.asarray(s.population, np.float64), *first)

@@ -1,0 +1,1 @@
+"""Headless drawing: frames with imagined ghosts, videos, terrain figures, run plots."""

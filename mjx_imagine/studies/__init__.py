@@ -1,0 +1,2 @@
+"""The paper's studies: the trials grid (trials.py), repeatability (consistency.py) and adaptation
+(adapt.py)."""
