@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from mjx_imagine import terrain, world
-from mjx_imagine.render.draw import draw as render
+from mjx_imagine.render import draw as render
 
 CHASSIS_RGB = np.array([0.85, 0.3, 0.2]) * 255  # models/tumblebot.xml
 BACKGROUND_RGB = np.array(render.BACKGROUND) * 255

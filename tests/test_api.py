@@ -1,0 +1,66 @@
+"""The public face: every name resolves, importing the package loads neither JAX nor MuJoCo, and
+the modules import downwards only (the layer rule of mjx_imagine/__init__.py)."""
+
+import ast
+import pathlib
+import subprocess
+import sys
+
+import mjx_imagine
+
+PACKAGE = pathlib.Path(mjx_imagine.__file__).parent
+# Lower layers first; a module may import its own layer and those before it.
+LAYERS = [
+    {"errors", "io", "constants"},
+    {"config", "terrain", "world"},
+    {"physics"},
+    {"imagination", "render"},
+    {"planning"},
+    {"studies"},
+    {"cli", "plan", "trials", "consistency", "adapt"},
+]
+
+
+def layer(module: str) -> int:
+    top = module.split(".")[1] if module.count(".") else "__init__"
+    return next((i for i, names in enumerate(LAYERS) if top in names), len(LAYERS))
+
+
+def imports(path: pathlib.Path):
+    """The mjx_imagine modules a file imports, at any depth (outside `if __name__ == "__main__"`)."""
+    tree = ast.parse(path.read_text())
+    main_blocks = [n for n in tree.body if isinstance(n, ast.If) and "__main__" in ast.unparse(n.test)]
+    skip = {id(n) for b in main_blocks for n in ast.walk(b)}
+    for node in ast.walk(tree):
+        if id(node) in skip:
+            continue
+        if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("mjx_imagine"):
+            if node.module == "mjx_imagine":
+                for alias in node.names:
+                    yield f"mjx_imagine.{alias.name}"
+            else:
+                yield node.module
+
+
+def test_every_public_name_resolves():
+    for name in mjx_imagine.__all__:
+        assert getattr(mjx_imagine, name) is not None, name
+
+
+def test_import_starts_neither_jax_nor_mujoco():
+    code = "import sys, mjx_imagine, mjx_imagine.config; print(sorted(m for m in ('jax', 'mujoco') if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
+
+
+def test_modules_import_downwards_only():
+    upward = []
+    for path in PACKAGE.rglob("*.py"):
+        if path.name == "__main__.py" or path.name == "__init__.py" and path.parent == PACKAGE:
+            continue  # entry points and the lazy public face
+        rel = path.relative_to(PACKAGE.parent).with_suffix("")
+        me = ".".join(rel.parts).removesuffix(".__init__").removesuffix(".__main__")
+        for target in imports(path):
+            if target != "mjx_imagine.__version__" and layer(target) > layer(me):
+                upward.append(f"{me} -> {target}")
+    assert not upward, upward
