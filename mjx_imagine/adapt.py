@@ -1,8 +1,8 @@
-"""python -m mjx_imagine.adapt: mismatched physics and online calibration (mjx_imagine/studies/adapt.py)."""
+"""python -m mjx_imagine.adapt: mismatched physics and online calibration (mjx_imagine/cli/adapt.py)."""
 
 import sys
 
-from mjx_imagine.studies.adapt import main
+from mjx_imagine.cli.adapt import main
 
 if __name__ == "__main__":
     sys.exit(main())

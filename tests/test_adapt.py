@@ -12,12 +12,12 @@ import numpy as np
 import pytest
 
 from mjx_imagine import world
+from mjx_imagine.cli import adapt
 from mjx_imagine.config import REAL, Physics, PlanConfig
 from mjx_imagine.imagination import imagine, knobs
 from mjx_imagine.physics import mjx_model
 from mjx_imagine.planning import calibrate
 from mjx_imagine.planning.episode import run_episode
-from mjx_imagine.studies import adapt
 
 IMAGINED = Physics(gravity=9, iterations=8, ls_iterations=8)
 
@@ -143,13 +143,12 @@ def test_knobs_reach_the_compiled_models(flat):
 def test_apply_updates_the_mjx_imagination_without_changing_its_shape(flat):
     imagination = imagine.Imagination(flat, IMAGINED, "mjx")
     assert not knobs.has_fluid(imagination.mx)
-    calibrate.ensure_fluid(imagination)  # once: viscosity will be calibrated
+    imagination.ensure_fluid()  # once: viscosity will be calibrated
     assert knobs.has_fluid(imagination.mx)
     leaves = [(x.shape, x.dtype) for x in (imagination.mx.opt.gravity, imagination.mx.geom_friction,
                                            imagination.mx.opt.viscosity)]
     mx = imagination.mx
-    calibrate.apply(imagination, dataclasses.replace(IMAGINED, gravity=4.0, friction=0.5,
-                                                     viscosity=0.0))
+    imagination.set_physics(dataclasses.replace(IMAGINED, gravity=4.0, friction=0.5, viscosity=0.0))
     assert np.allclose(imagination.mx.opt.gravity, [0, 0, -4.0])
     assert np.allclose(imagination.mx.geom_friction[:, 0], 0.5)
     assert float(imagination.mx.opt.viscosity) == pytest.approx(knobs.VISCOSITY_FLOOR)

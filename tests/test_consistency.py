@@ -10,9 +10,11 @@ import pytest
 
 from mjx_imagine import constants, world
 from mjx_imagine import terrain as T
+from mjx_imagine.cli import consistency as command
 from mjx_imagine.config import REAL
 from mjx_imagine.physics import guards, mjx_model
-from mjx_imagine.studies import consistency as C
+from mjx_imagine.studies.consistency import analysis, runs, scene
+from mjx_imagine.studies.consistency.study import OUTPUTS
 
 PX = constants.PIXELS_PER_METRE
 
@@ -20,37 +22,37 @@ PX = constants.PIXELS_PER_METRE
 @pytest.fixture(scope="module")
 def setup():
     """The study's model and start state on the rectangles terrain."""
-    _, model, start = C.study_setup(C.study_terrain("rectangles"), REAL, 0)
+    _, model, start = scene.study_setup(scene.study_terrain("rectangles"), REAL, 0)
     return model, start
 
 
 def test_start_state_has_a_limb_on_an_obstacle(setup):
     model, start = setup
     assert start.touches_obstacle
-    assert C.limb_contacts(model, start.data).sum() >= 1
+    assert scene.limb_contacts(model, start.data).sum() >= 1
 
 
 def test_crop_keeps_every_obstacle_within_reach():
-    whole = C.study_terrain("rectangles")
-    terrain, model, start = C.study_setup(whole, REAL, 0)
+    whole = scene.study_terrain("rectangles")
+    terrain, model, start = scene.study_setup(whole, REAL, 0)
     assert 0 < len(terrain.obstacles) < len(whole.obstacles)
     x = start.data.qpos[0]
     for o in whole.obstacles:
-        if o.x_extent[1] > x - C.REACH and o.x_extent[0] < x + C.REACH:
+        if o.x_extent[1] > x - scene.REACH and o.x_extent[0] < x + scene.REACH:
             assert o in terrain.obstacles
 
 
 def test_full_reset_gives_100_bitwise_identical_repeats_on_cpu(setup):
     model, start = setup
     touched = 0
-    for rates in C.trial_rates(0, 3):
-        rec = C.run_cpu(model, start, rates, 100, "full")
-        assert rec.pose.shape == (100, C.FRAMES + 1, 3)
+    for rates in scene.trial_rates(0, 3):
+        rec = runs.run_cpu(model, start, rates, 100, "full")
+        assert rec.pose.shape == (100, runs.FRAMES + 1, 3)
         for a in (rec.pose, rec.angles, rec.contacts):
             assert np.array_equal(a, np.broadcast_to(a[:1], a.shape))  # bitwise, every frame
         touched += rec.contacts[:, 1:].sum()
         assert not rec.guard.any()
-        stats = C.trial_stats(rec, rates)
+        stats = analysis.trial_stats(rec, rates)
         assert stats["identical"] and stats["distinct_outcomes"] == 1
         assert stats["dx_std_px"] == 0.0 and stats["dx_range_px"] == 0.0
         # and the running data object matches a brand new one started from the same state
@@ -86,17 +88,17 @@ def _spy(monkeypatch):
 def test_partial_reset_spread_comes_from_real_repeats(setup, monkeypatch, solver):
     model, start = setup
     m = copy.copy(model)
-    m.opt.solver = C.SOLVERS[solver]
-    rates = C.trial_rates(0, 3)
+    m.opt.solver = runs.SOLVERS[solver]
+    rates = scene.trial_rates(0, 3)
     R = 6
     steps = round(constants.MOVE_SECONDS / m.opt.timestep)
     calls = _spy(monkeypatch)
-    recs = [C.run_cpu(m, start, r, R, "partial") for r in rates]
+    recs = [runs.run_cpu(m, start, r, R, "partial") for r in rates]
     # R one-second simulations per trial; the full state was set only before repeat 0, later repeats
     # continued in the same data object with only qpos and qvel written back
     assert calls["mj_step"] == len(rates) * R * steps
     assert calls["mj_setState"] == len(rates)
-    stats = C.run_stats(recs, rates)
+    stats = analysis.run_stats(recs, rates)
     assert stats["simulations"] == len(rates) * R
     for rec, t in zip(recs, stats["trials"]):
         assert t["repeats"] == R
@@ -106,15 +108,15 @@ def test_partial_reset_spread_comes_from_real_repeats(setup, monkeypatch, solver
         assert t["distinct_outcomes"] == len({p.tobytes() for p in
                                               np.concatenate([rec.pose, rec.angles], 2)[:, -1]})
     # repeat 0 is the full reset's simulation in every mode
-    full = C.run_cpu(m, start, rates[0], 1, "full")
+    full = runs.run_cpu(m, start, rates[0], 1, "full")
     assert np.array_equal(full.pose[0], recs[0].pose[0])
     assert stats["max_dx_std_px"] >= 0.0
 
 
 def test_perturbed_repeats_differ(setup):
     model, start = setup
-    rec = C.run_cpu(model, start, C.trial_rates(0, 1)[0], 4, "perturbed")
-    assert C.trial_stats(rec, np.zeros(4))["distinct_outcomes"] == 4
+    rec = runs.run_cpu(model, start, scene.trial_rates(0, 1)[0], 4, "perturbed")
+    assert analysis.trial_stats(rec, np.zeros(4))["distinct_outcomes"] == 4
 
 
 # ------------------------------------------------------------------------------------------------
@@ -160,7 +162,7 @@ def _cpu_move(m, start, rates=RATES):
 
 def test_guard_quiet_on_the_normal_robot(setup):
     model, start = setup
-    for rates in C.trial_rates(1, 5):
+    for rates in scene.trial_rates(1, 5):
         assert _cpu_move(model, start, rates) is None
 
 
@@ -212,19 +214,19 @@ def test_saturation_needs_a_continuous_half_second():
 @pytest.fixture(scope="module")
 def mjx_study(setup):
     model, start = setup
-    return C.MjxStudy(model, start)
+    return runs.MjxStudy(model, start)
 
 
 def test_mjx_full_reset_repeats_identical_and_close_to_cpu(setup, mjx_study):
     model, start = setup
-    rates = C.trial_rates(0, 2)
+    rates = scene.trial_rates(0, 2)
     recs = mjx_study.run(rates, 2, "full")
     for rec, r in zip(recs, rates):
         assert np.array_equal(rec.pose[0], rec.pose[1])
         assert not rec.guard.any()
-        cpu = C.run_cpu(model, start, r, 1, "full")
+        cpu = runs.run_cpu(model, start, r, 1, "full")
         assert abs(rec.dx[0] - cpu.dx[0]) * PX < 2.0  # float32 MJX within 2 px of float64 C
-    gap = C.gap_stats([C.run_cpu(model, start, r, 1, "full") for r in rates], recs)
+    gap = analysis.gap_stats([runs.run_cpu(model, start, r, 1, "full") for r in rates], recs)
     assert len(gap["trials"]) == 2 and gap["max_abs_dx_diff_px"] < 2.0
 
 
@@ -232,7 +234,7 @@ def test_mjx_full_reset_repeats_identical_and_close_to_cpu(setup, mjx_study):
 def test_guard_trips_on_unstable_configuration_mjx(setup, mjx_study, name):
     model, start = setup
     edit, reason = UNSTABLE[name]
-    study = C.MjxStudy(_variant(model, **edit), start)
+    study = runs.MjxStudy(_variant(model, **edit), start)
     rec = study.run(np.stack([RATES, RATES]), 1, "full")[0]
     assert guards.REASONS[int(rec.guard[0])] == reason
 
@@ -262,22 +264,22 @@ def test_cli_tiny_run_writes_summary_and_figures(tmp_path, capsys):
     out = tmp_path / "out"
     out.mkdir()
     (out / "notes.txt").write_text("keep me")
-    rc = C.main(["--out", str(out), "--trials", "2", "--repeats", "3", "--backends", "cpu",
+    rc = command.main(["--out", str(out), "--trials", "2", "--repeats", "3", "--backends", "cpu",
                  "--sweep-moves", "2"])
     assert rc == 0
     names = sorted(p.name for p in out.iterdir())
-    assert names == sorted(set(C.OUTPUTS) | {"notes.txt"})
+    assert names == sorted(set(OUTPUTS) | {"notes.txt"})
     assert (out / "notes.txt").read_text() == "keep me"
-    for name in C.OUTPUTS:
+    for name in OUTPUTS:
         if name.endswith(".png"):
             assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     s = json.loads((out / "summary.json").read_text())
-    assert set(s["runs"]) == {f"{e}/{m}" for e in ("cpu", "cpu-pgs") for m in C.MODES}
+    assert set(s["runs"]) == {f"{e}/{m}" for e in ("cpu", "cpu-pgs") for m in runs.MODES}
     for run in s["runs"].values():
         assert run["simulations"] == 6 and len(run["trials"]) == 2
         assert all(math.isfinite(t["dx_std_px"]) for t in run["trials"])
     assert s["runs"]["cpu/full"]["trials_identical"] == 2
-    assert len(s["forcerange_sweep"]) == len(C.FORCERANGES)
+    assert len(s["forcerange_sweep"]) == len(analysis.FORCERANGES)
     md = (out / "summary.md").read_text()
     assert "Is MuJoCo's motion repeatable?" in md and "Not measured on this CPU machine" in md
     err = capsys.readouterr().err
@@ -297,7 +299,7 @@ def test_cli_tiny_run_writes_summary_and_figures(tmp_path, capsys):
 def test_cli_refuses_bad_input(tmp_path, capsys, args, words):
     out = tmp_path / "out"
     with pytest.raises(SystemExit) as e:
-        C.main(["--out", str(out), "--backends", "cpu"] + args)
+        command.main(["--out", str(out), "--backends", "cpu"] + args)
     assert e.value.code == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and words in err, err
@@ -308,7 +310,7 @@ def test_cli_refuses_an_out_path_that_is_a_file(tmp_path, capsys):
     f = tmp_path / "file"
     f.write_text("x")
     with pytest.raises(SystemExit) as e:
-        C.main(["--out", str(f)])
+        command.main(["--out", str(f)])
     assert e.value.code == 2
     assert "is a file" in capsys.readouterr().err
     assert f.read_text() == "x"
@@ -346,7 +348,7 @@ def test_saturated_too_long_counts_continuous_steps_only():
 
 def test_gpu_runs_are_merged_into_a_cpu_summary(tmp_path, capsys):
     main, gpu, empty = tmp_path / "main", tmp_path / "gpu", tmp_path / "empty"
-    assert C.main(["--out", str(main), "--trials", "2", "--repeats", "2", "--backends", "cpu",
+    assert command.main(["--out", str(main), "--trials", "2", "--repeats", "2", "--backends", "cpu",
                    "--modes", "full", "--cpu-solvers", "newton", "--sweep-moves", "0"]) == 0
     summary = json.loads((main / "summary.json").read_text())
     # A GPU study's summary (as `--backends mjx` on a GPU writes it), made from this one.
@@ -361,11 +363,11 @@ def test_gpu_runs_are_merged_into_a_cpu_summary(tmp_path, capsys):
     before = (main / "summary.md").read_text()
 
     with pytest.raises(SystemExit) as e:
-        C.main(["--out", str(main), "--gpu-runs", str(empty)])
+        command.main(["--out", str(main), "--gpu-runs", str(empty)])
     assert e.value.code == 2 and "no GPU run-to-run results" in capsys.readouterr().err
     assert (main / "summary.md").read_text() == before  # nothing rewritten
 
-    assert C.main(["--out", str(main), "--gpu-runs", str(gpu)]) == 0
+    assert command.main(["--out", str(main), "--gpu-runs", str(gpu)]) == 0
     md = (main / "summary.md").read_text()
     assert "Not measured" not in md
     assert "On Test GPU (XLA_FLAGS=--xla_gpu_deterministic_ops=true" in md

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from mjx_imagine import terrain, world
-from mjx_imagine.render import draw as render
+from mjx_imagine.render import figures, raster, video
 
 CHASSIS_RGB = np.array([0.85, 0.3, 0.2]) * 255  # models/tumblebot.xml
-BACKGROUND_RGB = np.array(render.BACKGROUND) * 255
+BACKGROUND_RGB = np.array(raster.BACKGROUND) * 255
 
 
 def close_to(pixel, rgb, tol=6.0):
@@ -36,7 +36,7 @@ def chassis_centre(model, qpos):
 
 def test_frame_size_and_the_chassis_is_where_the_model_says(flat_world):
     _, model, _, data = flat_world
-    r = render.Renderer(model, (320, 200))
+    r = raster.Renderer(model, (320, 200))
     for dx, pitch in [(0.0, 0.0), (0.7, 0.0), (-0.4, 0.9), (1.3, -2.5)]:
         q = data.qpos.copy()
         q[0] += dx
@@ -55,7 +55,7 @@ def test_frame_size_and_the_chassis_is_where_the_model_says(flat_world):
 
 def test_a_fixed_window_moves_the_drawing_with_qpos(flat_world):
     _, model, _, data = flat_world
-    frame = lambda q: render.render_frame(model, q, (400, 150), x_range=(-1.0, 3.0))  # noqa: E731
+    frame = lambda q: raster.render_frame(model, q, (400, 150), x_range=(-1.0, 3.0))  # noqa: E731
     q = data.qpos.copy()
     a = frame(q)
     q[0] += 1.0
@@ -80,7 +80,7 @@ def test_any_mjcf_draws_from_its_geoms():
       </worldbody>
     </mujoco>"""
     model = mujoco.MjModel.from_xml_string(xml)
-    r = render.Renderer(model, (400, 200), x_range=(-1.5, 2.5), z_bottom=-0.5)
+    r = raster.Renderer(model, (400, 200), x_range=(-1.5, 2.5), z_bottom=-0.5)
     img = r.frame(np.zeros(1))
     at = lambda x, z: img[int(r.project(x, z)[1]), int(r.project(x, z)[0])]  # noqa: E731
     assert close_to(at(-0.5, 0.6), [255, 0, 0])  # the ellipsoid's centre
@@ -109,29 +109,29 @@ def fake_move(model, data, k, p=6, rng=None):
 def test_ghosts_show_the_fittest_opaque_above_the_real_world(flat_world):
     _, real, imagined, data = flat_world
     real_frames, ghosts = fake_move(real, data, 0)
-    stacked = render.Stacked(real, imagined, (320, 240))
+    stacked = raster.Stacked(real, imagined, (320, 240))
     img = stacked.frame(real_frames[30], ghosts[:, 30], 4, time=0.62)
     assert img.shape == (240, 320, 3)
     camera = stacked.real.chassis_x(real_frames[30])
     c = chassis_centre(imagined, ghosts[4, 30])
     col, row = stacked.imagined.project(c[0], c[2], camera_x=camera)
-    assert close_to(img[int(row), int(col)], np.array(render.FITTEST_RGB) * 255)
+    assert close_to(img[int(row), int(col)], np.array(raster.FITTEST_RGB) * 255)
     # The real robot is drawn in the lower panel, in its own colours.
     c = chassis_centre(real, real_frames[30])
     col, row = stacked.real.project(c[0], c[2], camera_x=camera)
     assert close_to(img[stacked.top + int(row), int(col)], CHASSIS_RGB)
     # A lone translucent ghost: neither background nor its opaque colour.
-    lone = render.Renderer(imagined, (320, 120)).draw(None, camera_x=camera, ghosts=ghosts[[0], 30])
+    lone = raster.Renderer(imagined, (320, 120)).draw(None, camera_x=camera, ghosts=ghosts[[0], 30])
     c = chassis_centre(imagined, ghosts[0, 30])
-    col, row = render.Renderer(imagined, (320, 120)).project(c[0], c[2], camera_x=camera)
-    pixel = render.to_uint8(lone)[int(row), int(col)].astype(float)
-    expected = (1 - render.GHOST_ALPHA) * BACKGROUND_RGB + render.GHOST_ALPHA * CHASSIS_RGB
+    col, row = raster.Renderer(imagined, (320, 120)).project(c[0], c[2], camera_x=camera)
+    pixel = raster.to_uint8(lone)[int(row), int(col)].astype(float)
+    expected = (1 - raster.GHOST_ALPHA) * BACKGROUND_RGB + raster.GHOST_ALPHA * CHASSIS_RGB
     assert close_to(pixel, expected, tol=4)
 
 
 def test_video_recorder_writes_the_expected_frames(flat_world, tmp_path, capsys):
     _, real, imagined, data = flat_world
-    recorder = render.VideoRecorder(real, imagined, tmp_path / "run.gif", every=2, size=(160, 120))
+    recorder = video.VideoRecorder(real, imagined, tmp_path / "run.gif", every=2, size=(160, 120))
     for k in range(5):  # moves 0, 2 and 4 are kept; move 2 had no imagination (a recovery move)
         real_frames, ghosts = fake_move(real, data, k)
         recorder.add_move(real_frames, None if k == 2 else ghosts, None if k == 2 else 1, t0=float(k))
@@ -147,11 +147,11 @@ def test_video_recorder_writes_the_expected_frames(flat_world, tmp_path, capsys)
 
 def test_video_recorder_in_a_directory_picks_mp4_or_gif(flat_world, tmp_path):
     _, real, imagined, data = flat_world
-    recorder = render.VideoRecorder(real, imagined, tmp_path, size=(96, 64), progress=False)
+    recorder = video.VideoRecorder(real, imagined, tmp_path, size=(96, 64), progress=False)
     real_frames, ghosts = fake_move(real, data, 0)
     recorder.add_move(real_frames[:10], ghosts[:, :10], 0)
     path = recorder.close()
-    assert path.name == ("run.mp4" if render._has_ffmpeg() else "run.gif")
+    assert path.name == ("run.mp4" if video._has_ffmpeg() else "run.gif")
     assert iio.imread(path, index=None).shape[0] == 10
     with pytest.raises(ValueError):
         recorder.add_move(real_frames, ghosts[:, :10], 0)  # ghosts must match the real frames
@@ -166,7 +166,7 @@ def count_panels(png) -> int:
 
 def test_terrain_figure_has_one_panel_per_terrain(tmp_path):
     terrains = [terrain.generate(k, 0) for k in terrain.KINDS]
-    info = render.terrain_figure(terrains, tmp_path / "fig3.png")
+    info = figures.terrain_figure(terrains, tmp_path / "fig3.png")
     assert info["panels"] == 5 and info["layout"] == (5, 1)
     img = iio.imread(tmp_path / "fig3.png")
     assert img.shape[1::-1] == info["size"]
@@ -210,13 +210,13 @@ def fake_run(n=30, seed=0):
 
 def test_run_plot(tmp_path):
     record = json.loads(json.dumps(fake_run()))  # as read back from run.json
-    info = render.run_plot(record, tmp_path / "run.png")
+    info = figures.run_plot(record, tmp_path / "run.png")
     assert info["moves"] == 30 and info["planned"] == 25
     planned = [m for m in record["moves"] if m["imagined_dx"] is not None]
     assert info["mean_abs_error"] == pytest.approx(
         np.mean([abs(m["imagined_dx"] - m["real_dx"]) for m in planned]))
     assert iio.imread(tmp_path / "run.png").shape[0] > 400
-    empty = render.run_plot({"terrain": "flat", "algo": "random", "finished": False, "moves": []},
+    empty = figures.run_plot({"terrain": "flat", "algo": "random", "finished": False, "moves": []},
                             tmp_path / "empty.png")
     assert empty["moves"] == 0 and (tmp_path / "empty.png").exists()
 
@@ -224,7 +224,7 @@ def test_run_plot(tmp_path):
 def test_render_command_plots_a_run_and_takes_a_still(flat_world, tmp_path):
     (tmp_path / "run.json").write_text(json.dumps(fake_run()))
     _, real, imagined, data = flat_world
-    recorder = render.VideoRecorder(real, imagined, tmp_path / "run.gif", size=(96, 64), progress=False)
+    recorder = video.VideoRecorder(real, imagined, tmp_path / "run.gif", size=(96, 64), progress=False)
     for k in range(2):
         recorder.add_move(*fake_move(real, data, k), 0, t0=float(k))
     recorder.close()

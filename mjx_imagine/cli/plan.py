@@ -121,14 +121,14 @@ def main(argv=None) -> int:
     recorder, on_move = None, None
     if args.video:
         from mjx_imagine import world
-        from mjx_imagine.render.draw import draw as render
+        from mjx_imagine.render.video import VideoRecorder
 
         out.mkdir(parents=True, exist_ok=True)
         # A windowed imagination moves its obstacle slots every cycle, while the recorder draws at
         # the end: draw the imagination from the whole course's replica instead.
         drawn = im.model if im.window is None else world.imagination_model(t, imagined)
-        recorder = render.VideoRecorder(world.real_world(t, real), drawn, out / "run.mp4",
-                                        every=args.video_every)
+        recorder = VideoRecorder(world.real_world(t, real), drawn, out / "run.mp4",
+                                 every=args.video_every)
         on_move = lambda move, frames, ghosts, fittest: recorder.add_move(  # noqa: E731
             frames, ghosts, fittest, t0=move["t"] - 1.0)
     record = run_episode(t, config, progress=progress, on_move=on_move, imagination=im)

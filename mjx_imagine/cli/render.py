@@ -10,7 +10,7 @@ import numpy as np
 
 from mjx_imagine import cli, constants
 from mjx_imagine.errors import InputError
-from mjx_imagine.render.draw import _check_out, run_plot
+from mjx_imagine.render.figures import _check_out, run_plot
 
 
 def _load_run(path) -> dict:

@@ -44,12 +44,12 @@ def main(argv=None) -> int:
                 print(f"{name:12s} {t.kind:11s} seed {t.seed:<4d} L_x {t.length:6.2f} m  "
                       f"{len(t.obstacles):3d} obstacles")
         else:
-            from mjx_imagine.render.draw import draw as render
+            from mjx_imagine.render.figures import terrain_figure
 
             if args.all == bool(args.terrain):
                 raise InputError("give either a terrain or --all")
             terrains = [resolve(k) for k in KINDS] if args.all else [resolve(args.terrain)]
-            render.terrain_figure(terrains, args.out)
+            terrain_figure(terrains, args.out)
             print(args.out)
     return 0
 

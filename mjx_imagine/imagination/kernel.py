@@ -3,9 +3,9 @@
 `rollout` is one imagined robot for one second on MJX (or MJX's Warp implementation), with the guards
 checked at every physics step. Every jitted program of the package calls it: `imagine_population`
 here, the planning cycle (planning/cycle.py), batched episodes (planning/batched.py), calibration's
-hypotheses (planning/calibrate.py) and the repeatability study (studies/consistency.py). Fitness and
-the guard code come from it alone; frames, limb contacts and the deepest contact are optional
-records, so a program that does not ask for one pays nothing for it.
+hypotheses (planning/calibrate.py) and the repeatability study (studies/consistency/runs.py).
+Fitness and the guard code come from it alone; frames, limb contacts and the deepest contact are
+optional records, so a program that does not ask for one pays nothing for it.
 
 Per-row models (one per episode, per hypothesis) are built inside the caller's vmap (mx.replace with
 that row's fields), so the kernel sees one model and one robot.

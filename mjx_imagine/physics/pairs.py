@@ -28,9 +28,11 @@ import jax.numpy as jnp
 from mjx_imagine.config import PAIR_CAP_PREFIX, PAIR_TYPES, PLANAR_PREFIX, UNROLLED_PREFIX
 from mjx_imagine.physics import linalg, mjx_model, planar
 
-mjx_model.import_mjx()  # mujoco.mjx's warp notice, swallowed before the private modules below import it
-from mujoco.mjx._src import collision_driver, constraint, forward, sensor, smooth, solver  # noqa: E402
-from mujoco.mjx._src.types import GeomType, IntegratorType  # noqa: E402
+mjx = mjx_model.import_mjx()  # mujoco.mjx, its warp notice swallowed
+# The collision driver's groups and functions are not exported: the one private module used.
+from mujoco.mjx._src import collision_driver  # noqa: E402
+
+GeomType, IntegratorType = mjx.GeomType, mjx.IntegratorType
 
 GEOM_TYPES = {"sphere": GeomType.SPHERE, "capsule": GeomType.CAPSULE, "box": GeomType.BOX}
 # The groups that Physics.planar can hand to planar.py: (its name there, the function).
@@ -113,16 +115,16 @@ def unrolled(m, fn):
 
 
 def _fwd_position(m, d):
-    d = smooth.kinematics(m, d)
-    d = smooth.com_pos(m, d)
-    d = smooth.camlight(m, d)
-    d = smooth.tendon(m, d)
-    d = smooth.crb(m, d)
-    d = smooth.tendon_armature(m, d)
-    d = smooth.factor_m(m, d)
+    d = mjx.kinematics(m, d)
+    d = mjx.com_pos(m, d)
+    d = mjx.camlight(m, d)
+    d = mjx.tendon(m, d)
+    d = mjx.crb(m, d)
+    d = mjx.tendon_armature(m, d)
+    d = mjx.factor_m(m, d)
     d = collision(m, d)
-    d = constraint.make_constraint(m, d)
-    return smooth.transmission(m, d)
+    d = mjx.make_constraint(m, d)
+    return mjx.transmission(m, d)
 
 
 def step(m, d):
@@ -135,14 +137,14 @@ def step(m, d):
 
 def _step(m, d):
     d = _fwd_position(m, d)
-    d = sensor.sensor_pos(m, d)
-    d = forward.fwd_velocity(m, d)
-    d = sensor.sensor_vel(m, d)
-    d = forward.fwd_actuation(m, d)
-    d = forward.fwd_acceleration(m, d)
+    d = mjx.sensor_pos(m, d)
+    d = mjx.fwd_velocity(m, d)
+    d = mjx.sensor_vel(m, d)
+    d = mjx.fwd_actuation(m, d)
+    d = mjx.fwd_acceleration(m, d)
     if d._impl.efc_J.size == 0:
         d = d.replace(qacc=d.qacc_smooth)
     else:
-        d = solver.solve(m, d)
-        d = sensor.sensor_acc(m, d)
-    return forward.euler(m, d)
+        d = mjx.solve(m, d)
+        d = mjx.sensor_acc(m, d)
+    return mjx.euler(m, d)

@@ -1,1 +1,2 @@
-"""Headless drawing: frames with imagined ghosts, videos, terrain figures, run plots."""
+"""Headless drawing: the rasteriser (raster.py: frames with imagined ghosts), videos (video.py) and
+figures (figures.py: terrain figures, run plots)."""

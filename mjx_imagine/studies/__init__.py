@@ -1,2 +1,2 @@
-"""The paper's studies: the trials grid (trials.py), repeatability (consistency.py) and adaptation
+"""The paper's studies: the trials grid (trials.py), repeatability (consistency/) and adaptation
 (adapt.py)."""

@@ -8,11 +8,12 @@ For each mismatch between the real world and the imagination (low gravity, slipp
 medium, and a control without one) and each condition
 - matched: the imagination has the real world's knobs (still its cheaper timestep and solver),
 - mismatched: the imagination keeps the defaults (gravity 9, traction 2, no viscosity),
-- calibrated: mismatched, but it estimates the knobs after every real move (mjx_imagine.calibrate),
+- calibrated: mismatched, but it estimates the knobs after every real move (planning/calibrate.py),
 it runs a few trials (search seeds) to the finish line and records the real seconds needed and the
 prediction error (mean |imagined dx - real dx| of the planned moves). Writes table.md, table.csv,
 summary.json and adaptation.png in DIR; each episode's run record goes to DIR/runs/, and a rerun with
 the same settings reuses the episodes already there (resumable). Progress on stderr.
+The command line is mjx_imagine/cli/adapt.py.
 """
 
 from __future__ import annotations
@@ -23,15 +24,12 @@ import io
 import json
 import math
 import pathlib
-import sys
 import time
 
-from mjx_imagine import cli
-from mjx_imagine.config import BACKENDS, IMAGINED, REAL
-from mjx_imagine.errors import InputError
+from mjx_imagine.config import IMAGINED, REAL, PlanConfig
 from mjx_imagine.imagination import imagine
-from mjx_imagine.io import check_out_dir, write_json
-from mjx_imagine.planning import search
+from mjx_imagine.io import write_json
+from mjx_imagine.planning.episode import run_episode
 
 # name: (what it stands for, the real world's knobs, the mismatched imagination's knobs)
 MISMATCHES = {
@@ -41,12 +39,6 @@ MISMATCHES = {
     "none": ("no mismatch (control)", {}, {}),
 }
 CONDITIONS = ("matched", "mismatched", "calibrated")
-
-
-def resolve_terrain(name):
-    from mjx_imagine import terrain
-
-    return terrain.resolve(name)
 
 
 def calibrate_settings() -> dict:
@@ -272,80 +264,50 @@ def figure(rows: list[dict], path: pathlib.Path) -> None:
     plt.close(fig)
 
 
-def build_parser():
-    p = cli.Parser(prog="python -m mjx_imagine.adapt", description=__doc__.split("\n")[0])
-    p.add_argument("--out", required=True, help="output directory")
-    p.add_argument("--trials", type=cli.positive_int, default=3, help="trials per cell (default 3)")
-    p.add_argument("--terrain", default="flat", help="shipped terrain name or file (default flat)")
-    p.add_argument("--algo", default="random", choices=tuple(search.SEARCHES))
-    p.add_argument("-g", "--generations", type=cli.positive_int, default=4)
-    p.add_argument("-p", "--population", type=cli.positive_int, default=32)
-    p.add_argument("--seed", type=int, default=0, help="first trial's search seed (default 0)")
-    p.add_argument("--backend", default="cpu", choices=BACKENDS)
-    p.add_argument("--max-seconds", type=cli.positive_float, default=120.0,
-                   help="time cap per trial in real seconds (default 120)")
-    p.add_argument("--mismatch", default=",".join(MISMATCHES),
-                   help=f"comma-separated subset of {','.join(MISMATCHES)} (default all)")
-    p.add_argument("--quiet", action="store_true", help="no progress lines")
-    return p
-
-
-def parse_mismatches(text: str) -> list[str]:
-    names = [m.strip() for m in text.split(",") if m.strip()]
-    bad = [m for m in names if m not in MISMATCHES]
-    if bad or not names:
-        raise InputError(f"unknown mismatch {', '.join(bad) or repr(text)} "
-                           f"(choose from {', '.join(MISMATCHES)})")
-    return list(dict.fromkeys(names))
-
-
-def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
-    with cli.bad_input():
-        from mjx_imagine.config import PlanConfig
-        from mjx_imagine.planning.episode import run_episode, stderr_progress
-
-        mismatches = parse_mismatches(args.mismatch)
-        t = resolve_terrain(args.terrain)
-        out = check_out_dir(args.out)
-        PlanConfig(algo=args.algo, generations=args.generations, population=args.population,
-                           backend=args.backend, max_seconds=args.max_seconds)  # validates
-        backend = imagine.resolve_backend(args.backend)
-    say = (lambda line: None) if args.quiet else stderr_progress
-    settings = {"terrain": t.name or t.kind, "algo": args.algo, "generations": args.generations,
-                "population": args.population, "backend": backend, "trials": args.trials,
-                "max_seconds": args.max_seconds, "seed": args.seed}
+def study(terrain, out: pathlib.Path, mismatches=tuple(MISMATCHES), *, trials: int = 3,
+          algo: str = "random", generations: int = 4, population: int = 32, seed: int = 0,
+          backend: str = "cpu", max_seconds: float = 120.0, say=None) -> dict:
+    """Runs `trials` episodes (search seeds seed, seed + 1, ...) in every cell (mismatch, condition)
+    on `terrain`, each to the finish line or the time cap, and writes out/runs/*.json (one run
+    record per episode; a rerun with the same settings reuses those already there), table.md,
+    table.csv, summary.json and adaptation.png. say: a progress line per episode, or None.
+    Returns the summary."""
+    say = say or (lambda line: None)
+    backend = imagine.resolve_backend(backend)
+    settings = {"terrain": terrain.name or terrain.kind, "algo": algo, "generations": generations,
+                "population": population, "backend": backend, "trials": trials,
+                "max_seconds": max_seconds, "seed": seed}
     runs = out / "runs"
     runs.mkdir(parents=True, exist_ok=True)
     cells = [(m, c) for m in mismatches for c in conditions_for(m)]
-    total = len(cells) * args.trials
+    total = len(cells) * trials
     results: dict = {}
     wall0, done = time.perf_counter(), 0
     for mismatch, condition in cells:
         real, imagined, calibrate = worlds(mismatch, condition)
         results[(mismatch, condition)] = []
-        for trial in range(args.trials):
-            seed = args.seed + trial
+        for trial in range(trials):
+            trial_seed = seed + trial
             path = runs / f"{mismatch}-{condition}-trial{trial}.json"
-            study = dict(settings, mismatch=mismatch, condition=condition, trial=trial, seed=seed)
-            study.pop("trials")
+            cell = dict(settings, mismatch=mismatch, condition=condition, trial=trial, seed=trial_seed)
+            cell.pop("trials")
             if calibrate:
-                study["calibrator"] = calibrate_settings()
+                cell["calibrator"] = calibrate_settings()
             record = None
             if path.exists():
                 try:
                     record = json.loads(path.read_text())
-                    if record.get("study") != study:
+                    if record.get("study") != cell:
                         record = None
                 except (OSError, ValueError):
                     record = None
             reused = record is not None
             if record is None:
                 config = PlanConfig(
-                    algo=args.algo, generations=args.generations, population=args.population,
-                    seed=seed, backend=backend, max_seconds=args.max_seconds,
+                    algo=algo, generations=generations, population=population,
+                    seed=trial_seed, backend=backend, max_seconds=max_seconds,
                     real_physics=real, imagined_physics=imagined, calibrate=calibrate)
-                record = run_episode(t, config) | {"study": study}
+                record = run_episode(terrain, config) | {"study": cell}
                 write_json(path, record)
             summary = episode_summary(record)
             results[(mismatch, condition)].append(summary)
@@ -374,9 +336,4 @@ def main(argv=None) -> int:
     (out / "table.csv").write_text(table_csv(rows))
     figure(rows, out / "adaptation.png")
     write_json(out / "summary.json", summary)
-    say(f"wrote {out / 'table.md'}, table.csv, summary.json, adaptation.png")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+    return summary

@@ -1,0 +1,71 @@
+"""python -m mjx_imagine.adapt: mismatched physics and online calibration; the study is
+mjx_imagine/studies/adapt.py. Bad input exits 2 with one line."""
+
+from __future__ import annotations
+
+import sys
+
+from mjx_imagine import cli
+from mjx_imagine import terrain as terrain_mod
+from mjx_imagine.config import BACKENDS, PlanConfig
+from mjx_imagine.errors import InputError
+from mjx_imagine.imagination import imagine
+from mjx_imagine.io import check_out_dir
+from mjx_imagine.planning import search
+from mjx_imagine.planning.episode import stderr_progress
+from mjx_imagine.studies import adapt
+from mjx_imagine.studies.adapt import MISMATCHES
+
+
+def resolve_terrain(name):
+    """The --terrain flag's terrain (a seam: tests put a small one here)."""
+    return terrain_mod.resolve(name)
+
+
+def build_parser():
+    p = cli.Parser(prog="python -m mjx_imagine.adapt", description=adapt.__doc__.split("\n")[0])
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--trials", type=cli.positive_int, default=3, help="trials per cell (default 3)")
+    p.add_argument("--terrain", default="flat", help="shipped terrain name or file (default flat)")
+    p.add_argument("--algo", default="random", choices=tuple(search.SEARCHES))
+    p.add_argument("-g", "--generations", type=cli.positive_int, default=4)
+    p.add_argument("-p", "--population", type=cli.positive_int, default=32)
+    p.add_argument("--seed", type=int, default=0, help="first trial's search seed (default 0)")
+    p.add_argument("--backend", default="cpu", choices=BACKENDS)
+    p.add_argument("--max-seconds", type=cli.positive_float, default=120.0,
+                   help="time cap per trial in real seconds (default 120)")
+    p.add_argument("--mismatch", default=",".join(MISMATCHES),
+                   help=f"comma-separated subset of {','.join(MISMATCHES)} (default all)")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    return p
+
+
+def parse_mismatches(text: str) -> list[str]:
+    names = [m.strip() for m in text.split(",") if m.strip()]
+    bad = [m for m in names if m not in MISMATCHES]
+    if bad or not names:
+        raise InputError(f"unknown mismatch {', '.join(bad) or repr(text)} "
+                         f"(choose from {', '.join(MISMATCHES)})")
+    return list(dict.fromkeys(names))
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    with cli.bad_input():
+        mismatches = parse_mismatches(args.mismatch)
+        t = resolve_terrain(args.terrain)
+        out = check_out_dir(args.out)
+        PlanConfig(algo=args.algo, generations=args.generations, population=args.population,
+                   backend=args.backend, max_seconds=args.max_seconds)  # validates
+        backend = imagine.resolve_backend(args.backend)
+    say = None if args.quiet else stderr_progress
+    adapt.study(t, out, mismatches, trials=args.trials, algo=args.algo, generations=args.generations,
+                population=args.population, seed=args.seed, backend=backend,
+                max_seconds=args.max_seconds, say=say)
+    if say:
+        say(f"wrote {out / 'table.md'}, table.csv, summary.json, adaptation.png")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
