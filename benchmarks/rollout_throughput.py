@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 
-from mjx_imagine.config import IMAGINED, PLANAR_PAIRS, UNROLLED_PREFIX, Physics, parse_pair_caps
+from mjx_imagine.config import IMAGINED, PLANAR_PAIRS, Physics, parse_pair_caps
 
 
 def _csv(kind):
@@ -164,7 +164,7 @@ def imagination_physics(setting: str):
     caps = [c for r in rest if "=" in r for c in parse_pair_caps(r)]
     # a chassis collider, a planar_pairs token, "unrolled:KIND[+KIND]" (Physics.unrolled)
     flags = [r for r in rest if "=" not in r]
-    prefix = UNROLLED_PREFIX  # the setting's token is the numeric's name: unrolled:cholesky
+    prefix = "unrolled:"  # a setting's token for Physics.unrolled: unrolled:cholesky
     unrolled = [k for r in flags if r.startswith(prefix) for k in r.removeprefix(prefix).split("+")]
     chassis = [r for r in flags if not planar_pairs(r) and not r.startswith(prefix)]
     planar = next(filter(None, (planar_pairs(r) for r in flags)), ())

@@ -50,10 +50,11 @@ def main(argv=None):
         for p in args.populations:
             rates = im.place(jnp.asarray(np.random.default_rng(0).uniform(-6, 6, (p, 4)), jnp.float32))
             # A fresh wrapper each row: jit's own cache would otherwise hand back an earlier trace.
-            fn = jax.jit(kernel.imagine_population.__wrapped__, static_argnames=("steps_per_frame", "record",
-                                                                           "sharding"))
+            fn = jax.jit(kernel.imagine_population.__wrapped__, static_argnames=("steps_per_frame", "options",
+                                                                           "record", "sharding"))
             t0 = time.perf_counter()
-            traced = fn.trace(im.mx, im.start(state), rates, steps_per_frame=im.steps_per_frame)
+            traced = fn.trace(im.mx, im.start(state), rates, steps_per_frame=im.steps_per_frame,
+                              options=im.options)
             t1 = time.perf_counter()
             lowered = traced.lower()
             t2 = time.perf_counter()

@@ -60,8 +60,9 @@ def kernel_count(hlo_text: str) -> int:
     return count
 
 
-def stages(guards):
-    """(name, fn(m, d, saturated) -> (d, saturated)): one pairs.step plus guards, in order."""
+def stages(guards, options):
+    """(name, fn(m, d, saturated) -> (d, saturated)): one pairs.step with `options` (the
+    imagination's StepOptions) plus guards, in order."""
     from mujoco.mjx._src import constraint as cons
     from mujoco.mjx._src import forward as fwd
     from mujoco.mjx._src import smooth, solver
@@ -69,7 +70,7 @@ def stages(guards):
     from mjx_imagine.physics import pairs
 
     def keep(f):
-        return lambda m, d, s: (pairs.unrolled(m, f)(d), s)
+        return lambda m, d, s: (pairs.unrolled(m, f, options)(d), s)
 
     def smooth_stage(m, d):
         for f in (smooth.kinematics, smooth.com_pos, smooth.camlight, smooth.tendon, smooth.crb,
@@ -89,7 +90,7 @@ def stages(guards):
 
     return [
         ("smooth", keep(smooth_stage)),
-        ("collision", keep(pairs.collision)),
+        ("collision", keep(lambda m, d: pairs.collision(m, d, options))),
         ("constraint", keep(cons.make_constraint)),
         ("dynamics", keep(dynamics)),
         ("solver", keep(solver.solve)),
@@ -171,13 +172,13 @@ def profile(im, p, settle_s, inner, repeats, jax, jnp, mjx, mujoco, guards, worl
     sat = jnp.zeros((p, im.mx.nu), jnp.int32)
 
     def whole(m, d, s):
-        d = pairs.step(m, d)
+        d = pairs.step(m, d, im.options)
         _, s = guards.step_flags(m, d, s)
         return d, s
 
     # Each stage runs on the previous stage's output; the whole step (and the empty loop) on the start.
     start, rows = d, []
-    for name, fn in stages(guards) + [("step", whole), ("floor", lambda m, d, s: (d, s))]:
+    for name, fn in stages(guards, im.options) + [("step", whole), ("floor", lambda m, d, s: (d, s))]:
         whole_step = name in ("step", "floor")
         batched, args = jax.vmap(fn, in_axes=(None, 0, 0)), (im.mx, start if whole_step else d, sat)
         compile_s, ms, kernels, (out, _) = timed(batched, args, inner, repeats, jax, jnp)

@@ -212,7 +212,7 @@ def make_imagination(terrain, setting: Setting, backend: str, nthread=None):
         im.model.opt.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
         if im.backend == "mjx":
             mjx = mjx_model.import_mjx()
-            im.mx = mjx_model.put_model(im.model)
+            im.mx = mjx_model.put_model(im.model, im.physics)
             im.template = mjx.make_data(im.mx)
             im.mx, im.template = im.place((im.mx, im.template))
             if im.window is not None:

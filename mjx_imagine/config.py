@@ -23,19 +23,27 @@ PLANAR_PAIRS = ("box-box", "capsule-box", "plane-box")
 PAIR_TYPES = ("sphere", "capsule", "box")  # in MJX's geom type order, which names a pair's group
 
 
-PLANAR_PREFIX = "planar:"  # the numeric that selects a planar function: "planar:box-box" (pairs.py)
 
 
-PAIR_CAP_PREFIX = "max_geom_pairs:"  # the numeric of a pair cap: "max_geom_pairs:box-box"
 
 
-MJX_SOLVER = "mjx_solver"  # the numeric of Physics.mjx_solver: (iterations, ls_iterations)
 
 
-UNROLLED_PREFIX = "unrolled:"  # the numeric that has linalg.py write a kind out: "unrolled:cholesky"
 
 
 UNROLLED_KINDS = ("cholesky", "dot")  # linalg.KINDS (linalg.py imports jax: world.py does not)
+
+
+@dataclasses.dataclass(frozen=True)
+class StepOptions:
+    """The mjx backend's step beyond MJX's own (physics/pairs.py): caps for single pairs of geom
+    types, the pairs whose contacts come from planar.py, and the linear algebra written out. Each
+    changes the compiled program's structure, so the kernel takes them as a static argument; the
+    MjModel carries only MJX's own numerics (max_geom_pairs, max_contact_points)."""
+
+    pair_caps: tuple[tuple[str, int], ...] = ()
+    planar: tuple[str, ...] = ()
+    unrolled: tuple[str, ...] = ()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -134,6 +142,11 @@ class Physics:
             return self
         it, ls = self.mjx_solver
         return dataclasses.replace(self, iterations=it, ls_iterations=ls, mjx_solver=())
+
+    @property
+    def step_options(self) -> StepOptions:
+        """What the mjx backend's step does beyond MJX's own, for the rollout kernel."""
+        return StepOptions(self.pair_caps, self.planar, self.unrolled)
 
     @property
     def steps_per_frame(self) -> int:

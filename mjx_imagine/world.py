@@ -12,15 +12,7 @@ from typing import NamedTuple
 import mujoco
 import numpy as np
 
-from mjx_imagine.config import (
-    IMAGINED,
-    MJX_SOLVER,
-    PAIR_CAP_PREFIX,
-    PLANAR_PREFIX,
-    REAL,
-    UNROLLED_PREFIX,
-    Physics,
-)
+from mjx_imagine.config import IMAGINED, REAL, Physics
 from mjx_imagine.terrain import Terrain
 
 MODEL_PATH = pathlib.Path(__file__).resolve().parent.parent / "models" / "tumblebot.xml"
@@ -65,14 +57,8 @@ def build_spec(terrain: Terrain, physics: Physics) -> mujoco.MjSpec:
     for name in ("max_geom_pairs", "max_contact_points"):
         if getattr(physics, name) >= 1:
             spec.add_numeric(name=name, data=[getattr(physics, name)])
-    for pair, cap in physics.pair_caps:
-        spec.add_numeric(name=PAIR_CAP_PREFIX + pair, data=[cap])
-    for pair in physics.planar:
-        spec.add_numeric(name=PLANAR_PREFIX + pair, data=[1])
-    if physics.mjx_solver:
-        spec.add_numeric(name=MJX_SOLVER, data=list(physics.mjx_solver))
-    for kind in physics.unrolled:
-        spec.add_numeric(name=UNROLLED_PREFIX + kind, data=[1])
+    # Pair caps, planar pairs, written-out algebra and MJX's solver effort are the step's options
+    # (Physics.step_options, Physics.mjx_solver), given to the mjx backend, not stored in the model.
 
     if physics.chassis == "capsule":
         box = spec.geom("chassis")

@@ -57,11 +57,10 @@ def test_non_finite_candidate_is_flagged_and_never_wins(flat):
     s = start_state(flat)
     im = imagine.Imagination(flat, backend="mjx")
     rates = np.array([[1.4, -1.4, 6.0, 5.8], [np.nan, 0, 0, 0], [0, 0, 0, 0]])
-    d0 = kernel.start_data(im.mx, im.template, s)
-    qpos, flagged, _ = kernel.imagine_population(im.mx, d0, jnp.asarray(rates, jnp.float32), im.steps_per_frame)
-    flagged = np.asarray(flagged)
-    assert flagged.tolist() == [False, True, False]
-    fitness = np.asarray(kernel.fitness_of(qpos[:, 0] - s.qpos[0], flagged))
+    d0 = kernel.start_data(im.template, s)
+    out = kernel.imagine_population(im.mx, d0, jnp.asarray(rates, jnp.float32), im.steps_per_frame, im.options)
+    assert np.asarray(out.flagged).tolist() == [False, True, False]
+    fitness = np.asarray(out.fitness)
     assert fitness[1] == constants.WORST_FITNESS and np.argmax(fitness) == 0
 
 

@@ -110,10 +110,11 @@ def test_mjx_solver_effort_reaches_the_mjx_model_only(flat):
     p = Physics(iterations=4, ls_iterations=4, mjx_solver=(3, 1))
     m = world.imagination_model(flat, p)
     assert (m.opt.iterations, m.opt.ls_iterations) == (4, 4)
-    mx = mjx_model.put_model(m)
+    mx = mjx_model.put_model(m, p)
     assert (mx.opt.iterations, mx.opt.ls_iterations) == (3, 1)
     assert p.on_mjx == Physics(iterations=3, ls_iterations=1)
-    same = mjx_model.put_model(world.imagination_model(flat, Physics(iterations=4, ls_iterations=4)))
+    plain = Physics(iterations=4, ls_iterations=4)
+    same = mjx_model.put_model(world.imagination_model(flat, plain), plain)
     assert (same.opt.iterations, same.opt.ls_iterations) == (4, 4)
     assert describe(p)["mjx_solver"] == [3, 1] and "mjx_solver" not in describe(Physics())
 

@@ -71,7 +71,8 @@ def test_without_pair_caps_it_is_mjx_step(course, states):
             return step(mx, d), None
         return jax.jit(jax.vmap(lambda d: jax.lax.scan(body, d, None, length=STEPS)[0]))(d)
 
-    ours, theirs = run(pairs.step), run(mjx.step)
+    ours = run(lambda m, d: pairs.step(m, d, PLAIN.step_options))
+    theirs = run(mjx.step)
     np.testing.assert_array_equal(np.asarray(ours.qpos), np.asarray(theirs.qpos))
     np.testing.assert_array_equal(np.asarray(ours.qvel), np.asarray(theirs.qvel))
 
@@ -82,9 +83,10 @@ def test_unrolled_is_mjx_step_rewritten(course, states):
     after one step."""
     mjx = mjx_model.import_mjx()
     kinds = IMAGINED.unrolled
-    mx = mjx.put_model(slotted(course, dataclasses.replace(PLAIN, unrolled=kinds), 4.0))
+    physics = dataclasses.replace(PLAIN, unrolled=kinds)
+    mx = mjx.put_model(slotted(course, physics, 4.0))
     d = batch(mx, *(s[::8] for s in states))
-    ours = jax.jit(jax.vmap(lambda d: pairs.step(mx, d)))(d)
+    ours = jax.jit(jax.vmap(lambda d: pairs.step(mx, d, physics.step_options)))(d)
     theirs = jax.jit(jax.vmap(linalg.unrolled(lambda d: mjx.step(mx, d), kinds)))(d)
     library = jax.jit(jax.vmap(lambda d: mjx.step(mx, d)))(d)
     np.testing.assert_array_equal(np.asarray(ours.qvel), np.asarray(theirs.qvel))
@@ -96,8 +98,9 @@ def traced(kinds):
     """The primitives of pairs.step on a small course with `kinds` written out (traced, not compiled)."""
     mjx = mjx_model.import_mjx()
     t = terrain.generate("rectangles", 0, length=3.0, count=3)
-    mx = mjx.put_model(world.imagination_model(t, dataclasses.replace(PLAIN, unrolled=kinds)))
-    return primitives(lambda d: pairs.step(mx, d), mjx.make_data(mx))
+    physics = dataclasses.replace(PLAIN, unrolled=kinds)
+    mx = mjx.put_model(world.imagination_model(t, physics))
+    return primitives(lambda d: pairs.step(mx, d, physics.step_options), mjx.make_data(mx))
 
 
 @pytest.fixture(scope="module")
@@ -117,10 +120,11 @@ def test_unrolled_writes_out_the_kinds_the_model_names(library, kinds):
     assert ours["dot_general"] <= library["dot_general"]
 
 
-def touching(model, qpos, qvel):
+def touching(course, physics, qpos, qvel):
     """Per state, the sorted (dist, geom1, geom2) of its contacts closer than TOUCHING."""
-    mx = mjx_model.import_mjx().put_model(model)
-    d = jax.jit(jax.vmap(lambda d: pairs._fwd_position(mx, d)))(batch(mx, qpos, qvel))
+    mx = mjx_model.import_mjx().put_model(slotted(course, physics, 4.0))
+    options = physics.step_options
+    d = jax.jit(jax.vmap(lambda d: pairs._fwd_position(mx, d, options)))(batch(mx, qpos, qvel))
     c = d._impl.contact
     dist, geom = np.asarray(c.dist), np.asarray(c.geom)
     return [sorted((round(float(dist[i, j]), 5), *map(int, geom[i, j]))
@@ -130,12 +134,12 @@ def touching(model, qpos, qvel):
 def test_pair_caps_keep_every_touching_contact(course, states):
     uncapped = dataclasses.replace(PLAIN, max_geom_pairs=-1)
     capped = dataclasses.replace(PLAIN, pair_caps=CAPS)
-    reference = touching(slotted(course, uncapped, 4.0), *states)
+    reference = touching(course, uncapped, *states)
     assert sum(map(len, reference)) > len(reference)  # the robots do touch the boxes, often
-    assert touching(slotted(course, capped, 4.0), *states) == reference
+    assert touching(course, capped, *states) == reference
     # MJX's own cull at the same cap, ranked by bounding spheres, loses contacts on the same states.
     spheres = dataclasses.replace(PLAIN, max_geom_pairs=4)
-    assert touching(slotted(course, spheres, 4.0), *states) != reference
+    assert touching(course, spheres, *states) != reference
 
 
 def test_pair_caps_are_checked_and_recorded():
@@ -144,8 +148,9 @@ def test_pair_caps_are_checked_and_recorded():
     d = describe(p)
     assert json.loads(json.dumps(d)) == d == describe(dataclasses.replace(p))
     assert "pair_caps" not in describe(Physics())
+    assert dict(p.step_options.pair_caps) == {"box-box": 4, "capsule-box": 8}  # the step's, not the model's
     model = world.imagination_model(terrain.generate("flat", 0, length=3.0), p)
-    assert model.numeric("max_geom_pairs:capsule-box").data[0] == 8
+    assert model.numeric("max_geom_pairs").data[0] == 16 and model.nnumeric == 2  # MJX's own numerics
     for bad in ({"box-plane": 2}, {"box": 2}, {"box-box": 0}):
         with pytest.raises(ValueError, match="pair cap"):
             Physics(max_contact_points=24, pair_caps=bad)
@@ -159,9 +164,8 @@ def test_planar_pairs_are_checked_and_recorded():
     d = describe(p)
     assert json.loads(json.dumps(d)) == d and d["planar"] == ["box-box", "plane-box"]
     assert "planar" not in describe(Physics())  # as recorded before the knob existed
-    model = world.imagination_model(terrain.generate("flat", 0, length=3.0), p)
-    assert model.numeric("planar:plane-box").data[0] == 1
-    assert all(model.numeric(i).name != "planar:capsule-box" for i in range(model.nnumeric))
+    assert p.step_options.planar == ("box-box", "plane-box")
+    assert world.imagination_model(terrain.generate("flat", 0, length=3.0), p).nnumeric == 0
     for bad in ("box-box", ("sphere-box",)):
         with pytest.raises(ValueError, match="planar"):
             Physics(planar=bad)

@@ -28,7 +28,7 @@ SCRIPT = textwrap.dedent("""
         # p = 6 is not a multiple of 4 devices: padded inside, exactly 6 fitness values out.
         c = plan_cycle(im, state, jax.random.key(0), "de", 2, 6)
         hlo = kernel.imagine_population.lower(im.mx, im.start(state), im.place(jnp.zeros((6, 4))),
-                                        im.steps_per_frame, False, im.sharding).as_text()
+                                             im.steps_per_frame, im.options, False, im.sharding).as_text()
         out[n] = {"rates": c.rates.tolist(), "fitness": c.fitness,
                   "first_fitness": c.first_fitness.tolist(), "devices": im.devices,
                   "mesh": 0 if im.sharding is None else im.sharding.mesh.size,

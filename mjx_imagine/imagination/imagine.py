@@ -115,10 +115,11 @@ class Imagination:
             self.model = world.imagination_model(terrain, physics)
         self.offset = chassis_offset(self.model)
         self.steps_per_frame = physics.steps_per_frame
+        self.options = physics.step_options  # the mjx step's structure: fixed for this imagination
         self.nstep = self.steps_per_frame * kernel.STEPS_PER_SECOND
         if self.backend == "mjx":
             mjx = mjx_model.import_mjx()
-            self.mx = mjx_model.put_model(self.model)  # not Warp, whatever MJX_GPU_DEFAULT_WARP says
+            self.mx = mjx_model.put_model(self.model, physics)  # not Warp, whatever MJX_GPU_DEFAULT_WARP says
             self.template = mjx.make_data(self.mx)
             self.sharding = kernel.population_sharding(devices)
             self.devices = 1 if self.sharding is None else self.sharding.mesh.size
@@ -231,7 +232,7 @@ class Imagination:
 
     def _put(self) -> None:
         """The mjx backend's mjx.Model and start template from self.model again."""
-        self.mx = mjx_model.put_model(self.model)
+        self.mx = mjx_model.put_model(self.model, self.physics)
         self.template = mjx_model.import_mjx().make_data(self.mx)
 
     def close(self):
@@ -245,7 +246,7 @@ class Imagination:
         if self.backend in ("mjx", "warp"):
             d0 = self.start(state, len(rates))
             out = kernel.imagine_population(self.mx, d0, self.place(jnp.asarray(rates)),
-                                            self.steps_per_frame, record, self.sharding)
+                                            self.steps_per_frame, self.options, record, self.sharding)
             qpos = np.asarray(out.qpos, np.float64)
             flagged = np.asarray(out.flagged)
             frames = None if out.frames is None else np.asarray(out.frames, np.float64)

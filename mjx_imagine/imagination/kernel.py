@@ -21,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjx_imagine import constants
+from mjx_imagine.config import StepOptions
 from mjx_imagine.physics import guards, mjx_model
 
 STEPS_PER_SECOND = constants.FRAME_RATE  # frames recorded per imagined second
@@ -75,9 +76,12 @@ def _limb_contacts(d, limbs):
     return jnp.sum(hit, axis=1)
 
 
-def rollout(mx, d0, rates, steps_per_frame: int, record: bool = False, limbs=None) -> Rollout:
+def rollout(mx, d0, rates, steps_per_frame: int, options: StepOptions, record: bool = False,
+            limbs=None) -> Rollout:
     """One imagined robot holding rates (4,) for one second from d0: (50 frames x steps_per_frame)
     steps, the guards (physics/guards.py) checked at every step; a robot that trips one is flagged.
+
+    options: the mjx backend's step (Physics.step_options; static under jit; MuJoCo Warp ignores it).
 
     limbs: geom ids whose contacts are counted at every frame (and the deepest contact kept).
     On the mjx backend the scans carry d0 with each step's state written into it, the rest of d0
@@ -89,7 +93,7 @@ def rollout(mx, d0, rates, steps_per_frame: int, record: bool = False, limbs=Non
 
     d = d0.replace(ctrl=rates.astype(d0.ctrl.dtype))
     warp = mjx_model.is_warp(mx)
-    physics_step = mjx_model.import_mjx().step if warp else pairs.step
+    physics_step = mjx_model.import_mjx().step if warp else lambda m, d: pairs.step(m, d, options)
     counting = limbs is not None
 
     def step(carry, _):
@@ -132,7 +136,8 @@ def population_sharding(devices: int | None = None):
     return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("population"))
 
 
-def population(mx, d0, rates, steps_per_frame: int, record: bool = False, sharding=None) -> Rollout:
+def population(mx, d0, rates, steps_per_frame: int, options: StepOptions, record: bool = False,
+               sharding=None) -> Rollout:
     """rollout() vmapped over rates (p, 4), every robot from the shared start d0. With a sharding,
     the population is padded to a multiple of the device count (copies of the first robot) and
     split across the devices; the padding is dropped again, so exactly p results come back."""
@@ -145,14 +150,16 @@ def population(mx, d0, rates, steps_per_frame: int, record: bool = False, shardi
     # Each robot its own start state (see rollout); the rest of d0 shared.
     n = rates.shape[0]
     starts = {k: jnp.broadcast_to(v, (n, *v.shape)) for k, v in _state(d0).items()}
-    out = jax.vmap(lambda s, r: rollout(mx, d0.replace(**s), r, steps_per_frame, record))(starts, rates)
+    out = jax.vmap(lambda s, r: rollout(mx, d0.replace(**s), r, steps_per_frame, options, record))(starts, rates)
     return jax.tree.map(lambda a: a[:p], out._replace(data=None))
 
 
-@functools.partial(jax.jit, static_argnames=("steps_per_frame", "record", "sharding"))
-def imagine_population(mx, d0, rates, steps_per_frame: int, record: bool = False, sharding=None) -> Rollout:
-    """population() as one program: compiled once per model structure, population size and record."""
-    return population(mx, d0, rates, steps_per_frame, record, sharding)
+@functools.partial(jax.jit, static_argnames=("steps_per_frame", "options", "record", "sharding"))
+def imagine_population(mx, d0, rates, steps_per_frame: int, options: StepOptions, record: bool = False,
+                       sharding=None) -> Rollout:
+    """population() as one program: compiled once per model structure, population size, options and
+    record."""
+    return population(mx, d0, rates, steps_per_frame, options, record, sharding)
 
 
 def start_data(template, state):

@@ -7,7 +7,7 @@ import io
 
 import mujoco
 
-from mjx_imagine.config import MJX_SOLVER
+from mjx_imagine.config import Physics
 
 
 def import_mjx():
@@ -22,12 +22,11 @@ def is_warp(x) -> bool:
     return getattr(getattr(x, "impl", None), "value", None) == "warp"
 
 
-def put_model(model: mujoco.MjModel):
+def put_model(model: mujoco.MjModel, physics: Physics | None = None):
     """The imagination on the accelerator: mjx.Model (float32 unless jax_enable_x64), with MJX's own
-    solver effort if the model names one (Physics.mjx_solver)."""
+    solver effort where `physics` names one (Physics.mjx_solver)."""
     mx = import_mjx().put_model(model, impl="jax")
-    i = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_NUMERIC, MJX_SOLVER)
-    if i >= 0:
-        it, ls = (int(v) for v in model.numeric_data[model.numeric_adr[i]:][:2])
+    if physics is not None and physics.mjx_solver:
+        it, ls = physics.mjx_solver
         mx = mx.replace(opt=mx.opt.replace(iterations=it, ls_iterations=ls))
     return mx

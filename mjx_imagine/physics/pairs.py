@@ -9,7 +9,7 @@ at most. And a box slot's bounding sphere is a poor guide to which pairs are nea
 obstacle's 0.8 m depth, and a long, low box's sphere reaches far above it.
 
 `step` is MJX's step, stage for stage, with a collision stage that reads a cap for each pair of
-geom types (`Physics.pair_caps`, stored as numerics such as `max_geom_pairs:box-box`). It
+geom types (`Physics.pair_caps`, given as the step's options: config.StepOptions). It
 ranks the pairs of a group so capped by the exact distance from the other geom's centre to the box,
 less the other geom's bounding sphere: a lower bound on the gap, as the spheres' is, but a much
 tighter one. Groups without a cap of their own are culled as MJX culls them, so without pair caps
@@ -25,7 +25,7 @@ import itertools
 import jax
 import jax.numpy as jnp
 
-from mjx_imagine.config import PAIR_CAP_PREFIX, PAIR_TYPES, PLANAR_PREFIX, UNROLLED_PREFIX
+from mjx_imagine.config import PAIR_TYPES, StepOptions
 from mjx_imagine.physics import linalg, mjx_model, planar
 
 mjx = mjx_model.import_mjx()  # mujoco.mjx, its warp notice swallowed
@@ -41,14 +41,11 @@ PLANAR = {(GeomType.BOX, GeomType.BOX): ("box-box", planar.box_box),
           (GeomType.PLANE, GeomType.BOX): ("plane-box", planar.plane_box)}
 
 
-def _caps(m) -> dict:
-    """{MJX group key types: cap} from the model's pair-cap numerics (Physics.pair_caps)."""
-    out = {}
-    for a, b in itertools.combinations_with_replacement(PAIR_TYPES, 2):
-        cap = collision_driver._numeric(m, f"{PAIR_CAP_PREFIX}{a}-{b}")
-        if cap > -1:
-            out[(GEOM_TYPES[a], GEOM_TYPES[b])] = cap
-    return out
+def _caps(options: StepOptions) -> dict:
+    """{MJX group key types: cap} from the step's pair caps (Physics.pair_caps)."""
+    caps = dict(options.pair_caps)
+    return {(GEOM_TYPES[a], GEOM_TYPES[b]): caps[f"{a}-{b}"]
+            for a, b in itertools.combinations_with_replacement(PAIR_TYPES, 2) if f"{a}-{b}" in caps}
 
 
 def _box_gap(m, d, box, other):
@@ -58,13 +55,13 @@ def _box_gap(m, d, box, other):
     return jnp.linalg.norm(outside, axis=-1) - m.geom_rbound[other]
 
 
-def collision(m, d):
+def collision(m, d, options: StepOptions):
     """MJX's collision stage (collision_driver.collision) with a cap per type pair and the box cull."""
     if d._impl.ncon == 0:
         return d
     default = collision_driver._numeric(m, "max_geom_pairs")
     max_points = collision_driver._numeric(m, "max_contact_points")
-    caps = _caps(m)
+    caps = _caps(options)
     groups = collision_driver._contact_groups(m, d)
     for key, contact in groups.items():
         types = tuple(key.types)
@@ -81,7 +78,7 @@ def collision(m, d):
             _, keep = jax.lax.top_k(-gap, k=cap)
             contact = jax.tree_util.tree_map(lambda x, keep=keep: x[keep], contact)
         func = collision_driver._COLLISION_FUNC[key.types]
-        if types in PLANAR and collision_driver._numeric(m, PLANAR_PREFIX + PLANAR[types][0]) == 1:
+        if types in PLANAR and PLANAR[types][0] in options.planar:
             func = PLANAR[types][1]
         dist, pos, frame = func(m, d, key, contact.geom)
         if func.ncon > 1:  # one entry per contact point the function returns
@@ -107,14 +104,14 @@ def collision(m, d):
     return d.tree_replace({"_impl.contact": contact})
 
 
-def unrolled(m, fn):
-    """fn(m, d) as a function of d, with the small linear algebra the model names written out
+def unrolled(m, fn, options: StepOptions):
+    """fn(m, d) as a function of d, with the small linear algebra the options name written out
     (Physics.unrolled, linalg.py)."""
-    kinds = [k for k in linalg.KINDS if collision_driver._numeric(m, UNROLLED_PREFIX + k) == 1]
+    kinds = [k for k in linalg.KINDS if k in options.unrolled]
     return linalg.unrolled(lambda d: fn(m, d), kinds) if kinds else lambda d: fn(m, d)
 
 
-def _fwd_position(m, d):
+def _fwd_position(m, d, options: StepOptions):
     d = mjx.kinematics(m, d)
     d = mjx.com_pos(m, d)
     d = mjx.camlight(m, d)
@@ -122,21 +119,21 @@ def _fwd_position(m, d):
     d = mjx.crb(m, d)
     d = mjx.tendon_armature(m, d)
     d = mjx.factor_m(m, d)
-    d = collision(m, d)
+    d = collision(m, d, options)
     d = mjx.make_constraint(m, d)
     return mjx.transmission(m, d)
 
 
-def step(m, d):
+def step(m, d, options: StepOptions):
     """mjx.step (Euler integrator, JAX implementation) with `collision` as its collision stage, and
-    its small linear algebra written out if the model asks for it (Physics.unrolled)."""
+    its small linear algebra written out where the options ask for it (Physics.unrolled)."""
     if m.opt.integrator != IntegratorType.EULER:
         raise ValueError("the imagination integrates with Euler")
-    return unrolled(m, _step)(d)
+    return unrolled(m, lambda m, d: _step(m, d, options), options)(d)
 
 
-def _step(m, d):
-    d = _fwd_position(m, d)
+def _step(m, d, options: StepOptions):
+    d = _fwd_position(m, d, options)
     d = mjx.sensor_pos(m, d)
     d = mjx.fwd_velocity(m, d)
     d = mjx.sensor_vel(m, d)

@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjx_imagine import constants
-from mjx_imagine.config import PlanConfig
+from mjx_imagine.config import PlanConfig, StepOptions
 from mjx_imagine.imagination import kernel
 from mjx_imagine.imagination import window as windowing
 from mjx_imagine.imagination.imagine import Imagination
@@ -115,21 +115,21 @@ def _begin(s: search.Search, c: Cohort, cycles: Cycles, b: Begin) -> Cycles:
     return _where(b.starting, started, cycles)
 
 
-def _rollout_robots(mx, template, starts, fields, owners, rates, steps_per_frame: int):
+def _rollout_robots(mx, template, starts, fields, owners, rates, steps_per_frame: int, options):
     """rates (N, 4) of robots owned by episodes owners (N,): each starts from its episode's state in
     its episode's obstacle window. Returns their fitness (N,)."""
 
     def one(owner, rate):
         d0 = template.replace(**{k: v[owner] for k, v in starts.items()})
         m = mx.replace(**{k: v[owner] for k, v in fields.items()})
-        return kernel.rollout(m, d0, rate, steps_per_frame).fitness
+        return kernel.rollout(m, d0, rate, steps_per_frame, options).fitness
 
     return jax.vmap(one)(owners, rates)
 
 
-@functools.partial(jax.jit, static_argnames=("spec", "steps_per_frame", "sharding"))
+@functools.partial(jax.jit, static_argnames=("spec", "steps_per_frame", "options", "sharding"))
 def generation(mx, template, cycles, begins, starts, fields, robots, owners,
-               spec: tuple[Cohort, ...], steps_per_frame: int, sharding=None):
+               spec: tuple[Cohort, ...], steps_per_frame: int, options: StepOptions, sharding=None):
     """One generation of every cycle in progress (after starting those flagged in begins).
 
     cycles, begins: one per cohort; starts, fields: each episode's start state and obstacle window
@@ -152,7 +152,7 @@ def generation(mx, template, cycles, begins, starts, fields, robots, owners,
     mine = rates.at[robots].get(mode="fill", fill_value=0.0)
     if sharding is not None:
         mine, owners = (jax.lax.with_sharding_constraint(a, sharding) for a in (mine, owners))
-    fitness = _rollout_robots(mx, template, starts, fields, owners, mine, steps_per_frame)
+    fitness = _rollout_robots(mx, template, starts, fields, owners, mine, steps_per_frame, options)
     fitness = jnp.full(total, constants.WORST_FITNESS, fitness.dtype).at[robots].set(fitness, mode="drop")
 
     out, offset = [], 0
@@ -371,7 +371,8 @@ class _Stack:
         im = self.im
         axis = im.place((np.zeros(size, np.int32), np.zeros(size, np.int32)))
         return generation.lower(im.mx, im.template, *self._inputs, *axis, spec=self.spec,
-                                steps_per_frame=im.steps_per_frame, sharding=im.sharding).compile()
+                                steps_per_frame=im.steps_per_frame, options=im.options,
+                                sharding=im.sharding).compile()
 
     def _clear(self):
         self.begins = [Begin(np.zeros(c.episodes, bool),

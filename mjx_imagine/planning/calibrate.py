@@ -75,7 +75,7 @@ import numpy as np
 from mujoco import rollout as mj_rollout
 
 from mjx_imagine import constants, world
-from mjx_imagine.config import IMAGINED, Physics
+from mjx_imagine.config import IMAGINED, Physics, StepOptions
 from mjx_imagine.imagination import cpu, kernel
 from mjx_imagine.imagination import knobs as knobs_of
 from mjx_imagine.imagination.imagine import Imagination
@@ -132,15 +132,15 @@ def chassis_loss(imagined, real) -> np.ndarray:
 # The batched hypothesis rollouts
 
 
-@functools.partial(jax.jit, static_argnames=("steps_per_frame",))
-def hypotheses_mjx(mx, d0, rates, knobs, steps_per_frame: int):
+@functools.partial(jax.jit, static_argnames=("steps_per_frame", "options"))
+def hypotheses_mjx(mx, d0, rates, knobs, steps_per_frame: int, options: StepOptions):
     """n rows, each its own start state, rates and knobs, in one vmapped MJX rollout.
 
     d0: mjx.Data with a leading batch axis (n, ...); rates: (n, 4); knobs: (n, 3) gravity, friction,
     viscosity -> chassis frames (n, 50, 3) and flagged (n,)."""
 
     def one(d, r, k):
-        out = kernel.rollout(knobs_of.with_knobs(mx, k), d, r, steps_per_frame, record=True)
+        out = kernel.rollout(knobs_of.with_knobs(mx, k), d, r, steps_per_frame, options, record=True)
         return out.frames[:, :3], out.flagged
 
     return jax.vmap(one)(d0, rates, knobs)
@@ -177,7 +177,8 @@ def _rows_mjx(imagination, moves, h, knobs):
     dtype = imagination.template.qpos.dtype
     rates = np.tile(np.array([m[1] for m in moves]), (h, 1))
     frames, flagged = hypotheses_mjx(imagination.mx, d0, jnp.asarray(rates, dtype),
-                                     jnp.asarray(knobs, dtype), imagination.steps_per_frame)
+                                     jnp.asarray(knobs, dtype), imagination.steps_per_frame,
+                                     imagination.options)
     return np.asarray(frames, np.float64), np.asarray(flagged)
 
 
@@ -227,7 +228,8 @@ def gradient_refine(imagination, moves, knobs, names, steps: int, learning_rate:
 
     def loss_fn(u):  # the search's loss: geometric mean over moves of (MSE + LOSS_FLOOR**2)
         u = jnp.where(mask, u, coords0)
-        frames, _ = hypotheses_mjx(imagination.mx, d0, rates, jnp.tile(values(u), (k, 1)), spf)
+        frames, _ = hypotheses_mjx(imagination.mx, d0, rates, jnp.tile(values(u), (k, 1)), spf,
+                                   imagination.options)
         d = (frames - real) * scale
         mse = jnp.mean(jnp.sum(d * d, axis=-1), axis=-1)
         return jnp.exp(jnp.mean(jnp.log(mse + LOSS_FLOOR ** 2)))

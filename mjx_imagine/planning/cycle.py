@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjx_imagine import constants, world
+from mjx_imagine.config import StepOptions
 from mjx_imagine.imagination import kernel
 from mjx_imagine.imagination.imagine import Imagination
 from mjx_imagine.planning import search
@@ -39,9 +40,9 @@ def cycle_keys(key, generations: int):
 
 
 @functools.partial(jax.jit, static_argnames=("algo", "generations", "population", "steps_per_frame",
-                                             "sharding"))
+                                             "options", "sharding"))
 def plan_cycle_mjx(mx, d0, key, seeds, mask, algo: str, generations: int, population: int,
-                   steps_per_frame: int, sharding=None):
+                   steps_per_frame: int, options: StepOptions, sharding=None):
     """All g generations of one planning cycle as one jitted function on the mjx backend; with a
     sharding, each generation's rollout is split over the devices (the search's ask/tell run on the
     same arrays unchanged)."""
@@ -52,7 +53,7 @@ def plan_cycle_mjx(mx, d0, key, seeds, mask, algo: str, generations: int, popula
     def generation(state, k):
         k_ask, k_tell = jax.random.split(k)
         rates, state = s.ask(k_ask, state)
-        fitness = kernel.population(mx, d0, rates, steps_per_frame, False, sharding).fitness
+        fitness = kernel.population(mx, d0, rates, steps_per_frame, options, False, sharding).fitness
         state = s.tell(k_tell, rates, fitness, state)
         return state, (state.best_fitness, rates, fitness)
 
@@ -86,7 +87,7 @@ def plan_cycle(imagination: Imagination, state: world.State, key, algo: str,
         d0 = imagination.start(state, population)
         key, padded, mask = imagination.place((key, padded, mask))
         out = plan_cycle_mjx(imagination.mx, d0, key, padded, mask, algo, generations, population,
-                             imagination.steps_per_frame, imagination.sharding)
+                             imagination.steps_per_frame, imagination.options, imagination.sharding)
         rates, fitness, history, last, first, first_fitness = (np.asarray(a, np.float64) for a in out)
         return Cycle(rates, float(fitness), history, last, first, first_fitness)
     init, ask, tell = _jitted(algo)

@@ -14,6 +14,7 @@ import mujoco
 import numpy as np
 
 from mjx_imagine import constants
+from mjx_imagine.config import Physics, StepOptions
 from mjx_imagine.imagination import kernel
 from mjx_imagine.physics import guards, mjx_model
 from mjx_imagine.studies.consistency.scene import Start, limb_contacts, limb_ids, limb_qpos, progress
@@ -133,10 +134,10 @@ def run_cpu(model: mujoco.MjModel, start: Start, rates, repeats: int, mode: str,
 # mjx: one vmapped batch of robots (one per trial) per repeat
 
 
-def _mjx_second(mx, d, rates, limbs, steps_per_frame: int):
+def _mjx_second(mx, d, rates, limbs, steps_per_frame: int, options: StepOptions):
     """One robot for one second (the rollout kernel) -> (final data, pose qpos (F, nq), contacts
     (F, 4), guard code, deepest contact)."""
-    out = kernel.rollout(mx, d, rates, steps_per_frame, record=True, limbs=limbs)
+    out = kernel.rollout(mx, d, rates, steps_per_frame, options, record=True, limbs=limbs)
     return out.data, out.frames, out.contacts, out.code, out.deepest
 
 
@@ -146,18 +147,21 @@ def _mjx_batch():
     model structure and batch size (model values, e.g. gains or force ranges, are traced)."""
     import jax
 
-    return jax.jit(jax.vmap(_mjx_second, in_axes=(None, 0, 0, None, None)), static_argnums=(4,))
+    return jax.jit(jax.vmap(_mjx_second, in_axes=(None, 0, 0, None, None, None)), static_argnums=(4, 5))
 
 
 class MjxStudy:
     """The study's repeats on mjx: one vmapped batch (a robot per trial) per repeat."""
 
-    def __init__(self, model: mujoco.MjModel, start: Start):
+    def __init__(self, model: mujoco.MjModel, start: Start, physics: Physics | None = None):
+        """physics: the knobs `model` was built from, for the mjx step's options and solver effort
+        (None: MJX's own step, as for the real world's knobs)."""
         import jax
 
         mjx = mjx_model.import_mjx()
         self.model = model
-        self.mx = mjx_model.put_model(model)
+        self.mx = mjx_model.put_model(model, physics)
+        self.options = StepOptions() if physics is None else physics.step_options
         self.d0 = mjx.put_data(model, start.data)
         self.start = start
         self.limbs = jax.numpy.asarray(limb_ids(model))
@@ -197,7 +201,7 @@ class MjxStudy:
                 d = fresh.replace(qpos=q0 + jnp.asarray(nudge, q0.dtype))
             else:  # partial: the previous repeat's data, positions and velocities put back
                 d = d.replace(qpos=q0, qvel=v0)
-            d, q, c, g, deep = self._batch(self.mx, d, jr, self.limbs, self.spf)
+            d, q, c, g, deep = self._batch(self.mx, d, jr, self.limbs, self.spf, self.options)
             qpos[:, r], counts[:, r] = np.asarray(q, np.float64), np.asarray(c)
             guard[:, r], deepest[:, r] = np.asarray(g), np.asarray(deep, np.float64)
             key = (T, self.spf, self.mx.nq, self.mx.ngeom)

@@ -83,7 +83,7 @@ def study(whole: Terrain, config: StudyConfig, out: pathlib.Path, command: str =
     gpu = jax.default_backend() != "cpu"
     device = str(jax.devices()[0].device_kind)
     if "mjx" in c.backends:
-        mjx_study = MjxStudy(model, start)
+        mjx_study = MjxStudy(model, start, physics)
         for run in (1, 2) if gpu else (1,):
             for mode in c.mjx_modes:
                 name = f"mjx/{mode}" + ("" if run == 1 else "#2")
