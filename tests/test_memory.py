@@ -152,7 +152,7 @@ def test_malformed_memory_file_exits_2_through_the_cli(tmp_path):
     """cli.bad_input turns a MemoryFileError into exit 2 and one line on stderr."""
     path = tmp_path / "bad.json"
     path.write_text(json.dumps({"capacity": 2, "entries": [{"rates": [9, 0, 0, 0], "real_dx": 1}]}))
-    code = ("import sys; from mjx_imagine import cli, memory\n"
+    code = ("import sys; from mjx_imagine import cli; from mjx_imagine.planning import memory\n"
             "with cli.bad_input(): memory.Memory.load(sys.argv[1])\n")
     proc = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True)
     assert proc.returncode == 2

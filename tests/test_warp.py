@@ -15,7 +15,6 @@ from mjx_imagine.cli import plan
 from mjx_imagine.config import IMAGINED
 from mjx_imagine.imagination import imagine
 from mjx_imagine.physics import guards, mjx_model
-from mjx_imagine.planning import calibrate
 from mjx_imagine.planning.cycle import plan_cycle, plan_cycle_mjx
 
 WARP = mjx_model.import_mjx().warp.WARP_INSTALLED
@@ -91,10 +90,10 @@ def test_plan_cycle_on_warp(warp_obstacle, obstacle):
     assert cycle.fitness >= cycle.first_fitness.max() - 1e-6
     # Calibration puts new knobs into the Warp model again; the compiled cycle serves it unchanged.
     compiled = plan_cycle_mjx._cache_size()
-    calibrate.apply(warp_obstacle, dataclasses.replace(warp_obstacle.physics, gravity=5.0))
+    warp_obstacle.set_physics(dataclasses.replace(warp_obstacle.physics, gravity=5.0))
     weaker = plan_cycle(warp_obstacle, s, jax.random.PRNGKey(0), "de", 2, 8)
     assert plan_cycle_mjx._cache_size() == compiled and weaker.fitness != cycle.fitness
-    calibrate.apply(warp_obstacle, IMAGINED)
+    warp_obstacle.set_physics(IMAGINED)
 
 
 def test_warp_backend_without_warp_lang_exits_2(monkeypatch, capsys, tmp_path):
