@@ -14,13 +14,17 @@ import pytest
 from scipy import stats
 
 from mjx_imagine import terrain
-from mjx_imagine.studies import trials
+from mjx_imagine.cli.trials import main
+from mjx_imagine.errors import InputError
+from mjx_imagine.io import repair_jsonl_tail
+from mjx_imagine.studies.trials import store
+from mjx_imagine.studies.trials.execute import sha256
 
 # Short courses and tiny searches: every run takes well under a second on two CPU cores.
 GRID = ["--configs", "2x2,3x2", "--terrains", "flat", "--algos", "random,de", "--length", "1.5",
         "--max-seconds", "8", "--backend", "cpu"]
 EXPECTED = {f"{c}/flat/{t}/{a}" for c in ("2x2", "3x2") for t in (0, 1) for a in ("random", "de")}
-RUN_ONLY = set(trials.WALL_FIELDS)  # fields that depend on the machine or the session, not the run
+RUN_ONLY = set(store.WALL_FIELDS)  # fields that depend on the machine or the session, not the run
 
 
 def lines(path):
@@ -30,7 +34,7 @@ def lines(path):
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
     out = tmp_path_factory.mktemp("tiny") / "sweep"
-    assert trials.main(GRID + ["--trials", "2", "--out", str(out)]) == 0
+    assert main(GRID + ["--trials", "2", "--out", str(out)]) == 0
     return out
 
 
@@ -85,7 +89,7 @@ def test_every_search_of_a_trial_saw_the_same_terrain_file(tiny):
         assert len({r["terrain_sha256"] for r in mine}) == 1
         assert {r["algo"] for r in mine} == {"random", "de"}
         path = tiny / mine[0]["terrain_file"]
-        assert trials.sha256(path) == mine[0]["terrain_sha256"]
+        assert sha256(path) == mine[0]["terrain_sha256"]
         assert terrain.load(path) == terrain.generate("flat", trial, length=1.5)
         for r in mine:
             record = json.loads((tiny / r["moves_file"]).read_text())
@@ -134,7 +138,7 @@ def test_kill_part_way_then_resume_completes_without_duplicates(tmp_path, tiny):
     assert 1 <= len(before) < 16
     with open(log, "a") as f:  # a torn last line, as a crash mid-write would leave
         f.write('{"key": "2x2/flat/3/de", "finis')
-    assert trials.main(argv) == 0
+    assert main(argv) == 0
     after = lines(log)
     keys = [r["key"] for r in after]
     assert len(keys) == len(set(keys)) == 16
@@ -151,13 +155,13 @@ def test_kill_part_way_then_resume_completes_without_duplicates(tmp_path, tiny):
                {k: v for k, v in row.items() if k not in RUN_ONLY}
     # A rerun of a complete sweep runs nothing and records nothing.
     size = log.stat().st_size
-    assert trials.main(argv) == 0 and log.stat().st_size == size
+    assert main(argv) == 0 and log.stat().st_size == size
 
 
 def test_resuming_with_other_flags_is_refused(tiny, capsys):
     size = (tiny / "trials.jsonl").stat().st_size
     with pytest.raises(SystemExit) as e:
-        trials.main(GRID + ["--trials", "3", "--out", str(tiny)])
+        main(GRID + ["--trials", "3", "--out", str(tiny)])
     assert e.value.code == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "different sweep" in err and "trials" in err
@@ -174,25 +178,25 @@ def test_cpu_sweeps_resume_across_mjx_only_caps(tiny, tmp_path):
     imagined.update(max_geom_pairs=16, max_contact_points=24)
     (old / "sweep.json").write_text(json.dumps(spec))
     size = (old / "trials.jsonl").stat().st_size
-    assert trials.main(GRID + ["--trials", "2", "--out", str(old)]) == 0
+    assert main(GRID + ["--trials", "2", "--out", str(old)]) == 0
     assert (old / "trials.jsonl").stat().st_size == size  # nothing rerun
     # On the mjx backend the caps shape the imagination: another cap is another sweep.
     mjx = dict(spec, backend="mjx")
     (old / "sweep.json").write_text(json.dumps(mjx))
     wanted = json.loads(json.dumps(mjx))
     wanted["physics"]["imagined"]["max_contact_points"] = 8
-    with pytest.raises(trials.cli.BadInput, match="different sweep"):
-        trials.check_resume(old, wanted)
+    with pytest.raises(InputError, match="different sweep"):
+        store.check_resume(old, wanted)
 
 
 def test_read_runs_dedupes_and_skips_torn_lines(tmp_path):
     log = tmp_path / "trials.jsonl"
     a, b = {"key": "a", "v": 1}, {"key": "b", "v": 2}
     log.write_text("\n".join(json.dumps(x) for x in (a, b, {"key": "a", "v": 3})) + '\n{"key": "c"')
-    runs, info = trials.read_runs(log)
+    runs, info = store.read_runs(log)
     assert runs == {"a": a, "b": b} and info["duplicates"] == 1 and info["unreadable"] == 1
-    assert trials.repair_tail(log) == len('{"key": "c"')
-    assert log.read_text().endswith('"v": 3}\n') and trials.repair_tail(log) == 0
+    assert repair_jsonl_tail(log) == len('{"key": "c"')
+    assert log.read_text().endswith('"v": 3}\n') and repair_jsonl_tail(log) == 0
 
 
 def _row(config, terrain_kind, trial, algo, seconds, cap=20.0):
@@ -212,7 +216,7 @@ def test_unfinished_runs_are_never_counted_as_finished(tmp_path):
             seconds = None if (algo == "pso" and trial < 3) else float(rng.uniform(5, 15))
             rows.append(_row("2x30", "flat", trial, algo, seconds))
     (tmp_path / "trials.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
-    assert trials.main(["report", str(tmp_path)]) == 0
+    assert main(["report", str(tmp_path)]) == 0
     with open(tmp_path / "table.csv") as f:
         pso = next(c for c in csv.DictReader(f) if c["algo"] == "pso")
     done = [r["real_seconds"] for r in rows if r["algo"] == "pso" and r["finished"]]
@@ -254,7 +258,7 @@ def test_unfinished_runs_are_never_counted_as_finished(tmp_path):
 def test_bad_input_exits_2_with_one_line_and_writes_nothing(tmp_path, capsys, argv):
     out = tmp_path / "sweep"
     with pytest.raises(SystemExit) as e:
-        trials.main(["--out", str(out), *argv])
+        main(["--out", str(out), *argv])
     assert e.value.code == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "error" in err and "Traceback" not in err
@@ -269,10 +273,25 @@ def test_bad_folders_exit_2(tmp_path, capsys):
     (busy / "notes.txt").write_text("mine")
     for argv in (["--out", str(a_file)], ["--out", str(busy)], ["report", str(tmp_path / "none")]):
         with pytest.raises(SystemExit) as e:
-            trials.main(argv)
+            main(argv)
         assert e.value.code == 2
         assert len(capsys.readouterr().err.strip().splitlines()) == 1
     assert sorted(p.name for p in busy.iterdir()) == ["notes.txt"]
+
+
+def test_a_folder_another_sweep_holds_exits_2(tmp_path, capsys):
+    import fcntl
+
+    out = tmp_path / "held"
+    out.mkdir()
+    with open(out / ".lock", "w") as held:
+        fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        with pytest.raises(SystemExit) as e:
+            main(GRID + ["--trials", "1", "--out", str(out)])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "another sweep is writing" in err
+    assert sorted(p.name for p in out.iterdir()) == [".lock"]
 
 
 def test_mjx_backend_advances_episodes_together(tmp_path):
@@ -280,7 +299,7 @@ def test_mjx_backend_advances_episodes_together(tmp_path):
     out = tmp_path / "mjx"
     grid = ["--configs", "1x2", "--terrains", "flat", "--algos", "random", "--length", "1.2",
             "--max-seconds", "3", "--backend", "mjx", "--trials", "2", "--no-report"]
-    assert trials.main(grid + ["--out", str(out)]) == 0
+    assert main(grid + ["--out", str(out)]) == 0
     rows = lines(out / "trials.jsonl")
     assert {r["key"] for r in rows} == {"1x2/flat/0/random", "1x2/flat/1/random"}
     assert all(r["backend"] == "mjx" and "stacked: 2 episodes" in r["device"] for r in rows)

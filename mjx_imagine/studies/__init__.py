@@ -1,2 +1,2 @@
-"""The paper's studies: the trials grid (trials.py), repeatability (consistency/) and adaptation
-(adapt.py)."""
+"""The paper's studies: the trials grid (trials/), repeatability (consistency/), adaptation
+(adapt.py) and planning while moving (realtime.py)."""

@@ -1,0 +1,270 @@
+"""python -m mjx_imagine.trials: the paper's trials (Table I, its U tests and Fig. 5) from one command.
+
+    python -m mjx_imagine.trials --out runs/trials --workers 2      # the paper's grid: 480 runs
+    python -m mjx_imagine.trials --configs 30x5,2x30 --terrains flat,spheres --algos random,de \\
+        --trials 3 --out runs/small
+    python -m mjx_imagine.trials report runs/small                  # tables, tests, figures again
+
+A run is one (config g x p, terrain, trial, search). The grid is configs x terrains x trials x algos;
+the default is the paper's: 4x5, 30x5, 2x30, 30x30 on flat, rectangles, spheres, alternator with
+random, de and pso, 10 trials. Trial i has seed `--seed + i`: its terrain of each kind is generated
+once from that seed, saved as OUT/terrains/<kind>-<seed>.json, and every search and config of the
+trial loads that same file (the paper's save-and-reload). The planner's seed is the trial's seed too,
+so the searches of a trial start from the same PRNG key.
+
+OUT holds:
+  sweep.json      the grid definition; resuming with different grid flags is refused (exit 2),
+                  but a cpu sweep ignores MJX's contact caps, which C MuJoCo does not use
+  terrains/       the trials' terrain files
+  trials.jsonl    one JSON line per ended run, appended, flushed and fsynced the moment it ends; the
+                  parent process alone writes it, so rerunning the same command resumes: only runs
+                  missing from it are run, a killed sweep loses at most the runs in flight, and a run
+                  is never recorded twice (reading also dedupes on the key and skips a torn last line)
+  sessions.jsonl  one line per sweep session (machine, workers, start, end): the sweep's wall time
+  errors.jsonl    runs that raised (not recorded as runs: a rerun retries them)
+  runs/           each run's full record (run.json format, per-move), unless --moves-dir/--no-moves
+  table.md, table.csv, stats.json, fig5_pdf.png, boxplots.png, report.md   (written by `report`,
+                  which also runs at the end of every sweep)
+
+Unfinished runs (the robot had not crossed the finish line at --max-seconds) are recorded with
+finished = false and never counted as finished: the table's mean and median real seconds and the
+skewness and density are over finished runs, with the success rate beside them. The U tests are
+computed twice: primary, every run with an unfinished run entered at the cap (a censored value; as the
+cap is common and every finished time lies below it, the ranks are exact except for ties among the
+unfinished), and finished runs only (unfinished excluded, their count reported).
+
+The grid, its folder, its runner, its statistics and its report are mjx_imagine/studies/trials/;
+this module is the command line alone: flags, messages, exit statuses.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import pathlib
+import signal
+import sys
+import time
+import uuid
+
+from mjx_imagine import cli
+from mjx_imagine.config import BACKENDS
+from mjx_imagine.errors import InputError
+from mjx_imagine.io import append_jsonl, check_out_dir, repair_jsonl_tail, write_json
+from mjx_imagine.studies.trials import execute, grid, store
+from mjx_imagine.studies.trials.report import report
+from mjx_imagine.studies.trials.stats import hms
+
+DEFAULT_OUT = "runs/trials"
+
+
+def _flag(parse):
+    """A library parser as an argparse type: its InputError becomes argparse's one-line usage error."""
+
+    def flag(text):
+        try:
+            return parse(text)
+        except InputError as e:
+            raise argparse.ArgumentTypeError(str(e)) from None
+
+    return flag
+
+
+def _names(choices, what):
+    def parse(text):
+        names = tuple(n.strip() for n in text.split(","))
+        for n in names:
+            if n not in choices:
+                raise argparse.ArgumentTypeError(
+                    f"unknown {what} {n!r} (choose from {', '.join(choices)})")
+        if len(set(names)) != len(names):
+            raise argparse.ArgumentTypeError(f"{text!r} repeats a {what}")
+        return names
+
+    return parse
+
+
+def _nonnegative_int(text):
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an int") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be an integer >= 0")
+    return v
+
+
+def build_parser():
+    # Imported here, not at the top: these load JAX and MuJoCo, which `report` and the spawned
+    # workers (each imports the main module, and with it this one, again) must not pay for on import.
+    from mjx_imagine import terrain
+    from mjx_imagine.cli import plan
+    from mjx_imagine.planning import search
+
+    p = cli.Parser(
+        prog="python -m mjx_imagine.trials", description=__doc__.split("\n")[0],
+        epilog="python -m mjx_imagine.trials report DIR rewrites DIR's tables, tests, figures and "
+               "report.md from its trials.jsonl.")
+    default_configs = ",".join(f"{g}x{q}" for g, q in grid.PAPER_CONFIGS)
+    p.add_argument("--configs", type=_flag(grid.parse_configs), default=grid.PAPER_CONFIGS,
+                   help=f"generations x population pairs GxP (default {default_configs})")
+    p.add_argument("--terrains", type=_names(terrain.KINDS, "terrain kind"),
+                   default=grid.PAPER_TERRAINS,
+                   help=f"terrain kinds (default {','.join(grid.PAPER_TERRAINS)}; "
+                        f"choose from {','.join(terrain.KINDS)})")
+    p.add_argument("--algos", type=_names(tuple(search.SEARCHES), "algo"), default=grid.PAPER_ALGOS,
+                   help=f"searches (default {','.join(grid.PAPER_ALGOS)})")
+    p.add_argument("--trials", type=cli.positive_int, default=grid.PAPER_TRIALS,
+                   help=f"trials, each with its own terrains (default {grid.PAPER_TRIALS})")
+    p.add_argument("--seed", type=_nonnegative_int, default=0,
+                   help="trial i uses seed SEED + i for its terrains and its planner (default 0)")
+    p.add_argument("--length", type=cli.positive_float, default=None,
+                   help="course length L_x in m for every terrain (default: each generator's, 8 m)")
+    p.add_argument("--backend", default="auto", choices=BACKENDS,
+                   help="imagination backend (default auto: mjx on an accelerator, else cpu)")
+    p.add_argument("--max-seconds", type=cli.positive_float, default=300.0,
+                   help="time cap of every run in real seconds (default 300)")
+    p.add_argument("--out", default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
+    p.add_argument("--workers", type=cli.positive_int, default=1,
+                   help="runs in parallel processes (default 1); the CPU threads are shared out")
+    p.add_argument("--unbatched", action="store_true",
+                   help="mjx backend: run episodes one by one instead of advancing them together")
+    p.add_argument("--memory", type=_nonnegative_int, default=0,
+                   help="K favourite motions seeded into every planning cycle (default 0: off)")
+    p.add_argument("--warm-start", action="store_true",
+                   help="seed each planning cycle with the previous cycle's winner")
+    moves = p.add_mutually_exclusive_group()
+    moves.add_argument("--moves-dir", default=None,
+                       help="where each run's full per-move record goes (default OUT/runs)")
+    moves.add_argument("--no-moves", action="store_true", help="keep no per-move records")
+    p.add_argument("--no-report", action="store_true", help="skip the report at the end")
+    plan.physics_arguments(p)
+    return p
+
+
+def build_report_parser():
+    p = cli.Parser(prog="python -m mjx_imagine.trials report",
+                   description="tables, U tests, figures and report.md of a sweep folder")
+    p.add_argument("dir", help="a sweep's output folder (holds trials.jsonl)")
+    return p
+
+
+def sweep_from(args) -> grid.Sweep:
+    """Validates the flags; raises InputError naming the first problem."""
+    from mjx_imagine.cli import plan
+
+    real, imagined = plan.physics_from(args)
+    return grid.Sweep(args.configs, args.terrains, args.algos, args.trials, args.seed, args.length,
+                      args.backend, args.max_seconds, args.memory, args.warm_start, real,
+                      imagined).check()
+
+
+def sweep_main(argv) -> int:
+    args = build_parser().parse_args(argv)
+    with cli.bad_input():
+        from mjx_imagine.imagination import imagine
+
+        sweep = sweep_from(args)
+        out = check_out_dir(args.out)
+        moves_dir = None if args.no_moves else check_out_dir(args.moves_dir or out / "runs")
+        definition = sweep.definition()
+        resuming = store.check_resume(out, definition)
+        grid.check_terrains(out, sweep)
+        backend = imagine.resolve_backend(sweep.backend)
+
+    out.mkdir(parents=True, exist_ok=True)
+    with contextlib.ExitStack() as held:
+        with cli.bad_input():  # another sweep holds the folder: exit 2, as for any bad input
+            held.enter_context(store.sweep_lock(out))
+        if not resuming:
+            from mjx_imagine import __version__
+
+            write_json(out / "sweep.json", definition | {
+                "version": __version__, "created_at": time.time(),
+                "command": "python -m mjx_imagine.trials " + " ".join(argv)})
+        grid.make_terrains(out, sweep)
+        log = out / "trials.jsonl"
+        dropped = repair_jsonl_tail(log)
+        if dropped:
+            print(f"dropped a torn last line ({dropped} bytes) from {log}", file=sys.stderr)
+        done, _ = store.read_runs(log)
+        every = sweep.runs()
+        todo = [r for r in every if r.key not in done]
+        threads = execute.threads_per_run(args.workers, len(todo))
+        session = uuid.uuid4().hex[:12]
+        started = time.time()
+        append_jsonl(out / "sessions.jsonl", {
+            "session": session, "started_at": started, "workers": args.workers,
+            "threads_per_run": threads, "backend": backend, "machine": store.machine(),
+            "argv": list(argv), "runs_done_before": len(set(done) & {r.key for r in every}),
+            "runs_to_run": len(todo)})
+        tasks = execute.make_tasks(out, sweep, todo, moves_dir, threads, session)
+        total = len(every)
+        print(f"sweep: {total} runs ({total - len(todo)} already recorded, {len(todo)} to run) on "
+              f"backend {backend}, {args.workers} worker(s) x {threads} thread(s) -> {out}",
+              file=sys.stderr, flush=True)
+        state = {"done": total - len(todo), "cost_done": 0, "errors": 0}
+        cost_left = sum(r.cost for r in todo)
+        costs = {r.key: r.cost for r in todo}
+        t0 = time.perf_counter()
+
+        def on_done(row):
+            elapsed = time.perf_counter() - t0
+            state["cost_done"] += costs[row["key"]]
+            if "error" in row:
+                state["errors"] += 1
+                store.record_error(out, row, session)
+                last = row["error"].strip().splitlines()[-1]
+                print(f"[{state['done']:>{len(str(total))}}/{total}] {row['key']}: failed ({last}); "
+                      f"see errors.jsonl, a rerun retries it", file=sys.stderr, flush=True)
+                return
+            store.record_run(log, row)
+            state["done"] += 1
+            eta = elapsed / state["cost_done"] * (cost_left - state["cost_done"])
+            verdict = (f"finished in {row['real_seconds']:6.1f} real s" if row["finished"]
+                       else f"unfinished at {row['real_seconds']:6.1f} real s")
+            print(f"[{state['done']:>{len(str(total))}}/{total}] {row['key']:<28s} {verdict}, "
+                  f"{row['wall_seconds']:6.1f} wall s | elapsed {hms(elapsed)}, ETA {hms(eta)}",
+                  file=sys.stderr, flush=True)
+
+        # SIGTERM stops the sweep as Ctrl-C does: the pool is stopped and the recorded runs are kept.
+        previous = signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
+        try:
+            execute.execute(tasks, backend, args.workers, args.unbatched, on_done)
+        except (KeyboardInterrupt, SystemExit) as e:
+            code = e.code if isinstance(e, SystemExit) else 130
+            print(f"stopped: {state['done']}/{total} runs recorded in {log}; rerun the same command "
+                  f"to resume", file=sys.stderr, flush=True)
+            return code if isinstance(code, int) else 1
+        finally:
+            signal.signal(signal.SIGTERM, previous)
+        append_jsonl(out / "sessions.jsonl", {"session": session, "ended_at": time.time(),
+                                              "runs_recorded": state["done"] - (total - len(todo))})
+    print(f"sweep: {state['done']}/{total} runs recorded in {hms(time.time() - started)} wall"
+          + (f"; {state['errors']} failed (see errors.jsonl; rerun to retry)" if state["errors"] else ""),
+          file=sys.stderr, flush=True)
+    if not args.no_report:
+        written = report(out)
+        print(f"report: {', '.join(str(p) for p in written)}", file=sys.stderr, flush=True)
+    return 1 if state["errors"] else 0
+
+
+def report_main(argv) -> int:
+    args = build_report_parser().parse_args(argv)
+    with cli.bad_input():
+        out = pathlib.Path(args.dir)
+        store.check_folder(out)
+    for p in report(out):
+        print(p)
+    return 0
+
+
+def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] == "report":
+        return report_main(argv[1:])
+    return sweep_main(argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
