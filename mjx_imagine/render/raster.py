@@ -16,199 +16,24 @@ figures.py.
 from __future__ import annotations
 
 import collections
-import functools
 import math
 
 import mujoco
 import numpy as np
 
+from mjx_imagine.render import shapes
+from mjx_imagine.render.shapes import TEXT
+
 # Colours (RGB in [0, 1]).
 BACKGROUND = (0.965, 0.975, 0.99)
-TEXT = (0.1, 0.1, 0.12)
-EDGE_DARKEN = 0.55  # a geom's outline is its fill colour times this
 FITTEST_RGB = (0.58, 0.12, 0.78)  # the fittest imagined robot: opaque, in a colour no geom uses
 GHOST_ALPHA = 0.2  # the rest of the imagined population
 FOLLOW_AT = 0.4  # the followed x sits at this fraction of the frame's width
 WINDOW_WIDTH = 4.0  # m of world across a frame, unless an x-range is given
 GROUND_AT = 0.15  # z = 0 sits at this fraction of the frame's height, from the bottom
 DRAWN_GROUPS = (0, 1, 2)  # geom groups drawn (MuJoCo's viewer shows these by default)
-MIN_HALF_WIDTH = 1.0  # px: thinner geoms are drawn this thick
 TILE = 256  # px: background tiles of the static geoms
 MAX_TILES = 48
-
-_G = mujoco.mjtGeom
-_PLANE, _SPHERE, _CAPSULE, _ELLIPSOID, _CYLINDER, _BOX = (
-    int(_G.mjGEOM_PLANE), int(_G.mjGEOM_SPHERE), int(_G.mjGEOM_CAPSULE), int(_G.mjGEOM_ELLIPSOID),
-    int(_G.mjGEOM_CYLINDER), int(_G.mjGEOM_BOX))
-
-
-# ------------------------------------------------------------------------------------------------
-# Rasterising one geom.
-
-
-def _half_extent(gtype: int, mat: np.ndarray, size: np.ndarray):
-    """Half extents (x, z) of the geom's world-aligned bounding box. mat: (..., 3, 3), size: (3,)."""
-    if gtype == _SPHERE:
-        return size[0] + 0 * mat[..., 0, 0], size[0] + 0 * mat[..., 0, 0]
-    if gtype in (_CAPSULE, _CYLINDER):
-        r, h = size[0], size[1]
-        return np.abs(mat[..., 0, 2]) * h + r, np.abs(mat[..., 2, 2]) * h + r
-    # box and ellipsoid (and the box fallback of meshes and height fields)
-    return np.abs(mat[..., 0, :]) @ size, np.abs(mat[..., 2, :]) @ size
-
-
-def _thickness(gtype: int, size) -> float:
-    """The geom's smallest half width (m) in a planar slice (planes: unbounded)."""
-    if gtype == _PLANE:
-        return math.inf
-    if gtype in (_SPHERE, _CAPSULE, _CYLINDER):
-        return float(size[0])
-    return float(min(size[0], size[2]))
-
-
-def _sdf(gtype: int, pos, mat, size, X, Z) -> np.ndarray:
-    """Signed distance (m) from pixel centres to the geom, in its x-z slice through the geom's centre.
-
-    One geom: pos (3,), mat (3, 3), X (1, w), Z (h, 1) -> (h, w). A batch of n poses of one geom:
-    pos (n, 3), mat (n, 3, 3), X (n, 1, w), Z (n, h, 1) -> (n, h, w). size: (3,).
-    """
-    def per_pose(v):  # a per-pose value, broadcast over the pixels
-        return v[..., None, None] if np.ndim(v) else v
-
-    dx = X - per_pose(pos[..., 0])
-    dz = Z - per_pose(pos[..., 2])
-    if gtype == _SPHERE:
-        return np.sqrt(dx * dx + dz * dz) - size[0]
-    # Local coordinates: local_j = sum_i d_i R[i, j] (the slice has d_y = 0).
-    lx = dx * per_pose(mat[..., 0, 0]) + dz * per_pose(mat[..., 2, 0])
-    lz = dx * per_pose(mat[..., 0, 2]) + dz * per_pose(mat[..., 2, 2])
-    # Planar poses (rotations about y only, the usual case here) have no local y in the slice.
-    planar = max(np.max(np.abs(mat[..., 0, 1])), np.max(np.abs(mat[..., 2, 1]))) < 1e-6
-    ly = 0.0 if planar else dx * per_pose(mat[..., 0, 1]) + dz * per_pose(mat[..., 2, 1])
-    if gtype == _CAPSULE:
-        t = np.clip(lz, -size[1], size[1])
-        t -= lz
-        return np.sqrt(lx * lx + ly * ly + t * t) - size[0]
-    if gtype == _CYLINDER:
-        dr = np.sqrt(lx * lx + ly * ly) - size[0]
-        da = np.abs(lz) - size[1]
-        return (np.sqrt(np.maximum(dr, 0) ** 2 + np.maximum(da, 0) ** 2)
-                + np.minimum(np.maximum(dr, da), 0))
-    if gtype == _ELLIPSOID:
-        sx, sy, sz = np.maximum(size, 1e-9)
-        k0 = np.sqrt((lx / sx) ** 2 + (ly / sy) ** 2 + (lz / sz) ** 2)
-        k1 = np.sqrt((lx / sx ** 2) ** 2 + (ly / sy ** 2) ** 2 + (lz / sz ** 2) ** 2)
-        return k0 * (k0 - 1.0) / np.maximum(k1, 1e-9)
-    if gtype == _PLANE:  # the half space below the plane, cut to the plane's finite size if it has one
-        d = lz + 0 * lx
-        if size[0] > 0:
-            d = np.maximum(d, np.abs(lx) - size[0])
-        return d
-    # Boxes: a planar slice is the rectangle (size x, size z); otherwise the 3D distance in the slice.
-    qx = np.abs(lx) - size[0]
-    qz = np.abs(lz) - size[2]
-    if planar:
-        inside = np.minimum(np.maximum(qx, qz), 0)
-        np.maximum(qx, 0, out=qx)
-        np.maximum(qz, 0, out=qz)
-        return np.sqrt(qx * qx + qz * qz) + inside
-    qy = np.abs(ly) - size[1]
-    outside = np.sqrt(np.maximum(qx, 0) ** 2 + np.maximum(qy, 0) ** 2 + np.maximum(qz, 0) ** 2)
-    return outside + np.minimum(np.maximum(np.maximum(qx, qy), qz), 0)
-
-
-def _paint(img, x0: float, z1: float, scale: float, shape, rgb, alpha: float,
-           outline: float = 1.0) -> None:
-    """Blends one geom into img ((h, w, 3) float32 whose top-left pixel corner is world (x0, z1))."""
-    gtype, pos, mat, size = shape
-    h, w = img.shape[:2]
-    if gtype == _PLANE:
-        c0, c1, r0, r1 = 0, w, 0, h
-    else:
-        hx, hz = (float(v) for v in _half_extent(gtype, mat, size))
-        pad = 1.5 / scale
-        c0 = max(0, math.floor((pos[0] - hx - pad - x0) * scale))
-        c1 = min(w, math.ceil((pos[0] + hx + pad - x0) * scale))
-        r0 = max(0, math.floor((z1 - pos[2] - hz - pad) * scale))
-        r1 = min(h, math.ceil((z1 - pos[2] + hz + pad) * scale))
-        if c0 >= c1 or r0 >= r1:
-            return
-    X = (x0 + (np.arange(c0, c1, dtype=np.float32) + 0.5) / scale)[None, :]
-    Z = (z1 - (np.arange(r0, r1, dtype=np.float32) + 0.5) / scale)[:, None]
-    d = _sdf(gtype, pos, mat, size, X, Z) * scale  # px
-    thickness = _thickness(gtype, size) * scale  # px: the geom's smallest half width in the slice
-    if thickness < MIN_HALF_WIDTH:  # keep thin geoms (a finish line seen from afar) visible
-        d -= MIN_HALF_WIDTH - thickness
-    if thickness < 3 * outline:
-        outline = 0.0  # a thin geom is all fill, no outline
-    cover = np.clip(0.5 - d, 0.0, 1.0)
-    if not cover.any():
-        return
-    rgb = np.asarray(rgb, np.float32)
-    if outline > 0:
-        inner = np.clip(0.5 - d - outline, 0.0, 1.0)[..., None]
-        edge = rgb * EDGE_DARKEN
-        colour = edge + (rgb - edge) * inner
-    else:
-        colour = rgb
-    region = img[r0:r1, c0:c1]
-    region += (colour - region) * (cover * alpha)[..., None]
-
-
-# ------------------------------------------------------------------------------------------------
-# Text. The font and the rendered lines are cached: finding and loading the font takes a while,
-# and a video draws the same few labels on every frame.
-
-
-@functools.lru_cache(maxsize=1)
-def _font_path() -> str:
-    from matplotlib import font_manager
-
-    return font_manager.findfont(font_manager.FontProperties(family="DejaVu Sans"))
-
-
-@functools.lru_cache(maxsize=8)
-def _font(px: int):
-    from matplotlib import ft2font
-
-    font = ft2font.FT2Font(_font_path())
-    font.set_size(px, 72)
-    return font
-
-
-@functools.lru_cache(maxsize=1024)
-def _glyphs(text: str, px: int) -> np.ndarray:
-    """Coverage mask (h, w) float32 in [0, 1] of a line of text, px pixels high."""
-    font = _font(px)
-    font.set_text(text, 0.0)
-    font.draw_glyphs_to_bitmap(antialiased=True)
-    return np.asarray(font.get_image(), np.float32) / 255.0
-
-
-def _text(img, text: str, x: int, y: int, px: int = 13, rgb=TEXT, anchor: str = "left") -> None:
-    """Draws text with its top at row y, starting (or ending, anchor="right") at column x."""
-    if not text:
-        return
-    mask = _glyphs(text, px)
-    h, w = mask.shape
-    if anchor == "right":
-        x -= w
-    r0, c0 = max(0, y), max(0, x)
-    r1, c1 = min(img.shape[0], y + h), min(img.shape[1], x + w)
-    if r0 >= r1 or c0 >= c1:
-        return
-    m = mask[r0 - y:r1 - y, c0 - x:c1 - x, None]
-    region = img[r0:r1, c0:c1]
-    region += (np.asarray(rgb, np.float32) - region) * m
-
-
-def _rect(img, r0, r1, c0, c1, rgb, alpha=1.0) -> None:
-    r0, c0 = max(0, r0), max(0, c0)
-    r1, c1 = min(img.shape[0], r1), min(img.shape[1], c1)
-    if r0 < r1 and c0 < c1:
-        region = img[r0:r1, c0:c1]
-        region += (np.asarray(rgb, np.float32) - region) * alpha
-
 
 def nice_length(span: float) -> float:
     """A round length (1, 2, 2.5 or 5 times a power of ten) close to span."""
@@ -261,10 +86,10 @@ class Renderer:
         self._table = {}
         for g in np.concatenate([self._static, self._moving]):
             gtype = int(model.geom_type[g])
-            if gtype in (_PLANE, _SPHERE, _CAPSULE, _ELLIPSOID, _CYLINDER, _BOX):
+            if gtype in shapes.DRAWN_TYPES:
                 self._table[g] = (gtype, model.geom_size[g].astype(np.float64), np.zeros(3))
             else:
-                self._table[g] = (_BOX, model.geom_aabb[g, 3:].copy(), model.geom_aabb[g, :3].copy())
+                self._table[g] = (shapes.BOX, model.geom_aabb[g, 3:].copy(), model.geom_aabb[g, :3].copy())
         # Colour classes of the moving geoms, for the translucent population.
         rgbs = [tuple(np.round(model.geom_rgba[g, :3], 4)) for g in self._moving]
         self._palette = np.array(sorted(set(rgbs)) or [(0.0, 0.0, 0.0)], np.float32)
@@ -277,14 +102,14 @@ class Renderer:
         # Static geoms never move: take their poses once, each with its world bounds.
         mujoco.mj_kinematics(model, self._data)
         # Planes last: the ground hides what lies below it (half-buried spheres show as bumps).
-        order = sorted(self._static, key=lambda g: model.geom_type[g] == _PLANE)
+        order = sorted(self._static, key=lambda g: model.geom_type[g] == shapes.PLANE)
         self._static_shapes = []  # (shape, (rgb, alpha), world bounds (x0, x1, z0, z1))
         for g in order:
             shape = self._shape(g)
-            if shape[0] == _PLANE:
+            if shape[0] == shapes.PLANE:
                 bounds = (-np.inf, np.inf, -np.inf, np.inf)
             else:
-                hx, hz = (float(v) for v in _half_extent(shape[0], shape[2], shape[3]))
+                hx, hz = (float(v) for v in shapes.half_extent(shape[0], shape[2], shape[3]))
                 bounds = (shape[1][0] - hx, shape[1][0] + hx, shape[1][2] - hz, shape[1][2] + hz)
             self._static_shapes.append((shape, self._rgba(g), bounds))
 
@@ -338,7 +163,7 @@ class Renderer:
         x1, z0 = x0 + TILE / self.scale, z1 - TILE / self.scale
         for shape, (rgb, alpha), (bx0, bx1, bz0, bz1) in self._static_shapes:
             if bx1 >= x0 - 1 / self.scale and bx0 <= x1 and bz1 >= z0 and bz0 <= z1 + 1 / self.scale:
-                _paint(tile, x0, z1, self.scale, shape, rgb, alpha, outline=1.0)
+                shapes.paint(tile, x0, z1, self.scale, shape, rgb, alpha, outline=1.0)
         self._tiles[key] = tile
         if len(self._tiles) > MAX_TILES:
             self._tiles.popitem(last=False)
@@ -363,10 +188,10 @@ class Renderer:
         if not np.all(np.isfinite(qpos)):
             return False  # an exploded imagined robot: nothing sensible to draw
         x0, z1 = col / self.scale, -row / self.scale
-        shapes, _ = self.pose(qpos)
-        for g, shape in shapes:
+        parts, _ = self.pose(qpos)
+        for g, shape in parts:
             rgb, a = self._rgba(g)
-            _paint(img, x0, z1, self.scale, shape, rgb if colour is None else colour, a * alpha)
+            shapes.paint(img, x0, z1, self.scale, shape, rgb if colour is None else colour, a * alpha)
         return True
 
     def _population(self, img, col, row, ghosts, alpha: float) -> None:
@@ -396,7 +221,7 @@ class Renderer:
             gtype, size, offset = self._table[g]
             M = mat[:, j]
             P = pos[:, j] + M @ offset
-            hx, hz = _half_extent(gtype, M, size)
+            hx, hz = shapes.half_extent(gtype, M, size)
             c0 = np.floor((P[:, 0] - hx - pad - x0) * s).astype(np.int64)
             c1 = np.ceil((P[:, 0] + hx + pad - x0) * s).astype(np.int64)
             r0 = np.floor((z1 - P[:, 2] - hz - pad) * s).astype(np.int64)
@@ -417,7 +242,7 @@ class Renderer:
         for g, gtype, size, P, M, c0, r0, wb, hb in layers:
             X = (x0 + (c0[:, None, None] + np.arange(wb)[None, None, :] + 0.5) / s).astype(np.float32)
             Z = (z1 - (r0[:, None, None] + np.arange(hb)[None, :, None] + 0.5) / s).astype(np.float32)
-            a = _sdf(gtype, P.astype(np.float32), M.astype(np.float32), size.astype(np.float32), X, Z)
+            a = shapes.sdf(gtype, P.astype(np.float32), M.astype(np.float32), size.astype(np.float32), X, Z)
             a *= -s
             a += 0.5
             np.clip(a, 0.0, 1.0, out=a)
@@ -471,17 +296,17 @@ class Renderer:
         px = px or max(9, min(16, H // 18))
         pad = max(4, px // 2)
         line = "   ".join(s for s in (label, "" if time is None else f"t = {time:.2f} s") if s)
-        _text(img, line, pad, pad, px)
+        shapes.text(img, line, pad, pad, px)
         if scale_bar:
             length = nice_length(0.15 * W / self.scale)
             bar = round(length * self.scale)
             c1 = W - pad
             c0 = c1 - bar
             r = pad + px + 4
-            _rect(img, r, r + 3, c0, c1, TEXT)
-            _rect(img, r - 4, r + 3, c0, c0 + 2, TEXT)
-            _rect(img, r - 4, r + 3, c1 - 2, c1, TEXT)
-            _text(img, f"{length:g} m", c1, pad, px, anchor="right")
+            shapes.rect(img, r, r + 3, c0, c1, TEXT)
+            shapes.rect(img, r - 4, r + 3, c0, c0 + 2, TEXT)
+            shapes.rect(img, r - 4, r + 3, c1 - 2, c1, TEXT)
+            shapes.text(img, f"{length:g} m", c1, pad, px, anchor="right")
 
     def frame(self, qpos=None, *, time: float | None = None, label: str = "",
               camera_x: float | None = None, ghosts=None, fittest: int | None = None) -> np.ndarray:
@@ -539,5 +364,5 @@ class Stacked:
         self.imagined.annotate(upper, label=imagined_label, scale_bar=False)
         lower = self.real.draw(qpos, camera_x=camera_x)
         self.real.annotate(lower, label="real world", time=time)
-        _rect(upper, self.top - 2, self.top, 0, self.size[0], TEXT)
+        shapes.rect(upper, self.top - 2, self.top, 0, self.size[0], TEXT)
         return to_uint8(np.concatenate([upper, lower], axis=0))
