@@ -8,20 +8,15 @@ import sys
 
 from mjx_imagine.errors import InputError
 
-_PROG = ["mjx_imagine"]  # the running command's name, for error lines
 
-
-def fail(message: str):
-    print(f"{_PROG[0]}: error: {message}", file=sys.stderr)
+def fail(message: str, prog: str = "mjx_imagine"):
+    """One line on stderr naming the command, then exit status 2."""
+    print(f"{prog}: error: {message}", file=sys.stderr)
     sys.exit(2)
 
 
 class Parser(argparse.ArgumentParser):
     """argparse, but its usage errors are one line too."""
-
-    def __init__(self, *args, **kwargs):
-        super().__init__(*args, **kwargs)
-        _PROG[0] = " ".join(self.prog.split()[:3])  # subcommand parsers keep the command's name
 
     def error(self, message):
         print(f"{self.prog}: error: {message}", file=sys.stderr)
@@ -29,12 +24,13 @@ class Parser(argparse.ArgumentParser):
 
 
 @contextlib.contextmanager
-def bad_input():
-    """Turns the library's input errors into exit status 2 and one line."""
+def bad_input(prog: str = "mjx_imagine"):
+    """Turns the library's input errors into exit status 2 and one line, named after `prog` (the
+    command as typed: "python -m mjx_imagine.plan")."""
     try:
         yield
     except InputError as e:
-        fail(str(e))
+        fail(str(e), prog)
 
 
 def _number(kind, check, what):

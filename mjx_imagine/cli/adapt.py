@@ -16,6 +16,8 @@ from mjx_imagine.planning.episode import stderr_progress
 from mjx_imagine.studies import adapt
 from mjx_imagine.studies.adapt import MISMATCHES
 
+PROG = "python -m mjx_imagine.adapt"  # the command as typed, for its error lines
+
 
 def resolve_terrain(name):
     """The --terrain flag's terrain (a seam: tests put a small one here)."""
@@ -23,7 +25,7 @@ def resolve_terrain(name):
 
 
 def build_parser():
-    p = cli.Parser(prog="python -m mjx_imagine.adapt", description=adapt.__doc__.split("\n")[0])
+    p = cli.Parser(prog=PROG, description=adapt.__doc__.split("\n")[0])
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--trials", type=cli.positive_int, default=3, help="trials per cell (default 3)")
     p.add_argument("--terrain", default="flat", help="shipped terrain name or file (default flat)")
@@ -51,7 +53,7 @@ def parse_mismatches(text: str) -> list[str]:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    with cli.bad_input():
+    with cli.bad_input(PROG):
         mismatches = parse_mismatches(args.mismatch)
         t = resolve_terrain(args.terrain)
         out = check_out_dir(args.out)

@@ -13,6 +13,8 @@ from mjx_imagine.studies.consistency.runs import BACKENDS, MODES, SOLVERS
 from mjx_imagine.studies.consistency.scene import study_terrain
 from mjx_imagine.studies.consistency.study import PHYSICS, StudyConfig, merge_gpu_runs, study
 
+PROG = "python -m mjx_imagine.consistency"  # the command as typed, for its error lines
+
 
 def _choices(text: str, allowed: tuple, what: str) -> tuple:
     items = tuple(s.strip() for s in text.split(",") if s.strip())
@@ -24,7 +26,7 @@ def _choices(text: str, allowed: tuple, what: str) -> tuple:
 
 
 def parse(argv=None):
-    p = cli.Parser(prog="python -m mjx_imagine.consistency",
+    p = cli.Parser(prog=PROG,
                    description=consistency.__doc__.split("\n")[0])
     p.add_argument("--out", required=True, help="directory for summary.json, summary.md and the figures")
     p.add_argument("--trials", type=cli.positive_int, default=20, help="rate vectors (default 20)")
@@ -53,7 +55,7 @@ def parse(argv=None):
 
 def main(argv=None) -> int:
     args = parse(argv)
-    with cli.bad_input():
+    with cli.bad_input(PROG):
         out = check_out_dir(args.out)
         backends = _choices(args.backends, BACKENDS, "backend")
         modes = _choices(args.modes, MODES, "mode")

@@ -12,6 +12,8 @@ from mjx_imagine import cli, constants
 from mjx_imagine.errors import InputError
 from mjx_imagine.render.figures import _check_out, run_plot
 
+PROG = "python -m mjx_imagine.render"  # the command as typed, for its error lines
+
 
 def _load_run(path) -> dict:
     try:
@@ -29,7 +31,7 @@ def _load_run(path) -> dict:
 
 
 def main(argv=None) -> int:
-    parser = cli.Parser(prog="python -m mjx_imagine.render",
+    parser = cli.Parser(prog=PROG,
                         description="plots of a run, and stills of its video")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=cli.Parser)
     p = sub.add_parser("plot", help="chassis x over time and imagined vs real dx, from a run.json")
@@ -42,7 +44,7 @@ def main(argv=None) -> int:
     s.add_argument("--out", required=True, help="PNG file to write")
     args = parser.parse_args(argv)
 
-    with cli.bad_input():
+    with cli.bad_input(PROG):
         out = _check_out(args.out)
         if args.command == "plot":
             run = pathlib.Path(args.run)

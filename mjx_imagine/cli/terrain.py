@@ -9,10 +9,12 @@ from mjx_imagine import cli
 from mjx_imagine.errors import InputError
 from mjx_imagine.terrain import KINDS, TERRAIN_DIR, available, generate, load, resolve, save
 
+PROG = "python -m mjx_imagine.terrain"  # the command as typed, for its error lines
+
 
 def main(argv=None) -> int:
 
-    parser = cli.Parser(prog="python -m mjx_imagine.terrain", description="generate, list and draw terrains")
+    parser = cli.Parser(prog=PROG, description="generate, list and draw terrains")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=cli.Parser)
     g = sub.add_parser("generate", help="generate a terrain file from a kind and a seed")
     g.add_argument("--kind", required=True, choices=KINDS)
@@ -27,7 +29,7 @@ def main(argv=None) -> int:
     s.add_argument("--out", required=True, help="PNG file to write")
     args = parser.parse_args(argv)
 
-    with cli.bad_input():
+    with cli.bad_input(PROG):
         if args.command == "generate":
             out = pathlib.Path(args.out)
             if out.exists() and not args.force:

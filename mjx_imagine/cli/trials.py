@@ -55,6 +55,8 @@ from mjx_imagine.studies.trials import execute, grid, store
 from mjx_imagine.studies.trials.report import report
 from mjx_imagine.studies.trials.stats import hms
 
+PROG = "python -m mjx_imagine.trials"  # the command as typed, for its error lines
+
 DEFAULT_OUT = "runs/trials"
 
 
@@ -102,7 +104,7 @@ def build_parser():
     from mjx_imagine.planning import search
 
     p = cli.Parser(
-        prog="python -m mjx_imagine.trials", description=__doc__.split("\n")[0],
+        prog=PROG, description=__doc__.split("\n")[0],
         epilog="python -m mjx_imagine.trials report DIR rewrites DIR's tables, tests, figures and "
                "report.md from its trials.jsonl.")
     default_configs = ",".join(f"{g}x{q}" for g, q in grid.PAPER_CONFIGS)
@@ -143,7 +145,7 @@ def build_parser():
 
 
 def build_report_parser():
-    p = cli.Parser(prog="python -m mjx_imagine.trials report",
+    p = cli.Parser(prog=f"{PROG} report",
                    description="tables, U tests, figures and report.md of a sweep folder")
     p.add_argument("dir", help="a sweep's output folder (holds trials.jsonl)")
     return p
@@ -161,7 +163,7 @@ def sweep_from(args) -> grid.Sweep:
 
 def sweep_main(argv) -> int:
     args = build_parser().parse_args(argv)
-    with cli.bad_input():
+    with cli.bad_input(PROG):
         from mjx_imagine.imagination import imagine
 
         sweep = sweep_from(args)
@@ -174,7 +176,7 @@ def sweep_main(argv) -> int:
 
     out.mkdir(parents=True, exist_ok=True)
     with contextlib.ExitStack() as held:
-        with cli.bad_input():  # another sweep holds the folder: exit 2, as for any bad input
+        with cli.bad_input(PROG):  # another sweep holds the folder: exit 2, as for any bad input
             held.enter_context(store.sweep_lock(out))
         if not resuming:
             from mjx_imagine import __version__
@@ -251,7 +253,7 @@ def sweep_main(argv) -> int:
 
 def report_main(argv) -> int:
     args = build_report_parser().parse_args(argv)
-    with cli.bad_input():
+    with cli.bad_input(PROG):
         out = pathlib.Path(args.dir)
         store.check_folder(out)
     for p in report(out):
