@@ -66,6 +66,6 @@ def test_moving_the_window_does_not_recompile(course, both):
     for x in (2.5, 4.0, 9.0):
         s = dropped_at(course, x)
         c = plan_cycle(im, s, key, "random", 1, P)
-        assert im.window.centre == pytest.approx(s.qpos[0] + im.offset[0])
+        assert im.window_centre == pytest.approx(s.qpos[0] + im.offset[0])
         assert np.isfinite(c.fitness)
     assert plan_cycle_mjx._cache_size() == before

@@ -83,18 +83,26 @@ class Imagination:
 
     def __init__(self, terrain: Terrain, physics: Physics = IMAGINED,
                  backend: str = "auto", nthread: int | None = None, devices: int | None = None,
-                 window: float | str | None = "auto", slots: tuple[int, int] | None = None):
+                 window: float | str | None = "auto", slots: tuple[int, int] | None = None,
+                 warp_contacts: int | None = None, warp_njmax: int | None = None):
         """devices: how many JAX devices the mjx backend spreads the population over (default
         all); nthread: the cpu backend's threads (default all cores); window: half-width (m) of
         the obstacle window, None for the full course, "auto" for a window on the mjx backend only
         (C MuJoCo and MuJoCo Warp have a real broadphase and gain nothing from it); slots: (box,
-        sphere) slot counts, to give several terrains one compiled program (default: the kind's)."""
+        sphere) slot counts, to give several terrains one compiled program (default: the kind's);
+        warp_contacts, warp_njmax: the warp backend's buffers, contacts per robot (pooled over the
+        population) and constraint rows per robot (default WARP_CONTACTS and WARP_NJMAX)."""
+        for name, size in (("warp_contacts", warp_contacts), ("warp_njmax", warp_njmax)):
+            if size is not None and size < 1:
+                raise ValueError(f"{name} must be >= 1, got {size}")
+        self.warp_contacts, self.warp_njmax = warp_contacts, warp_njmax
         self.terrain = terrain
         self.physics = physics
         self.backend = resolve_backend(backend)
         if window == "auto":
             window = windowing.HALF_WIDTH if self.backend == "mjx" else None
         self.window = None
+        self.window_centre = None  # where the window's obstacles were last placed (follow)
         if window and self.backend != "mjx":
             # C MuJoCo's broad and mid phase cache the static geoms' bounds at compile time (and
             # already skip distant pairs), so slots moved at run time would be culled wrongly.
@@ -161,8 +169,9 @@ class Imagination:
         if self.backend != "warp":
             return self.template
         if population not in self._templates:
+            contacts = self.warp_contacts or WARP_CONTACTS
             self._templates[population] = mjx_model.import_mjx().make_data(
-                self.model, impl="warp", naconmax=population * WARP_CONTACTS, njmax=WARP_NJMAX)
+                self.model, impl="warp", naconmax=population * contacts, njmax=self.warp_njmax or WARP_NJMAX)
         return self._templates[population]
 
     def place(self, tree):
@@ -189,15 +198,17 @@ class Imagination:
                              f"{(len(self.window.box_ids), len(self.window.sphere_ids))}")
         self.terrain = terrain
         self.window = windowing.Window(terrain, self.model, self.window.half_width)
+        self.window_centre = None
 
     def follow(self, state: world.State) -> None:
         """Centres the obstacle window (if any) on the chassis: traced fields only, no recompile."""
         if self.window is None:
             return
         x = float(state.qpos[0] + self.offset[0])
-        if self.window.centre == x:
+        if self.window_centre == x:
             return
         fields = self.window.fields(x)
+        self.window_centre = x
         for name, value in fields.items():
             getattr(self.model, name)[:] = value
         if self.backend == "mjx":

@@ -58,9 +58,10 @@ def slot_terrain(terrain: Terrain, slots: tuple[int, int]) -> Terrain:
     return dataclasses.replace(terrain, obstacles=tuple(boxes + spheres))
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True)
 class Window:
-    """Places a terrain's obstacles into a slotted model's geoms around a given x."""
+    """Places a terrain's obstacles into a slotted model's geoms around a given x (fields(x) is a
+    pure function of x: the caller keeps the window where it wants it)."""
 
     terrain: Terrain
     model: mujoco.MjModel
@@ -69,20 +70,17 @@ class Window:
     def __post_init__(self):
         types = self.model.geom_type
         ids = [i for i in range(self.model.ngeom) if self.model.geom(i).name.startswith("obstacle")]
-        self.box_ids = [i for i in ids if types[i] == mujoco.mjtGeom.mjGEOM_BOX]
-        self.sphere_ids = [i for i in ids if types[i] == mujoco.mjtGeom.mjGEOM_SPHERE]
-        self.centre = None
-        self.overflow = 0  # obstacles left out of the last window for want of slots
+        # Frozen: the slots are found once, from the model the window was made for.
+        object.__setattr__(self, "box_ids", tuple(i for i in ids if types[i] == mujoco.mjtGeom.mjGEOM_BOX))
+        object.__setattr__(self, "sphere_ids", tuple(i for i in ids if types[i] == mujoco.mjtGeom.mjGEOM_SPHERE))
 
     def fields(self, x: float) -> dict[str, np.ndarray]:
         """geom_pos, geom_size, geom_rbound and geom_aabb with the window centred on x."""
         m = self.model
         pos, size = m.geom_pos.copy(), m.geom_size.copy()
         rbound, aabb = m.geom_rbound.copy(), m.geom_aabb.copy()
-        self.overflow = 0
         for shape, ids in (("box", self.box_ids), ("sphere", self.sphere_ids)):
             chosen = select([o for o in self.terrain.obstacles if o.shape == shape], x, self.half_width)
-            self.overflow += max(0, len(chosen) - len(ids))
             for k, g in enumerate(ids):
                 if k < len(chosen):
                     o = chosen[k]
@@ -94,5 +92,4 @@ class Window:
                 size[g] = half if shape == "box" else (half[0], 0.0, 0.0)
                 rbound[g] = float(np.linalg.norm(half)) if shape == "box" else half[0]
                 aabb[g] = (0.0, 0.0, 0.0, *half)
-        self.centre = x
         return {"geom_pos": pos, "geom_size": size, "geom_rbound": rbound, "geom_aabb": aabb}
