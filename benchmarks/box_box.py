@@ -18,64 +18,55 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 
-import numpy as np
-from rollout_throughput import _csv, header, planar_pairs, versus
+from _common import csv, emit, header, planar_pairs, random_rates, versus, write_json
 
-from mjx_imagine.config import IMAGINED
+import mjx_imagine as mi
 
 VARIANTS = ("mjx", "planar", "allplanar")
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--terrains", type=_csv(str), default=["rectangles", "staircase", "alternator"])
-    ap.add_argument("--starts", type=_csv(float), default=[3.0, 5.0], help="chassis x (m) of each start")
+    ap.add_argument("--terrains", type=csv(str), default=["rectangles", "staircase", "alternator"])
+    ap.add_argument("--starts", type=csv(float), default=[3.0, 5.0], help="chassis x (m) of each start")
     ap.add_argument("--candidates", type=int, default=200)
-    ap.add_argument("--variants", type=_csv(str), default=list(VARIANTS), help=", ".join(VARIANTS))
+    ap.add_argument("--variants", type=csv(str), default=list(VARIANTS), help=", ".join(VARIANTS))
     ap.add_argument("--json", default=None, help="write the rows to this file")
     args = ap.parse_args(argv)
 
-    import jax
-    import mujoco
-
-    from mjx_imagine import terrain, world
-    from mjx_imagine.imagination import imagine
+    from mjx_imagine import world
 
     try:
-        courses = {name: terrain.resolve(name) for name in args.terrains}
-    except terrain.TerrainError as e:
+        courses = {name: mi.resolve_terrain(name) for name in args.terrains}
+    except mi.TerrainError as e:
         ap.exit(2, f"box_box: {e}\n")
     if args.candidates < 3:
         ap.exit(2, "box_box: --candidates must be 3 or more\n")
     if not args.variants or set(args.variants) - set(VARIANTS):
         ap.exit(2, f"box_box: --variants must be some of {', '.join(VARIANTS)}\n")
-    device = header(jax, mujoco)
+    device = header()
     pairs = {v: planar_pairs(v) for v in VARIANTS}
-    rates = np.random.default_rng(1).uniform(-6, 6, (args.candidates, 4))
+    rates = random_rates(args.candidates, seed=1)
     rows = []
     for name, t in courses.items():
-        cpu = imagine.Imagination(t, backend="cpu")
-        ims = {v: imagine.Imagination(t, dataclasses.replace(IMAGINED, planar=pairs[v]), backend="mjx")
+        cpu = mi.Imagination(t, backend="cpu")
+        ims = {v: mi.Imagination(t, dataclasses.replace(mi.IMAGINED, planar=pairs[v]), backend="mjx")
                for v in args.variants}
         for x in args.starts:
-            state = world.capture(world.start(cpu.model, x - cpu.offset[0], world.drop_lift(t, x)))
+            state = mi.capture(mi.start(cpu.model, x - cpu.offset[0], world.drop_lift(t, x)))
             ref = cpu.imagine(state, rates).dx
             for variant, im in ims.items():
-                rows.append({"terrain": name, "start_x": x, "variant": variant, "planar": list(pairs[variant]),
-                             "candidates": args.candidates,
-                             "device": device} | versus(ref, im.imagine(state, rates)))
-                print(json.dumps(rows[-1]), flush=True)
+                emit(rows, {"terrain": name, "start_x": x, "variant": variant, "planar": list(pairs[variant]),
+                            "candidates": args.candidates,
+                            "device": device} | versus(ref, im.imagine(state, rates)))
         cpu.close()
     print(f"\n{'course':11} {'x':>4} {'variant':9} {'Spearman':>8} {'max err m':>9} {'mean err m':>10} "
           f"{'flagged':>7} {'regret m':>8}")
     for r in rows:
         print(f"{r['terrain']:11} {r['start_x']:>4g} {r['variant']:9} {r['spearman']:>8.4f} "
               f"{r['max_abs_dx_err']:>9.5f} {r['mean_abs_dx_err']:>10.6f} {r['flagged']:>7} {r['best_regret']:>8.4f}")
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"device": device, "rows": rows}, f, indent=1)
+    write_json(args.json, {"device": device, "rows": rows})
 
 
 if __name__ == "__main__":

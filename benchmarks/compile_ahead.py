@@ -3,13 +3,14 @@
     python benchmarks/compile_ahead.py                                  # flat, 6 episodes, floor 4
     python benchmarks/compile_ahead.py --terrain rectangles --episodes 24 --floor 16 --repeats 2
 
-episodes.Programs compiles `generation` once per robot-axis size. Ahead, the next size down is
-compiled on a host thread as soon as a size is in use (the default on an accelerator); otherwise a
-size is compiled when the axis first shrinks to it, and every episode waits. Each variant runs in a
-fresh process (so no program is reused), the two alternating, on the same episodes: the first
---episodes // 3 have g = 6, the rest g = 2 (they end sooner, so the axis shrinks). Reported per run:
-the sweep's wall, each size's compile seconds, and the final x of every episode (the same in both
-ways: only when a program compiles differs). Rows go to --json.
+The stacked runner (mi.run_batched) compiles its `generation` program once per robot-axis size.
+Ahead (compile_ahead=True), the next size down is compiled on a host thread as soon as a size is in
+use (the default on an accelerator); otherwise (compile_ahead=False) a size is compiled when the axis
+first shrinks to it, and every episode waits; on_compile gives each size's compile seconds. Each
+variant runs in a fresh process (so no program is reused), the two alternating, on the same
+episodes: the first --episodes // 3 have g = 6, the rest g = 2 (they end sooner, so the axis
+shrinks). Reported per run: the sweep's wall, each size's compile seconds, and the final x of every
+episode (the same in both ways: only when a program compiles differs). Rows go to --json.
 """
 
 from __future__ import annotations
@@ -20,38 +21,26 @@ import subprocess
 import sys
 import time
 
-from rollout_throughput import header
+from _common import emit, header, write_json
 
+import mjx_imagine as mi
 from mjx_imagine.terrain import KINDS
 
 CHILD = "--child"
 
 
 def child(args) -> dict:
-    from mjx_imagine import terrain
-    from mjx_imagine.config import PlanConfig
-    from mjx_imagine.planning import batched as episodes
-
-    ahead = args.way == "ahead"
-    episodes._ahead = lambda: ahead
-    lowered, lower = [], episodes._Stack._lower
-
-    def timed(stack, size):
-        t0 = time.perf_counter()
-        program = lower(stack, size)
-        lowered.append((size, round(time.perf_counter() - t0, 2)))
-        return program
-
-    episodes._Stack._lower = timed
-    course = terrain.generate(args.terrain, 0, length=args.length)
+    compiled = []  # (axis size, compile s), appended on the compiling thread
+    course = mi.generate_terrain(args.terrain, 0, length=args.length)
     long = args.episodes // 3
-    jobs = [(course, PlanConfig(algo="de", generations=6 if k < long else 2, population=args.population,
-                                backend="mjx", max_seconds=args.max_seconds, seed=k))
+    jobs = [(course, mi.PlanConfig(algo="de", generations=6 if k < long else 2, population=args.population,
+                                   backend="mjx", max_seconds=args.max_seconds, seed=k))
             for k in range(args.episodes)]
     t0 = time.perf_counter()
-    records = episodes.run_batched(jobs, floor=args.floor)
+    records = mi.run_batched(jobs, floor=args.floor, compile_ahead=args.way == "ahead",
+                             on_compile=lambda size, s: compiled.append((size, round(s, 2))))
     wall = time.perf_counter() - t0
-    return {"way": args.way, "wall_s": wall, "compiled": lowered,
+    return {"way": args.way, "wall_s": wall, "compiled": compiled,
             "final_x": [r["moves"][-1]["x"] for r in records]}
 
 
@@ -77,10 +66,7 @@ def main(argv=None):
               "positive", file=sys.stderr)
         return 2
 
-    import jax
-    import mujoco
-
-    device = header(jax, mujoco)
+    device = header()
     rows = []
     passthrough = [f"--{k.replace('_', '-')}={getattr(args, k)}"
                    for k in ("terrain", "length", "episodes", "population", "max_seconds", "floor")]
@@ -91,16 +77,13 @@ def main(argv=None):
             if r.returncode != 0:
                 print(r.stderr[-2000:], file=sys.stderr)
                 return 1
-            rows.append({**json.loads(r.stdout.strip().splitlines()[-1]), "device": device})
-            print(json.dumps(rows[-1]), flush=True)
+            emit(rows, {**json.loads(r.stdout.strip().splitlines()[-1]), "device": device})
     print(f"\n{'way':12s} {'wall s':>7s}  compiled (axis size: s)")
     for r in rows:
         print(f"{r['way']:12s} {r['wall_s']:7.1f}  " + ", ".join(f"{a}: {s:.1f}" for a, s in r["compiled"]))
     same = all(r["final_x"] == rows[0]["final_x"] for r in rows)
     print(f"final x of every episode the same in every run: {same}")
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"device": device, "rows": rows}, f, indent=1)
+    write_json(args.json, {"device": device, "rows": rows})
     return 0
 
 

@@ -22,9 +22,7 @@ import sys
 
 import numpy as np
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
-
-from mjx_imagine.planning import batched as episodes  # noqa: E402
+from mjx_imagine.planning import batched as episodes
 
 
 def schedule(rows: list[dict], floor: int = episodes.FLOOR) -> dict:

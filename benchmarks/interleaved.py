@@ -17,16 +17,27 @@ Prints the versions and device first, a table last.
 from __future__ import annotations
 
 import argparse
-import json
 import time
 
 import numpy as np
-from rollout_throughput import _csv, course, header, imagination_physics
+from _common import (
+    compile_seconds,
+    course,
+    csv,
+    header,
+    imagination_physics,
+    isps,
+    random_rates,
+    steps_per_s,
+    write_json,
+)
+
+import mjx_imagine as mi
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--physics", type=_csv(str), required=True,
+    ap.add_argument("--physics", type=csv(str), required=True,
                     help="settings as rollout_throughput.py takes them; the first is the baseline")
     ap.add_argument("--backend", default="mjx", choices=("mjx", "cpu", "warp"))
     ap.add_argument("--terrain", default="rectangles")
@@ -38,25 +49,22 @@ def main(argv=None):
     if len(args.physics) < 2 or args.rounds < 1 or args.population < 1:
         ap.exit(2, "interleaved: give two or more --physics settings, --rounds >= 1 and --population >= 1\n")
 
-    import jax
-    import mujoco
     from scipy import stats
 
-    from mjx_imagine import terrain, world
-    from mjx_imagine.imagination import imagine
+    from mjx_imagine import world
 
     try:
         physics = [imagination_physics(s) for s in args.physics]
-        t = course(args.terrain, terrain)
+        t = course(args.terrain)
     except ValueError as e:
         ap.exit(2, f"interleaved: {e}\n")
-    device = header(jax, mujoco)
-    real = world.real_world(t)
-    state = world.capture(world.start(real, x=args.x, lift=world.drop_lift(t, args.x)))
-    rates = np.random.default_rng(0).uniform(-6, 6, (args.population, 4))
+    device = header()
+    real = mi.real_world(t)
+    state = mi.capture(mi.start(real, x=args.x, lift=world.drop_lift(t, args.x)))
+    rates = random_rates(args.population)
     ims, first, fitness = [], [], []
     for p in physics:
-        im = imagine.Imagination(t, p, args.backend)
+        im = mi.Imagination(t, p, args.backend)
         t0 = time.perf_counter()
         fitness.append(np.asarray(im.imagine(state, rates).fitness, np.float64))
         first.append(time.perf_counter() - t0)
@@ -72,11 +80,11 @@ def main(argv=None):
     rows = []
     for i, (setting, im) in enumerate(zip(args.physics, ims)):
         wall = float(np.median(walls[:, i]))
-        run = im.mx.opt if args.backend == "mjx" else im.model.opt
+        run = im.physics.on_mjx if args.backend == "mjx" else im.physics  # the solver effort it runs at
         rows.append({"setting": setting, "solver": f"{run.iterations}/{run.ls_iterations}",
-                     "compile_s": max(0.0, first[i] - wall), "first_call_s": first[i], "wall_s": wall,
-                     "isps": args.population / wall,
-                     "steps_per_s": args.population * im.nstep / wall,
+                     "compile_s": compile_seconds(first[i], wall), "first_call_s": first[i], "wall_s": wall,
+                     "isps": isps(args.population, wall),
+                     "steps_per_s": steps_per_s(args.population, im.nstep, wall),
                      "ratio_median": float(np.median(ratio[:, i])), "ratio_min": float(ratio[:, i].min()),
                      "ratio_max": float(ratio[:, i].max()),
                      "spearman_vs_first": float(stats.spearmanr(fitness[0], fitness[i])[0]),
@@ -90,11 +98,9 @@ def main(argv=None):
               f"{r['isps']:8.1f} {r['steps_per_s']:9.3g} {r['ratio_median']:11.3f} "
               f"({r['ratio_min']:.2f}-{r['ratio_max']:.2f})  {r['spearman_vs_first']:8.5f} "
               f"{r['max_dfitness_vs_first']:10.2g}")
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"device": device, "terrain": args.terrain, "backend": args.backend,
-                       "population": args.population, "rounds": args.rounds, "walls": walls.tolist(),
-                       "rows": rows}, f, indent=1)
+    write_json(args.json, {"device": device, "terrain": args.terrain, "backend": args.backend,
+                           "population": args.population, "rounds": args.rounds, "walls": walls.tolist(),
+                           "rows": rows})
 
 
 if __name__ == "__main__":

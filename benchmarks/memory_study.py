@@ -32,16 +32,15 @@ import sys
 import time
 
 import numpy as np
+from _common import csv
+
+import mjx_imagine as mi
 
 TERRAINS = ("flat", "rectangles", "spheres", "alternator")
 ALGOS = ("random", "de", "pso")
 CONFIGS = ((4, 5), (30, 5))  # (g, p), the paper's two smallest configs (Sect. V-A and V-B)
 VARIANTS = {"none": (False, False), "memory": (True, False), "warm": (False, True),
             "memory+warm": (True, True)}
-
-
-def _csv(kind):
-    return lambda text: [kind(v) for v in text.split(",") if v]
 
 
 def _config(text):
@@ -67,34 +66,26 @@ _WARM: set = set()
 
 def run_one(job: dict) -> dict:
     """Plans one episode; returns the study's row."""
-    from mjx_imagine import terrain
-    from mjx_imagine.config import PlanConfig
-    from mjx_imagine.imagination import imagine
-    from mjx_imagine.planning.cycle import plan_cycle
-    from mjx_imagine.planning.episode import run_episode
-
-    t = terrain.generate(job["terrain"], job["trial"])
+    t = mi.generate_terrain(job["terrain"], job["trial"])
     im = _IMAGINATIONS.get((job["terrain"], job["trial"]))
     if im is None:
-        im = _IMAGINATIONS[(job["terrain"], job["trial"])] = imagine.Imagination(
+        im = _IMAGINATIONS[(job["terrain"], job["trial"])] = mi.Imagination(
             t, backend="cpu", nthread=job["threads"])
     cycle = (job["algo"], job["generations"], job["population"])
     if cycle not in _WARM:
         # Compile this (search, g, p) once per worker before timing anything, seeded and unseeded.
         import jax
 
-        from mjx_imagine import world
-
-        state = world.capture(world.start(im.model))
+        state = mi.capture(mi.start(im.model))
         for seeds in (None, np.zeros((1, 4))):
-            plan_cycle(im, state, jax.random.key(0), *cycle, seeds=seeds)
+            mi.plan_cycle(im, state, jax.random.key(0), *cycle, seeds=seeds)
         _WARM.add(cycle)
     use_memory, warm = VARIANTS[job["variant"]]
-    config = PlanConfig(algo=job["algo"], generations=job["generations"],
-                                population=job["population"], seed=job["trial"], backend="cpu",
-                                max_seconds=job["max_seconds"],
-                                memory=job["memory_k"] if use_memory else 0, warm_start=warm)
-    rec = run_episode(t, config, imagination=im)
+    config = mi.PlanConfig(algo=job["algo"], generations=job["generations"],
+                           population=job["population"], seed=job["trial"], backend="cpu",
+                           max_seconds=job["max_seconds"],
+                           memory=job["memory_k"] if use_memory else 0, warm_start=warm)
+    rec = mi.run_episode(t, config, imagination=im)
     plans = [m for m in rec["moves"] if m["kind"] == "plan"]
     seen, reused = set(), 0
     for m in plans:
@@ -275,11 +266,11 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="results/memory")
     ap.add_argument("--trials", type=int, default=3, help="trials (terrain and planner seeds 0..N-1)")
     ap.add_argument("--first-trial", type=int, default=0)
-    ap.add_argument("--terrains", type=_csv(str), default=list(TERRAINS))
-    ap.add_argument("--algos", type=_csv(str), default=list(ALGOS))
-    ap.add_argument("--configs", type=_csv(_config), default=list(CONFIGS),
+    ap.add_argument("--terrains", type=csv(str), default=list(TERRAINS))
+    ap.add_argument("--algos", type=csv(str), default=list(ALGOS))
+    ap.add_argument("--configs", type=csv(_config), default=list(CONFIGS),
                     help="GxP list, e.g. 4x5,30x5 (g generations, p robots)")
-    ap.add_argument("--variants", type=_csv(str), default=list(VARIANTS))
+    ap.add_argument("--variants", type=csv(str), default=list(VARIANTS))
     ap.add_argument("--memory-k", type=int, default=2, help="favourite motions kept (default 2)")
     ap.add_argument("--max-seconds", type=float, default=200.0, help="time cap in real seconds")
     ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),

@@ -35,17 +35,14 @@ the obstacles (--rect-x, default 2.45 m) and settled, in each engine, so its lim
 from __future__ import annotations
 
 import argparse
-import json
 import multiprocessing
-import os
 import pathlib
-import platform
 import sys
 
 import numpy as np
-from rollout_throughput import _csv, timed
+from _common import compile_seconds, cpus, csv, emit, header, isps, steps_per_s, timed, versions, write_json
 
-from mjx_imagine.config import IMAGINED
+import mjx_imagine as mi
 
 FRICTION = 20.0  # the paper: every PyMunk surface "assigned a unitless friction of value 20"
 GRAVITY = 9.0  # the paper: "an acceleration due to gravity of 9"
@@ -117,9 +114,7 @@ def robot_spec(path=MODEL) -> dict:
 
 
 def terrain_spec(name: str) -> dict:
-    from mjx_imagine import terrain
-
-    t = terrain.resolve(name)
+    t = mi.resolve_terrain(name)
     return {"name": name, "length": t.length, "terrain": t,
             "boxes": [(o.x, o.z, o.size[0], o.size[1]) for o in t.obstacles if o.shape == "box"],
             "spheres": [(o.x, o.z, o.size[0]) for o in t.obstacles if o.shape == "sphere"]}
@@ -309,10 +304,7 @@ class PymunkImagination:
 
 def mujoco_start(model, tspec: dict, x: float):
     """world.start's settled robot, dropped at chassis x (and lifted clear of the boxes below)."""
-    from mjx_imagine import world
-
-    data = world.start(model, x, drop_height(tspec, x))
-    return world.capture(data)
+    return mi.capture(mi.start(model, x, drop_height(tspec, x)))
 
 
 # ------------------------------------------------------------------------------------------------
@@ -321,32 +313,31 @@ def mujoco_start(model, tspec: dict, x: float):
 def row(engine, layout, tname, start_x, p, cores, device, wall, steps_per_second, compile_s=None,
         dx=None):
     r = {"engine": engine, "layout": layout, "terrain": tname, "start_x": start_x, "population": p,
-         "cores": cores, "device": device, "wall_s": wall, "isps": p / wall,
-         "steps_per_s": p * steps_per_second / wall, "compile_s": compile_s}
+         "cores": cores, "device": device, "wall_s": wall, "isps": isps(p, wall),
+         "steps_per_s": steps_per_s(p, steps_per_second, wall), "compile_s": compile_s}
     if dx is not None:
         dx = np.asarray(dx, float)
         finite = dx[np.isfinite(dx)]
         r |= {"dx_median": float(np.median(finite)) if len(finite) else None,
               "dx_max": float(np.max(finite)) if len(finite) else None}
-    print(json.dumps(r), flush=True)
     return r
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--terrains", type=_csv(str), default=["flat", "rectangles"])
+    ap.add_argument("--terrains", type=csv(str), default=["flat", "rectangles"])
     ap.add_argument("--rect-x", type=float, default=2.45,
                     help="chassis x where the robot is dropped on non-flat terrains (m)")
-    ap.add_argument("--populations", type=_csv(int), default=[30, 256],
+    ap.add_argument("--populations", type=csv(int), default=[30, 256],
                     help="p for pymunk and the cpu backend (30 is the paper's largest)")
-    ap.add_argument("--shared-populations", type=_csv(int), default=[30, 100],
+    ap.add_argument("--shared-populations", type=csv(int), default=[30, 100],
                     help="p for the one-space pymunk layout (its broadphase meets p^2 robot pairs)")
-    ap.add_argument("--mjx-populations", type=_csv(int), default=None,
+    ap.add_argument("--mjx-populations", type=csv(int), default=None,
                     help="p for the mjx backend (default: 16 on a CPU, else --populations)")
-    ap.add_argument("--mjx-terrains", type=_csv(str), default=None,
+    ap.add_argument("--mjx-terrains", type=csv(str), default=None,
                     help="terrains for mjx (default: flat only on a CPU, else --terrains)")
-    ap.add_argument("--engines", type=_csv(str), default=["pymunk", "cpu", "mjx"])
-    ap.add_argument("--cores", type=_csv(int), default=None, help="core counts (default: 1 and all)")
+    ap.add_argument("--engines", type=csv(str), default=["pymunk", "cpu", "mjx"])
+    ap.add_argument("--cores", type=csv(int), default=None, help="core counts (default: 1 and all)")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--json", default=None, help="write the rows to this file")
     args = ap.parse_args(argv)
@@ -354,15 +345,13 @@ def main(argv=None):
         if e not in ("pymunk", "cpu", "mjx"):
             ap.error(f"unknown engine {e!r} (choose from pymunk, cpu, mjx)")
 
-    import mujoco
-
-    ncpu = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    ncpu = cpus()
     cores = args.cores or sorted({1, ncpu})
-    versions = {"python": platform.python_version(), "mujoco": mujoco.__version__, "cpus": ncpu}
+    extra = {}
     try:
         import pymunk
 
-        versions["pymunk"] = pymunk.version
+        extra["pymunk"] = pymunk.version
     except ImportError:
         if "pymunk" in args.engines:
             print("pymunk is not installed (pip install 'mjx_imagine[baseline]'); skipping it", flush=True)
@@ -370,19 +359,14 @@ def main(argv=None):
     # JAX only after the pymunk pools exist would be tidier, but the device belongs in the header.
     import jax
 
-    dev = jax.devices()[0]
-    device = f"{dev.platform}:{dev.device_kind}"
-    versions |= {"jax": jax.__version__, "device": device, "jax_devices": len(jax.devices())}
-    print("  ".join(f"{k} {v}" for k, v in versions.items()), flush=True)
-    on_cpu = dev.platform == "cpu"
+    extra["jax_devices"] = len(jax.devices())
+    header(**extra)
+    on_cpu = jax.default_backend() == "cpu"
     mjx_pops = args.mjx_populations or ([16] if on_cpu else args.populations)
     mjx_terrains = args.mjx_terrains or (["flat"] if on_cpu else args.terrains)
     if "mjx" in args.engines and on_cpu and not args.mjx_terrains:
         print("note: JAX sees only a CPU, where MJX is slow: mjx rows are flat ground at small p "
               "(pass --mjx-terrains / --mjx-populations for more)", flush=True)
-
-    from mjx_imagine import world
-    from mjx_imagine.imagination import imagine
 
     spec = robot_spec()
     rng = np.random.default_rng(0)
@@ -404,36 +388,32 @@ def main(argv=None):
                     try:
                         for p in pops:
                             _, wall, dx = timed(lambda: im.imagine(rates_all[:p]), args.repeats, SLOW)
-                            rows.append(row("pymunk", layout, tname, start_x, p, n, "cpu", wall,
-                                            FRAMES * substeps, dx=dx))
+                            emit(rows, row("pymunk", layout, tname, start_x, p, n, "cpu", wall,
+                                           FRAMES * substeps, dx=dx))
                     finally:
                         im.close()
-        from mjx_imagine import terrain as terrain_mod
-
-        t = terrain_mod.resolve(tname)
+        t = tspec["terrain"]
         if "cpu" in args.engines:
             for n in cores:
-                im = imagine.Imagination(t, IMAGINED, "cpu", nthread=n)
-                state = mujoco_start(world.real_world(t), tspec, start_x)
+                im = mi.Imagination(t, mi.IMAGINED, "cpu", nthread=n)
+                state = mujoco_start(mi.real_world(t), tspec, start_x)
                 try:
                     for p in args.populations:
                         _, wall, res = timed(lambda: im.imagine(state, rates_all[:p]), args.repeats, SLOW)
-                        rows.append(row("mujoco-cpu", "rollout", tname, start_x, p, n, "cpu", wall,
-                                        im.nstep, dx=res.dx))
+                        emit(rows, row("mujoco-cpu", "rollout", tname, start_x, p, n, "cpu", wall,
+                                       im.nstep, dx=res.dx))
                 finally:
                     im.close()
         if "mjx" in args.engines and tname in mjx_terrains:
-            im = imagine.Imagination(t, IMAGINED, "mjx")
-            state = mujoco_start(world.real_world(t), tspec, start_x)
+            im = mi.Imagination(t, mi.IMAGINED, "mjx")
+            state = mujoco_start(mi.real_world(t), tspec, start_x)
             for p in mjx_pops:
                 first, wall, res = timed(lambda: im.imagine(state, rates_all[:p]), args.repeats, SLOW)
-                where = "all" if on_cpu else dev.platform
-                rows.append(row("mjx", "vmap", tname, start_x, p, where, im.device, wall, im.nstep,
-                                compile_s=max(0.0, first - wall), dx=res.dx))
+                where = "all" if on_cpu else jax.default_backend()
+                emit(rows, row("mjx", "vmap", tname, start_x, p, where, im.device, wall, im.nstep,
+                               compile_s=compile_seconds(first, wall), dx=res.dx))
     print_table(rows)
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"versions": versions, "rows": rows}, f, indent=1)
+    write_json(args.json, {"versions": versions(**extra), "rows": rows})
 
 
 def print_table(rows):

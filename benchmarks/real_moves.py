@@ -16,20 +16,21 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures
-import json
 import os
 import statistics
 import sys
 import time
 
-from rollout_throughput import _csv, header
+from _common import csv, emit, header, random_rates, write_json
+
+import mjx_imagine as mi
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--terrains", type=_csv(str), default=["rectangles"])
+    ap.add_argument("--terrains", type=csv(str), default=["rectangles"])
     ap.add_argument("--moves", type=int, default=40)
-    ap.add_argument("--threads", type=_csv(int), default=None,
+    ap.add_argument("--threads", type=csv(int), default=None,
                     help="thread pool sizes for many episodes' moves at once (default 1, 2, 4, ... cores)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
@@ -37,60 +38,51 @@ def main(argv=None):
         print("error: --moves and --threads must be >= 1", file=sys.stderr)
         return 2
 
-    import jax
-    import mujoco
-    import numpy as np
+    from mjx_imagine.planning.real import execute_stepwise
 
-    from mjx_imagine import terrain, world
-    from mjx_imagine.planning.real import execute, execute_stepwise
-
-    device = header(jax, mujoco)
+    device = header()
     cores = os.cpu_count() or 1
     pools = args.threads or sorted({min(2 ** k, cores) for k in range(cores.bit_length() + 1)})
     rows = []
     for name in args.terrains:
-        course = terrain.resolve(name)
-        rates = np.random.default_rng(0).uniform(-6, 6, (args.moves, 4))
+        course = mi.resolve_terrain(name)
+        rates = random_rates(args.moves)
         for way, sensors, run in (("stepwise", False, execute_stepwise),
-                                  ("rollout", True, execute)):
-            model = world.real_world(course, guard_sensors=sensors)
-            data = world.start(model)
-            start = world.capture(data)
+                                  ("rollout", True, mi.execute)):
+            model = mi.real_world(course, guard_sensors=sensors)
+            data = mi.start(model)
+            start = mi.capture(data)
             times = []
             for r in rates:
-                world.restore(model, data, start)
+                mi.restore(model, data, start)
                 t0 = time.perf_counter()
                 run(model, data, r)
                 times.append(time.perf_counter() - t0)
             ms = 1000 * statistics.median(times)
-            rows.append({"terrain": name, "way": way, "threads": 1, "ms_per_move": ms,
-                         "moves_per_s": 1000 / ms, "device": device})
-            print(json.dumps(rows[-1]), flush=True)
+            emit(rows, {"terrain": name, "way": way, "threads": 1, "ms_per_move": ms,
+                        "moves_per_s": 1000 / ms, "device": device})
         # Many episodes at once: one model and data per episode, as the stacked runner has.
-        models = [world.real_world(course, guard_sensors=True) for _ in rates]
-        datas = [world.start(m) for m in models]
+        models = [mi.real_world(course, guard_sensors=True) for _ in rates]
+        datas = [mi.start(m) for m in models]
         for n in pools:
             for m, d in zip(models, datas):
-                world.restore(m, d, start)
+                mi.restore(m, d, start)
 
             def one(i):
-                execute(models[i], datas[i], rates[i])
+                mi.execute(models[i], datas[i], rates[i])
 
             with concurrent.futures.ThreadPoolExecutor(n) as pool:
                 t0 = time.perf_counter()
                 list(pool.map(one, range(len(rates))))
                 wall = time.perf_counter() - t0
-            rows.append({"terrain": name, "way": "rollout, many episodes", "threads": n,
-                         "ms_per_move": 1000 * wall / len(rates), "moves_per_s": len(rates) / wall,
-                         "device": device})
-            print(json.dumps(rows[-1]), flush=True)
+            emit(rows, {"terrain": name, "way": "rollout, many episodes", "threads": n,
+                        "ms_per_move": 1000 * wall / len(rates), "moves_per_s": len(rates) / wall,
+                        "device": device})
     print(f"\n{'terrain':12s} {'way':24s} {'threads':>7s} {'ms/move':>8s} {'moves/s':>8s}")
     for r in rows:
         print(f"{r['terrain']:12s} {r['way']:24s} {r['threads']:7d} {r['ms_per_move']:8.2f} "
               f"{r['moves_per_s']:8.0f}")
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"device": device, "cores": cores, "rows": rows}, f, indent=1)
+    write_json(args.json, {"device": device, "cores": cores, "rows": rows})
     return 0
 
 

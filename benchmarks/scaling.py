@@ -20,17 +20,16 @@ import statistics
 import sys
 import time
 
-from mjx_imagine.config import IMAGINED, describe
+from _common import compile_seconds, csv, timed
 
-
-def _csv(kind):
-    return lambda text: [kind(v) for v in text.split(",") if v]
+import mjx_imagine as mi
+from mjx_imagine.config import describe
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--populations", type=_csv(int), default=[30, 256, 4096, 16384])
-    ap.add_argument("--terrains", type=_csv(str), default=["rectangles", "alternator"])
+    ap.add_argument("--populations", type=csv(int), default=[30, 256, 4096, 16384])
+    ap.add_argument("--terrains", type=csv(str), default=["rectangles", "alternator"])
     ap.add_argument("--trials", type=int, default=3)
     ap.add_argument("-g", "--generations", type=int, default=2)
     ap.add_argument("--algo", default="random")
@@ -41,10 +40,7 @@ def main(argv=None):
 
     import jax
 
-    from mjx_imagine import terrain
-    from mjx_imagine.config import PlanConfig
     from mjx_imagine.imagination import imagine, window
-    from mjx_imagine.planning.episode import run_episode
 
     try:
         backend = imagine.resolve_backend(args.backend)
@@ -53,7 +49,7 @@ def main(argv=None):
     # What every run in OUT shares (as JSON gives it back), so that a resumed study stays one study.
     settings = json.loads(json.dumps({"generations": args.generations, "algo": args.algo,
                                       "backend": backend, "max_seconds": args.max_seconds,
-                                      "physics": describe(IMAGINED)}))
+                                      "physics": describe(mi.IMAGINED)}))
     out = pathlib.Path(args.out)
     log = out / "runs.jsonl"
     done = set()
@@ -77,19 +73,19 @@ def main(argv=None):
             for trial in range(args.trials):
                 if (kind, p, trial) in done:
                     continue
-                t = terrain.generate(kind, trial)
+                t = mi.generate_terrain(kind, trial)
                 # one slot layout for the kind, so the p's program compiles once for all trials
                 if im is not None and im.window is not None:
                     im.retarget(t)
                 else:
-                    im = imagine.Imagination(t, backend=backend,
-                                             slots=window.SLOTS.get(kind) if backend != "cpu" else None)
-                cfg = PlanConfig(algo=args.algo, generations=args.generations, population=p,
-                                         seed=trial, backend=im.backend, max_seconds=args.max_seconds)
+                    im = mi.Imagination(t, backend=backend,
+                                        slots=window.SLOTS.get(kind) if backend != "cpu" else None)
+                cfg = mi.PlanConfig(algo=args.algo, generations=args.generations, population=p,
+                                    seed=trial, backend=im.backend, max_seconds=args.max_seconds)
                 if compile_s is None:
                     compile_s = warm_up(im, cfg)
                 t0 = time.perf_counter()
-                rec = run_episode(t, cfg, imagination=im)
+                rec = mi.run_episode(t, cfg, imagination=im)
                 planned = [m for m in rec["moves"] if m["kind"] == "plan"]
                 row = {"terrain_kind": kind, "population": p, "trial": trial, **settings,
                        "device": rec["device"], "finished": rec["finished"],
@@ -109,16 +105,11 @@ def warm_up(im, cfg) -> float:
     that the episodes' wall seconds per cycle exclude compilation."""
     import jax
 
-    from mjx_imagine import world
-    from mjx_imagine.planning.cycle import plan_cycle
-
-    state = world.capture(world.start(im.model))
-    walls = []
-    for i in range(2):
-        t0 = time.perf_counter()
-        plan_cycle(im, state, jax.random.key(i), cfg.algo, cfg.generations, cfg.population)
-        walls.append(time.perf_counter() - t0)
-    return max(0.0, walls[0] - walls[1])
+    state = mi.capture(mi.start(im.model))
+    keys = iter([jax.random.key(0), jax.random.key(1)])
+    first, wall, _ = timed(lambda: mi.plan_cycle(im, state, next(keys), cfg.algo, cfg.generations,
+                                                 cfg.population), 1)
+    return compile_seconds(first, wall)
 
 
 def cycle_wall(rows) -> float:

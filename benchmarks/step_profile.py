@@ -32,15 +32,26 @@ touching, constraint rows). Prints the versions and device first, a table last.
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import re
 import statistics
 import sys
 import time
 
 import numpy as np
-from rollout_throughput import _csv, course, header, imagination_physics
+from _common import (
+    SETTING_HELP,
+    course,
+    cpus,
+    csv,
+    emit,
+    header,
+    imagination_physics,
+    random_rates,
+    timed,
+    write_json,
+)
+
+import mjx_imagine as mi
 
 # One kernel launch per fusion, library call (cuBLAS, cuSolver, ...) or unfused copy in the
 # optimised HLO; instructions inside fused computations are part of their fusion's kernel.
@@ -62,25 +73,24 @@ def kernel_count(hlo_text: str) -> int:
 
 def stages(guards, options):
     """(name, fn(m, d, saturated) -> (d, saturated)): one pairs.step with `options` (the
-    imagination's StepOptions) plus guards, in order."""
-    from mujoco.mjx._src import constraint as cons
-    from mujoco.mjx._src import forward as fwd
-    from mujoco.mjx._src import smooth, solver
+    imagination's StepOptions) plus guards, in order. MJX's stages are its public functions (the
+    ones pairs.step calls); the collision stage is pairs.py's."""
+    from mjx_imagine.physics import mjx_model, pairs
 
-    from mjx_imagine.physics import pairs
+    mjx = mjx_model.import_mjx()
 
     def keep(f):
         return lambda m, d, s: (pairs.unrolled(m, f, options)(d), s)
 
     def smooth_stage(m, d):
-        for f in (smooth.kinematics, smooth.com_pos, smooth.camlight, smooth.tendon, smooth.crb,
-                  smooth.tendon_armature, smooth.factor_m):
+        for f in (mjx.kinematics, mjx.com_pos, mjx.camlight, mjx.tendon, mjx.crb, mjx.tendon_armature,
+                  mjx.factor_m):
             d = f(m, d)
         return d
 
     def dynamics(m, d):
-        d = smooth.transmission(m, d)
-        for f in (fwd.fwd_velocity, fwd.fwd_actuation, fwd.fwd_acceleration):
+        d = mjx.transmission(m, d)
+        for f in (mjx.fwd_velocity, mjx.fwd_actuation, mjx.fwd_acceleration):
             d = f(m, d)
         return d
 
@@ -91,10 +101,10 @@ def stages(guards, options):
     return [
         ("smooth", keep(smooth_stage)),
         ("collision", keep(lambda m, d: pairs.collision(m, d, options))),
-        ("constraint", keep(cons.make_constraint)),
+        ("constraint", keep(mjx.make_constraint)),
         ("dynamics", keep(dynamics)),
-        ("solver", keep(solver.solve)),
-        ("integrate", keep(fwd.euler)),
+        ("solver", keep(mjx.solve)),
+        ("integrate", keep(mjx.euler)),
         ("guards", guard),
     ]
 
@@ -114,7 +124,7 @@ def looped(fn, k, jax, jnp):
     return jax.jit(run)
 
 
-def timed(fn, args, inner, repeats, jax, jnp):
+def timed_loop(fn, args, inner, repeats, jax, jnp):
     """(compile s, device ms per call, kernels in the loop, the last call's output) of fn, from one
     compiled loop of `inner` calls: the median over `repeats` runs of it."""
     t0 = time.perf_counter()
@@ -143,11 +153,11 @@ def settled(im, state, rates, seconds, jax, jnp, mujoco):
     model (no compile), as a batched mjx.Data: robots mid-move, touching what they touch."""
     from mujoco import rollout
 
-    from mjx_imagine.imagination import cpu
+    from mjx_imagine.imagination import cpu  # the cpu backend's state vector, as it hands it to rollout
 
     d0 = im.start(state)  # centres the obstacle window first: the C rollout must meet the obstacles
     init = cpu.full_state(im.model, mujoco.MjData(im.model), state)[None]
-    nthread = os.cpu_count() or 1
+    nthread = cpus()
     with rollout.Rollout(nthread=nthread) as pool:
         states, _ = pool.rollout(im.model, [mujoco.MjData(im.model) for _ in range(nthread)],
                                  init, np.ascontiguousarray(rates[:, None, :]),
@@ -163,11 +173,11 @@ def settled(im, state, rates, seconds, jax, jnp, mujoco):
     return jax.vmap(one)(jnp.asarray(last, dtype), jnp.asarray(rates, dtype))
 
 
-def profile(im, p, settle_s, inner, repeats, jax, jnp, mjx, mujoco, guards, world):
+def profile(im, p, settle_s, inner, repeats, jax, jnp, mujoco, guards):
     from mjx_imagine.physics import pairs
 
-    state = world.capture(world.start(im.model))
-    rates = np.random.default_rng(0).uniform(-6, 6, (p, 4))
+    state = mi.capture(mi.start(im.model))
+    rates = random_rates(p)
     d = settled(im, state, rates, settle_s, jax, jnp, mujoco)
     sat = jnp.zeros((p, im.mx.nu), jnp.int32)
 
@@ -181,22 +191,17 @@ def profile(im, p, settle_s, inner, repeats, jax, jnp, mjx, mujoco, guards, worl
     for name, fn in stages(guards, im.options) + [("step", whole), ("floor", lambda m, d, s: (d, s))]:
         whole_step = name in ("step", "floor")
         batched, args = jax.vmap(fn, in_axes=(None, 0, 0)), (im.mx, start if whole_step else d, sat)
-        compile_s, ms, kernels, (out, _) = timed(batched, args, inner, repeats, jax, jnp)
+        compile_s, ms, kernels, (out, _) = timed_loop(batched, args, inner, repeats, jax, jnp)
         nbytes, flops = traffic(batched, jax.tree.map(jnp.copy, args), p, jax)
         rows.append({"stage": name, "ms": ms, "compile_s": compile_s, "kernels": kernels,
                      "bytes_per_world": nbytes, "flops_per_world": flops})
         if name == "collision":
-            after_collision = out._impl
+            after_collision = out._impl  # MJX keeps contacts and constraint rows in its Data's _impl
         if not whole_step:
             d = out
 
-    im.imagine(state, rates)
-    walls = []
-    for _ in range(max(1, repeats)):
-        t0 = time.perf_counter()
-        im.imagine(state, rates)
-        walls.append(time.perf_counter() - t0)
-    rows.append({"stage": "rollout", "ms": 1e3 * statistics.median(walls) / im.nstep,
+    _, wall, _ = timed(lambda: im.imagine(state, rates), repeats)
+    rows.append({"stage": "rollout", "ms": 1e3 * wall / im.nstep,
                  "compile_s": None, "kernels": None})
 
     dist = np.asarray(after_collision.contact.dist).reshape(p, -1)
@@ -213,11 +218,9 @@ def profile(im, p, settle_s, inner, repeats, jax, jnp, mjx, mujoco, guards, worl
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--populations", type=_csv(int), default=[30, 4096, 16384])
-    ap.add_argument("--terrains", type=_csv(str), default=["rectangles", "flat"])
-    ap.add_argument("--physics", type=_csv(str), default=["default"],
-                    help="default (IMAGINED) or TIMESTEP/ITERATIONS/LS_ITERATIONS/PAIRS/POINTS[/FLAGS...]"
-                         " (rollout_throughput.py)")
+    ap.add_argument("--populations", type=csv(int), default=[30, 4096, 16384])
+    ap.add_argument("--terrains", type=csv(str), default=["rectangles", "flat"])
+    ap.add_argument("--physics", type=csv(str), default=["default"], help=SETTING_HELP)
     ap.add_argument("--settle", type=float, default=0.5, help="seconds of random motion before profiling")
     ap.add_argument("--inner", type=int, default=20, help="stage calls per timed loop")
     ap.add_argument("--repeats", type=int, default=5, help="timed loops per stage (median)")
@@ -228,29 +231,26 @@ def main(argv=None):
     import jax.numpy as jnp
     import mujoco
 
-    from mjx_imagine import terrain, world
-    from mjx_imagine.imagination import imagine
-    from mjx_imagine.physics import guards, mjx_model
+    from mjx_imagine.physics import guards
 
-    mjx = mjx_model.import_mjx()
-
-    device = header(jax, mujoco)
+    try:
+        physics_of = {setting: imagination_physics(setting) for setting in args.physics}
+    except ValueError as e:
+        ap.exit(2, f"step_profile: {e}\n")
+    device = header()
     results = []
     for tname, setting in [(t, s) for t in args.terrains for s in args.physics]:
-        physics = imagination_physics(setting)
-        im = imagine.Imagination(course(tname, terrain), physics, "mjx")
+        physics = physics_of[setting]
+        im = mi.Imagination(course(tname), physics, "mjx")
         for p in args.populations:
-            rows, solved = profile(im, p, args.settle, args.inner, args.repeats, jax, jnp, mjx, mujoco, guards, world)
+            rows, solved = profile(im, p, args.settle, args.inner, args.repeats, jax, jnp, mujoco, guards)
             result = {"terrain": tname, "physics": setting, "population": p, "device": device,
                       "solver": f"{physics.on_mjx.iterations}/{physics.on_mjx.ls_iterations}",
                       "caps": f"{physics.max_geom_pairs}/{physics.max_contact_points}",
                       "chassis": physics.chassis, "stages": rows, **solved}
-            results.append(result)
-            print(json.dumps(result), flush=True)
+            emit(results, result)
     print_table(results)
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"device": device, "results": results}, f, indent=1)
+    write_json(args.json, {"device": device, "results": results})
 
 
 def print_table(results):

@@ -61,21 +61,15 @@ import statistics
 import time
 
 import numpy as np
-from rollout_throughput import planar_pairs
+from _common import cpus, csv, header, planar_pairs, random_rates, throughput, timed, versions
 
-from mjx_imagine.config import IMAGINED, REAL, Physics, parse_pair_caps
+import mjx_imagine as mi
+from mjx_imagine.config import CONES, IMAGINED, PLANAR_PAIRS, REAL, parse_pair_caps
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 OUT = ROOT / "results" / "tuning"
 CACHE = pathlib.Path(os.environ.get("XDG_CACHE_HOME", pathlib.Path.home() / ".cache")) / "mjx_imagine_tuning"
 PERTURB = 1e-3  # rad on each motor joint for the floor row: about a joint encoder's error
-# IMAGINED as C MuJoCo runs it (the cpu rows), and as MJX runs it (its solver: mjx_solver).
-CURRENT = (0.005, 4, 4, "pyramidal", "grid", 16, 8, "allplanar", "box-box=4+capsule-box=8")
-CURRENT_MJX = (CURRENT[0], 3, 1, *CURRENT[3:])
-
-
-def _csv(kind):
-    return lambda text: [kind(v) for v in text.split(",") if v]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -115,14 +109,30 @@ class Setting:
         return f"dt {self.timestep:g}, it {self.iterations}, ls {self.ls_iterations}, {c}{caps}{tag}"
 
     def physics(self):
-        return Physics(timestep=self.timestep, iterations=self.iterations,
-                             ls_iterations=self.ls_iterations, max_geom_pairs=self.max_geom_pairs,
-                             max_contact_points=self.max_contact_points,
-                             chassis="capsule" if self.chassis == "capsule" else "box",
-                             planar=planar_pairs(self.chassis),
-                             pair_caps=parse_pair_caps(self.pair_caps),
-                             # not a setting: the imagination's own Cholesky, within rounding of jax's
-                             unrolled=IMAGINED.unrolled)
+        return mi.Physics(timestep=self.timestep, iterations=self.iterations,
+                          ls_iterations=self.ls_iterations, max_geom_pairs=self.max_geom_pairs,
+                          max_contact_points=self.max_contact_points,
+                          chassis="capsule" if self.chassis == "capsule" else "box",
+                          planar=planar_pairs(self.chassis),
+                          pair_caps=parse_pair_caps(self.pair_caps),
+                          # not a setting: the imagination's own Cholesky, within rounding of jax's
+                          unrolled=IMAGINED.unrolled, cone=self.cone)
+
+
+def setting_of(physics, role: str = "grid") -> Setting:
+    """The Setting whose physics() is `physics` as C MuJoCo runs it (Setting.physics's inverse, for
+    the knobs a Setting has: MJX's solver effort is physics.on_mjx's)."""
+    chassis = {(): physics.chassis, ("box-box",): "planar", PLANAR_PAIRS: "allplanar"}.get(physics.planar)
+    if chassis is None or (physics.planar and physics.chassis != "box"):
+        raise ValueError(f"no setting has chassis {physics.chassis!r} with planar pairs {physics.planar}")
+    return Setting(physics.timestep, physics.iterations, physics.ls_iterations, physics.cone, role,
+                   physics.max_geom_pairs, physics.max_contact_points, chassis,
+                   "+".join(f"{pair}={cap}" for pair, cap in physics.pair_caps))
+
+
+# IMAGINED as C MuJoCo runs it (the cpu rows), and as MJX runs it (its solver: mjx_solver).
+CURRENT = setting_of(IMAGINED)
+CURRENT_MJX = setting_of(IMAGINED.on_mjx)
 
 
 def parse_setting(text: str, role: str = "grid") -> Setting:
@@ -137,7 +147,7 @@ def parse_setting(text: str, role: str = "grid") -> Setting:
         raise ValueError("a setting is TIMESTEP/ITERATIONS/LS_ITERATIONS[/CONE[/PAIRS/POINTS[/CHASSIS]"
                          f"[/PAIR_CAPS]]], got {text!r}")
     cone = parts[3] if len(parts) >= 4 else "pyramidal"
-    if cone not in ("pyramidal", "elliptic"):
+    if cone not in CONES:  # Physics.cone
         raise ValueError(f"cone must be pyramidal or elliptic, got {cone!r}")
     caps = (int(parts[4]), int(parts[5])) if len(parts) >= 6 else (-1, -1)
     chassis = parts[6] if len(parts) == 7 else "box"
@@ -201,23 +211,8 @@ def perturbed(state):
 
 
 def make_imagination(terrain, setting: Setting, backend: str, nthread=None):
-    import mujoco
-
-    from mjx_imagine.imagination import imagine
-    from mjx_imagine.physics import mjx_model
-
-    im = imagine.Imagination(terrain, setting.physics(), backend, nthread=nthread)
-    if setting.cone == "elliptic":
-        # Physics has no cone knob: set it on the compiled model (and re-place the mjx copy).
-        im.model.opt.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
-        if im.backend == "mjx":
-            mjx = mjx_model.import_mjx()
-            im.mx = mjx_model.put_model(im.model, im.physics)
-            im.template = mjx.make_data(im.mx)
-            im.mx, im.template = im.place((im.mx, im.template))
-            if im.window is not None:
-                im.window.centre = None  # re-send the window's fields into the new mjx.Model
-    return im
+    """The imagination of a setting (its friction cone too: Physics.cone)."""
+    return mi.Imagination(terrain, setting.physics(), backend, nthread=nthread)
 
 
 def cache_path(terrain, setting: Setting, start: str, candidates: np.ndarray) -> pathlib.Path:
@@ -357,17 +352,8 @@ def run_mjx(terrain, setting: Setting, starts: dict, candidates, reference, popu
     pmax = max(populations)
     for p in populations:
         rates = rng.uniform(-6, 6, (p, 4))
-        t0 = time.perf_counter()
-        im.imagine(state0, rates)
-        first = time.perf_counter() - t0
-        walls = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            im.imagine(state0, rates)
-            walls.append(time.perf_counter() - t0)
-        wall = statistics.median(walls)
-        out["throughput"][str(p)] = {"wall_s": wall, "isps": p / wall, "compile_s": max(0.0, first - wall),
-                                     "steps_per_s": p * im.nstep / wall}
+        first, wall, _ = timed(lambda: im.imagine(state0, rates), repeats)
+        out["throughput"][str(p)] = throughput(p, im.nstep, wall, first)
         print(json.dumps({"mjx": setting.key, "population": p} | out["throughput"][str(p)]), flush=True)
     if reference is not None:
         per_start = {}
@@ -412,7 +398,7 @@ def auto_mjx_settings(rows, limit: int) -> list[str]:
     robot and the line search always runs its full ls_iterations."""
     grid_rows = [r for r in rows if r["role"] == "grid"]
     flat = plateau(rows)
-    keys = [Setting(*CURRENT_MJX).key, Setting(*CURRENT).key]
+    keys = [CURRENT_MJX.key, CURRENT.key]
     for dt in sorted({r["timestep"] for r in grid_rows}):
         on = [r for r in grid_rows if r["timestep"] == dt and r["cone"] == "pyramidal" and r["key"] in flat]
         if not on:
@@ -442,7 +428,7 @@ def recommend(rows, speed_key="cpu_isps", slack: float = 0.02, noise: float = 0.
         m = (r.get("mjx") or {}).get("agreement") if speed_key == "mjx_isps" else None
         return m or r
 
-    default = Setting(*(CURRENT_MJX if speed_key == "mjx_isps" else CURRENT)).key
+    default = (CURRENT_MJX if speed_key == "mjx_isps" else CURRENT).key
     cur = next((r for r in grid_rows if r["key"] == default), None)
     if cur is None:
         return None
@@ -490,7 +476,7 @@ def write_table(path, doc):
 
     for r in sorted(rows, key=order):
         mark = " *" if r["key"] in front else ""
-        cur = {Setting(*CURRENT).key: " (current default)", Setting(*CURRENT_MJX).key: " (current mjx default)"
+        cur = {CURRENT.key: " (current default)", CURRENT_MJX.key: " (current mjx default)"
                }.get(r["key"], "") if r["role"] == "grid" else ""
         cells = [f"{r['label']}{cur}{mark}", f"{r['spearman']:.3f}", f"{r['spearman_min']:.3f}",
                  f"{r['top1']:.2f}", f"{r['top10_hit']:.2f}", f"{r['top10_overlap']:.2f}",
@@ -524,22 +510,22 @@ def write_table(path, doc):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--terrain", default="rectangles")
-    ap.add_argument("--starts", type=_csv(str), default=["0", "2", "4", "6", "3m"],
+    ap.add_argument("--starts", type=csv(str), default=["0", "2", "4", "6", "3m"],
                     help="start states: 0 = the settled start, X = dropped at x = X and settled, "
                          "Xm = that and one random second")
     ap.add_argument("--candidates", type=int, default=1000)
-    ap.add_argument("--timesteps", type=_csv(float), default=[0.0025, 0.005, 0.01])
-    ap.add_argument("--iterations", type=_csv(int), default=[1, 2, 4, 8, 16])
-    ap.add_argument("--ls-iterations", type=_csv(int), default=[1, 4, 8])
-    ap.add_argument("--elliptic-timesteps", type=_csv(float), default=[0.005],
+    ap.add_argument("--timesteps", type=csv(float), default=[0.0025, 0.005, 0.01])
+    ap.add_argument("--iterations", type=csv(int), default=[1, 2, 4, 8, 16])
+    ap.add_argument("--ls-iterations", type=csv(int), default=[1, 4, 8])
+    ap.add_argument("--elliptic-timesteps", type=csv(float), default=[0.005],
                     help="timesteps at which the elliptic cone is tried too (empty: none)")
-    ap.add_argument("--elliptic-ls", type=_csv(int), default=[1, 8],
+    ap.add_argument("--elliptic-ls", type=csv(int), default=[1, 8],
                     help="line-search iterations of the elliptic settings")
     ap.add_argument("--reference", default="0.001/100/50")
-    ap.add_argument("--settings", type=_csv(str), default=None,
+    ap.add_argument("--settings", type=csv(str), default=None,
                     help="explicit grid settings T/IT/LS[/CONE] instead of the product")
     ap.add_argument("--backend", default="cpu", help="cpu, mjx or cpu,mjx (accuracy is always cpu)")
-    ap.add_argument("--populations", type=_csv(int), default=None,
+    ap.add_argument("--populations", type=csv(int), default=None,
                     help="mjx populations for throughput (default 4096 on an accelerator, 16 on a CPU)")
     ap.add_argument("--mjx-settings", default="auto", help="auto, all, or a comma list of T/IT/LS[/CONE]")
     ap.add_argument("--mjx-max", type=int, default=8, help="at most this many auto mjx settings")
@@ -587,7 +573,6 @@ def main(argv=None):
         ap.error(f"--backend must be cpu, mjx or cpu,mjx, got {args.backend!r}")
 
     import jax
-    import mujoco
 
     from mjx_imagine import terrain as terrain_mod
 
@@ -598,9 +583,7 @@ def main(argv=None):
             parse_setting(text).physics()
     except ValueError as e:
         ap.exit(2, f"tuning: {e}\n")
-    dev = jax.devices()[0]
-    device = f"{dev.platform}:{dev.device_kind}"
-    ncpu = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    ncpu = cpus()
     nthread = args.threads or ncpu
     cpu_name = platform.processor() or platform.machine()
     try:
@@ -609,15 +592,13 @@ def main(argv=None):
     except (OSError, StopIteration):
         pass
     cpu = f"{ncpu} cores ({cpu_name})"
-    print(f"python {platform.python_version()}  jax {jax.__version__}  mujoco {mujoco.__version__}  "
-          f"device {device}  cpus {ncpu}", flush=True)
+    device = header()
 
     out_dir = pathlib.Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     json_path = out_dir / "tuning.json"
     t = terrain_mod.resolve(args.terrain)
-    rng = np.random.default_rng(args.seed)
-    candidates = rng.uniform(-6, 6, (args.candidates, 4))
+    candidates = random_rates(args.candidates, seed=args.seed)
     starts = {s: start_state(t, s, args.seed) for s in args.starts}
     described = {name: describe_start(s) for name, s in starts.items()}
     for name, d in described.items():
@@ -630,8 +611,7 @@ def main(argv=None):
     else:
         settings = grid(args.timesteps, args.iterations, args.ls_iterations, args.elliptic_timesteps,
                         args.elliptic_ls)
-    doc = {"versions": {"python": platform.python_version(), "jax": jax.__version__,
-                        "mujoco": mujoco.__version__},
+    doc = {"versions": {k: v for k, v in versions().items() if k in ("python", "jax", "mujoco")},
            "terrain": args.terrain, "starts": args.starts, "candidates": args.candidates,
            "seed": args.seed, "reference": reference.key, "cpu": cpu, "nthread": nthread,
            "device": device, "start_states": described, "timing_rounds": args.timing_rounds,
@@ -696,7 +676,7 @@ def main(argv=None):
         save()
 
     if "mjx" in backends:
-        on_cpu = dev.platform == "cpu"
+        on_cpu = jax.default_backend() == "cpu"
         pops = args.populations or ([16] if on_cpu else [4096])
         rows = doc["rows"]
         if args.mjx_settings == "auto":

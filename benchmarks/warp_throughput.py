@@ -22,16 +22,16 @@ reported against those sizes.
 from __future__ import annotations
 
 import argparse
-import json
 
-import numpy as np
-from rollout_throughput import _csv, header, timed, versus
+from _common import csv, emit, header, random_rates, throughput, timed, versus, write_json
+
+import mjx_imagine as mi
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--terrains", type=_csv(str), default=["flat", "rectangles"])
-    ap.add_argument("--populations", type=_csv(int), default=[1024, 4096, 16384])
+    ap.add_argument("--terrains", type=csv(str), default=["flat", "rectangles"])
+    ap.add_argument("--populations", type=csv(int), default=[1024, 4096, 16384])
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--contacts", type=int, default=None, help="Warp contacts allocated per robot "
                     "(default: imagine.WARP_CONTACTS)")
@@ -48,52 +48,41 @@ def main(argv=None):
         ap.exit(2, f"warp_throughput: --{bad[0]} must be positive\n" if bad
                 else "warp_throughput: --check must be 0 or more\n")
 
-    import jax
-    import mujoco
-
-    from mjx_imagine import terrain, world
     from mjx_imagine.imagination import imagine
     from mjx_imagine.physics import mjx_model
 
     try:
-        terrains = {name: terrain.resolve(name) for name in args.terrains}
-    except terrain.TerrainError as e:
+        terrains = {name: mi.resolve_terrain(name) for name in args.terrains}
+    except mi.TerrainError as e:
         ap.exit(2, f"warp_throughput: {e}\n")
     mjx = mjx_model.import_mjx()
     if not mjx.warp.WARP_INSTALLED:
         ap.exit(2, "warp_throughput: warp-lang is not installed (pip install -e '.[warp]' in the project)\n")
     import warp
 
-    imagine.WARP_CONTACTS = args.contacts or imagine.WARP_CONTACTS
-    imagine.WARP_NJMAX = args.njmax or imagine.WARP_NJMAX
-    device = header(jax, mujoco)
-    print(f"warp {warp.__version__}; buffers: {imagine.WARP_CONTACTS} contacts per robot (pooled), "
-          f"{imagine.WARP_NJMAX} constraint rows per robot", flush=True)
+    contacts, njmax = args.contacts or imagine.WARP_CONTACTS, args.njmax or imagine.WARP_NJMAX
+    device = header()
+    print(f"warp {warp.__version__}; buffers: {contacts} contacts per robot (pooled), "
+          f"{njmax} constraint rows per robot", flush=True)
     rows = []
     for name, t in terrains.items():
-        ims = {"warp": imagine.Imagination(t, backend="warp")}
+        ims = {"warp": mi.Imagination(t, backend="warp", warp_contacts=contacts, warp_njmax=njmax)}
         if not args.no_jax:
-            ims["jax"] = imagine.Imagination(t, backend="mjx")
-        state = world.capture(world.start(ims["warp"].model))
+            ims["jax"] = mi.Imagination(t, backend="mjx")
+        state = mi.capture(mi.start(ims["warp"].model))
         for p in args.populations:
-            rates = np.random.default_rng(0).uniform(-6, 6, (p, 4))
+            rates = random_rates(p)
             for engine, im in ims.items():
                 row = {"terrain": name, "engine": engine, "device": device, "population": p,
                        "ngeom": int(im.model.ngeom), "timestep": im.model.opt.timestep,
                        "window": im.window is not None}
                 first, wall, res = timed(lambda: im.imagine(state, rates), args.repeats)
-                row |= {"compile_s": max(0.0, first - wall), "wall_s": wall, "isps": p / wall,
-                        "steps_per_s": p * im.nstep / wall, "flagged": int(res.flagged.sum())}
-                rows.append(row)
-                print(json.dumps(row), flush=True)
+                emit(rows, row | throughput(p, im.nstep, wall, first) | {"flagged": int(res.flagged.sum())})
         if args.check:
-            for row in agreement(t, state, ims, args.check, args.check_x, imagine, world, mjx):
-                rows.append(row | {"terrain": name, "device": device})
-                print(json.dumps(rows[-1]), flush=True)
+            for row in agreement(t, state, ims, args.check, args.check_x, mjx):
+                emit(rows, row | {"terrain": name, "device": device})
     print_table(rows)
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"device": device, "warp": warp.__version__, "rows": rows}, f, indent=1)
+    write_json(args.json, {"device": device, "warp": warp.__version__, "rows": rows})
 
 
 def buffer_use(mjx, im, state, rates) -> dict:
@@ -101,9 +90,10 @@ def buffer_use(mjx, im, state, rates) -> dict:
     `rates` from `state`, against the warp backend's sizes (jit(vmap(scan)) of bare steps)."""
     import jax
     import jax.numpy as jnp
+    import numpy as np
 
     d0 = im.start(state, len(rates))
-    size = d0._impl
+    size = d0._impl  # MuJoCo Warp's buffer sizes and counts live in MJX's Data._impl
 
     def one(rates):
         def body(carry, _):
@@ -121,13 +111,15 @@ def buffer_use(mjx, im, state, rates) -> dict:
             "full": nacon >= size.naconmax or nefc >= size.njmax}
 
 
-def agreement(t, settled, ims, n, x, imagine, world, mjx):
+def agreement(t, settled, ims, n, x, mjx):
     """Rank agreement with the cpu backend from the settled start and from a start at chassis x,
     then Warp's buffer use from the second start."""
-    cpu = imagine.Imagination(t, backend="cpu")
+    from mjx_imagine import world
+
+    cpu = mi.Imagination(t, backend="cpu")
     warp_im = ims["warp"]
-    dropped = world.capture(world.start(warp_im.model, x - warp_im.offset[0], world.drop_lift(t, x)))
-    rates = np.random.default_rng(1).uniform(-6, 6, (n, 4))
+    dropped = mi.capture(mi.start(warp_im.model, x - warp_im.offset[0], world.drop_lift(t, x)))
+    rates = random_rates(n, seed=1)
     for label, state in {"start": settled, f"x={x:g}": dropped}.items():
         ref = cpu.imagine(state, rates).dx
         for engine, im in ims.items():

@@ -14,6 +14,7 @@ BACKENDS = ("auto", "mjx", "warp", "cpu")
 ALGOS = ("random", "de", "pso")  # planning.search.SEARCHES, in this order
 
 CHASSIS_COLLIDERS = ("box", "capsule")
+CONES = ("pyramidal", "elliptic")  # MuJoCo's friction cones (mjtCone)
 
 
 # The geom type pairs whose contacts the mjx backend can take from planar.py instead of MJX's functions.
@@ -86,6 +87,9 @@ class Physics:
     # (linalg.py), rather than a library call or GEMM kernel each: the same numbers but for
     # rounding. Kinds among UNROLLED_KINDS: "cholesky" (factorizations and triangular solves), "dot".
     unrolled: tuple[str, ...] = ()
+    # MuJoCo's friction cone: "pyramidal" (MuJoCo's default, the one both worlds use) or "elliptic"
+    # (benchmarks/tuning.py compares them). Every backend.
+    cone: str = "pyramidal"
 
     def __post_init__(self):
         checks = {
@@ -134,6 +138,8 @@ class Physics:
         if isinstance(self.unrolled, str) or set(self.unrolled) - set(UNROLLED_KINDS):
             raise ValueError(f"unrolled = {self.unrolled!r} must be a tuple among {', '.join(UNROLLED_KINDS)}")
         object.__setattr__(self, "unrolled", tuple(k for k in UNROLLED_KINDS if k in self.unrolled))
+        if self.cone not in CONES:
+            raise ValueError(f"cone = {self.cone!r} must be one of {', '.join(CONES)}")
 
     @property
     def on_mjx(self) -> Physics:
@@ -192,7 +198,8 @@ MJX_ONLY = ("max_geom_pairs", "max_contact_points", "pair_caps", "planar", "mjx_
 
 
 def describe(physics: Physics) -> dict:
-    d = dataclasses.asdict(physics) | {"integrator": "euler", "cone": "pyramidal"}
+    d = dataclasses.asdict(physics)
+    d |= {"integrator": "euler", "cone": d.pop("cone")}  # in the order recorded before cone was a knob
     # As recorded before these knobs existed, so stored sweeps still resume.
     if d["chassis"] == "box":
         del d["chassis"]

@@ -54,6 +54,8 @@ def build_spec(terrain: Terrain, physics: Physics) -> mujoco.MjSpec:
     spec.option.timestep = physics.timestep
     spec.option.iterations = physics.iterations
     spec.option.ls_iterations = physics.ls_iterations
+    spec.option.cone = {"pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL,
+                        "elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC}[physics.cone]
     for name in ("max_geom_pairs", "max_contact_points"):
         if getattr(physics, name) >= 1:
             spec.add_numeric(name=name, data=[getattr(physics, name)])

@@ -8,8 +8,10 @@ import sys
 import numpy as np
 import pytest
 
+# The scripts import their shared helpers as `_common`, from benchmarks/ on sys.path (as when run).
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent / "benchmarks"))
 
+import _common  # noqa: E402
 import tuning  # noqa: E402
 
 from mjx_imagine.config import IMAGINED
@@ -77,18 +79,16 @@ def test_settings_carry_contact_caps_into_physics():
     assert box_only.planar == ("box-box",)
     current = tuning.parse_setting("0.005/4/4/pyramidal/16/8/allplanar/box-box=4+capsule-box=8")
     assert current.physics() == dataclasses.replace(IMAGINED, mjx_solver=())  # as C MuJoCo runs it
-    assert current.key == tuning.Setting(*tuning.CURRENT).key
+    assert current.key == tuning.CURRENT.key and tuning.CURRENT.physics() == current.physics()
     assert "planar contacts" in current.label
     on_mjx = tuning.parse_setting("0.005/3/1/pyramidal/16/8/allplanar/box-box=4+capsule-box=8")
-    assert on_mjx.physics() == IMAGINED.on_mjx and on_mjx.key == tuning.Setting(*tuning.CURRENT_MJX).key
-    import rollout_throughput
-
-    assert rollout_throughput.imagination_physics("0.005/3/1/16/8/allplanar/unrolled:cholesky/box-box=4+capsule-box=8") == IMAGINED.on_mjx
-    library = rollout_throughput.imagination_physics("0.005/3/1/16/8/allplanar/box-box=4+capsule-box=8")
+    assert on_mjx.physics() == IMAGINED.on_mjx and on_mjx.key == tuning.CURRENT_MJX.key
+    assert _common.imagination_physics("0.005/3/1/16/8/allplanar/unrolled:cholesky/box-box=4+capsule-box=8") == IMAGINED.on_mjx
+    library = _common.imagination_physics("0.005/3/1/16/8/allplanar/box-box=4+capsule-box=8")
     assert library == dataclasses.replace(IMAGINED.on_mjx, unrolled=())
-    both = rollout_throughput.imagination_physics("0.005/3/1/16/8/unrolled:dot+cholesky")
+    both = _common.imagination_physics("0.005/3/1/16/8/unrolled:dot+cholesky")
     assert both.unrolled == ("cholesky", "dot")
-    assert rollout_throughput.imagination_physics("0.005/4/4/16/8/planar/unrolled:cholesky/box-box=4+capsule-box=8") == box_only
+    assert _common.imagination_physics("0.005/4/4/16/8/planar/unrolled:cholesky/box-box=4+capsule-box=8") == box_only
     for bad in ("0.005/4/4/box-box=4", "0.005/4/4/pyramidal/16/8/box-box"):
         with pytest.raises(ValueError):
             tuning.parse_setting(bad).physics()
@@ -102,7 +102,7 @@ def test_mjx_rule_judges_by_the_mjx_accuracy():
                 "ls_iterations": s.ls_iterations, "spearman": cpu_spearman, "mjx_isps": isps, **acc,
                 "mjx": {"agreement": acc | {"spearman": mjx_spearman}}}
 
-    current = tuning.Setting(*tuning.CURRENT_MJX)
+    current = tuning.CURRENT_MJX
     rows = [row(current.key, 0.99, 0.99, 1000.0),
             # twice as fast and as good on the cpu columns, but the mjx backend ranks worse
             row("0.01/4/4/pyramidal/16/24", 0.98, 0.95, 2000.0)]
@@ -305,3 +305,15 @@ def test_startup_refuses_bad_input(argv, capsys):
     with pytest.raises(SystemExit) as e:
         startup.main(argv)
     assert e.value.code == 2 and capsys.readouterr().err.startswith("startup: ")
+
+
+def test_elliptic_settings_build_an_elliptic_imagination():
+    import mujoco
+
+    physics = tuning.parse_setting("0.005/2/2/elliptic").physics()
+    assert physics.cone == "elliptic" and tuning.setting_of(physics).key == "0.005/2/2/elliptic"
+    im = tuning.make_imagination(_common.course("flat"), tuning.parse_setting("0.005/2/2/elliptic"), "cpu", 1)
+    try:
+        assert im.model.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC
+    finally:
+        im.close()

@@ -11,7 +11,8 @@ start state ride along with its robots as gathered inputs: traced values, no rec
 Only the robots of episodes in mid-cycle are imagined. The robot axis is compacted to the next of a
 few fixed sizes (FLOOR x 4^k, at most every robot of the group), so a handful of programs compile
 however the episodes finish. On an accelerator each is compiled on a host thread before it is first
-needed (the next size down, as soon as a size is in use), while the device runs the larger calls.
+needed (the next size down, as soon as a size is in use), while the device runs the larger calls
+(run_batched's compile_ahead says otherwise).
 """
 
 from __future__ import annotations
@@ -242,11 +243,16 @@ def _group_key(config: PlanConfig):
 def run_batched(jobs: list[tuple[Terrain, PlanConfig]],
                 progress: Callable[[str], None] | None = None,
                 on_record: Callable[[int, dict], None] | None = None,
-                devices: int | None = None, floor: int = FLOOR) -> list[dict]:
+                devices: int | None = None, floor: int = FLOOR,
+                compile_ahead: bool | None = None,
+                on_compile: Callable[[int, float], None] | None = None) -> list[dict]:
     """Runs every (terrain, config) episode; returns their records in the order given.
 
     Episodes with the same imagined physics share one robot axis (see the module docstring).
-    on_record(index, record) is called the moment an episode ends (so a sweep can save it at once)."""
+    on_record(index, record) is called the moment an episode ends (so a sweep can save it at once).
+    compile_ahead: whether each robot-axis size is compiled on a host thread before it is first
+    needed (Programs); None: on an accelerator only (_ahead). on_compile(size, seconds) is called
+    on the compiling thread as each size's program is ready (lowering and XLA's compile)."""
     for _, config in jobs:
         if config.calibrate:
             raise ValueError("calibration changes an episode's own model: run it unbatched")
@@ -254,21 +260,22 @@ def run_batched(jobs: list[tuple[Terrain, PlanConfig]],
     groups: dict = {}
     for i, (_, config) in enumerate(jobs):
         groups.setdefault(_group_key(config), []).append(i)
+    ahead = _ahead() if compile_ahead is None else compile_ahead
     for indices in groups.values():
-        for i, record in _run_group([jobs[i] for i in indices], progress, devices, floor):
+        for i, record in _run_group([jobs[i] for i in indices], progress, devices, floor, ahead, on_compile):
             records[indices[i]] = record
             if on_record is not None:
                 on_record(indices[i], record)
     return records
 
 
-def _run_group(jobs, progress, devices, floor):
+def _run_group(jobs, progress, devices, floor, ahead, on_compile):
     """Yields (index in jobs, record) as each episode ends."""
     with concurrent.futures.ThreadPoolExecutor(min(32, os.cpu_count() or 1)) as movers:
-        yield from _run_stacked(jobs, progress, devices, floor, movers)
+        yield from _run_stacked(jobs, progress, devices, floor, movers, ahead, on_compile)
 
 
-def _run_stacked(jobs, progress, devices, floor, movers):
+def _run_stacked(jobs, progress, devices, floor, movers, ahead, on_compile):
     slots = [windowing.slots_for(t) for t, _ in jobs]
     slots = (max(s[0] for s in slots), max(s[1] for s in slots))
     # One imagination (model, template, sharding) for the whole group; each episode its window.
@@ -276,7 +283,7 @@ def _run_stacked(jobs, progress, devices, floor, movers):
                              window=windowing.HALF_WIDTH, slots=slots)
     windows = [windowing.Window(t, im.model, windowing.HALF_WIDTH) for t, _ in jobs]
     episodes = [Episode(t, c) for t, c in jobs]
-    stack = _Stack(jobs, im, floor)
+    stack = _Stack(jobs, im, floor, ahead, on_compile)
     try:
         yield from _advance(jobs, im, windows, episodes, stack, progress, movers)
     finally:
@@ -335,8 +342,8 @@ def _advance(jobs, im, windows, episodes, stack, progress, movers):
 class _Stack:
     """The host side of `generation`: which episodes plan, their inputs, and their results."""
 
-    def __init__(self, jobs, im: Imagination, floor: int):
-        self.im, self.floor = im, floor
+    def __init__(self, jobs, im: Imagination, floor: int, ahead: bool, on_compile=None):
+        self.im, self.floor, self.on_compile = im, floor, on_compile
         cohorts: dict[tuple, list[int]] = {}
         for i, (_, c) in enumerate(jobs):
             cohorts.setdefault((c.algo, c.generations, c.population), []).append(i)
@@ -364,7 +371,15 @@ class _Stack:
         self._clear()
         self.live = self.axis = 0
         self._inputs = None
-        self.programs = Programs(axis_sizes(self.total, floor, im.devices), self._lower, _ahead())
+        self.programs = Programs(axis_sizes(self.total, floor, im.devices), self._compile, ahead)
+
+    def _compile(self, size: int):
+        """_lower, timed for on_compile."""
+        t0 = time.perf_counter()
+        program = self._lower(size)
+        if self.on_compile is not None:
+            self.on_compile(size, time.perf_counter() - t0)
+        return program
 
     def _lower(self, size: int):
         """`generation` compiled for a robot axis of `size` (on the compiling thread)."""
