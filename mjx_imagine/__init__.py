@@ -10,7 +10,8 @@
 
 The public names below load their module on first use, so importing the package starts neither
 JAX nor MuJoCo. Layers, each importing only those below it: cli -> studies -> planning ->
-imagination (render beside it) -> physics -> world, terrain, config -> errors, io, constants.
+imagination (render beside it) -> physics -> world, terrain, config -> errors, io, constants,
+resources.
 """
 
 import importlib
@@ -59,6 +60,9 @@ _API = {
     "Episode": ("mjx_imagine.planning.episode", "Episode"),
     "run_episode": ("mjx_imagine.planning.episode", "run_episode"),
     "run_batched": ("mjx_imagine.planning.batched", "run_batched"),
+    "run_pipelined": ("mjx_imagine.planning.realtime", "run_pipelined"),
+    "WallClock": ("mjx_imagine.planning.realtime", "WallClock"),
+    "FixedLatency": ("mjx_imagine.planning.realtime", "FixedLatency"),
     "Memory": ("mjx_imagine.planning.memory", "Memory"),
     "Calibrator": ("mjx_imagine.planning.calibrate", "Calibrator"),
 }

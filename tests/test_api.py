@@ -11,13 +11,13 @@ import mjx_imagine
 PACKAGE = pathlib.Path(mjx_imagine.__file__).parent
 # Lower layers first; a module may import its own layer and those before it.
 LAYERS = [
-    {"errors", "io", "constants"},
+    {"errors", "io", "constants", "resources"},
     {"config", "terrain", "world"},
     {"physics"},
     {"imagination", "render"},
     {"planning"},
     {"studies"},
-    {"cli", "plan", "trials", "consistency", "adapt"},
+    {"cli", "plan", "trials", "consistency", "adapt", "realtime"},
 ]
 
 

@@ -2,8 +2,10 @@
 
     python -m mjx_imagine.plan --terrain spheres
     python -m mjx_imagine.plan --terrain terrains/rectangles.json --algo de -g 30 -p 5 --out runs/x
+    python -m mjx_imagine.plan --terrain spheres --realtime [--time-scale S | --latency L]
 
-Writes DIR/run.json (atomically, at the end) and, with --video, an animation of the real robot with
+With --realtime the world does not wait while the robot plans (planning/realtime.py). Writes
+DIR/run.json (atomically, at the end) and, with --video, an animation of the real robot with
 its imagined population. With --memory K or --memory-file PATH the run's favourite motions are saved
 as DIR/memory.json, which a later run can load with --memory-file. Progress goes to stderr, one line
 per move.
@@ -23,6 +25,7 @@ from mjx_imagine.planning import memory as favourites
 from mjx_imagine.planning import search
 
 DEFAULT_OUT = "runs/{terrain}-{algo}-seed{seed}"
+PROG = "python -m mjx_imagine.plan"  # the command as typed, for its error lines
 
 
 def physics_arguments(parser) -> None:
@@ -52,8 +55,37 @@ def physics_from(args):
         raise InputError(str(e)) from None
 
 
+def realtime_arguments(parser) -> None:
+    r = parser.add_argument_group("planning while moving (planning/realtime.py)")
+    r.add_argument("--realtime", action="store_true",
+                   help="plan the next move while this one executes, from its predicted end state; "
+                        "a late plan leaves the robot holding its last rates")
+    r.add_argument("--time-scale", type=cli.positive_float, default=None, metavar="S",
+                   help="with --realtime: real seconds per wall second (default 1; the planning "
+                        "budget is 1/S s a move)")
+    r.add_argument("--latency", type=cli.nonnegative_float, default=None, metavar="L",
+                   help="with --realtime: every plan takes L real seconds instead of its wall time "
+                        "(0: always ready), a deterministic twin of the clock")
+
+
+def clock_from(args):
+    """The real world's clock of --realtime (None: stop and think); raises InputError."""
+    if not args.realtime:
+        for flag, value in (("--time-scale", args.time_scale), ("--latency", args.latency)):
+            if value is not None:
+                raise InputError(f"{flag} needs --realtime")
+        return None
+    from mjx_imagine.planning import realtime
+
+    if args.latency is not None:
+        if args.time_scale is not None:
+            raise InputError("--latency replaces the clock: give --time-scale or --latency, not both")
+        return realtime.FixedLatency(args.latency)
+    return realtime.WallClock(1.0 if args.time_scale is None else args.time_scale)
+
+
 def build_parser():
-    p = cli.Parser(prog="python -m mjx_imagine.plan", description=__doc__.split("\n")[0])
+    p = cli.Parser(prog=PROG, description=__doc__.split("\n")[0])
     p.add_argument("--terrain", default="flat", help="shipped terrain name or terrain file (default flat)")
     p.add_argument("--algo", default="random", choices=tuple(search.SEARCHES))
     p.add_argument("-g", "--generations", type=cli.positive_int, default=4)
@@ -82,6 +114,7 @@ def build_parser():
     m.add_argument("--warm-start", action="store_true",
                    help="seed each planning cycle with the previous winner (DE/PSO: its population)")
     physics_arguments(p)
+    realtime_arguments(p)
     return p
 
 
@@ -98,7 +131,7 @@ def check_memory(args) -> None:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    with cli.bad_input():
+    with cli.bad_input(PROG):
         from mjx_imagine import terrain
         from mjx_imagine.config import PlanConfig
         from mjx_imagine.planning.episode import run_episode, stderr_progress
@@ -108,6 +141,8 @@ def main(argv=None) -> int:
         out = check_out_dir(args.out or DEFAULT_OUT.format(
             terrain=t.name or t.kind, algo=args.algo, seed=args.seed))
         check_memory(args)  # a malformed memory file exits 2 here, before anything is written
+        imagine.resolve_backend(args.backend)  # so does warp without warp-lang
+        clock = clock_from(args)
         config = PlanConfig(
             algo=args.algo, generations=args.generations, population=args.population,
             seed=args.seed, backend=args.backend, max_seconds=args.max_seconds,
@@ -131,7 +166,12 @@ def main(argv=None) -> int:
                                  every=args.video_every)
         on_move = lambda move, frames, ghosts, fittest: recorder.add_move(  # noqa: E731
             frames, ghosts, fittest, t0=move["t"] - 1.0)
-    record = run_episode(t, config, progress=progress, on_move=on_move, imagination=im)
+    if clock is None:
+        record = run_episode(t, config, progress=progress, on_move=on_move, imagination=im)
+    else:
+        from mjx_imagine.planning.realtime import run_pipelined
+
+        record = run_pipelined(t, config, clock, progress=progress, on_move=on_move, imagination=im)
     out.mkdir(parents=True, exist_ok=True)
     if recorder is not None:
         video = recorder.close()

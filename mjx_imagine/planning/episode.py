@@ -3,7 +3,8 @@
 Before every one-second move the robot copies its real state into the imagination, searches motor
 rates over g generations of p imagined robots (cycle.py), and executes the fittest rates in the real
 world (real.py: C MuJoCo, float64). When it is stuck it moves randomly to get free. `run_episode`
-returns the record that `python -m mjx_imagine.plan` writes as run.json.
+returns the record that `python -m mjx_imagine.plan` writes as run.json. The world waits while the
+robot thinks (stop-and-think); realtime.py runs the same Episode with the world on the clock.
 """
 
 from __future__ import annotations
@@ -80,8 +81,48 @@ class Episode:
     def done(self) -> bool:
         return self.finished or self.data.time >= self.config.max_seconds - 1e-9
 
-    def begin(self) -> Request | None:
-        """Decides the next move; returns what the imagination must plan, or None."""
+    @property
+    def will_plan(self) -> bool:
+        """Whether the next move is a planned one (not a reverse or a recovery move)."""
+        return self.pending_reverse is None and self.recovery_left == 0
+
+    @property
+    def begun_rates(self) -> np.ndarray | None:
+        """The rates of the move begun by begin() if it needs no planning (reverse, recovery)."""
+        return self._next[2]
+
+    def seeds(self, previous: Cycle | None) -> np.ndarray | None:
+        """(k, 4) known rates for a cycle's first generation, or None: the favourite motions and,
+        with warm starts, the previous cycle's winner (DE/PSO: its final generation too)."""
+        seeds = [] if self.memory is None else list(self.memory.seeds())
+        if self.config.warm_start and previous is not None:
+            seeds.append(previous.rates)
+            if self.config.algo != "random":
+                seeds.extend(previous.last_rates)
+        if not seeds:
+            return None
+        # the last winner is often a favourite motion too: imagine each once
+        seeds = np.unique(np.asarray(seeds, np.float32), axis=0, return_index=True)
+        return np.asarray([s for s, _ in sorted(zip(*seeds), key=lambda si: si[1])])
+
+    def ahead(self, state: world.State, previous: Cycle | None) -> Request:
+        """The request for the move after the one executing, made as it starts (realtime.py): planned
+        from `state`, the start predicted for it, with a fresh key and the seeds known now (previous:
+        the cycle executing, or the last one)."""
+        self.key, key = jax.random.split(self.key)
+        return Request(state, key, self.seeds(previous))
+
+    def cross(self, frames: np.ndarray, t0: float) -> None:
+        """Marks the finish if the chassis crosses the line in `frames` (50 Hz qpos from time t0)."""
+        crossed = np.nonzero(frames[:, 0] + self.offset[0] > self.terrain.length)[0]
+        if crossed.size:
+            self.finished = True
+            self.real_seconds = t0 + (crossed[0] + 1) / constants.FRAME_RATE
+
+    def begin(self, planned: Request | None = None) -> Request | None:
+        """Decides the next move; returns what the imagination must plan, or None. planned: the
+        request the pipelined loop (realtime.py) planned for this move while the last one executed;
+        a planned move returns it rather than a fresh one from the real state."""
         self.key, k_cycle = jax.random.split(self.key)
         before = world.capture(self.data)
         if self.pending_reverse is not None:
@@ -93,16 +134,9 @@ class Episode:
             rates = np.asarray(search.uniform_rates(k_cycle, 1)[0], np.float64)
             self._next = ("recovery", before, rates, None)
             return None
-        seeds = [] if self.memory is None else list(self.memory.seeds())
-        if self.config.warm_start and self.previous is not None:
-            seeds.append(self.previous.rates)
-            if self.config.algo != "random":
-                seeds.extend(self.previous.last_rates)
-        if seeds:  # the last winner is often a favourite motion too: imagine each once
-            seeds = np.unique(np.asarray(seeds, np.float32), axis=0, return_index=True)
-            seeds = np.asarray([s for s, _ in sorted(zip(*seeds), key=lambda si: si[1])])
-        self._next = ("plan", before, None, len(seeds))
-        return Request(before, k_cycle, np.asarray(seeds) if len(seeds) else None)
+        request = planned or Request(before, k_cycle, self.seeds(self.previous))
+        self._next = ("plan", before, None, 0 if request.seeds is None else len(request.seeds))
+        return request
 
     def finish(self, cycle: Cycle | None = None, planning_wall: float = 0.0) -> dict:
         """Executes the move begun by begin() (with the planned cycle's fittest rates) in the real
@@ -139,10 +173,7 @@ class Episode:
 
         dx, dz = float(data.qpos[0] - before.qpos[0]), float(data.qpos[1] - before.qpos[1])
         pose = data.qpos[:3] + self.offset
-        crossed = np.nonzero(frames[:, 0] + self.offset[0] > self.terrain.length)[0]
-        if crossed.size:
-            self.finished = True
-            self.real_seconds = before.time + (crossed[0] + 1) / constants.FRAME_RATE
+        self.cross(frames, before.time)
         move = {
             "index": len(self.moves), "t": round(float(data.time), 6), "kind": kind,
             "rates": [float(r) for r in rates],
@@ -206,6 +237,8 @@ class Episode:
             "real_seconds": round(float(real_seconds), 6),
             "wall_seconds": time.perf_counter() - self.wall0,
             "planning_wall_seconds": self.planning_wall,
+            # what an operator waits: the world stood still while the robot planned
+            "mission_wall_seconds": float(real_seconds) + self.planning_wall,
             "stuck_events": self.stuck_events,
             "guard_events": len(self.guard_log),
             "guard_log": self.guard_log,
@@ -242,7 +275,7 @@ def run_episode(terrain: Terrain, config: PlanConfig = PlanConfig(),
     return episode.record(imagination.backend, imagination.device, imagination.devices)
 
 
-WALL_CLOCK_FIELDS = ("wall_seconds", "planning_wall_seconds")
+WALL_CLOCK_FIELDS = ("wall_seconds", "planning_wall_seconds", "mission_wall_seconds")
 
 
 def fidelity(moves: list[dict]) -> dict:

@@ -24,18 +24,20 @@ def sector(dx: float, dz: float) -> str:
     return "down"
 
 
-def execute(model: mujoco.MjModel, data: mujoco.MjData, rates):
-    """Runs the real world for one second with `rates`, the guards checking every physics step.
-    Returns (qpos at each 50 Hz frame (50, nq), None), or (the frames before the first failing step,
-    reason) if a guard trips; the caller then rolls the data back.
+def execute(model: mujoco.MjModel, data: mujoco.MjData, rates, seconds: float = constants.MOVE_SECONDS):
+    """Runs the real world for one second (or `seconds`, whole 50 Hz frames: a late plan's hold,
+    realtime.py) with `rates`, the guards checking every physics step. Returns (qpos at each 50 Hz
+    frame (50, nq), None), or (the frames before the first failing step, reason) if a guard trips;
+    the caller then rolls the data back.
 
     A model with the guards' sensors (world.real_world(..., guard_sensors=True)) runs the second as
     one mujoco.rollout call, C from start to end, and the guards are applied to every step
     afterwards (guards.first_trip): the same motion, the same trips and reasons as checking after
     each step from Python, in a third of the time. Other models are stepped one step at a time."""
     if not world.has_sensors(model):
-        return execute_stepwise(model, data, rates)
-    nstep = round(constants.MOVE_SECONDS / model.opt.timestep)
+        return execute_stepwise(model, data, rates, seconds)
+    spf = round(constants.MOVE_SECONDS / model.opt.timestep) // constants.FRAME_RATE
+    nstep = round(seconds * constants.FRAME_RATE) * spf
     full = mujoco.mjtState.mjSTATE_FULLPHYSICS
     state = np.empty(mujoco.mj_stateSize(model, full))
     mujoco.mj_getState(model, data, state, full)
@@ -48,20 +50,21 @@ def execute(model: mujoco.MjModel, data: mujoco.MjData, rates):
         # rollout stopped early at a warning the guards do not judge: redo the second step by step.
         mujoco.mj_setState(model, data, state, full)
         data.qacc_warmstart[:] = warmstart
-        return execute_stepwise(model, data, rates)
+        return execute_stepwise(model, data, rates, seconds)
     step, reason = guards.first_trip(model, states[0], sensordata[0], state[0], reset)
-    spf = nstep // constants.FRAME_RATE
     frames = states[0, spf - 1::spf, 1:1 + model.nq]
     return (frames, None) if reason is None else (frames[:step // spf], reason)
 
 
-def execute_stepwise(model: mujoco.MjModel, data: mujoco.MjData, rates):
+def execute_stepwise(model: mujoco.MjModel, data: mujoco.MjData, rates,
+                     seconds: float = constants.MOVE_SECONDS):
     """execute() one physics step at a time, guards.check() after each (stops at the first trip)."""
     steps_per_frame = round(constants.MOVE_SECONDS / model.opt.timestep) // constants.FRAME_RATE
+    nframes = round(seconds * constants.FRAME_RATE)
     data.ctrl[:] = rates
-    frames = np.empty((constants.FRAME_RATE, model.nq))
+    frames = np.empty((nframes, model.nq))
     saturated = guards.fresh(model)
-    for f in range(constants.FRAME_RATE):
+    for f in range(nframes):
         for _ in range(steps_per_frame):
             mujoco.mj_step(model, data)
             ok, reason, saturated = guards.check(model, data, saturated)

@@ -21,7 +21,8 @@ from mjx_imagine.config import IMAGINED, REAL
 HERE = pathlib.Path(__file__).resolve().parent
 # Fields that measure the machine, not the robot: dropped before comparing.
 MACHINE_FIELDS = {"wall_seconds", "planning_wall_seconds", "device", "session", "ended_at",
-                  "load_average", "command", "moves_file", "timing", "xla_flags", "version"}
+                  "load_average", "command", "moves_file", "timing", "xla_flags", "version",
+                  "mission_wall_seconds"}
 
 # (name, terrain, PlanConfig keyword arguments); the cap keeps each run short.
 EPISODES = [(f"{kind}-{algo}-s{seed}", kind, dict(algo=algo, seed=seed))

@@ -1,0 +1,97 @@
+"""python -m mjx_imagine.realtime: planning while moving against stopping to think; the study is
+mjx_imagine/studies/realtime.py. Bad input exits 2 with one line."""
+
+from __future__ import annotations
+
+import sys
+
+from mjx_imagine import cli
+from mjx_imagine.config import BACKENDS, PlanConfig
+from mjx_imagine.errors import InputError
+from mjx_imagine.imagination import imagine
+from mjx_imagine.io import check_out_dir
+from mjx_imagine.planning import search
+from mjx_imagine.planning.episode import stderr_progress
+from mjx_imagine.studies import realtime
+from mjx_imagine.terrain import KINDS
+
+PROG = "python -m mjx_imagine.realtime"  # the command as typed, for its error lines
+
+
+def names(text: str, allowed, what: str) -> list[str]:
+    items = [s.strip() for s in text.split(",") if s.strip()]
+    bad = [s for s in items if s not in allowed]
+    if bad or not items:
+        raise InputError(f"unknown {what} {', '.join(bad) or repr(text)} "
+                         f"(choose from {', '.join(allowed)}, comma-separated)")
+    return list(dict.fromkeys(items))
+
+
+def populations(text: str, what: str) -> list[int]:
+    try:
+        ps = [int(s) for s in text.split(",") if s.strip()]
+    except ValueError:
+        ps = []
+    if not ps or min(ps) < 1:
+        raise InputError(f"{what} must be comma-separated integers >= 1, got {text!r}")
+    return sorted(set(ps))
+
+
+def build_parser():
+    p = cli.Parser(prog=PROG, description=realtime.__doc__.split("\n")[0])
+    p.add_argument("--out", required=True, help="output directory (resumes the runs already there)")
+    p.add_argument("--parts", default=",".join(realtime.PARTS),
+                   help=f"comma-separated subset of {','.join(realtime.PARTS)} (default all)")
+    p.add_argument("--terrains", default=",".join(realtime.TERRAINS), help="terrain kinds of the loops part")
+    p.add_argument("--algos", default=",".join(realtime.ALGOS), help="searches of the loops part")
+    p.add_argument("--trials", type=cli.positive_int, default=6,
+                   help="trials per cell of the loops part (default 6)")
+    p.add_argument("-g", "--generations", type=cli.positive_int, default=4)
+    p.add_argument("-p", "--population", type=cli.positive_int, default=32,
+                   help="the loops part's population (default 32)")
+    p.add_argument("--length", type=cli.positive_float, default=4.0,
+                   help="course length L_x in m (default 4: short courses)")
+    p.add_argument("--max-seconds", type=cli.positive_float, default=30.0,
+                   help="time cap per run in real seconds (default 30)")
+    p.add_argument("--populations", default="8,16,32,64,128,256",
+                   help="the population part's p (default 8,16,32,64,128,256)")
+    p.add_argument("--budget-populations", default="8,16,32,64,128,256,512",
+                   help="the budget part's p grid (default 8,...,512; refined around the budget)")
+    p.add_argument("--budget-cycles", type=cli.positive_int, default=3,
+                   help="timed cycles per p in the budget part (default 3)")
+    p.add_argument("--figure-terrain", default="spheres", choices=KINDS)
+    p.add_argument("--figure-algo", default="pso", choices=tuple(search.SEARCHES))
+    p.add_argument("--figure-trials", type=cli.positive_int, default=3,
+                   help="trials per population and loop in the population part (default 3)")
+    p.add_argument("--backend", default="cpu", choices=BACKENDS)
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    with cli.bad_input(PROG):
+        out = check_out_dir(args.out)
+        parts = names(args.parts, realtime.PARTS, "part")
+        kinds = names(args.terrains, KINDS, "terrain kind")
+        algos = names(args.algos, tuple(search.SEARCHES), "search")
+        pops = populations(args.populations, "--populations")
+        budget_pops = populations(args.budget_populations, "--budget-populations")
+        PlanConfig(generations=args.generations, population=args.population, backend=args.backend,
+                   max_seconds=args.max_seconds)  # validates
+        if not 1.0 <= args.length <= 1000.0:
+            raise InputError(f"--length must lie in [1, 1000] m, got {args.length:g}")
+        backend = imagine.resolve_backend(args.backend)
+    say = None if args.quiet else stderr_progress
+    realtime.study(out, terrains_=kinds, algos=algos, trials=args.trials, population=args.population,
+                   generations=args.generations, length=args.length, max_seconds=args.max_seconds,
+                   populations=pops, budget_populations=budget_pops, budget_cycles=args.budget_cycles,
+                   figure_terrain=args.figure_terrain, figure_algo=args.figure_algo,
+                   figure_trials=args.figure_trials, parts=parts, backend=backend, say=say)
+    if say:
+        say(f"wrote {out / 'table.md'}, summary.json, realtime.png, loops.png")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
