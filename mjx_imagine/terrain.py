@@ -175,10 +175,12 @@ def generate(kind: str, seed: int = 0, **params) -> Terrain:
 
 
 def _number(value, what: str, lo: float, hi: float) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise TerrainError(f"{what} must be a finite number, got {value!r}")
+    # An int is finite however long (math.isfinite would overflow on a huge one); compared first.
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or \
+            isinstance(value, float) and not math.isfinite(value):
+        raise TerrainError(f"{what} must be a finite number, got {value!r:.60}")
     if not lo <= value <= hi:
-        raise TerrainError(f"{what} = {value} is out of range [{lo}, {hi}]")
+        raise TerrainError(f"{what} = {value!r:.40} is out of range [{lo}, {hi}]")
     return float(value)
 
 
@@ -187,21 +189,21 @@ def from_dict(d) -> Terrain:
     if not isinstance(d, dict):
         raise TerrainError("a terrain file must hold a JSON object")
     if d.get("format", FORMAT) != FORMAT:
-        raise TerrainError(f"unknown terrain format {d.get('format')!r} (expected {FORMAT!r})")
+        raise TerrainError(f"unknown terrain format {d.get('format')!r:.60} (expected {FORMAT!r})")
     missing = [k for k in ("kind", "seed", "length", "obstacles") if k not in d]
     if missing:
         raise TerrainError(f"terrain is missing {', '.join(missing)}")
-    if d["kind"] not in KINDS:
-        raise TerrainError(f"unknown terrain kind {d['kind']!r} (choose from {', '.join(KINDS)})")
+    if not isinstance(d["kind"], str) or d["kind"] not in KINDS:
+        raise TerrainError(f"unknown terrain kind {d['kind']!r:.60} (choose from {', '.join(KINDS)})")
     if isinstance(d["seed"], bool) or not isinstance(d["seed"], int):
-        raise TerrainError(f"seed must be an integer, got {d['seed']!r}")
+        raise TerrainError(f"seed must be an integer, got {d['seed']!r:.60}")
     length = _number(d["length"], "length", 1.0, MAX_LENGTH)
     obs = d["obstacles"]
     if not isinstance(obs, list) or len(obs) > MAX_OBSTACLES:
         raise TerrainError(f"obstacles must be a list of at most {MAX_OBSTACLES}")
     obstacles = []
     for i, o in enumerate(obs):
-        if not isinstance(o, dict) or o.get("shape") not in SHAPES:
+        if not isinstance(o, dict) or not isinstance(o.get("shape"), str) or o["shape"] not in SHAPES:
             raise TerrainError(f"obstacle {i}: shape must be one of {', '.join(SHAPES)}")
         size = o.get("size")
         if not isinstance(size, list) or len(size) != SHAPES[o["shape"]]:

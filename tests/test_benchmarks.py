@@ -317,3 +317,14 @@ def test_elliptic_settings_build_an_elliptic_imagination():
         assert im.model.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC
     finally:
         im.close()
+
+
+def test_soak_smoke_run_counts_cycles_crashes_and_memory(tmp_path):
+    import soak
+
+    out = tmp_path / "soak.json"
+    code = soak.main(["--cycles", "3", "--warmup", "1", "--terrains", "flat", "--length", "1.5",
+                      "--max-seconds", "4", "--margin", "1.0", "--json", str(out)])
+    row = json.loads(out.read_text())["rows"][0]
+    assert code == 0 and row["crashes"] == 0 and row["cycles"] >= 3 and row["episodes"] >= 1
+    assert 0 < row["rss_start_mb"] and 0 < row["rss_end_mb"] and row["flat"]

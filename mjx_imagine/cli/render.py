@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import pathlib
 import sys
 
@@ -10,24 +9,27 @@ import numpy as np
 
 from mjx_imagine import cli, constants
 from mjx_imagine.errors import InputError
-from mjx_imagine.render.figures import _check_out, run_plot
+from mjx_imagine.io import check_out_file
+from mjx_imagine.render.figures import check_figure_out, load_run, run_plot
 
 PROG = "python -m mjx_imagine.render"  # the command as typed, for its error lines
 
 
 def _load_run(path) -> dict:
-    try:
-        record = json.loads(pathlib.Path(path).read_text())
-    except FileNotFoundError:
-        raise InputError(f"run record {str(path)!r} does not exist") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise InputError(f"cannot read run record {str(path)!r}: {e}") from None
-    moves = record.get("moves") if isinstance(record, dict) else None
-    keys = ("t", "x", "real_dx")
-    if not isinstance(moves, list) or not all(isinstance(m, dict) and all(k in m for k in keys)
-                                              for m in moves):
-        raise InputError(f"{str(path)!r} is not a run record (a 'moves' list with t, x and real_dx)")
-    return record
+    """run.json read and checked (render.figures.load_run); raises InputError."""
+    return load_run(path)
+
+
+# The still's formats: the common ones Pillow writes (checked against Pillow's list when it runs).
+STILL_FORMATS = (".png", ".jpg", ".jpeg", ".bmp", ".gif", ".tif", ".tiff", ".webp")
+
+
+def still_formats() -> tuple[str, ...]:
+    from PIL import Image
+
+    Image.init()
+    saves = {ext for ext, fmt in Image.registered_extensions().items() if fmt in Image.SAVE}
+    return tuple(ext for ext in STILL_FORMATS if ext in saves)
 
 
 def main(argv=None) -> int:
@@ -44,8 +46,9 @@ def main(argv=None) -> int:
     s.add_argument("--out", required=True, help="PNG file to write")
     args = parser.parse_args(argv)
 
-    with cli.bad_input(PROG):
-        out = _check_out(args.out)
+    with cli.bad_input(PROG):  # the output first: nothing is read or drawn for a file not writable
+        out = check_figure_out(args.out) if args.command == "plot" else \
+            check_out_file(args.out, still_formats(), what="still")
         if args.command == "plot":
             run = pathlib.Path(args.run)
             info = run_plot(_load_run(run / "run.json" if run.is_dir() else run), out)

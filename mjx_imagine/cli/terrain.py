@@ -7,6 +7,7 @@ import sys
 
 from mjx_imagine import cli
 from mjx_imagine.errors import InputError
+from mjx_imagine.io import check_out_file
 from mjx_imagine.terrain import KINDS, TERRAIN_DIR, available, generate, load, resolve, save
 
 PROG = "python -m mjx_imagine.terrain"  # the command as typed, for its error lines
@@ -34,8 +35,7 @@ def main(argv=None) -> int:
             out = pathlib.Path(args.out)
             if out.exists() and not args.force:
                 raise InputError(f"{out} exists; pass --force to overwrite it")
-            if not out.parent.is_dir():
-                raise InputError(f"directory {str(out.parent)!r} does not exist")
+            check_out_file(out, (".json",), what="terrain file")  # before generating
             params = {} if args.length is None else {"length": args.length}
             t = generate(args.kind, args.seed, **params)
             save(t, out)
@@ -46,8 +46,9 @@ def main(argv=None) -> int:
                 print(f"{name:12s} {t.kind:11s} seed {t.seed:<4d} L_x {t.length:6.2f} m  "
                       f"{len(t.obstacles):3d} obstacles")
         else:
-            from mjx_imagine.render.figures import terrain_figure
+            from mjx_imagine.render.figures import check_figure_out, terrain_figure
 
+            check_figure_out(args.out)  # before loading or drawing anything
             if args.all == bool(args.terrain):
                 raise InputError("give either a terrain or --all")
             terrains = [resolve(k) for k in KINDS] if args.all else [resolve(args.terrain)]

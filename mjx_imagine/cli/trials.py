@@ -33,6 +33,12 @@ computed twice: primary, every run with an unfinished run entered at the cap (a 
 cap is common and every finished time lies below it, the ranks are exact except for ties among the
 unfinished), and finished runs only (unfinished excluded, their count reported).
 
+Before any work, OUT and --moves-dir are probed for writing, and the grid's memory and time are
+checked against this machine (mjx_imagine/resources.py): a sweep that cannot fit or could not end
+within 30 days exits 2 with one line; one that may take over 10 minutes says so at its start.
+`report` reports from trials.jsonl's good lines and names the damaged ones in one line on stderr;
+with no good line it exits 2 and writes nothing.
+
 The grid, its folder, its runner, its statistics and its report are mjx_imagine/studies/trials/;
 this module is the command line alone: flags, messages, exit statuses.
 """
@@ -47,10 +53,10 @@ import sys
 import time
 import uuid
 
-from mjx_imagine import cli
+from mjx_imagine import cli, resources
 from mjx_imagine.config import BACKENDS
 from mjx_imagine.errors import InputError
-from mjx_imagine.io import append_jsonl, check_out_dir, repair_jsonl_tail, write_json
+from mjx_imagine.io import append_jsonl, check_out_dir, line_numbers, repair_jsonl_tail, write_json
 from mjx_imagine.studies.trials import execute, grid, store
 from mjx_imagine.studies.trials.report import report
 from mjx_imagine.studies.trials.stats import hms
@@ -161,18 +167,46 @@ def sweep_from(args) -> grid.Sweep:
                       imagined).check()
 
 
+LONG_SECONDS = 600  # a sweep that may take longer says how long at its start
+
+
+def batched(backend: str, unbatched: bool) -> bool:
+    """Whether the sweep advances every run together (execute.execute's rule)."""
+    return backend == "mjx" and not unbatched
+
+
+def steps(sweep: grid.Sweep) -> int:
+    """Physics steps in one imagined second."""
+    from mjx_imagine import constants
+
+    return sweep.imagined_physics.steps_per_frame * constants.FRAME_RATE
+
+
+def check_resources(sweep: grid.Sweep, backend: str, workers: int, unbatched: bool):
+    """Raises InputError when the sweep cannot fit this machine's memory or would take absurdly
+    long (resources.check); returns the estimate."""
+    runs = sweep.trials * len(sweep.terrains) * len(sweep.algos)
+    total = runs * len(sweep.configs)
+    return resources.check(resources.estimate(
+        backend, sweep.configs, runs, workers, batched=batched(backend, unbatched),
+        max_seconds=sweep.max_seconds, steps=steps(sweep),
+        threads=execute.threads_per_run(workers, total)))
+
+
 def sweep_main(argv) -> int:
     args = build_parser().parse_args(argv)
     with cli.bad_input(PROG):
         from mjx_imagine.imagination import imagine
 
         sweep = sweep_from(args)
+        # Both folders are probed for writing (and left as found) before anything is computed.
         out = check_out_dir(args.out)
         moves_dir = None if args.no_moves else check_out_dir(args.moves_dir or out / "runs")
         definition = sweep.definition()
         resuming = store.check_resume(out, definition)
-        grid.check_terrains(out, sweep)
         backend = imagine.resolve_backend(sweep.backend)
+        check_resources(sweep, backend, args.workers, args.unbatched)  # before any loop over trials
+        grid.check_terrains(out, sweep)
 
     out.mkdir(parents=True, exist_ok=True)
     with contextlib.ExitStack() as held:
@@ -205,6 +239,16 @@ def sweep_main(argv) -> int:
         print(f"sweep: {total} runs ({total - len(todo)} already recorded, {len(todo)} to run) on "
               f"backend {backend}, {args.workers} worker(s) x {threads} thread(s) -> {out}",
               file=sys.stderr, flush=True)
+        if todo:
+            need = resources.estimate(backend, [(r.generations, r.population) for r in todo],
+                                      workers=args.workers, batched=batched(backend, args.unbatched),
+                                      max_seconds=sweep.max_seconds, steps=steps(sweep),
+                                      threads=threads)
+            if need.seconds_max > LONG_SECONDS:  # a long request says so before it goes quiet
+                print(f"sweep: this may take {resources.duration(need.seconds_min)} to "
+                      f"{resources.duration(need.seconds_max)} (every run ending after one move, or "
+                      f"at its cap, at up to {need.rate_source}); a line as each run ends",
+                      file=sys.stderr, flush=True)
         state = {"done": total - len(todo), "cost_done": 0, "errors": 0}
         cost_left = sum(r.cost for r in todo)
         costs = {r.key: r.cost for r in todo}
@@ -246,17 +290,34 @@ def sweep_main(argv) -> int:
           + (f"; {state['errors']} failed (see errors.jsonl; rerun to retry)" if state["errors"] else ""),
           file=sys.stderr, flush=True)
     if not args.no_report:
-        written = report(out)
-        print(f"report: {', '.join(str(p) for p in written)}", file=sys.stderr, flush=True)
+        try:
+            written = report(out)
+        except InputError as e:  # no run recorded yet (every one failed): nothing to report
+            print(f"report: not written: {e}", file=sys.stderr, flush=True)
+        else:
+            print(f"report: {', '.join(str(p) for p in written)}", file=sys.stderr, flush=True)
+            _say_damaged(out)
     return 1 if state["errors"] else 0
+
+
+def _say_damaged(out: pathlib.Path) -> None:
+    """One line on stderr naming trials.jsonl's damaged lines, if it has any."""
+    _, info = store.read_report_rows(out / "trials.jsonl")
+    bad = info["unreadable_lines"]
+    if bad:
+        print(f"{PROG} report: warning: {out / 'trials.jsonl'}: {len(bad)} damaged "
+              f"line{'s' * (len(bad) > 1)} left out of the report (line {line_numbers(bad)})",
+              file=sys.stderr, flush=True)
 
 
 def report_main(argv) -> int:
     args = build_report_parser().parse_args(argv)
     with cli.bad_input(PROG):
         out = pathlib.Path(args.dir)
-        store.check_folder(out)
-    for p in report(out):
+        store.check_folder(out)  # no good line: exit 2 here, before anything is written
+        written = report(out)
+    _say_damaged(out)
+    for p in written:
         print(p)
     return 0
 

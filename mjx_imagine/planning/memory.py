@@ -48,8 +48,8 @@ def _rates(rates) -> np.ndarray:
     """(4,) float64 rates in [-6, 6], rounded to float32 (the precision the searches work in)."""
     try:
         r = np.asarray(rates, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ValueError(f"rates must be {N_MOTORS} numbers, got {rates!r}") from None
+    except (TypeError, ValueError, OverflowError):  # an int too large for a float overflows
+        raise ValueError(f"rates must be {N_MOTORS} numbers, got {rates!r:.80}") from None
     if r.shape != (N_MOTORS,):
         raise ValueError(f"rates must have shape ({N_MOTORS},), got {r.shape}")
     if not np.all(np.isfinite(r)):
@@ -66,8 +66,8 @@ def _dx(real_dx) -> float:
         raise ValueError(f"real_dx must be a finite number, got {real_dx!r}")
     try:
         dx = float(real_dx)
-    except (TypeError, ValueError):
-        raise ValueError(f"real_dx must be a finite number, got {real_dx!r}") from None
+    except (TypeError, ValueError, OverflowError):
+        raise ValueError(f"real_dx must be a finite number, got {real_dx!r:.60}") from None
     if not math.isfinite(dx):
         raise ValueError(f"real_dx must be a finite number, got {real_dx!r}")
     return dx
@@ -144,7 +144,7 @@ class Memory:
         if not isinstance(d, dict):
             raise ValueError("a memory file must hold a JSON object")
         if d.get("format", FORMAT) != FORMAT:
-            raise ValueError(f"unknown memory format {d.get('format')!r} (expected {FORMAT!r})")
+            raise ValueError(f"unknown memory format {d.get('format')!r:.60} (expected {FORMAT!r})")
         missing = [k for k in ("capacity", "entries") if k not in d]
         if missing:
             raise ValueError(f"memory is missing {', '.join(missing)}")
@@ -161,7 +161,7 @@ class Memory:
             rates = e["rates"]
             if not isinstance(rates, list) or len(rates) != N_MOTORS or \
                     any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in rates):
-                raise ValueError(f"entry {i}: rates must be a list of {N_MOTORS} numbers, got {rates!r}")
+                raise ValueError(f"entry {i}: rates must be a list of {N_MOTORS} numbers, got {rates!r:.80}")
             try:
                 pairs.append((_rates(rates), _dx(e["real_dx"])))
             except ValueError as err:

@@ -12,17 +12,73 @@ import numpy as np
 
 from mjx_imagine import constants, world
 from mjx_imagine.errors import InputError
+from mjx_imagine.io import check_out_file, parse_json
 from mjx_imagine.render.raster import Renderer, to_uint8
 
 
-def _check_out(out_path) -> pathlib.Path:
-    """A file to write: its directory must exist, and it must not be a directory."""
-    out = pathlib.Path(out_path)
-    if not out.parent.is_dir():
-        raise InputError(f"directory {str(out.parent)!r} does not exist")
-    if out.is_dir():
-        raise InputError(f"{str(out)!r} is a directory")
-    return out
+def figure_formats() -> tuple[str, ...]:
+    """The suffixes matplotlib writes a figure as, PNG first (pgf needs LaTeX: left out)."""
+    from matplotlib.figure import Figure
+
+    kinds = sorted("." + k for k in Figure().canvas.get_supported_filetypes() if k != "pgf")
+    return (".png",) + tuple(k for k in kinds if k != ".png")
+
+
+def check_figure_out(out_path) -> pathlib.Path:
+    """A figure file to write, checked before any drawing (io.check_out_file): a format matplotlib
+    writes (PNG without a suffix), in a writable directory; raises InputError."""
+    return check_out_file(out_path, figure_formats(), what="figure", allow_no_suffix=True)
+
+
+MAX_MAGNITUDE = 1e9  # of a run's times and positions: beyond it a record is damaged, not a run
+
+
+def _finite(v) -> bool:
+    return not isinstance(v, bool) and isinstance(v, (int, float)) and abs(v) <= MAX_MAGNITUDE
+
+
+def _number(v) -> float | None:
+    """A record's optional number as a float, None where it is missing or not a usable number."""
+    return float(v) if _finite(v) else None
+
+
+def _plain(text: str) -> str:
+    """Text matplotlib draws as written: a "$" in a name would start mathtext (and may not parse)."""
+    return str(text).replace("$", r"\$")
+
+
+def check_run(record, where: str = "run record") -> dict:
+    """A run.json's content as run_plot reads it; raises InputError naming `where` and the first
+    problem: a JSON object whose "moves" is a list of objects with numbers t, x and real_dx,
+    imagined_dx a number or null (numbers within +-MAX_MAGNITUDE), and kind a string."""
+    moves = record.get("moves") if isinstance(record, dict) else None
+    keys = ("t", "x", "real_dx")
+    if not isinstance(moves, list) or not all(isinstance(m, dict) and all(k in m for k in keys)
+                                              for m in moves):
+        raise InputError(f"{where} is not a run record (a 'moves' list with t, x and real_dx)")
+    within = f"a number within +-{MAX_MAGNITUDE:g}"
+    for i, m in enumerate(moves, 1):
+        for k in keys:
+            if not _finite(m[k]):
+                raise InputError(f"{where}: move {i}: {k} must be {within}, got {m[k]!r:.40}")
+        if m.get("imagined_dx") is not None and not _finite(m["imagined_dx"]):
+            raise InputError(f"{where}: move {i}: imagined_dx must be {within} or null, "
+                             f"got {m['imagined_dx']!r:.40}")
+        if not isinstance(m.get("kind", "plan"), str):
+            raise InputError(f"{where}: move {i}: kind must be a string, got {m['kind']!r:.40}")
+    return record
+
+
+def load_run(path) -> dict:
+    """A run.json read and checked (check_run); raises InputError naming the file and the problem."""
+    path = pathlib.Path(path)
+    try:
+        record = parse_json(path.read_text())
+    except FileNotFoundError:
+        raise InputError(f"run record {str(path)!r} does not exist") from None
+    except (OSError, ValueError) as e:  # UnicodeDecodeError and bad JSON are ValueErrors
+        raise InputError(f"cannot read run record {str(path)!r}: {e}") from None
+    return check_run(record, f"run record {str(path)!r}")
 
 
 def _save(fig, out: pathlib.Path, dpi: int) -> None:
@@ -58,7 +114,7 @@ def terrain_figure(terrains, out_path, *, columns: int = 1, scale: float = 100.0
     terrains = list(terrains)
     if not terrains:
         raise ValueError("no terrain to draw")
-    out = _check_out(out_path)
+    out = check_figure_out(out_path)
     columns = max(1, min(int(columns), len(terrains)))
     rows = math.ceil(len(terrains) / columns)
     images = [terrain_image(t, scale) for t in terrains]
@@ -77,7 +133,7 @@ def terrain_figure(terrains, out_path, *, columns: int = 1, scale: float = 100.0
         ax.set_xlim(extent[0], extent[0] + panel_w)
         ax.set_ylim(extent[2], extent[3])
         title = t.kind if not t.name or t.name == t.kind else f"{t.kind}  ({t.name})"
-        ax.set_title(f"{title}: {len(t.obstacles)} obstacles, finish at x = {t.length:g} m",
+        ax.set_title(_plain(f"{title}: {len(t.obstacles)} obstacles, finish at x = {t.length:g} m"),
                      fontsize=11, loc="left")
         ax.set_xlabel("x (m)", fontsize=9)
         ax.set_ylabel("z (m)", fontsize=9)
@@ -93,8 +149,8 @@ def run_plot(run_record: dict, out_path, *, dpi: int = 110) -> dict:
     right). Returns {"path", "moves", "planned", "mean_abs_error"}."""
     from matplotlib.figure import Figure
 
-    out = _check_out(out_path)
-    moves = list(run_record.get("moves") or [])
+    out = check_figure_out(out_path)
+    moves = list(check_run(run_record)["moves"])
     t = np.array([m["t"] for m in moves], float)
     x = np.array([m["x"] for m in moves], float)
     real_dx = np.array([m["real_dx"] for m in moves], float)
@@ -113,12 +169,12 @@ def run_plot(run_record: dict, out_path, *, dpi: int = 110) -> dict:
     terrain = run_record.get("terrain")
     terrain_name = terrain.get("name") or terrain.get("kind") if isinstance(terrain, dict) else terrain
     finished = run_record.get("finished")
-    secs = run_record.get("real_seconds")
-    state = "finished" if finished else "did not finish" + (
-        f" in {secs:g} s" if isinstance(secs, (int, float)) else "")
-    fig.suptitle(f"{terrain_name or 'run'} / {run_record.get('algo', '?')}: {state}"
-                 + (f" in {secs:g} s of real time" if isinstance(secs, (int, float)) and finished else "")
-                 + f", {run_record.get('stuck_events', int(stuck.sum()))} stuck events", fontsize=12)
+    secs = _number(run_record.get("real_seconds"))
+    state = "finished" if finished else "did not finish" + (f" in {secs:g} s" if secs is not None else "")
+    fig.suptitle(_plain(f"{terrain_name or 'run'} / {run_record.get('algo', '?')}: {state}"
+                        + (f" in {secs:g} s of real time" if secs is not None and finished else "")
+                        + f", {run_record.get('stuck_events', int(stuck.sum()))} stuck events"),
+                 fontsize=12)
 
     # Chassis x over real time, recovery and reverse moves shaded, stuck triggers marked.
     if len(moves):
@@ -137,8 +193,8 @@ def run_plot(run_record: dict, out_path, *, dpi: int = 110) -> dict:
                 labelled.add(k)
         if stuck.any():
             ax_x.plot(t[stuck], x[stuck], "v", color="tab:red", ms=9, label="stuck rule triggered")
-    length = terrain.get("length") if isinstance(terrain, dict) else run_record.get("course_length")
-    if isinstance(length, (int, float)):
+    length = _number(terrain.get("length") if isinstance(terrain, dict) else run_record.get("course_length"))
+    if length is not None:
         if len(moves) and np.nanmax(x) < 0.6 * length:  # far from the line: say where it is
             ax_x.text(0.99, 0.04, f"finish line at x = {length:g} m", transform=ax_x.transAxes,
                       ha="right", fontsize=8, color="#8a7300")

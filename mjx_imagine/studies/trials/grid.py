@@ -8,6 +8,7 @@ import pathlib
 
 from mjx_imagine.config import describe
 from mjx_imagine.errors import InputError
+from mjx_imagine.resources import MOVE_OVERHEAD
 
 FORMAT = "mjx_imagine.trials/1"
 PAPER_CONFIGS = ((4, 5), (30, 5), (2, 30), (30, 30))
@@ -47,7 +48,7 @@ ALPHA = 0.05
 
 # A run's cost in the ETA: imagined robot-seconds per move (g x p) plus the real world's and the
 # search's fixed share per move, measured on a 2-core CPU as worth about 25 imagined robot-seconds.
-FIXED_COST = 25
+FIXED_COST = MOVE_OVERHEAD
 
 
 @dataclasses.dataclass(frozen=True)

@@ -8,7 +8,7 @@ import csv
 import io
 import pathlib
 
-from mjx_imagine.io import write_json, write_text
+from mjx_imagine.io import line_numbers, write_json, write_text
 from mjx_imagine.studies.trials.figures import boxplots, fig5
 from mjx_imagine.studies.trials.grid import ALPHA, PAPER_P, PAPER_SKEW
 from mjx_imagine.studies.trials.stats import TABLE_FIELDS, Grid, fmt, hms, load_grid, statistics, table_rows
@@ -254,5 +254,7 @@ def report_markdown(out, grid: Grid, spec: dict, table, stats) -> str:
           "|---|---|", "| ![fig5](fig5_pdf.png) | ![boxplots](boxplots.png) |", ""]
     if stats.get("read", {}).get("duplicates") or stats.get("read", {}).get("unreadable"):
         L += [f"Reading trials.jsonl skipped {stats['read']['duplicates']} duplicate and "
-              f"{stats['read']['unreadable']} unreadable line(s).", ""]
+              f"{stats['read']['unreadable']} unreadable line(s)"
+              + (f" (damaged: line {line_numbers(stats['read']['unreadable_lines'])})"
+                 if stats["read"].get("unreadable_lines") else "") + ".", ""]
     return "\n".join(L)

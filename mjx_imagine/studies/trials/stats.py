@@ -10,12 +10,11 @@ ties among the unfinished), and finished runs only."""
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import pathlib
 
 from mjx_imagine.studies.trials.grid import ALPHA, FORMAT, PAPER_P, PAPER_SKEW, PAPER_TABLE
-from mjx_imagine.studies.trials.store import read_runs
+from mjx_imagine.studies.trials.store import check_folder, read_report_rows, read_spec
 
 
 def _float(v):
@@ -101,12 +100,11 @@ class Grid:
 
 
 def load_grid(out: pathlib.Path) -> tuple[Grid, dict, dict]:
-    """(the grid, sweep.json or {} if unreadable, what reading trials.jsonl skipped)."""
-    runs, info = read_runs(out / "trials.jsonl")
-    try:
-        spec = json.loads((out / "sweep.json").read_text())
-    except (OSError, ValueError):
-        spec = {}
+    """(the grid, sweep.json's usable fields ({} if unreadable), what reading trials.jsonl skipped:
+    its damaged lines are left out). Raises InputError when no line holds a run to report."""
+    check_folder(out)
+    runs, info = read_report_rows(out / "trials.jsonl")
+    spec = read_spec(out)
     rows = list(runs.values())
 
     def order(field, declared):

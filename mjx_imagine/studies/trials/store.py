@@ -10,11 +10,12 @@ import json
 import os
 import pathlib
 import platform
+import re
 import time
 
 from mjx_imagine.config import MJX_ONLY
 from mjx_imagine.errors import InputError
-from mjx_imagine.io import append_jsonl
+from mjx_imagine.io import append_jsonl, line_numbers, read_jsonl
 from mjx_imagine.studies.trials.grid import FORMAT
 
 # A row's fields that depend on the machine or the session, not on the run.
@@ -59,41 +60,124 @@ def check_resume(out: pathlib.Path, definition: dict) -> bool:
     return True
 
 
-def read_runs(path) -> tuple[dict[str, dict], dict]:
-    """The recorded runs by key (the first line of a key wins) and what was skipped:
-    {"lines", "duplicates", "unreadable"}. A missing file holds no runs."""
-    runs, info = {}, {"lines": 0, "duplicates": 0, "unreadable": 0}
-    try:
-        text = pathlib.Path(path).read_text(errors="replace")
-    except FileNotFoundError:
-        return runs, info
-    for line in text.splitlines():
-        if not line.strip():
-            continue
-        info["lines"] += 1
-        try:
-            row = json.loads(line)
-        except json.JSONDecodeError:
-            info["unreadable"] += 1
-            continue
-        if not isinstance(row, dict) or not isinstance(row.get("key"), str):
-            info["unreadable"] += 1
-            continue
+def _keyed(row) -> bool:
+    return isinstance(row, dict) and isinstance(row.get("key"), str)
+
+
+def _dedupe(lines, info: dict) -> dict[str, dict]:
+    runs = {}
+    for _, row in lines:
         if row["key"] in runs:
             info["duplicates"] += 1
             continue
         runs[row["key"]] = row
-    return runs, info
+    return runs
+
+
+def read_runs(path) -> tuple[dict[str, dict], dict]:
+    """The recorded runs by key (the first line of a key wins) and what was skipped:
+    {"lines", "duplicates", "unreadable", "unreadable_lines"}: lines that are not JSON objects with a
+    string "key" (a torn last line among them). A missing file holds no runs."""
+    good, bad = read_jsonl(path, valid=_keyed)
+    info = {"lines": len(good) + len(bad), "duplicates": 0, "unreadable": len(bad),
+            "unreadable_lines": bad}
+    return _dedupe(good, info), info
+
+
+_CONFIG = re.compile(r"[1-9][0-9]{0,8}x[1-9][0-9]{0,8}")
+
+
+MAX_SECONDS = 1e9  # a recorded time beyond it (31 years) is damage, not a run
+
+
+def _finite(v, positive: bool = False) -> bool:
+    """A number in [0, MAX_SECONDS] (positive: above 0); an int of any length is compared as is."""
+    return (not isinstance(v, bool) and isinstance(v, (int, float))
+            and (0 < v if positive else 0 <= v) and v <= MAX_SECONDS)
+
+
+def report_row_ok(row) -> bool:
+    """Whether a trials.jsonl line holds what `report` reads, each field of its kind: a "GxP"
+    config, a terrain kind and a search the package knows, a trial number, finished, and real,
+    capped and wall seconds and a stuck count in [0, MAX_SECONDS]."""
+    from mjx_imagine.config import ALGOS
+    from mjx_imagine.terrain import KINDS
+
+    return (_keyed(row) and REPORT_FIELDS <= set(row)
+            and isinstance(row["config"], str) and _CONFIG.fullmatch(row["config"]) is not None
+            and row["terrain"] in KINDS and row["algo"] in ALGOS
+            and isinstance(row["trial"], int) and not isinstance(row["trial"], bool)
+            and isinstance(row["finished"], bool)
+            and _finite(row["real_seconds"]) and _finite(row["max_seconds"], positive=True)
+            and _finite(row["wall_seconds"]) and _finite(row["stuck_events"]))
+
+
+def read_report_rows(path) -> tuple[dict[str, dict], dict]:
+    """The runs `report` can use, by key (the first good line of a key wins), and what was skipped,
+    as read_runs says it: "unreadable_lines" are the damaged lines, not JSON, torn, or lacking a
+    field of the kind report_row_ok asks for."""
+    good, bad = read_jsonl(path, valid=report_row_ok)
+    info = {"lines": len(good) + len(bad), "duplicates": 0, "unreadable": len(bad),
+            "unreadable_lines": bad}
+    return _dedupe([(n, _clean(row, OPTIONAL_FIELDS)) for n, row in good], info), info
+
+
+def _number(v) -> bool:
+    return not isinstance(v, bool) and isinstance(v, (int, float)) and abs(v) <= MAX_SECONDS * 1e3
+
+
+# Fields the report reads where a row has them; one of another kind is dropped as if missing.
+OPTIONAL_FIELDS = {"backend": lambda v: isinstance(v, str), "device": lambda v: isinstance(v, str),
+                   "session": lambda v: isinstance(v, str), "course_length": _number,
+                   "ended_at": _number, "load_average": _number}
+MACHINE_FIELDS = {k: (lambda v: isinstance(v, str)) for k in
+                  ("platform", "cpu", "python", "mujoco", "jax", "jax_backend")} | {
+    "cpu_count": lambda v: isinstance(v, int) and not isinstance(v, bool)}
+
+
+def _clean(row: dict, fields: dict) -> dict:
+    return {k: v for k, v in row.items() if k not in fields or fields[k](v)}
 
 
 def check_folder(out: pathlib.Path) -> None:
-    """Raises InputError unless OUT holds a trials.jsonl whose every run has what `report` reads."""
-    if not (out / "trials.jsonl").is_file():
+    """Raises InputError unless OUT holds a trials.jsonl with at least one run `report` can use."""
+    log = out / "trials.jsonl"
+    if not log.is_file():
         raise InputError(f"{str(out)!r} holds no trials.jsonl (not a sweep folder)")
-    runs, _ = read_runs(out / "trials.jsonl")
-    for key, r in runs.items():
-        if not REPORT_FIELDS <= set(r):
-            raise InputError(f"run {key!r} in trials.jsonl lacks {', '.join(sorted(REPORT_FIELDS - set(r)))}")
+    runs, info = read_report_rows(log)
+    if not runs:
+        bad = info["unreadable_lines"]
+        raise InputError(f"{log} holds no run to report: " + (
+            f"every line is damaged (line {line_numbers(bad)})" if bad else "it is empty"))
+
+
+def read_spec(out: pathlib.Path) -> dict:
+    """sweep.json's fields that `report` reads, each kept only if of its kind ({} for a missing or
+    damaged file): the report then orders the grid by the runs alone."""
+    from mjx_imagine.config import ALGOS
+    from mjx_imagine.terrain import KINDS
+
+    try:
+        spec = json.loads((out / "sweep.json").read_text())
+    except (OSError, ValueError, RecursionError):
+        return {}
+    if not isinstance(spec, dict):
+        return {}
+
+    def names(v, ok):
+        return isinstance(v, list) and all(isinstance(n, str) and ok(n) for n in v) \
+            and len(set(v)) == len(v)
+
+    checks = {
+        "configs": lambda v: names(v, lambda n: _CONFIG.fullmatch(n) is not None),
+        "terrains": lambda v: names(v, lambda n: n in KINDS),
+        "algos": lambda v: names(v, lambda n: n in ALGOS),
+        "trials": lambda v: isinstance(v, int) and not isinstance(v, bool) and 0 <= v <= 10**9,
+        "seed": lambda v: isinstance(v, int) and not isinstance(v, bool),
+        "max_seconds": lambda v: _finite(v, positive=True),
+        "command": lambda v: isinstance(v, str),
+    }
+    return {k: spec[k] for k in checks if k in spec and checks[k](spec[k])}
 
 
 def record_run(log: pathlib.Path, row: dict) -> None:
@@ -180,17 +264,16 @@ def sessions_summary(out: pathlib.Path, rows: list[dict]) -> dict:
     killed ends at its last recorded run)."""
     starts, ends = {}, {}
     try:
-        lines = (out / "sessions.jsonl").read_text().splitlines()
-    except OSError:
+        lines, _ = read_jsonl(out / "sessions.jsonl", valid=lambda s: isinstance(s, dict)
+                              and isinstance(s.get("session"), str))
+    except InputError:  # unreadable: the report goes on without the sessions
         lines = []
-    for line in lines:
-        try:
-            s = json.loads(line)
-        except json.JSONDecodeError:
-            continue
+    for _, s in lines:  # a damaged line, or one with a field of another kind, is left out
         if "started_at" in s:
-            starts[s["session"]] = s
-        elif "ended_at" in s:
+            if _number(s["started_at"]) and isinstance(s.get("workers"), int):
+                machine = s.get("machine") if isinstance(s.get("machine"), dict) else {}
+                starts[s["session"]] = s | {"machine": _clean(machine, MACHINE_FIELDS)}
+        elif "ended_at" in s and _number(s["ended_at"]):
             ends[s["session"]] = s["ended_at"]
     for r in rows:
         if r.get("session") in starts and r.get("ended_at"):

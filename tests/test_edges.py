@@ -1,0 +1,186 @@
+"""The edges a user meets (issue #31), through the command line as a user runs it: requests too big
+for the machine, outputs that cannot be written (real unwritable paths under /proc), and damaged
+records. Each asserts the exit status, the one line on stderr and what is on disk afterwards."""
+
+import json
+import pathlib
+import subprocess
+import sys
+
+import pytest
+
+from mjx_imagine import io, resources
+from mjx_imagine.errors import InputError
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+TINY = ["--terrains", "flat", "--algos", "random", "--trials", "1", "--length", "1.2",
+        "--max-seconds", "2", "--backend", "cpu", "--no-report"]
+
+
+def run(module, *args):
+    return subprocess.run([sys.executable, "-m", f"mjx_imagine.{module}", *map(str, args)],
+                          capture_output=True, text=True, timeout=300, cwd=ROOT)
+
+
+def one_line(r, code=2) -> str:
+    """The command exited `code` with one line on stderr and no traceback; returns that line."""
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == code and len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+    return lines[0]
+
+
+def files(folder: pathlib.Path) -> list[str]:
+    return sorted(str(p.relative_to(folder)) for p in folder.rglob("*"))
+
+
+# ------------------------------------------------------------------------------------------------
+# Resources: a request that cannot fit or cannot end is refused before any work
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["--configs", "2x100000000", *TINY], "p = 100,000,000 needs about 6.1 TB on the cpu backend; "
+                                          "this machine has"),
+    (["--configs", "1000000000x5", *TINY], "g = 1,000,000,000 with p = 5 would take at least"),
+    (["--configs", "1x2", *TINY, "--trials", "1000000000"], "1,000,000,000 runs need about"),
+    (["--configs", "1x2", *TINY, "--trials", "400", "--workers", "400"], "400 worker processes"),
+])
+def test_a_request_too_big_for_the_machine_exits_2_before_any_work(tmp_path, argv, says):
+    line = one_line(run("trials", *argv, "--out", tmp_path / "sweep"))
+    assert says in line and "error" in line
+    assert files(tmp_path) == []  # no folder, no sweep.json, no terrain
+
+
+def test_the_estimate_scales_with_the_request_and_the_free_memory():
+    need = resources.check_request("cpu", 5, 30, max_seconds=300, free=10**10)
+    assert need.seconds_min < need.seconds_max < 3600 and need.host_bytes < 10**9
+    with pytest.raises(InputError, match=r"^p = 100,000,000 needs about 6.1 TB on the cpu backend; "
+                                         r"this machine has 23 GB free$"):
+        resources.check_request("cpu", 100_000_000, 2, free=23 * 10**9)
+    # On an accelerator the robots count against its memory, the host keeps its own.
+    with pytest.raises(InputError, match="of gpu memory on the mjx backend; the device has 1 GB free"):
+        resources.check_request("mjx", 1_000_000, 2, on="gpu", free=10**11, device_free=10**9)
+    assert resources.check_request("mjx", 4096, 4, on="gpu", free=10**9, device_free=10**9).device_bytes \
+        == 4096 * resources.MJX_BYTES_PER_ROBOT
+    # The mjx backend's stacked runner holds every run's robots at once; the cpu pool one run each.
+    batched = resources.estimate("mjx", [(30, 30)], runs=100, batched=True, on="cpu")
+    pooled = resources.estimate("cpu", [(30, 30)], runs=100, workers=2)
+    assert batched.robots == 3000 and pooled.robots == 60
+
+
+# ------------------------------------------------------------------------------------------------
+# Outputs are checked first: an unwritable or wrong path exits 2 before anything is computed
+
+
+@pytest.fixture
+def inputs(tmp_path):
+    """A run.json and a video to draw from, in their own folder."""
+    import imageio.v3 as iio
+    import numpy as np
+
+    folder = tmp_path / "in"
+    folder.mkdir()
+    moves = [{"t": i + 1.0, "x": 0.1 * i, "real_dx": 0.1, "imagined_dx": 0.12} for i in range(3)]
+    (folder / "run.json").write_text(json.dumps({"terrain": "flat", "algo": "de", "moves": moves}))
+    iio.imwrite(folder / "run.gif", np.zeros((4, 8, 8, 3), np.uint8))
+    return folder
+
+
+OUTPUTS = [
+    ("trials", ["--configs", "1x2", *TINY, "--out", "/proc/x"], "cannot create output directory '/proc/x'"),
+    ("trials", ["--configs", "1x2", *TINY, "--out", "/proc/1/x"], "'/proc/1' is not writable"),
+    ("trials", ["--configs", "1x2", *TINY, "--out", "{tmp}/sweep", "--moves-dir", "/proc/sys/x"],
+     "cannot create output directory '/proc/sys/x'"),
+    ("trials", ["--configs", "1x2", *TINY, "--out", "{tmp}/sweep", "--moves-dir", "{in}/run.json"],
+     "is a file"),
+    ("render", ["plot", "{in}/run.json", "--out", "/proc/x.png"], "cannot write figure '/proc/x.png'"),
+    ("render", ["plot", "{in}/run.json", "--out", "{tmp}/plot.txt"], ".txt is not a supported format"),
+    ("render", ["still", "{in}", "--out", "/proc/1/x.png"], "cannot write still '/proc/1/x.png'"),
+    ("render", ["still", "{in}", "--out", "{tmp}/still.txt"], ".txt is not a supported format"),
+    ("terrain", ["generate", "--kind", "flat", "--out", "/proc/x.json"], "cannot write terrain file"),
+    ("terrain", ["generate", "--kind", "flat", "--out", "{tmp}/x.txt"], "(use .json)"),
+    ("terrain", ["show", "flat", "--out", "/proc/x.png"], "cannot write figure '/proc/x.png'"),
+    ("consistency", ["--out", "/proc/x", "--trials", "1", "--repeats", "2", "--backends", "cpu"],
+     "cannot create output directory '/proc/x'"),
+    ("adapt", ["--out", "/proc/1/x", "--trials", "1", "-g", "1", "-p", "2"],
+     "cannot create output directory '/proc/1/x'"),
+]
+
+
+@pytest.mark.parametrize("module, argv, says", OUTPUTS, ids=[f"{m}-{a[-1]}" for m, a, _ in OUTPUTS])
+def test_an_output_that_cannot_be_written_exits_2_before_any_work(tmp_path, inputs, module, argv, says):
+    given = files(tmp_path)
+    args = [a.replace("{tmp}", str(tmp_path)).replace("{in}", str(inputs)) for a in argv]
+    line = one_line(run(module, *args))
+    assert says in line, line
+    assert files(tmp_path) == given  # nothing written, nothing left behind by the checks
+
+
+def test_checking_an_output_folder_leaves_the_disk_as_it_was(tmp_path):
+    assert io.check_out_dir(tmp_path / "a" / "b") == tmp_path / "a" / "b"
+    assert files(tmp_path) == []
+    assert io.check_out_dir(tmp_path / "a" / "b", create=True).is_dir()
+    assert files(tmp_path) == ["a", "a/b"]
+    with pytest.raises(InputError, match="a file is in the way"):
+        (tmp_path / "f").write_text("x")
+        io.check_out_dir(tmp_path / "f" / "x")
+
+
+# ------------------------------------------------------------------------------------------------
+# Damaged records are named
+
+
+def _row(trial, algo, seconds):
+    return {"key": f"2x30/flat/{trial}/{algo}", "config": "2x30", "generations": 2, "population": 30,
+            "terrain": "flat", "trial": trial, "algo": algo, "finished": True, "real_seconds": seconds,
+            "max_seconds": 20.0, "wall_seconds": 1.0, "stuck_events": 0, "backend": "cpu",
+            "course_length": 8.0}
+
+
+def test_trials_report_names_damaged_lines_and_reports_from_the_good_ones(tmp_path):
+    rows = [json.dumps(_row(t, a, 5.0 + t)) for t in range(3) for a in ("random", "de")]
+    rows[1] = rows[1][:50]  # truncated
+    rows.insert(3, "not json")
+    rows[4] = json.dumps(dict(json.loads(rows[4]), real_seconds="fast"))  # a field of the wrong kind
+    (tmp_path / "trials.jsonl").write_text("\n".join(rows) + "\n" + rows[0][:20])  # a torn last line
+    r = run("trials", "report", tmp_path)
+    line = one_line(r, code=0)
+    assert "4 damaged lines left out of the report (line 2, 4, 5, 8)" in line
+    table = (tmp_path / "table.csv").read_text().splitlines()
+    assert len(table) == 3 and sum(int(c.split(",")[5]) for c in table[1:]) == 4  # the 4 good runs
+    assert "damaged: line 2, 4, 5, 8" in (tmp_path / "report.md").read_text()
+
+
+@pytest.mark.parametrize("content, says", [("", "it is empty"),
+                                            ("{\"key\": \"a\"\n[1, 2]\nnonsense\n",
+                                             "every line is damaged (line 1, 2, 3)")])
+def test_trials_report_with_no_good_line_exits_2_and_writes_nothing(tmp_path, content, says):
+    (tmp_path / "trials.jsonl").write_text(content)
+    line = one_line(run("trials", "report", tmp_path))
+    assert "holds no run to report" in line and says in line
+    assert files(tmp_path) == ["trials.jsonl"]
+
+
+@pytest.mark.parametrize("content, says", [
+    ('{"moves": [{"t": "soon", "x": 0.1, "real_dx": 0.1}]}', "move 1: t must be a number"),
+    ('{"moves": [{"t": 1, "x": 0.1, "real_dx": 1e999}]}', "move 1: real_dx must be a number"),
+    ('{"moves": [{"t": 1, "x": 0.1, "rea', "cannot read run record"),
+])
+def test_render_names_a_damaged_run_record(tmp_path, content, says):
+    (tmp_path / "run.json").write_text(content)
+    line = one_line(run("render", "plot", tmp_path, "--out", tmp_path / "plot.png"))
+    assert says in line and str(tmp_path / "run.json") in line
+    assert files(tmp_path) == ["run.json"]
+
+
+def test_damaged_memory_and_terrain_files_are_named(tmp_path):
+    huge = "9" * 400  # valid JSON; too large for a float
+    memory = tmp_path / "memory.json"
+    memory.write_text(f'{{"capacity": 2, "entries": [{{"rates": [0, 0, 0, 0], "real_dx": {huge}}}]}}')
+    line = one_line(run("plan", "--memory-file", memory, "--out", tmp_path / "run", "-g", "1", "-p", "2",
+                        "--backend", "cpu"))
+    assert f"memory file '{memory}': entry 0: real_dx must be a finite number" in line
+    shape = tmp_path / "terrain.json"
+    shape.write_text('{"kind": "flat", "seed": 0, "length": 3, "obstacles": [{"shape": ["box"]}]}')
+    line = one_line(run("terrain", "show", shape, "--out", tmp_path / "t.png"))
+    assert f"terrain file '{shape}': obstacle 0: shape must be one of box, sphere" in line
+    assert files(tmp_path) == ["memory.json", "terrain.json"]
