@@ -1,8 +1,27 @@
-"""python -m mjx_imagine.plan: plan by imagination and move the robot to the finish line (mjx_imagine/cli/plan.py)."""
+"""python -m mjx_imagine.plan: plan by imagination and move the robot to the finish line
+(mjx_imagine/cli/plan.py).
 
+Ctrl-C is handled from the first line on, before JAX and MuJoCo load: one line, exit status 130
+(cli/interrupt.py).
+"""
+
+import signal
 import sys
 
-from mjx_imagine.cli.plan import main
+from mjx_imagine.cli import interrupt
+
+PROG = "python -m mjx_imagine.plan"
+
+
+def main(argv=None) -> int:
+    with interrupt.handled(PROG):
+        from mjx_imagine.cli.plan import main as plan
+
+        return plan(argv)
+
 
 if __name__ == "__main__":
-    sys.exit(main())
+    status = main()
+    for s in interrupt.SIGNALS:  # a Ctrl-C while Python shuts down changes nothing
+        signal.signal(s, signal.SIG_IGN)
+    sys.exit(status)

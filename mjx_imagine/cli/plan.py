@@ -5,37 +5,64 @@
     python -m mjx_imagine.plan --terrain spheres --realtime [--time-scale S | --latency L]
 
 With --realtime the world does not wait while the robot plans (planning/realtime.py). Writes
-DIR/run.json (atomically, at the end) and, with --video, an animation of the real robot with
-its imagined population. With --memory K or --memory-file PATH the run's favourite motions are saved
-as DIR/memory.json, which a later run can load with --memory-file. Progress goes to stderr, one line
-per move.
+DIR/run.json and, with --video, an animation of the real robot with its imagined population. With
+--memory K or --memory-file PATH the run's favourite motions are saved as DIR/memory.json, which a
+later run can load with --memory-file. Progress goes to stderr, one line per move.
+
+Before any work the request is checked against the machine (resources.py) and DIR is made or
+checked (cli/run_folder.py): a DIR holding an earlier run is replaced as a whole when this run ends,
+one holding anything else is refused. Ctrl-C stops within a second with one line and exit status
+130 (cli/interrupt.py); after the first move, DIR/run.json then holds the moves so far with
+"finished": false and "interrupted": true.
 """
 
 from __future__ import annotations
 
+import argparse
 import pathlib
 import sys
+import textwrap
+import threading
+import time
 
-from mjx_imagine import cli
+from mjx_imagine import cli, constants, resources
+from mjx_imagine import terrain as terrains
+from mjx_imagine.cli import interrupt
+from mjx_imagine.cli.run_folder import RunFolder
 from mjx_imagine.config import BACKENDS, IMAGINED, REAL
 from mjx_imagine.errors import InputError
 from mjx_imagine.imagination import imagine
-from mjx_imagine.io import check_out_dir, write_json
+from mjx_imagine.io import write_json
 from mjx_imagine.planning import memory as favourites
 from mjx_imagine.planning import search
 
 DEFAULT_OUT = "runs/{terrain}-{algo}-seed{seed}"
 PROG = "python -m mjx_imagine.plan"  # the command as typed, for its error lines
+BACKEND_HELP = {  # each of config.BACKENDS in a few words, for --help
+    "auto": "mjx where JAX sees a GPU or TPU, else cpu",
+    "mjx": "the population as one batched JAX program: fast on a GPU, slow on a CPU; compiles "
+           "first (20 to 40 s, one line)",
+    "warp": "the same program on MuJoCo Warp, every contact and no window: a CUDA GPU and "
+            "pip install -e '.[warp]'",
+    "cpu": "C MuJoCo in mujoco.rollout's threads: the fast choice on a laptop",
+}
+LONG_FIRST_MOVE = 30.0  # wall seconds: a request whose first move may take longer says so first
 
 
 def physics_arguments(parser) -> None:
     k = parser.add_argument_group("physics knobs (both worlds; --imagined-* override the imagination)")
-    k.add_argument("--gravity", type=cli.positive_float, help="m/s^2 (default 9)")
-    k.add_argument("--viscosity", type=cli.nonnegative_float, help="Pa s of the medium (default 0)")
-    k.add_argument("--friction", type=cli.positive_float, help="traction of every surface (default 2)")
-    k.add_argument("--imagined-gravity", type=cli.positive_float)
-    k.add_argument("--imagined-viscosity", type=cli.nonnegative_float)
-    k.add_argument("--imagined-friction", type=cli.positive_float)
+    k.add_argument("--gravity", type=cli.positive_float, metavar="G",
+                   help=f"m/s^2, downwards (default {REAL.gravity:g})")
+    k.add_argument("--viscosity", type=cli.nonnegative_float, metavar="NU",
+                   help=f"Pa s of the medium (default {REAL.viscosity:g}: none)")
+    k.add_argument("--friction", type=cli.positive_float, metavar="MU",
+                   help=f"traction of every surface (default {REAL.friction:g})")
+    k.add_argument("--imagined-gravity", type=cli.positive_float, metavar="G",
+                   help="the imagination's alone (default --gravity's)")
+    k.add_argument("--imagined-viscosity", type=cli.nonnegative_float, metavar="NU",
+                   help="the imagination's alone (default --viscosity's)")
+    k.add_argument("--imagined-friction", type=cli.positive_float, metavar="MU",
+                   help="the imagination's alone (default --friction's)")
 
 
 def physics_from(args):
@@ -59,13 +86,15 @@ def realtime_arguments(parser) -> None:
     r = parser.add_argument_group("planning while moving (planning/realtime.py)")
     r.add_argument("--realtime", action="store_true",
                    help="plan the next move while this one executes, from its predicted end state; "
-                        "a late plan leaves the robot holding its last rates")
+                        "a late plan leaves the robot holding its last rates (default off: the "
+                        "world waits while the robot plans)")
     r.add_argument("--time-scale", type=cli.positive_float, default=None, metavar="S",
                    help="with --realtime: real seconds per wall second (default 1; the planning "
                         "budget is 1/S s a move)")
     r.add_argument("--latency", type=cli.nonnegative_float, default=None, metavar="L",
                    help="with --realtime: every plan takes L real seconds instead of its wall time "
-                        "(0: always ready), a deterministic twin of the clock")
+                        "(0: always ready), a deterministic twin of the clock (default: the wall "
+                        "clock, --time-scale)")
 
 
 def clock_from(args):
@@ -85,34 +114,58 @@ def clock_from(args):
 
 
 def build_parser():
-    p = cli.Parser(prog=PROG, description=__doc__.split("\n")[0])
-    p.add_argument("--terrain", default="flat", help="shipped terrain name or terrain file (default flat)")
-    p.add_argument("--algo", default="random", choices=tuple(search.SEARCHES))
-    p.add_argument("-g", "--generations", type=cli.positive_int, default=4)
-    p.add_argument("-p", "--population", type=cli.positive_int, default=32)
-    p.add_argument("--seed", type=int, default=0)
+    shipped = terrains.available()
+    epilog = "\n".join([
+        textwrap.fill(f"terrains shipped (--terrain NAME): {', '.join(shipped)}; or a terrain file "
+                      f"(python -m mjx_imagine.terrain generate --kind KIND --seed N --out FILE)",
+                      79, subsequent_indent="  "),
+        "backends (--backend):",
+        *(textwrap.fill(f"{name:<5} {BACKEND_HELP[name]}", 79, initial_indent="  ",
+                        subsequent_indent=" " * 8) for name in BACKENDS),
+    ])
+    p = cli.Parser(prog=PROG, description=__doc__.split("\n")[0], epilog=epilog,
+                   formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--terrain", default="flat", metavar="NAME|FILE",
+                   help=f"a shipped terrain ({', '.join(shipped)}) or a terrain file (default flat)")
+    p.add_argument("--algo", default="random", choices=tuple(search.SEARCHES),
+                   help="the search: uniform random, the paper's Differential Evolution or Particle "
+                        "Swarm Optimisation (default random)")
+    p.add_argument("-g", "--generations", type=cli.positive_int, default=4, metavar="G",
+                   help="generations of each planning cycle (default 4)")
+    p.add_argument("-p", "--population", type=cli.positive_int, default=32, metavar="P",
+                   help="imagined robots of each generation (default 32)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="the run's random seed: the same seed, the same run on the cpu backend "
+                        "(default 0)")
     p.add_argument("--backend", default="auto", choices=BACKENDS,
-                   help="mjx (batched JAX), cpu (mujoco.rollout threads), auto: mjx on an accelerator")
-    p.add_argument("--out", default=None, help=f"output directory (default {DEFAULT_OUT})")
-    p.add_argument("--max-seconds", type=cli.positive_float, default=300.0,
+                   help="where the imagination runs, see below (default auto)")
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help=f"output directory, new or an earlier run's, which this run replaces "
+                        f"(default {DEFAULT_OUT})")
+    p.add_argument("--max-seconds", type=cli.positive_float, default=300.0, metavar="S",
                    help="time cap in real seconds (default 300)")
     p.add_argument("--reverse-and-repeat", action="store_true",
-                   help="reverse a planned move that did not advance (the paper's early behaviour)")
-    p.add_argument("--video", action="store_true", help="write run.mp4 (or run.gif) beside run.json")
-    p.add_argument("--video-every", type=cli.positive_int, default=1,
-                   help="keep every N-th move in the video")
-    p.add_argument("--quiet", action="store_true", help="no per-move progress")
+                   help="reverse a planned move that did not advance (the paper's early behaviour; "
+                        "default off)")
+    p.add_argument("--video", action="store_true",
+                   help="write run.mp4 (or run.gif without ffmpeg) beside run.json (default off)")
+    p.add_argument("--video-every", type=cli.positive_int, default=1, metavar="N",
+                   help="keep every N-th move in the video (default 1: every move)")
+    p.add_argument("--quiet", action="store_true",
+                   help="print nothing but errors (default: a line per move)")
     p.add_argument("--calibrate", action="store_true",
                    help="estimate gravity, traction and viscosity from every real move and update "
-                        "the imagination before the next cycle")
+                        "the imagination before the next cycle (default off)")
     m = p.add_argument_group("favourite motions (off by default: the paper's searches as published)")
     m.add_argument("--memory", type=cli.positive_int, default=None, metavar="K",
-                   help="keep the K best real moves and seed them into every planning cycle")
+                   help="keep the K best real moves and seed them into every planning cycle "
+                        "(default off)")
     m.add_argument("--memory-file", default=None, metavar="PATH",
                    help="start from the favourite motions of an earlier run (its DIR/memory.json); "
-                        "keeps the file's K unless --memory K is given")
+                        "keeps the file's K unless --memory K is given (default none)")
     m.add_argument("--warm-start", action="store_true",
-                   help="seed each planning cycle with the previous winner (DE/PSO: its population)")
+                   help="seed each planning cycle with the previous winner (DE/PSO: its population; "
+                        "default off)")
     physics_arguments(p)
     realtime_arguments(p)
     return p
@@ -130,18 +183,27 @@ def check_memory(args) -> None:
 
 
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
-    with cli.bad_input(PROG):
-        from mjx_imagine import terrain
-        from mjx_imagine.config import PlanConfig
-        from mjx_imagine.planning.episode import run_episode, stderr_progress
+    """The plan command; returns its exit status (0; 130 after Ctrl-C). Bad input exits 2 with one
+    line (SystemExit), before anything is written."""
+    with interrupt.handled(PROG) as stop:
+        return plan(build_parser().parse_args(argv), stop)
 
-        t = terrain.resolve(args.terrain)
+
+def plan(args, stop: interrupt.Interrupt) -> int:
+    """Checks everything a run needs, then runs it into its folder (run)."""
+    quiet = args.quiet
+
+    def say(text: str = "", end: str = "\n") -> None:
+        if not quiet:
+            print(text, end=end, file=sys.stderr, flush=True)
+
+    with cli.bad_input(PROG):
+        from mjx_imagine.config import PlanConfig
+
+        t = terrains.resolve(args.terrain)
         real, imagined = physics_from(args)
-        out = check_out_dir(args.out or DEFAULT_OUT.format(
-            terrain=t.name or t.kind, algo=args.algo, seed=args.seed))
         check_memory(args)  # a malformed memory file exits 2 here, before anything is written
-        imagine.resolve_backend(args.backend)  # so does warp without warp-lang
+        backend = imagine.resolve_backend(args.backend)  # so does warp without warp-lang
         clock = clock_from(args)
         config = PlanConfig(
             algo=args.algo, generations=args.generations, population=args.population,
@@ -149,40 +211,127 @@ def main(argv=None) -> int:
             real_physics=real, imagined_physics=imagined,
             reverse_and_repeat=args.reverse_and_repeat, memory=args.memory or 0,
             memory_file=args.memory_file, warm_start=args.warm_start, calibrate=args.calibrate)
-    progress = None if args.quiet else stderr_progress
-    im = imagine.Imagination(t, config.imagined_physics, config.backend)
-    print(f"planning on {t.name or t.kind} (L_x = {t.length} m) with {args.algo}, g = {args.generations}, "
-          f"p = {args.population}, backend {im.backend} on {im.device}", file=sys.stderr, flush=True)
+        need = resources.check_request(
+            backend, config.population, config.generations, max_seconds=config.max_seconds,
+            steps=imagined.steps_per_frame * constants.FRAME_RATE)
+        folder = RunFolder(args.out or DEFAULT_OUT.format(  # last: it makes the folder
+            terrain=t.name or t.kind, algo=args.algo, seed=args.seed))
+    # A Ctrl-C before the first move leaves the disk as it was.
+    stop.cleanups.append(folder.abandon)
+    stop.message = "interrupted before the first move; nothing written" + (
+        f", the earlier run in {folder.path} kept" if folder.replaces else "")
+    try:
+        return run(args, stop, say, t, config, backend, clock, need, folder)
+    except BaseException:
+        stop.mode = "hold"
+        folder.abandon()
+        raise
+
+
+def compile_first(imagination, config, stop: interrupt.Interrupt, say, quiet: bool) -> None:
+    """The mjx and warp backends' planning cycle compiled (and run once from the start line, with a
+    key of its own: the run's keys are untouched) before the first move, on a thread so that Ctrl-C
+    still ends the command at once; one line: "compiling the imagination for p = 4,096 ... 23 s"."""
+    from mjx_imagine.planning.realtime import warm_up
+
+    say(f"compiling the imagination for p = {config.population:,} ...", end="")
+    stop.line_open = not quiet
+    failed = []
+
+    def work():
+        try:
+            warm_up(imagination, config)
+        except BaseException as e:  # noqa: BLE001 - raised again on the main thread
+            failed.append(e)
+
+    t0 = time.perf_counter()
+    thread = threading.Thread(target=work, name="compile", daemon=True)
+    thread.start()
+    while thread.is_alive():
+        thread.join(0.1)  # Ctrl-C meanwhile: the handler ends the process ("exit" mode)
+    say(f" {time.perf_counter() - t0:.0f} s" if not failed else "")
+    stop.line_open = False
+    if failed:
+        raise failed[0]
+
+
+def run(args, stop: interrupt.Interrupt, say, t, config, backend: str, clock, need,
+        folder: RunFolder) -> int:
+    """Plans into folder.work, then makes it the run at folder.path; returns the exit status."""
+    from mjx_imagine.planning.episode import run_episode, stderr_progress
+
+    im = imagine.Imagination(t, config.imagined_physics, backend)
+    say(f"planning on {t.name or t.kind} (L_x = {t.length} m) with {config.algo}, "
+        f"g = {config.generations}, p = {config.population}, backend {im.backend} on {im.device}")
+    if need.seconds_min > LONG_FIRST_MOVE:
+        say(f"{need.work} is a large request: {need.describe()}")
+    if folder.replaces:
+        say(f"{folder.path} holds an earlier run ({', '.join(folder.replaces)}): this run replaces "
+            f"it as a whole when it ends")
+    if im.backend in ("mjx", "warp"):
+        compile_first(im, config, stop, say, args.quiet)
     recorder, on_move = None, None
     if args.video:
         from mjx_imagine import world
         from mjx_imagine.render.video import VideoRecorder
 
-        out.mkdir(parents=True, exist_ok=True)
         # A windowed imagination moves its obstacle slots every cycle, while the recorder draws at
         # the end: draw the imagination from the whole course's replica instead.
-        drawn = im.model if im.window is None else world.imagination_model(t, imagined)
-        recorder = VideoRecorder(world.real_world(t, real), drawn, out / "run.mp4",
-                                 every=args.video_every)
+        drawn = im.model if im.window is None else world.imagination_model(t, config.imagined_physics)
+        recorder = VideoRecorder(world.real_world(t, config.real_physics), drawn, folder.work,
+                                 every=args.video_every, progress=not args.quiet)
         on_move = lambda move, frames, ghosts, fittest: recorder.add_move(  # noqa: E731
             frames, ghosts, fittest, t0=move["t"] - 1.0)
-    if clock is None:
-        record = run_episode(t, config, progress=progress, on_move=on_move, imagination=im)
-    else:
-        from mjx_imagine.planning.realtime import run_pipelined
+    progress = None if args.quiet else stderr_progress
+    record = None
+    stop.mode = "raise"  # from here Ctrl-C stops the run cleanly, between or during moves
+    try:
+        if clock is None:
+            record = run_episode(t, config, progress=progress, on_move=on_move, imagination=im,
+                                 stop=stop)
+        else:
+            from mjx_imagine.planning.realtime import run_pipelined
 
-        record = run_pipelined(t, config, clock, progress=progress, on_move=on_move, imagination=im)
-    out.mkdir(parents=True, exist_ok=True)
+            record = run_pipelined(t, config, clock, progress=progress, on_move=on_move,
+                                   imagination=im, stop=stop)
+        stop.mode = "hold"
+    except KeyboardInterrupt:  # before the first move began
+        stop.mode = "hold"
+    if record is None or (record.get("interrupted") and not record["moves"]):
+        folder.abandon()
+        stop.say(stop.message)
+        return stop.status
+    interrupted = bool(record.get("interrupted"))
+    record["interrupted"] = interrupted
+    video_lost = False
     if recorder is not None:
-        video = recorder.close()
-        if video is not None:
-            record["video"] = pathlib.Path(video).name
+        if stop.requested:
+            video_lost = True
+        else:
+            stop.mode = "raise"
+            try:
+                video = recorder.close()
+                stop.mode = "hold"
+                if video is not None:
+                    record["video"] = pathlib.Path(video).name
+            except KeyboardInterrupt:
+                stop.mode = "hold"
+                video_lost = True
     if "memory" in record:  # favourite motions for a later run's --memory-file
-        favourites.Memory.from_dict(record["memory"]).save(out / "memory.json")
-    write_json(out / "run.json", record)
+        favourites.Memory.from_dict(record["memory"]).save(folder.work / "memory.json")
+    write_json(folder.work / "run.json", record)
+    folder.commit()
+    written = folder.path / "run.json"
+    if stop.requested:
+        n = len(record["moves"])
+        what = (f"after {n} move{'s' * (n != 1)} ({record['real_seconds']:.2f} real s): {written} "
+                f"holds {'them' if n != 1 else 'it'}, unfinished" if interrupted
+                else f"as the run ended: {written} holds the whole run")
+        stop.say(f"interrupted {what}" + ("; no video" if video_lost else ""))
+        return stop.status
     verdict = "finished" if record["finished"] else "did not finish (time cap)"
-    print(f"{verdict} in {record['real_seconds']:.2f} real s, {record['wall_seconds']:.1f} wall s, "
-          f"{record['stuck_events']} stuck events -> {out / 'run.json'}", file=sys.stderr)
+    say(f"{verdict} in {record['real_seconds']:.2f} real s, {record['wall_seconds']:.1f} wall s, "
+        f"{record['stuck_events']} stuck events -> {written}")
     return 0
 
 

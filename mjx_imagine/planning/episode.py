@@ -5,6 +5,11 @@ rates over g generations of p imagined robots (cycle.py), and executes the fitte
 world (real.py: C MuJoCo, float64). When it is stuck it moves randomly to get free. `run_episode`
 returns the record that `python -m mjx_imagine.plan` writes as run.json. The world waits while the
 robot thinks (stop-and-think); realtime.py runs the same Episode with the world on the clock.
+
+Given `stop` (the command line passes its Ctrl-C flag), a run stops cleanly when stop() is true
+between moves or a KeyboardInterrupt arrives during one: the half-made move is dropped, the real
+world put back where the last recorded move ended, and the record of the moves so far returned with
+"interrupted": true. Without it a KeyboardInterrupt propagates (trials' resumable stop).
 """
 
 from __future__ import annotations
@@ -76,6 +81,7 @@ class Episode:
 
             self.calibrator = calibrate.Calibrator(terrain, config.imagined_physics)
         self._next = None
+        self.interrupted = False
 
     @property
     def done(self) -> bool:
@@ -186,8 +192,6 @@ class Episode:
             move["guard_retries"] = retries
         if kind == "plan" and (self.memory is not None or config.warm_start):
             move["seeded"] = min(n_seeds, config.population)
-        if self.memory is not None and kind == "plan":
-            self.memory.remember(rates, dx)
         if self.calibrator is not None and self.imagination is not None and kind != "guard-hold":
             move["calibration"] = self.calibrator.update(self.imagination, before, rates, frames)
         if kind == "plan":
@@ -199,6 +203,8 @@ class Episode:
                 self.stuck, self.recovery_left = 0, constants.RECOVERY_MOVES
             elif config.reverse_and_repeat and dx <= 0 and not self.finished:
                 self.pending_reverse = -rates
+        if self.memory is not None and kind == "plan":  # beside the append: one move, one memory
+            self.memory.remember(rates, dx)
         self.moves.append(move)
         if self.on_move is not None:
             self.on_move(move, frames, ghosts, fittest)
@@ -209,11 +215,22 @@ class Episode:
                           f"real dx {dx:+.2f}  stuck events {self.stuck_events}")
         return move
 
+    def interrupt(self, recorded: int, state: world.State) -> None:
+        """Ends the run early; `recorded` moves had been recorded and the real world was in `state`
+        when the move under way began. A move stopped half-made is dropped: the real world goes back
+        to `state`."""
+        self.interrupted = True
+        if len(self.moves) == recorded:
+            world.restore(self.real_model, self.data, state)
+            self.finished = False  # a crossing in the dropped move is not one
+
     def record(self, backend: str, device: str, devices: int = 1) -> dict:
         """The run record (run.json)."""
         config, terrain = self.config, self.terrain
         real_seconds = self.real_seconds if self.finished else float(self.data.time)
         extra = {} if self.memory is None else {"memory": self.memory.to_dict()}
+        if self.interrupted and not self.done:
+            extra["interrupted"] = True
         if self.calibrator is not None:
             from mjx_imagine.planning import calibrate
 
@@ -255,23 +272,35 @@ class Episode:
 def run_episode(terrain: Terrain, config: PlanConfig = PlanConfig(),
                 progress: Callable[[str], None] | None = None,
                 on_move: Callable[..., None] | None = None,
-                imagination: Imagination | None = None) -> dict:
+                imagination: Imagination | None = None,
+                stop: Callable[[], bool] | None = None) -> dict:
     """Algorithm 1 from the start line to the finish line (or the time cap); returns the run record.
 
     on_move(move, real_frames (50, nq), ghost_frames (p, 50, nq) | None, fittest_index | None) is
     called after every real move (the video recorder uses it); ghosts are imagined only then.
+    stop: asked before every move; when it is true, or a KeyboardInterrupt arrives during a move,
+    the run ends with the moves so far and "interrupted": true (the module docstring).
     """
     imagination = imagination or Imagination(terrain, config.imagined_physics, config.backend)
     episode = Episode(terrain, config, imagination, progress, on_move)
     while not episode.done:
-        request = episode.begin()
-        cycle, wall = None, 0.0
-        if request is not None:
-            t0 = time.perf_counter()
-            cycle = plan_cycle(imagination, request.state, request.key, config.algo,
-                               config.generations, config.population, seeds=request.seeds)
-            wall = time.perf_counter() - t0
-        episode.finish(cycle, wall)
+        recorded, state = len(episode.moves), world.capture(episode.data)
+        try:
+            if stop is not None and stop():
+                raise KeyboardInterrupt
+            request = episode.begin()
+            cycle, wall = None, 0.0
+            if request is not None:
+                t0 = time.perf_counter()
+                cycle = plan_cycle(imagination, request.state, request.key, config.algo,
+                                   config.generations, config.population, seeds=request.seeds)
+                wall = time.perf_counter() - t0
+            episode.finish(cycle, wall)
+        except KeyboardInterrupt:
+            if stop is None:
+                raise
+            episode.interrupt(recorded, state)
+            break
     return episode.record(imagination.backend, imagination.device, imagination.devices)
 
 

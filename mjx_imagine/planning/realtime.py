@@ -183,11 +183,13 @@ def warm_up(imagination: Imagination, config: PlanConfig) -> None:
 def run_pipelined(terrain: Terrain, config: PlanConfig = PlanConfig(), clock: Clock = FixedLatency(0.0),
                   progress: Callable[[str], None] | None = None,
                   on_move: Callable[..., None] | None = None,
-                  imagination: Imagination | None = None) -> dict:
+                  imagination: Imagination | None = None,
+                  stop: Callable[[], bool] | None = None) -> dict:
     """The pipelined loop from the start line to the finish line (or the time cap); returns the run
     record (run.json): run_episode's, with per planned move its predicted and real start, their
     difference, its planning wall time and whether it was late, and for the run the mode, the
-    late moves and seconds, the holds and the discarded plans."""
+    late moves and seconds, the holds and the discarded plans. stop: as run_episode's (a move
+    stopped half-made is dropped with its hold; the plan under way is discarded)."""
     imagination = imagination or Imagination(terrain, config.imagined_physics, config.backend)
     if isinstance(clock, WallClock):
         warm_up(imagination, config)
@@ -196,39 +198,50 @@ def run_pipelined(terrain: Terrain, config: PlanConfig = PlanConfig(), clock: Cl
     last_rates = np.zeros(constants.N_MOTORS)  # standing still on the start line
     pending = None
     while not episode.done:
-        if pending is not None and not episode.will_plan:
-            discarded, discarded_wall = discarded + 1, discarded_wall + pending.wall
-            pending = None
-        if pending is None and episode.will_plan:
-            # The first plan (from the start line), late by all its latency: nothing executes
-            # meanwhile, the robot stands still.
-            pending = plan_ahead(episode, imagination, clock, world.capture(episode.data),
-                                 episode.previous, 0.0)
-        if pending is not None and pending.late > 0:
-            # Late: the world does not wait; the robot keeps its last rates until the plan arrives.
-            holds.append(hold(episode, last_rates, pending.late))
-            if episode.done:
-                break
-        request = episode.begin(pending.request if pending is not None else None)
-        cycle = None if request is None else pending.cycle
-        rates = episode.begun_rates if cycle is None else cycle.rates
-        start = world.capture(episode.data)  # the real start of this move
-        following = None
-        if episode.recovery_left == 0:  # the next move may be planned: plan it while this one runs
-            t0 = time.perf_counter()
-            predicted = predict(imagination, start, rates)
-            following = plan_ahead(episode, imagination, clock, predicted,
-                                   cycle if cycle is not None else episode.previous,
-                                   constants.MOVE_SECONDS, time.perf_counter() - t0)
-        move = episode.finish(cycle, 0.0 if cycle is None else pending.wall)
-        if cycle is not None:
-            move.update({
-                "planning_wall": pending.wall, "late": pending.late > 0,
-                "late_seconds": holds[-1]["seconds"] if pending.late > 0 else 0.0,
-                "predicted_start": state_dict(pending.request.state), "real_start": state_dict(start),
-                "start_error": start_error(pending.request.state, start)})
-        last_rates = np.asarray(move["rates"], np.float64)
-        pending = following
+        recorded, state, held = len(episode.moves), world.capture(episode.data), len(holds)
+        try:
+            if stop is not None and stop():
+                raise KeyboardInterrupt
+            if pending is not None and not episode.will_plan:
+                discarded, discarded_wall = discarded + 1, discarded_wall + pending.wall
+                pending = None
+            if pending is None and episode.will_plan:
+                # The first plan (from the start line), late by all its latency: nothing executes
+                # meanwhile, the robot stands still.
+                pending = plan_ahead(episode, imagination, clock, world.capture(episode.data),
+                                     episode.previous, 0.0)
+            if pending is not None and pending.late > 0:
+                # Late: the world does not wait; the robot keeps its last rates until the plan arrives.
+                holds.append(hold(episode, last_rates, pending.late))
+                if episode.done:
+                    break
+            request = episode.begin(pending.request if pending is not None else None)
+            cycle = None if request is None else pending.cycle
+            rates = episode.begun_rates if cycle is None else cycle.rates
+            start = world.capture(episode.data)  # the real start of this move
+            following = None
+            if episode.recovery_left == 0:  # the next move may be planned: plan it while this one runs
+                t0 = time.perf_counter()
+                predicted = predict(imagination, start, rates)
+                following = plan_ahead(episode, imagination, clock, predicted,
+                                       cycle if cycle is not None else episode.previous,
+                                       constants.MOVE_SECONDS, time.perf_counter() - t0)
+            move = episode.finish(cycle, 0.0 if cycle is None else pending.wall)
+            if cycle is not None:
+                move.update({
+                    "planning_wall": pending.wall, "late": pending.late > 0,
+                    "late_seconds": holds[-1]["seconds"] if pending.late > 0 else 0.0,
+                    "predicted_start": state_dict(pending.request.state), "real_start": state_dict(start),
+                    "start_error": start_error(pending.request.state, start)})
+            last_rates = np.asarray(move["rates"], np.float64)
+            pending = following
+        except KeyboardInterrupt:
+            if stop is None:
+                raise
+            episode.interrupt(recorded, state)
+            if len(episode.moves) == recorded:  # the dropped move's hold goes with it
+                del holds[held:]
+            break
     record = episode.record(imagination.backend, imagination.device, imagination.devices)
     real_seconds = record["real_seconds"]
     errors = [m["start_error"] for m in record["moves"] if "start_error" in m][1:]  # after the first
