@@ -155,8 +155,8 @@ UNROLLED = "unrolled:"  # a setting's token for Physics.unrolled: unrolled:chole
 
 
 def planar_pairs(token: str) -> tuple[str, ...]:
-    """Physics.planar for a setting's token: "planar" the box-box pair (the tenth session's
-    default), "allplanar" every pair of PLANAR_PAIRS, any other token none."""
+    """Physics.planar for a setting's token: "planar" the box-box pair (the default
+    from 2026-12-16 to 2026-12-17), "allplanar" every pair of PLANAR_PAIRS, any other token none."""
     return {"planar": ("box-box",), "allplanar": PLANAR_PAIRS}.get(token, ())
 
 

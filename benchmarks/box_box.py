@@ -5,8 +5,8 @@
 For each course and start (the robot set down at chassis x and settled, in the real world), the same
 random candidates are imagined by the mjx backend once per variant of IMAGINED (nothing else
 differs): "mjx" (MJX's functions), "planar" (planar.box_box for the chassis against boxes, the
-tenth session's default) and "allplanar" (all of planar.py's: the limbs against boxes and the
-chassis against the floor too, the default); and once by the cpu backend
+default from 2026-12-16 to 2026-12-17) and "allplanar" (all of planar.py's: the limbs against boxes
+and the chassis against the floor too, the default); and once by the cpu backend
 (float64 C MuJoCo, the same timestep and contacts but for MJX's caps and solver effort). Per variant:
 Spearman of the one-second dx against the cpu backend's, the largest and mean |dx| difference, the
 robots flagged, and the regret of its pick (the cpu backend's best dx less that of the variant's

@@ -6,14 +6,15 @@
 #
 #   bash benchmarks/gpu_queue.sh PART [PART ...]   PART: smoke | solver | profile | cycle | caps | baseline | latency | grid | warp
 #
-#   smoke     does the imagination compile? (The eleventh session's one H200 call, jax 0.11.2 and
-#             mujoco-mjx 4.1.0, aborted in XLA's GEMM-fusion pass compiling the default at
-#             p = 16,384.) The default on rectangles, p = 256 and 16,384. Only if XLA aborts: MJX's
-#             own functions (planar pairs off), and the default with XLA's Triton GEMM off; if that
-#             one compiles, the later parts of the call run with Triton GEMM off. Run it first.
+#   smoke     does the imagination compile? (An H200 call of 2026-12-17, jax 0.11.2 and
+#             mujoco-mjx 4.1.0, aborted in XLA's GEMM-fusion pass compiling the default of that
+#             morning at p = 16,384: results/benchmarks/h200_compile_abort.log.) The default on
+#             rectangles, p = 256 and 16,384. Only if XLA aborts: MJX's own functions (planar pairs
+#             off), and the default with XLA's Triton GEMM off; if that one compiles, the later parts
+#             of the call run with Triton GEMM off. Run it first.
 #   solver    MJX's solver effort: the default (3 Newton iterations, 1 line-search iteration,
 #             Cholesky written out) against the same with jax's library Cholesky and with the dot
-#             products written out too (linalg.py), and against the twelfth session's 4/4, 4/1
+#             products written out too (linalg.py), and against 4/4 (the default before 3/1), 4/1
 #             and 3/2 (all rank alike on MJX:
 #             results/tuning/cpu-solver-iterations/), and 6 contact points; rectangles, p_cycle
 #   profile   where a step's time goes: its stages timed alone, kernels per stage, contacts per world;

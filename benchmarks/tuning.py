@@ -81,8 +81,8 @@ class Setting:
     role: str = "grid"  # grid | reference | real | floor
     max_geom_pairs: int = -1  # MJX's contact caps (Physics; C MuJoCo ignores them)
     max_contact_points: int = -1
-    # Physics.chassis: the chassis's collider; "planar": the box, with planar.box_box (the
-    # tenth session's default); "allplanar": with every planar.py function (PLANAR_PAIRS)
+    # Physics.chassis: the chassis's collider; "planar": the box, with planar.box_box (the default
+    # from 2026-12-16 to 2026-12-17); "allplanar": with every planar.py function (PLANAR_PAIRS)
     chassis: str = "box"
     pair_caps: str = ""  # Physics.pair_caps as written, e.g. "box-box=4+capsule-box=8"
 

@@ -174,9 +174,10 @@ def parse_pair_caps(text: str) -> tuple[tuple[str, int], ...]:
 REAL = Physics(timestep=0.0025)
 
 
-# Its caps (benchmarks/RESULTS.md, sixth session): 4 box-box pairs (chassis-obstacle) and 8 capsule-box
-# pairs (limb-obstacle), every other group 16, and the 8 deepest contacts. The same ranking accuracy
-# as without them (Spearman 0.986 against 0.987 on rectangles), at twice the throughput on an H100.
+# Its caps (results/tuning/cpu-pair-caps, 2026-12-15): 4 box-box pairs (chassis-obstacle) and 8
+# capsule-box pairs (limb-obstacle), every other group 16, and the 8 deepest contacts. The same
+# ranking accuracy as without them (Spearman 0.986 against 0.987 on rectangles), at twice the
+# throughput on an H100 (1.94x at p = 16,384, 2026-12-15, benchmarks/RESULTS.md).
 # Its contacts of boxes (box-box, capsule-box, plane-box) are planar.py's, C MuJoCo's own: MJX's
 # box-box counts a digging corner twice, its capsule-box misses a second contact on some poses, and
 # its plane-box rests a tilted chassis on one corner. Ranked against the cpu backend from starts
@@ -187,7 +188,7 @@ REAL = Physics(timestep=0.0025)
 # regret) at 8% (rectangles) to 29% (flat) more throughput on a CPU (results/tuning/cpu-solver-iterations).
 # MJX's Cholesky factors and solves are written out (linalg.py): fitness within rounding of jax's
 # library calls, at 1.08-1.17x their throughput on a CPU and 1.27-1.45x on an H100; the dot
-# products written out too gain nothing more (benchmarks/RESULTS.md, fourteenth session).
+# products written out too gain nothing more (benchmarks/RESULTS.md; the H100, 2026-12-17).
 IMAGINED = Physics(iterations=4, ls_iterations=4, max_geom_pairs=16, max_contact_points=8,
                    pair_caps=(("box-box", 4), ("capsule-box", 8)), planar=PLANAR_PAIRS, mjx_solver=(3, 1),
                    unrolled=("cholesky",))

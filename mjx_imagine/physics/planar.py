@@ -46,7 +46,7 @@ NO_CONTACT = 1.0  # the distance MJX gives an empty contact slot
 def _dot(a, b):
     """a @ b over the last axis, as a multiply and a sum: these vectors and 2x2 matrices are too small
     for a matrix kernel, and no dot then reaches XLA's GPU GEMM-fusion pass (which aborted once while
-    compiling this imagination on an H200: benchmarks/RESULTS.md, eleventh session)."""
+    compiling this imagination on an H200, 2026-12-17: results/benchmarks/h200_compile_abort.log)."""
     return (a * b).sum(-1)
 
 
