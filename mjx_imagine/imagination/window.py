@@ -2,7 +2,7 @@
 them, before each planning cycle, with the terrain's obstacles around the robot.
 
 MJX has no broadphase worth the name: every allowed geom pair is computed at every step, and every
-potential contact enters the constraint solver unless the contact caps (world.Physics) bound them.
+potential contact enters the constraint solver unless the contact caps (config.Physics) bound them.
 Within one imagined second only obstacles within reach of the robot can matter, so a window of fixed
 size keeps the imagination's model, its compile and its cost the same whatever the course length and
 obstacle count. Slot positions and sizes are traced model fields (geom_pos,

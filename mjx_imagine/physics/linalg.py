@@ -12,7 +12,7 @@ element they are a few hundred multiply-adds per robot, which XLA can fuse with 
 primitives of those kinds replaced, inside loops, conditionals and nested calls too. The same
 arithmetic, in another order: results agree to float rounding. Primitives larger than the limits
 below are left as they are. The Cholesky written out is faster on a CPU and an H100; the dot
-products are slower on a CPU and no faster on the H100 (benchmarks/RESULTS.md), so world.IMAGINED
+products are slower on a CPU and no faster on the H100 (benchmarks/RESULTS.md), so config.IMAGINED
 writes out only the former.
 """
 
