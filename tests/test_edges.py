@@ -184,3 +184,27 @@ def test_damaged_memory_and_terrain_files_are_named(tmp_path):
     line = one_line(run("terrain", "show", shape, "--out", tmp_path / "t.png"))
     assert f"terrain file '{shape}': obstacle 0: shape must be one of box, sphere" in line
     assert files(tmp_path) == ["memory.json", "terrain.json"]
+
+
+# ------------------------------------------------------------------------------------------------
+# Lists of names: one parser for every command, so every command words its refusal alike
+
+
+@pytest.mark.parametrize("module, argv, says", [
+    ("adapt", ["--terrain", "flat", "--mismatch", "gravity,mud"], "unknown mismatch mud (choose from gravity"),
+    ("realtime", ["--parts", ","], "unknown part ','"),
+    ("consistency", ["--modes", "full,half,quarter"], "unknown mode half, quarter (choose from full"),
+])
+def test_an_unknown_name_in_a_list_is_named_before_any_work(tmp_path, module, argv, says):
+    out = tmp_path / "out"
+    line = one_line(run(module, "--out", out, *argv))
+    assert says in line and line.endswith("comma-separated)")
+    assert not out.exists()
+
+
+def test_a_list_of_names_keeps_its_order_and_drops_repeats():
+    from mjx_imagine import cli
+
+    assert cli.choices(" b, a,b ,", ("a", "b", "c"), "letter") == ["b", "a"]
+    with pytest.raises(InputError, match="unknown letter d"):
+        cli.choices("a,d", ("a", "b"), "letter")

@@ -33,6 +33,16 @@ def bad_input(prog: str = "mjx_imagine"):
         fail(str(e), prog)
 
 
+def choices(text: str, allowed, what: str) -> list[str]:
+    """A comma-separated list of names, each one of `allowed`, in order and without repeats."""
+    items = [s.strip() for s in text.split(",") if s.strip()]
+    bad = [s for s in items if s not in allowed]
+    if bad or not items:
+        raise InputError(f"unknown {what} {', '.join(bad) or repr(text)} "
+                         f"(choose from {', '.join(allowed)}, comma-separated)")
+    return list(dict.fromkeys(items))
+
+
 def _number(kind, check, what):
     def parse(text):
         try:

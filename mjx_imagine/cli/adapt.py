@@ -8,7 +8,6 @@ import sys
 from mjx_imagine import cli
 from mjx_imagine import terrain as terrain_mod
 from mjx_imagine.config import BACKENDS, PlanConfig
-from mjx_imagine.errors import InputError
 from mjx_imagine.imagination import imagine
 from mjx_imagine.io import check_out_dir
 from mjx_imagine.planning import search
@@ -42,19 +41,10 @@ def build_parser():
     return p
 
 
-def parse_mismatches(text: str) -> list[str]:
-    names = [m.strip() for m in text.split(",") if m.strip()]
-    bad = [m for m in names if m not in MISMATCHES]
-    if bad or not names:
-        raise InputError(f"unknown mismatch {', '.join(bad) or repr(text)} "
-                         f"(choose from {', '.join(MISMATCHES)})")
-    return list(dict.fromkeys(names))
-
-
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     with cli.bad_input(PROG):
-        mismatches = parse_mismatches(args.mismatch)
+        mismatches = cli.choices(args.mismatch, MISMATCHES, "mismatch")
         t = resolve_terrain(args.terrain)
         out = check_out_dir(args.out)
         PlanConfig(algo=args.algo, generations=args.generations, population=args.population,

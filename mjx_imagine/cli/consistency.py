@@ -16,15 +16,6 @@ from mjx_imagine.studies.consistency.study import PHYSICS, StudyConfig, merge_gp
 PROG = "python -m mjx_imagine.consistency"  # the command as typed, for its error lines
 
 
-def _choices(text: str, allowed: tuple, what: str) -> tuple:
-    items = tuple(s.strip() for s in text.split(",") if s.strip())
-    bad = [s for s in items if s not in allowed]
-    if bad or not items:
-        raise InputError(f"unknown {what} {', '.join(bad) or repr(text)} "
-                         f"(choose from {', '.join(allowed)}, comma-separated)")
-    return tuple(dict.fromkeys(items))
-
-
 def parse(argv=None):
     p = cli.Parser(prog=PROG,
                    description=consistency.__doc__.split("\n")[0])
@@ -57,10 +48,10 @@ def main(argv=None) -> int:
     args = parse(argv)
     with cli.bad_input(PROG):
         out = check_out_dir(args.out)
-        backends = _choices(args.backends, BACKENDS, "backend")
-        modes = _choices(args.modes, MODES, "mode")
-        mjx_modes = modes if args.mjx_modes is None else _choices(args.mjx_modes, MODES, "mode")
-        solvers = _choices(args.cpu_solvers, tuple(SOLVERS), "solver")
+        backends = tuple(cli.choices(args.backends, BACKENDS, "backend"))
+        modes = tuple(cli.choices(args.modes, MODES, "mode"))
+        mjx_modes = modes if args.mjx_modes is None else tuple(cli.choices(args.mjx_modes, MODES, "mode"))
+        solvers = tuple(cli.choices(args.cpu_solvers, tuple(SOLVERS), "solver"))
         if "newton" not in solvers:
             raise InputError("--cpu-solvers must include newton (the model's own solver)")
         if args.repeats < 2 or (args.mjx_repeats is not None and args.mjx_repeats < 2):

@@ -18,15 +18,6 @@ from mjx_imagine.terrain import KINDS
 PROG = "python -m mjx_imagine.realtime"  # the command as typed, for its error lines
 
 
-def names(text: str, allowed, what: str) -> list[str]:
-    items = [s.strip() for s in text.split(",") if s.strip()]
-    bad = [s for s in items if s not in allowed]
-    if bad or not items:
-        raise InputError(f"unknown {what} {', '.join(bad) or repr(text)} "
-                         f"(choose from {', '.join(allowed)}, comma-separated)")
-    return list(dict.fromkeys(items))
-
-
 def populations(text: str, what: str) -> list[int]:
     try:
         ps = [int(s) for s in text.split(",") if s.strip()]
@@ -72,9 +63,9 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     with cli.bad_input(PROG):
         out = check_out_dir(args.out)
-        parts = names(args.parts, realtime.PARTS, "part")
-        kinds = names(args.terrains, KINDS, "terrain kind")
-        algos = names(args.algos, tuple(search.SEARCHES), "search")
+        parts = cli.choices(args.parts, realtime.PARTS, "part")
+        kinds = cli.choices(args.terrains, KINDS, "terrain kind")
+        algos = cli.choices(args.algos, tuple(search.SEARCHES), "search")
         pops = populations(args.populations, "--populations")
         budget_pops = populations(args.budget_populations, "--budget-populations")
         PlanConfig(generations=args.generations, population=args.population, backend=args.backend,
