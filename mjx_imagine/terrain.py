@@ -242,6 +242,22 @@ def load(path) -> Terrain:
         raise TerrainError(f"terrain file {str(path)!r}: {e}") from None
 
 
+def loads(data: bytes | str, source: str) -> Terrain:
+    """A terrain from its file's contents (what load reads from disk), e.g. sent to another machine;
+    `source` names the file in the error."""
+    from mjx_imagine.io import parse_json
+
+    try:
+        text = data.decode("utf-8") if isinstance(data, bytes) else data
+        d = parse_json(text)
+    except ValueError as e:  # UnicodeDecodeError among them
+        raise TerrainError(f"terrain file {source!r} is not valid JSON: {e}") from None
+    try:
+        return from_dict(d)
+    except TerrainError as e:
+        raise TerrainError(f"terrain file {source!r}: {e}") from None
+
+
 def available() -> list[str]:
     """Names of the shipped terrains under terrains/."""
     return sorted(p.stem for p in TERRAIN_DIR.glob("*.json"))

@@ -48,9 +48,18 @@ def test_every_public_name_resolves():
 
 
 def test_import_starts_neither_jax_nor_mujoco():
-    code = "import sys, mjx_imagine, mjx_imagine.config; print(sorted(m for m in ('jax', 'mujoco') if m in sys.modules))"
+    code = ("import sys, mjx_imagine, mjx_imagine.config; "
+            "print(sorted(m for m in ('jax', 'mujoco', 'ray') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_ray_is_loaded_only_by_a_sweep_on_ray():
+    # The trials command and its Ray executor import without Ray: it is an optional extra.
+    code = ("import sys, mjx_imagine.cli.trials, mjx_imagine.studies.trials.ray_executor; "
+            "print('ray' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
 
 
 def test_modules_import_downwards_only():

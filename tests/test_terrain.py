@@ -16,6 +16,7 @@ def test_same_seed_same_terrain_and_roundtrip(kind, tmp_path):
     path = terrain.save(a, tmp_path / "t.json")
     loaded = terrain.load(path)
     assert loaded == a
+    assert terrain.loads(path.read_bytes(), str(path)) == a  # a file's bytes sent to another machine
     ma, mb = world.real_world(a), world.real_world(loaded)
     for field in ("geom_type", "geom_size", "geom_pos", "geom_friction", "body_mass"):
         np.testing.assert_array_equal(getattr(ma, field), getattr(mb, field))
@@ -52,6 +53,13 @@ def test_malformed_file_refused(tmp_path, text, message):
     path.write_text(text)
     with pytest.raises(terrain.TerrainError, match=message):
         terrain.load(path)
+    with pytest.raises(terrain.TerrainError, match=message):
+        terrain.loads(text.encode(), str(path))
+
+
+def test_bytes_that_are_not_utf8_are_refused():
+    with pytest.raises(terrain.TerrainError, match="'sent.json' is not valid JSON"):
+        terrain.loads(b"\xff\xfe{", "sent.json")
 
 
 def test_missing_file_and_unknown_name():

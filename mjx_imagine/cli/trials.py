@@ -33,6 +33,14 @@ computed twice: primary, every run with an unfinished run entered at the cap (a 
 cap is common and every finished time lies below it, the ranks are exact except for ties among the
 unfinished), and finished runs only (unfinished excluded, their count reported).
 
+Executors: --executor local (the default) runs the runs in --workers processes on this machine;
+--executor ray runs each as a Ray task (mjx_imagine/studies/trials/ray_executor.py) on the cluster at
+--address (`auto`: the cluster this machine belongs to, joined with `ray start`; none: a local Ray
+instance), --workers tasks in flight, each declaring its CPU threads (cpu backend) or one GPU (mjx,
+warp). The driver alone writes OUT, in the same format, as each result arrives; a task that fails (it
+raised, its worker or node was lost) is tried again up to --retries times, then recorded in
+errors.jsonl. Every node needs this package and Ray installed: pip install -e ".[ray]".
+
 Before any work, OUT and --moves-dir are probed for writing, and the grid's memory and time are
 checked against this machine (mjx_imagine/resources.py): a sweep that cannot fit or could not end
 within 30 days exits 2 with one line; one that may take over 10 minutes says so at its start.
@@ -64,6 +72,9 @@ from mjx_imagine.studies.trials.stats import hms
 PROG = "python -m mjx_imagine.trials"  # the command as typed, for its error lines
 
 DEFAULT_OUT = "runs/trials"
+
+EXECUTORS = ("local", "ray")
+RETRIES = 2  # ray_executor.RETRIES, not imported: that module is loaded only for --executor ray
 
 
 def _flag(parse):
@@ -134,7 +145,17 @@ def build_parser():
                    help="time cap of every run in real seconds (default 300)")
     p.add_argument("--out", default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
     p.add_argument("--workers", type=cli.positive_int, default=1,
-                   help="runs in parallel processes (default 1); the CPU threads are shared out")
+                   help="runs in parallel processes (default 1), or on Ray the tasks in flight; the "
+                        "CPU threads are shared out")
+    p.add_argument("--executor", choices=EXECUTORS, default="local",
+                   help="local: worker processes on this machine (default); ray: tasks on a Ray "
+                        "cluster (needs .[ray])")
+    p.add_argument("--address", default=None,
+                   help="--executor ray: the cluster's head, host:port, or auto for the cluster this "
+                        "machine joined (default: a local Ray instance)")
+    p.add_argument("--retries", type=_nonnegative_int, default=None,
+                   help=f"--executor ray: times a failed task is tried again before its runs go to "
+                        f"errors.jsonl (default {RETRIES})")
     p.add_argument("--unbatched", action="store_true",
                    help="mjx backend: run episodes one by one instead of advancing them together")
     p.add_argument("--memory", type=_nonnegative_int, default=0,
@@ -182,30 +203,60 @@ def steps(sweep: grid.Sweep) -> int:
     return sweep.imagined_physics.steps_per_frame * constants.FRAME_RATE
 
 
-def check_resources(sweep: grid.Sweep, backend: str, workers: int, unbatched: bool):
+def check_resources(sweep: grid.Sweep, backend: str, workers: int, unbatched: bool,
+                    threads: int | None = None):
     """Raises InputError when the sweep cannot fit this machine's memory or would take absurdly
-    long (resources.check); returns the estimate."""
+    long (resources.check); returns the estimate. On a cluster, `workers` is the runs in flight on
+    one node and `threads` each one's threads."""
     runs = sweep.trials * len(sweep.terrains) * len(sweep.algos)
     total = runs * len(sweep.configs)
     return resources.check(resources.estimate(
         backend, sweep.configs, runs, workers, batched=batched(backend, unbatched),
         max_seconds=sweep.max_seconds, steps=steps(sweep),
-        threads=execute.threads_per_run(workers, total)))
+        threads=execute.threads_per_run(workers, total) if threads is None else threads))
+
+
+def check_executor(args) -> None:
+    """--address and --retries belong to --executor ray; raises InputError otherwise."""
+    if args.executor != "ray":
+        for flag, value in (("--address", args.address), ("--retries", args.retries)):
+            if value is not None:
+                raise InputError(f"{flag} is for --executor ray")
 
 
 def sweep_main(argv) -> int:
     args = build_parser().parse_args(argv)
+    with contextlib.ExitStack() as leave:  # leaves the Ray cluster, if one was joined, at the end
+        return _sweep(args, argv, leave)
+
+
+def _sweep(args, argv, leave: contextlib.ExitStack) -> int:
     with cli.bad_input(PROG):
         from mjx_imagine.imagination import imagine
 
+        check_executor(args)
         sweep = sweep_from(args)
         # Both folders are probed for writing (and left as found) before anything is computed.
         out = check_out_dir(args.out)
         moves_dir = None if args.no_moves else check_out_dir(args.moves_dir or out / "runs")
         definition = sweep.definition()
         resuming = store.check_resume(out, definition)
-        backend = imagine.resolve_backend(sweep.backend)
-        check_resources(sweep, backend, args.workers, args.unbatched)  # before any loop over trials
+        cluster = None
+        if args.executor == "ray":  # Ray missing, a cluster out of reach: exit 2 here, before any work
+            from mjx_imagine.studies.trials import ray_executor
+
+            cluster = ray_executor.connect(args.address)
+            leave.callback(ray_executor.disconnect, cluster)
+        if cluster is None:
+            backend = imagine.resolve_backend(sweep.backend)
+            check_resources(sweep, backend, args.workers, args.unbatched)  # before any loop over trials
+        else:
+            backend = ray_executor.resolve_backend(sweep.backend, cluster)
+            # What one node holds, checked against this machine: a node like the driver.
+            threads = ray_executor.threads_per_run(cluster, args.workers, len(sweep.runs()))
+            check_resources(sweep, backend, ray_executor.in_flight_per_node(cluster, args.workers,
+                                                                            threads),
+                            args.unbatched, threads)
         grid.check_terrains(out, sweep)
 
     out.mkdir(parents=True, exist_ok=True)
@@ -226,18 +277,25 @@ def sweep_main(argv) -> int:
         done, _ = store.read_runs(log)
         every = sweep.runs()
         todo = [r for r in every if r.key not in done]
-        threads = execute.threads_per_run(args.workers, len(todo))
+        if cluster is None:
+            threads = execute.threads_per_run(args.workers, len(todo))
+            where = ""
+        else:
+            threads = ray_executor.threads_per_run(cluster, args.workers, len(todo))
+            where = (f" on Ray ({cluster.nodes} node(s), {cluster.cpus} CPU(s), {cluster.gpus} "
+                     f"GPU(s) at {cluster.address})")
         session = uuid.uuid4().hex[:12]
         started = time.time()
         append_jsonl(out / "sessions.jsonl", {
             "session": session, "started_at": started, "workers": args.workers,
             "threads_per_run": threads, "backend": backend, "machine": store.machine(),
+            "executor": args.executor, "cluster": None if cluster is None else cluster.describe(),
             "argv": list(argv), "runs_done_before": len(set(done) & {r.key for r in every}),
             "runs_to_run": len(todo)})
         tasks = execute.make_tasks(out, sweep, todo, moves_dir, threads, session)
         total = len(every)
         print(f"sweep: {total} runs ({total - len(todo)} already recorded, {len(todo)} to run) on "
-              f"backend {backend}, {args.workers} worker(s) x {threads} thread(s) -> {out}",
+              f"backend {backend}, {args.workers} worker(s) x {threads} thread(s){where} -> {out}",
               file=sys.stderr, flush=True)
         if todo:
             need = resources.estimate(backend, [(r.generations, r.population) for r in todo],
@@ -261,7 +319,8 @@ def sweep_main(argv) -> int:
                 state["errors"] += 1
                 store.record_error(out, row, session)
                 last = row["error"].strip().splitlines()[-1]
-                print(f"[{state['done']:>{len(str(total))}}/{total}] {row['key']}: failed ({last}); "
+                tries = f" {len(row['attempts'])} times" if len(row.get("attempts", ())) > 1 else ""
+                print(f"[{state['done']:>{len(str(total))}}/{total}] {row['key']}: failed{tries} ({last}); "
                       f"see errors.jsonl, a rerun retries it", file=sys.stderr, flush=True)
                 return
             store.record_run(log, row)
@@ -273,12 +332,28 @@ def sweep_main(argv) -> int:
                   f"{row['wall_seconds']:6.1f} wall s | elapsed {hms(elapsed)}, ETA {hms(eta)}",
                   file=sys.stderr, flush=True)
 
+        def on_retry(keys, attempt, failure):
+            where = f" on {failure['node']}" if failure["node"] else ""
+            runs = keys[0] if len(keys) == 1 else f"{len(keys)} runs ({keys[0]}, ...)"
+            print(f"{runs}: attempt {attempt} failed{where} ({failure['error']}); trying again "
+                  f"({attempt} of {retries} retries)", file=sys.stderr, flush=True)
+
+        retries = RETRIES if args.retries is None else args.retries
+        def on_sigterm(*_):
+            state["sigterm"] = True
+            sys.exit(143)
+
         # SIGTERM stops the sweep as Ctrl-C does: the pool is stopped and the recorded runs are kept.
-        previous = signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
+        previous = signal.signal(signal.SIGTERM, on_sigterm)
         try:
-            execute.execute(tasks, backend, args.workers, args.unbatched, on_done)
+            if cluster is None:
+                execute.execute(tasks, backend, args.workers, args.unbatched, on_done)
+            else:
+                ray_executor.execute(tasks, backend, args.workers, args.unbatched, on_done, cluster,
+                                     retries=retries, on_retry=on_retry)
         except (KeyboardInterrupt, SystemExit) as e:
-            code = e.code if isinstance(e, SystemExit) else 130
+            # Ray's wait turns the SystemExit our handler raised into its own, with status 1.
+            code = 143 if state.get("sigterm") else e.code if isinstance(e, SystemExit) else 130
             print(f"stopped: {state['done']}/{total} runs recorded in {log}; rerun the same command "
                   f"to resume", file=sys.stderr, flush=True)
             return code if isinstance(code, int) else 1

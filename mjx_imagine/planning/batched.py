@@ -253,20 +253,31 @@ def run_batched(jobs: list[tuple[Terrain, PlanConfig]],
     compile_ahead: whether each robot-axis size is compiled on a host thread before it is first
     needed (Programs); None: on an accelerator only (_ahead). on_compile(size, seconds) is called
     on the compiling thread as each size's program is ready (lowering and XLA's compile)."""
+    records: list[dict | None] = [None] * len(jobs)
+    for i, record in iter_batched(jobs, progress, devices, floor, compile_ahead, on_compile):
+        records[i] = record
+        if on_record is not None:
+            on_record(i, record)
+    return records
+
+
+def iter_batched(jobs: list[tuple[Terrain, PlanConfig]],
+                 progress: Callable[[str], None] | None = None,
+                 devices: int | None = None, floor: int = FLOOR,
+                 compile_ahead: bool | None = None,
+                 on_compile: Callable[[int, float], None] | None = None):
+    """run_batched as a generator: yields (index in jobs, record) the moment each episode ends (what
+    a Ray task streams back to its driver, studies/trials/ray_executor.py)."""
     for _, config in jobs:
         if config.calibrate:
             raise ValueError("calibration changes an episode's own model: run it unbatched")
-    records: list[dict | None] = [None] * len(jobs)
     groups: dict = {}
     for i, (_, config) in enumerate(jobs):
         groups.setdefault(_group_key(config), []).append(i)
     ahead = _ahead() if compile_ahead is None else compile_ahead
     for indices in groups.values():
         for i, record in _run_group([jobs[i] for i in indices], progress, devices, floor, ahead, on_compile):
-            records[indices[i]] = record
-            if on_record is not None:
-                on_record(indices[i], record)
-    return records
+            yield indices[i], record
 
 
 def _run_group(jobs, progress, devices, floor, ahead, on_compile):

@@ -1,7 +1,8 @@
-"""Running the grid's runs: one run from its terrain file (run_task, in a worker process or in the
-parent), its trials.jsonl row (finish_row), a pool of spawned worker processes, and the mjx backend's
-batched runner that advances every episode together. Each ended run is handed to an on_done callback
-in the parent, which alone records it."""
+"""Running the grid's runs on this machine: one run from its terrain file (run_task, in a worker
+process or in the parent), its trials.jsonl row (finish_row), a pool of spawned worker processes, and
+the mjx backend's batched runner that advances every episode together. Each ended run is handed to an
+on_done callback in the parent, which alone records it. ray_executor.py runs the same tasks on a Ray
+cluster."""
 
 from __future__ import annotations
 
@@ -50,22 +51,30 @@ def make_tasks(out: pathlib.Path, sweep: Sweep, todo: list[Run], moves_dir: path
     return tasks
 
 
+def episode(task: dict, terrain_file: bytes) -> tuple[dict, dict]:
+    """Runs one grid run on the terrain whose file holds `terrain_file`; returns its row so far and
+    run_episode's record (finish_row completes the one and saves the other). Raises what the run
+    raises."""
+    from mjx_imagine import terrain
+    from mjx_imagine.imagination import imagine
+    from mjx_imagine.planning.episode import run_episode
+
+    row = dict(task["row"])
+    row["terrain_sha256"] = hashlib.sha256(terrain_file).hexdigest()  # the file this run loads
+    t = terrain.loads(terrain_file, task["terrain_path"])
+    config = task["config"]
+    im = imagine.Imagination(t, config.imagined_physics, config.backend, nthread=task["threads"])
+    try:
+        rec = run_episode(t, config, imagination=im)
+    finally:
+        im.close()
+    return row, rec
+
+
 def run_task(task: dict) -> dict:
     """Runs one grid run from its terrain file; returns its trials.jsonl row (or {"error": ...})."""
     try:
-        from mjx_imagine import terrain
-        from mjx_imagine.imagination import imagine
-        from mjx_imagine.planning.episode import run_episode
-
-        row = dict(task["row"])
-        row["terrain_sha256"] = sha256(task["terrain_path"])  # the file this run loads
-        t = terrain.load(task["terrain_path"])
-        config = task["config"]
-        im = imagine.Imagination(t, config.imagined_physics, config.backend, nthread=task["threads"])
-        try:
-            rec = run_episode(t, config, imagination=im)
-        finally:
-            im.close()
+        row, rec = episode(task, pathlib.Path(task["terrain_path"]).read_bytes())
         return finish_row(task, row, rec)
     except Exception:  # noqa: BLE001 - reported to the parent, which records it and goes on
         return {"error": traceback.format_exc(), "key": task["row"]["key"]}
@@ -98,25 +107,33 @@ def _execute_batched(tasks: list[dict], on_done) -> None:
     """The mjx backend: every episode of the sweep advanced together, the imagined robots of all of
     them on one axis of one MJX call per generation (see planning/batched.py); each run is recorded as
     it ends."""
-    from mjx_imagine import terrain
     from mjx_imagine.planning import batched as episodes
 
-    jobs = [(terrain.load(t["terrain_path"]), t["config"]) for t in tasks]
-    rows = []
-    for task in tasks:
-        row = dict(task["row"])
-        row["terrain_sha256"] = sha256(task["terrain_path"])
-        rows.append(row)
+    jobs, rows = batched_jobs(tasks, [pathlib.Path(t["terrain_path"]).read_bytes() for t in tasks])
     episodes.run_batched(jobs, progress=episodes.stderr_progress,
                          on_record=lambda i, rec: on_done(finish_row(tasks[i], rows[i], rec)))
 
 
+def batched_jobs(tasks: list[dict], terrain_files: list[bytes]) -> tuple[list, list[dict]]:
+    """The batched runner's (terrain, config) jobs of `tasks`, each on the terrain whose file holds
+    its `terrain_files` entry, and their rows so far."""
+    from mjx_imagine import terrain
+
+    jobs, rows = [], []
+    for task, data in zip(tasks, terrain_files, strict=True):
+        jobs.append((terrain.loads(data, task["terrain_path"]), task["config"]))
+        rows.append(dict(task["row"], terrain_sha256=hashlib.sha256(data).hexdigest()))
+    return jobs, rows
+
+
+# A run's JAX work is a handful of tiny array ops per generation: one XLA thread per worker keeps
+# N workers from oversubscribing the cores (set XLA_FLAGS yourself to override).
+WORKER_XLA_FLAGS = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+
+
 def _worker_init():
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and stops the pool
-    # A run's JAX work is a handful of tiny array ops per generation: one XLA thread per worker keeps
-    # N workers from oversubscribing the cores (set XLA_FLAGS yourself to override).
-    os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false "
-                                       "intra_op_parallelism_threads=1")
+    os.environ.setdefault("XLA_FLAGS", WORKER_XLA_FLAGS)
     # If the parent dies without stopping the pool (SIGKILL), stop too: nobody would record our run.
     import threading
 
