@@ -1,7 +1,7 @@
 """What Ray costs a sweep on one machine: the same small grid with `trials --executor local` and
 `--executor ray`, the same --workers, each as the command a user types, in turn.
 
-    python benchmarks/ray_overhead.py                       # 36 cpu runs, 2 workers, 2 repeats
+    python benchmarks/ray_overhead.py                       # 36 cpu runs, 2 workers, 3 repeats
     python benchmarks/ray_overhead.py --workers 2 --trials 4 --repeats 3 --json ray.json
 
 Three ways, each a fresh output folder, interleaved repeat by repeat so that drift in the machine's
@@ -13,7 +13,8 @@ load falls on all of them:
 Reported per way, the median over the repeats: the command's wall seconds (start to exit: imports,
 Ray's start and stop included), the sweep's wall seconds (sessions.jsonl: the first run submitted to
 the last recorded), the command's seconds outside the sweep (what starting and stopping cost), runs a
-second over the sweep, and each against local. Every way must record the
+second over the sweep, and each against local; in brackets the best sweep of the repeats, the
+figure least disturbed by other work on a shared machine. Every way must record the
 same trials.jsonl rows as local, wall-clock fields aside; the script says so, or exits 1.
 """
 
@@ -69,13 +70,12 @@ def main(argv=None) -> int:
     ap.add_argument("--length", type=float, default=2.0)
     ap.add_argument("--max-seconds", type=float, default=8.0)
     ap.add_argument("--workers", type=int, default=cpus())
-    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--json", default=None, help="also write the rows and versions here")
     args = ap.parse_args(argv)
 
     import ray
 
-    header(ray=ray.__version__)
     ray.init(address="local", num_cpus=cpus(), include_dashboard=False, logging_level=logging.ERROR,
              log_to_driver=False)
     address = ray.get_runtime_context().gcs_address
@@ -93,6 +93,8 @@ def main(argv=None) -> int:
     finally:
         ray.shutdown()
 
+    # The versions line last: it loads JAX, and a process with JAX's threads should not fork the runs.
+    header(ray=ray.__version__)
     reference = results["local"][0]["records"]
     runs = len(reference)
     same = all(r["records"] == reference for rs in results.values() for r in rs)
@@ -103,6 +105,7 @@ def main(argv=None) -> int:
         outside = statistics.median(r["command_s"] - r["sweep_s"] for r in rs)
         rows.append({"way": way, "runs": runs, "workers": args.workers, "repeats": args.repeats,
                      "command_s": round(command, 2), "sweep_s": round(sweep, 2),
+                     "best_sweep_s": round(min(r["sweep_s"] for r in rs), 2),
                      "outside_s": round(outside, 2), "runs_per_s": round(runs / sweep, 3),
                      "each": [{"command_s": round(r["command_s"], 2), "sweep_s": round(r["sweep_s"], 2)}
                               for r in rs]})
@@ -110,14 +113,16 @@ def main(argv=None) -> int:
     print(f"\n{runs} cpu runs ({args.configs} on {args.terrains}, {args.algos}, {args.trials} trials, "
           f"{args.length} m, cap {args.max_seconds:g} s), {args.workers} workers, median of "
           f"{args.repeats}\n")
-    print("| executor | command wall s | sweep wall s | outside the sweep s | runs/s (sweep) | "
-          "command vs local | sweep vs local |")
+    print("| executor | command wall s | sweep wall s (best) | outside the sweep s | runs/s (sweep) | "
+          "command vs local | sweep vs local (best) |")
     print("|---|---|---|---|---|---|---|")
     for r in rows:
         r["command_vs_local"] = round(r["command_s"] / base["command_s"] - 1, 3)
         r["sweep_vs_local"] = round(r["sweep_s"] / base["sweep_s"] - 1, 3)
-        print(f"| {r['way']} | {r['command_s']:.1f} | {r['sweep_s']:.1f} | {r['outside_s']:.1f} | "
-              f"{r['runs_per_s']:.2f} | {r['command_vs_local']:+.0%} | {r['sweep_vs_local']:+.0%} |")
+        r["best_sweep_vs_local"] = round(r["best_sweep_s"] / base["best_sweep_s"] - 1, 3)
+        print(f"| {r['way']} | {r['command_s']:.1f} | {r['sweep_s']:.1f} ({r['best_sweep_s']:.1f}) | "
+              f"{r['outside_s']:.1f} | {r['runs_per_s']:.2f} | {r['command_vs_local']:+.0%} | "
+              f"{r['sweep_vs_local']:+.0%} ({r['best_sweep_vs_local']:+.0%}) |")
     print(f"\nsame trials.jsonl records (wall clocks aside) on every way: {'yes' if same else 'NO'}")
     if args.json:
         write_json(args.json, {"versions": versions(ray=ray.__version__), "args": vars(args), "rows": rows,

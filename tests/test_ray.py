@@ -133,6 +133,48 @@ def test_a_failing_run_is_retried_then_recorded_in_errors_and_the_rest_finish(
     assert len(keys) == len(set(keys)) == 8
 
 
+@pytest.mark.slow  # compiles the stacked MJX programs twice, locally and in a Ray worker
+def test_an_mjx_shard_on_ray_records_what_the_local_batched_runner_records(tmp_path, address):
+    argv = ["--configs", "1x2", "--terrains", "flat", "--algos", "random", "--length", "1.2",
+            "--max-seconds", "3", "--backend", "mjx", "--trials", "2", "--no-report"]
+    assert main(argv + ["--out", str(tmp_path / "local")]) == 0
+    # One shard: both episodes on one stacked axis, as locally (the same sizes, the same float32 sums).
+    assert main(argv + ["--out", str(tmp_path / "ray"), "--executor", "ray", "--address", address]) == 0
+    local = {r["key"]: r for r in lines(tmp_path / "local" / "trials.jsonl")}
+    on_ray = {r["key"]: r for r in lines(tmp_path / "ray" / "trials.jsonl")}
+    assert set(on_ray) == set(local) == {"1x2/flat/0/random", "1x2/flat/1/random"}
+    for key, row in local.items():
+        assert same_run(on_ray[key]) == same_run(row)
+        assert "stacked: 2 episodes" in on_ray[key]["device"]
+
+
+def test_a_failing_mjx_shard_is_retried_whole_then_its_runs_recorded_in_errors(
+        tmp_path, address, monkeypatch, capsys):
+    # The mjx backend's batched shard (one streaming task for all its runs) fails before it compiles
+    # anything: its terrain file is damaged after the driver checked it.
+    out = tmp_path / "sweep"
+    argv = ["--configs", "1x2", "--terrains", "flat", "--algos", "random,de", "--length", "1.2",
+            "--max-seconds", "3", "--backend", "mjx", "--trials", "1", "--no-report", "--out",
+            str(out), "--executor", "ray", "--address", address, "--retries", "2"]
+    make_terrains = grid.make_terrains
+
+    def make_then_damage(out_, sweep):
+        make_terrains(out_, sweep)
+        grid.terrain_path(out, "flat", 0).write_text("{")
+
+    monkeypatch.setattr(grid, "make_terrains", make_then_damage)
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    assert "2 runs (1x2/flat/0/random, ...): attempt 1 failed" in err
+    assert "2 runs (1x2/flat/0/random, ...): attempt 2 failed" in err
+    errors = lines(out / "errors.jsonl")
+    assert sorted(e["key"] for e in errors) == ["1x2/flat/0/de", "1x2/flat/0/random"]
+    for e in errors:
+        assert len(e["attempts"]) == 3 and e["error"].startswith("ray::_run_shard()")
+        assert all("not valid JSON" in a["error"] and a["node"] for a in e["attempts"])
+    assert not (out / "trials.jsonl").exists()  # nothing recorded
+
+
 def _ray_workers_running(function: str) -> list[int]:
     """The pids of Ray workers executing `function` (Ray titles them ray::<function>)."""
     pids = []
