@@ -247,6 +247,22 @@ def test_bad_executor_flags_exit_2_with_one_line(tmp_path, capsys, extra, says):
     assert not out.exists()
 
 
+def test_auto_pointing_at_a_stopped_cluster_exits_2_with_one_line(tmp_path):
+    # RAY_ADDRESS (or the address file a `ray start` killed by a signal leaves) names a dead head. A
+    # fresh process: this one may be connected to the module's instance, which `auto` would keep.
+    port = _closed_port()
+    out = tmp_path / "sweep"
+    proc = subprocess.run(
+        [sys.executable, "-m", "mjx_imagine.trials", *GRID, "--trials", "1", "--out", str(out),
+         "--executor", "ray", "--address", "auto"],
+        capture_output=True, text=True, timeout=60, env=dict(os.environ, RAY_ADDRESS=f"127.0.0.1:{port}"))
+    assert proc.returncode == 2
+    err = proc.stderr.strip()
+    assert len(err.splitlines()) == 1 and "cannot reach a Ray cluster at auto (" in err
+    assert f":{port}): Connection refused" in err  # Ray's lookup names this machine by its address
+    assert not out.exists()
+
+
 def test_executor_ray_without_ray_installed_exits_2_with_one_line(tmp_path, capsys, monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` raises ImportError, as uninstalled
     out = tmp_path / "sweep"

@@ -72,9 +72,25 @@ def _import_ray():
     return ray
 
 
-def _probe(address: str) -> None:
+def _auto_address(given: str) -> str | None:
+    """The address ray.init("auto") would join: RAY_ADDRESS, else the cluster `ray start` last
+    started on this machine (its address file, which outlives a cluster stopped by a signal), found
+    by Ray's own lookup; None where this Ray version has none (ray.init then looks for itself)."""
+    try:
+        from ray._private.services import canonicalize_bootstrap_address
+    except ImportError:
+        return None
+    try:
+        return canonicalize_bootstrap_address(given)
+    except (ConnectionError, ValueError) as e:
+        raise InputError(f"cannot join a Ray cluster at {given}: "
+                         f"{str(e).strip().splitlines()[0]}") from None
+
+
+def _probe(address: str, named: str | None = None) -> None:
     """Raises InputError unless something accepts a TCP connection at `address` (host[:port]):
-    ray.init itself waits minutes on a closed port, and fills stderr while it does."""
+    ray.init itself waits minutes on a closed port, and fills stderr while it does. `named`: how
+    the user gave it, if not as `address`."""
     host, sep, port = address.rpartition(":")
     if not sep:
         host, port = address, str(GCS_PORT)
@@ -85,7 +101,8 @@ def _probe(address: str) -> None:
         socket.create_connection((host.strip("[]"), int(port)), timeout=PROBE_SECONDS).close()
     except OSError as e:
         reason = e.strerror or type(e).__name__
-        raise InputError(f"cannot reach a Ray cluster at {address}: {reason}") from None
+        where = address if named is None else f"{named} ({address})"
+        raise InputError(f"cannot reach a Ray cluster at {where}: {reason}") from None
 
 
 def _describe(ray, owned: bool) -> Cluster:
@@ -101,10 +118,13 @@ def connect(address: str | None) -> Cluster:
     caller) keeps its connection. Raises InputError with one line when Ray is missing or the
     cluster cannot be reached or has no CPU."""
     ray = _import_ray()
-    if address not in (None, "auto"):
+    if address == "auto":
+        found = None if ray.is_initialized() else _auto_address(address)
+        if found is not None:
+            _probe(found, named="auto")
+            address = found
+    elif address is not None:
         _probe(address)
-    elif address == "auto" and os.environ.get("RAY_ADDRESS", "auto") != "auto":
-        _probe(os.environ["RAY_ADDRESS"])  # what ray.init joins for "auto" when it is set
     if ray.is_initialized():
         cluster = _describe(ray, owned=False)
         if address not in (None, "auto") and address != cluster.address:
