@@ -31,6 +31,13 @@ MAX_OBSTACLES = 2000
 MAX_LENGTH = 1000.0
 MAX_SIZE = 20.0
 START_CLEARANCE = 1.0  # no obstacle starts within this distance of the robot's start at x = 0
+MIN_LENGTH = 1.0  # the shortest course a terrain file may hold
+# The shortest course each generator can place its obstacles on, between START_CLEARANCE and 0.3 m
+# before the finish (rectangles: posts up to 0.35 m half-wide; spheres: radii up to 0.45 m;
+# alternator: each of its 2 walls with its tunnel needs a span of at least 0.5 m). A staircase course
+# is lengthened to fit its stairs.
+MIN_GENERATED = {"flat": MIN_LENGTH, "rectangles": 2.0, "spheres": 2.0, "staircase": MIN_LENGTH,
+                 "alternator": 3.0}
 
 
 
@@ -164,9 +171,22 @@ GENERATORS: dict[str, Callable[..., Terrain]] = {
 }
 
 
+def check_length(kind: str, length: float) -> float:
+    """Raises TerrainError unless a `kind` course can be generated `length` m long."""
+    lo = MIN_GENERATED[kind]
+    if not lo <= length <= MAX_LENGTH:  # NaN fails too
+        article = "an" if kind[0] in "aeiou" else "a"
+        raise TerrainError(f"{article} {kind} course must be {lo:g} to {MAX_LENGTH:g} m long, got {length:g} m"
+                           + (" (its obstacles lie between 1 m and 0.3 m before the finish)"
+                              if lo > MIN_LENGTH and length < lo else ""))
+    return length
+
+
 def generate(kind: str, seed: int = 0, **params) -> Terrain:
     if kind not in GENERATORS:
         raise TerrainError(f"unknown terrain kind {kind!r} (choose from {', '.join(KINDS)})")
+    if "length" in params:
+        check_length(kind, params["length"])
     return dataclasses.replace(GENERATORS[kind](seed, **params), name=f"{kind}-{seed}")
 
 
@@ -197,7 +217,7 @@ def from_dict(d) -> Terrain:
         raise TerrainError(f"unknown terrain kind {d['kind']!r:.60} (choose from {', '.join(KINDS)})")
     if isinstance(d["seed"], bool) or not isinstance(d["seed"], int):
         raise TerrainError(f"seed must be an integer, got {d['seed']!r:.60}")
-    length = _number(d["length"], "length", 1.0, MAX_LENGTH)
+    length = _number(d["length"], "length", MIN_LENGTH, MAX_LENGTH)
     obs = d["obstacles"]
     if not isinstance(obs, list) or len(obs) > MAX_OBSTACLES:
         raise TerrainError(f"obstacles must be a list of at most {MAX_OBSTACLES}")

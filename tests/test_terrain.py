@@ -95,3 +95,36 @@ def test_cli_generate_list_and_refusals(tmp_path):
     r = run("list")
     assert r.returncode == 0 and all(k in r.stdout for k in terrain.KINDS)
     assert "Traceback" not in r.stderr and "warp" not in r.stdout + r.stderr
+
+
+@pytest.mark.parametrize("kind", terrain.KINDS)
+def test_every_length_a_generator_accepts_gives_a_loadable_course_its_obstacles_on_it(kind, tmp_path):
+    lo = terrain.MIN_GENERATED[kind]
+    for length in (lo, lo + 0.37, 12.0, terrain.MAX_LENGTH):
+        for seed in range(3):
+            t = terrain.generate(kind, seed, length=length)
+            assert terrain.load(terrain.save(t, tmp_path / "t.json")) == t  # the file format agrees
+            for o in t.obstacles:  # clear of the start, centred before the finish
+                assert o.x_extent[0] >= terrain.START_CLEARANCE - 1e-4 and o.x < t.length, (length, o)
+
+
+@pytest.mark.parametrize("kind", terrain.KINDS)
+def test_a_length_no_course_fits_is_refused_with_one_line(kind):
+    lo = terrain.MIN_GENERATED[kind]
+    for length in (lo - 0.01, 0.5, terrain.MAX_LENGTH * 1.5, float("nan")):
+        with pytest.raises(terrain.TerrainError, match=f"{kind} course must be {lo:g} to 1000 m long"):
+            terrain.generate(kind, 0, length=length)
+
+
+def test_trials_and_realtime_refuse_a_length_a_kind_cannot_have(tmp_path):
+    from mjx_imagine.cli import realtime, trials
+
+    for main, argv in ((trials.main, ["--terrains", "flat,spheres", "--length", "1.5"]),
+                       (realtime.main, ["--terrains", "flat,alternator", "--length", "2.5"])):
+        out = tmp_path / main.__module__
+        r = subprocess.run([sys.executable, "-c", f"import sys; from {main.__module__} import main; "
+                            f"sys.exit(main(sys.argv[1:]))", "--out", str(out), *argv],
+                           capture_output=True, text=True, timeout=120)
+        assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+        assert r.stderr.count("\n") == 1 and "--length: a" in r.stderr and "course must be" in r.stderr
+        assert not out.exists()

@@ -13,7 +13,7 @@ from mjx_imagine.io import check_out_dir
 from mjx_imagine.planning import search
 from mjx_imagine.planning.episode import stderr_progress
 from mjx_imagine.studies import realtime
-from mjx_imagine.terrain import KINDS
+from mjx_imagine.terrain import KINDS, check_length
 
 PROG = "python -m mjx_imagine.realtime"  # the command as typed, for its error lines
 
@@ -70,8 +70,11 @@ def main(argv=None) -> int:
         budget_pops = populations(args.budget_populations, "--budget-populations")
         PlanConfig(generations=args.generations, population=args.population, backend=args.backend,
                    max_seconds=args.max_seconds)  # validates
-        if not 1.0 <= args.length <= 1000.0:
-            raise InputError(f"--length must lie in [1, 1000] m, got {args.length:g}")
+        for kind in kinds:
+            try:
+                check_length(kind, args.length)
+            except InputError as e:
+                raise InputError(f"--length: {e}") from None
         backend = imagine.resolve_backend(args.backend)
     say = None if args.quiet else stderr_progress
     realtime.study(out, terrains_=kinds, algos=algos, trials=args.trials, population=args.population,

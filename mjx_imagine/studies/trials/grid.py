@@ -113,9 +113,12 @@ class Sweep:
         """Raises InputError naming the first setting no run could use; returns the sweep."""
         from mjx_imagine import terrain
 
-        if self.length is not None and not terrain.START_CLEARANCE < self.length <= terrain.MAX_LENGTH:
-            raise InputError(f"--length {self.length} is out of range "
-                             f"({terrain.START_CLEARANCE}, {terrain.MAX_LENGTH}] m")
+        if self.length is not None:
+            for kind in self.terrains:
+                try:
+                    terrain.check_length(kind, self.length)
+                except InputError as e:
+                    raise InputError(f"--length: {e}") from None
         for g, p in self.configs:
             for algo in self.algos:
                 try:
