@@ -1,15 +1,47 @@
 """Shared fixtures: small terrains and one imagination per backend, built (and for mjx, compiled)
-once per test module."""
+once per test module; and the suite's XLA settings, chosen before JAX starts."""
 
+import atexit
 import collections
+import os
+import shutil
+import tempfile
+import warnings
 
-import jax
-import numpy as np
-import pytest
+# The suite's time is mostly XLA:CPU compiling MJX programs that then run for a few simulated
+# seconds. Two flags trade a little of that run time for much of the compile time: XLA's older
+# fusion emitters, and LLVM's first optimisation level instead of its third. The p = 64 rollout
+# compiles in 9 s instead of 20 and runs as fast. Every result the tests pin bit for bit (the
+# reference episodes, pairs.step against mjx.step) is the same under them; level 0 would compile
+# faster still, but runs the physics 5x slower and changes the searches' arithmetic in the last bit.
+# Flags rather than per-program options, so that they reach the commands and worker pools the tests
+# start; the user's own XLA_FLAGS come after them and win. MJX_IMAGINE_TEST_COMPILE=default: XLA's
+# defaults, as the library ships.
+FAST_FLAGS = "--xla_cpu_use_fusion_emitters=false --xla_backend_optimization_level=1"
+if os.environ.get("MJX_IMAGINE_TEST_COMPILE", "fast") != "default":
+    os.environ["XLA_FLAGS"] = f"{FAST_FLAGS} {os.environ.get('XLA_FLAGS', '')}".strip()
 
-from mjx_imagine import terrain, world
-from mjx_imagine.config import IMAGINED
-from mjx_imagine.terrain import Obstacle, Terrain
+# One persistent compilation cache for the session, shared with the commands the tests start: they
+# compile programs that this process (or an earlier command) has compiled. A cache the user set is
+# used as it is; ours starts empty and goes at exit, so that every run of the suite starts cold.
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="mjx_imagine-tests-xla-")
+    atexit.register(shutil.rmtree, os.environ["JAX_COMPILATION_CACHE_DIR"], ignore_errors=True)
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+
+import jax  # noqa: E402  (after the settings above: JAX reads them as it starts)
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from mjx_imagine import terrain, world  # noqa: E402
+from mjx_imagine.config import IMAGINED  # noqa: E402
+from mjx_imagine.terrain import Obstacle, Terrain  # noqa: E402
+
+if jax._src.xla_bridge.backends_are_initialized():
+    warnings.warn("JAX started before tests/conftest.py: the suite runs without its XLA settings")
+jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+jax.config.update("jax_persistent_cache_min_compile_time_secs",
+                  float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
 
 
 @pytest.fixture(scope="session")

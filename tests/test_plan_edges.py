@@ -34,12 +34,12 @@ def plan(*args):
     return subprocess.run(command(*args), capture_output=True, text=True, timeout=300, cwd=ROOT)
 
 
-def spawn(*args) -> subprocess.Popen:
+def spawn(*args, env=None) -> subprocess.Popen:
     """plan started with stderr piped, Ctrl-C delivered to it as a terminal would (a signal this
     process ignores, as a shell's background job does, would stay ignored in the child)."""
     previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
-        return subprocess.Popen(command(*args), cwd=ROOT, stderr=subprocess.PIPE, text=True)
+        return subprocess.Popen(command(*args), cwd=ROOT, stderr=subprocess.PIPE, text=True, env=env)
     finally:
         signal.signal(signal.SIGINT, previous)
 
@@ -205,7 +205,10 @@ def test_ctrl_c_before_the_first_move_writes_nothing_and_keeps_the_earlier_run(t
 def test_ctrl_c_during_the_imports_and_jax_start_up_is_one_line(tmp_path, delay):
     # Within the first second Python imports NumPy, JAX and MuJoCo; Ctrl-C there once printed a
     # 45-line traceback, or was swallowed by JAX's gc callback and the run went on to exit 0.
-    proc = spawn(*TINY, "--max-seconds", "60", "--out", tmp_path / "run")
+    # Timed from its start: a cold command's start-up, without the suite's compilation cache, which
+    # would have it planning its first move by 1.2 s.
+    proc = spawn(*TINY, "--max-seconds", "60", "--out", tmp_path / "run",
+                 env=dict(os.environ, JAX_ENABLE_COMPILATION_CACHE="false"))
     time.sleep(delay)
     proc.send_signal(signal.SIGINT)
     t0 = time.perf_counter()
