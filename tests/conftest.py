@@ -6,7 +6,6 @@ import collections
 import os
 import shutil
 import tempfile
-import warnings
 
 # The suite's time is mostly XLA:CPU compiling MJX programs that then run for a few simulated
 # seconds. Two flags trade a little of that run time for much of the compile time: XLA's older
@@ -37,8 +36,6 @@ from mjx_imagine import terrain, world  # noqa: E402
 from mjx_imagine.config import IMAGINED  # noqa: E402
 from mjx_imagine.terrain import Obstacle, Terrain  # noqa: E402
 
-if jax._src.xla_bridge.backends_are_initialized():
-    warnings.warn("JAX started before tests/conftest.py: the suite runs without its XLA settings")
 jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
 jax.config.update("jax_persistent_cache_min_compile_time_secs",
                   float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
