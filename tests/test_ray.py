@@ -14,22 +14,13 @@ import threading
 import time
 
 import pytest
+import sweeps
+from sweeps import lines, same_run
 
 from mjx_imagine.cli.trials import main
-from mjx_imagine.studies.trials import execute, grid, ray_executor, store
+from mjx_imagine.studies.trials import execute, grid, ray_executor
 
-# test_trials's grid: short courses, tiny searches, every run well under a second.
-GRID = ["--configs", "2x2,3x2", "--terrains", "flat", "--algos", "random,de", "--length", "1.5",
-        "--max-seconds", "8", "--backend", "cpu", "--no-report"]
-RUN_ONLY = set(store.WALL_FIELDS)  # fields that depend on the machine or the session, not the run
-
-
-def lines(path):
-    return [json.loads(line) for line in pathlib.Path(path).read_text().splitlines()]
-
-
-def same_run(row):
-    return {k: v for k, v in row.items() if k not in RUN_ONLY}
+GRID = sweeps.GRID + ["--no-report"]
 
 
 @pytest.fixture(scope="module")
@@ -69,30 +60,12 @@ def test_sigterm_to_the_driver_then_a_rerun_records_every_run_once(tmp_path, add
     out = tmp_path / "sweep"
     argv = GRID + ["--trials", "2", "--workers", "2", "--out", str(out), "--executor", "ray",
                    "--address", address]
-    log = out / "trials.jsonl"
-    proc = subprocess.Popen([sys.executable, "-m", "mjx_imagine.trials", *argv],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and proc.poll() is None:
-        if log.exists() and log.read_text().count("\n") >= 1:
-            break
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 143, err
+    code, err, before = sweeps.stop_after_first_row(argv, wait=120)
+    assert code == 143, err
     assert "stopped:" in err and "rerun the same command" in err
-    before = {r["key"]: r for r in lines(log)}
     assert 1 <= len(before) < 8
     assert main(argv) == 0
-    after = lines(log)
-    keys = [r["key"] for r in after]
-    assert len(keys) == len(set(keys)) == 8
-    assert set(keys) == {f"{c}/flat/{t}/{a}" for c in ("2x2", "3x2") for t in range(2)
-                         for a in ("random", "de")}
-    after = {r["key"]: r for r in after}
-    for key, row in before.items():
-        assert after[key] == row
-    assert len({r["session"] for r in after.values()}) == 2
+    sweeps.assert_every_run_once(out / "trials.jsonl", before, sweeps.expected_keys(2))
 
 
 def test_a_failing_run_is_retried_then_recorded_in_errors_and_the_rest_finish(

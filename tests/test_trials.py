@@ -2,16 +2,12 @@
 
 import csv
 import json
-import pathlib
 import shutil
-import signal
-import subprocess
-import sys
-import time
 
 import numpy as np
 import pytest
 from scipy import stats
+from sweeps import GRID, assert_every_run_once, expected_keys, lines, same_run, stop_after_first_row
 
 from mjx_imagine import terrain
 from mjx_imagine.cli.trials import main
@@ -20,15 +16,7 @@ from mjx_imagine.io import repair_jsonl_tail
 from mjx_imagine.studies.trials import store
 from mjx_imagine.studies.trials.execute import sha256
 
-# Short courses and tiny searches: every run takes well under a second on two CPU cores.
-GRID = ["--configs", "2x2,3x2", "--terrains", "flat", "--algos", "random,de", "--length", "1.5",
-        "--max-seconds", "8", "--backend", "cpu"]
-EXPECTED = {f"{c}/flat/{t}/{a}" for c in ("2x2", "3x2") for t in (0, 1) for a in ("random", "de")}
-RUN_ONLY = set(store.WALL_FIELDS)  # fields that depend on the machine or the session, not the run
-
-
-def lines(path):
-    return [json.loads(line) for line in pathlib.Path(path).read_text().splitlines()]
+EXPECTED = expected_keys(2)
 
 
 @pytest.fixture(scope="module")
@@ -124,35 +112,17 @@ def test_kill_part_way_then_resume_completes_without_duplicates(tmp_path, tiny):
     out = tmp_path / "sweep"
     argv = GRID + ["--trials", "4", "--out", str(out), "--no-report"]
     log = out / "trials.jsonl"
-    proc = subprocess.Popen([sys.executable, "-m", "mjx_imagine.trials", *argv, "--workers", "2"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 180
-    while time.monotonic() < deadline and proc.poll() is None:
-        if log.exists() and log.read_text().count("\n") >= 1:
-            break
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=60)
-    assert proc.returncode != 0, err  # it was stopped, not done
-    before = {r["key"]: r for r in lines(log)}
+    code, err, before = stop_after_first_row(argv + ["--workers", "2"], wait=180)
+    assert code != 0, err  # it was stopped, not done
     assert 1 <= len(before) < 16
     with open(log, "a") as f:  # a torn last line, as a crash mid-write would leave
         f.write('{"key": "2x2/flat/3/de", "finis')
     assert main(argv) == 0
-    after = lines(log)
-    keys = [r["key"] for r in after]
-    assert len(keys) == len(set(keys)) == 16
-    assert set(keys) == {f"{c}/flat/{t}/{a}" for c in ("2x2", "3x2") for t in range(4)
-                         for a in ("random", "de")}
-    after = {r["key"]: r for r in after}
-    for key, row in before.items():
-        assert after[key] == row
-    assert len({r["session"] for r in after.values()}) == 2
+    after = assert_every_run_once(log, before, expected_keys(4))
     # Same seeds, same runs: trials 0 and 1 match the uninterrupted tiny sweep, wall clocks aside.
     reference = {r["key"]: r for r in lines(tiny / "trials.jsonl")}
     for key, row in reference.items():
-        assert {k: v for k, v in after[key].items() if k not in RUN_ONLY} == \
-               {k: v for k, v in row.items() if k not in RUN_ONLY}
+        assert same_run(after[key]) == same_run(row)
     # A rerun of a complete sweep runs nothing and records nothing.
     size = log.stat().st_size
     assert main(argv) == 0 and log.stat().st_size == size
