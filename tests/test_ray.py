@@ -245,3 +245,11 @@ def test_executor_ray_without_ray_installed_exits_2_with_one_line(tmp_path, caps
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "needs Ray" in err and "pip install" in err
     assert not out.exists()
+
+
+def test_the_command_states_the_executors_retry_default():
+    from mjx_imagine.cli import trials as trials_cli
+
+    # Two constants, so that --help needs no import of the Ray executor; they must agree.
+    assert trials_cli.RETRIES == ray_executor.RETRIES
+    assert f"(default {ray_executor.RETRIES})" in " ".join(trials_cli.build_parser().format_help().split())

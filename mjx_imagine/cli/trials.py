@@ -332,13 +332,14 @@ def _sweep(args, argv, leave: contextlib.ExitStack) -> int:
                   f"{row['wall_seconds']:6.1f} wall s | elapsed {hms(elapsed)}, ETA {hms(eta)}",
                   file=sys.stderr, flush=True)
 
+        retries = RETRIES if args.retries is None else args.retries
+
         def on_retry(keys, attempt, failure):
             where = f" on {failure['node']}" if failure["node"] else ""
             runs = keys[0] if len(keys) == 1 else f"{len(keys)} runs ({keys[0]}, ...)"
             print(f"{runs}: attempt {attempt} failed{where} ({failure['error']}); trying again "
                   f"({attempt} of {retries} retries)", file=sys.stderr, flush=True)
 
-        retries = RETRIES if args.retries is None else args.retries
         def on_sigterm(*_):
             state["sigterm"] = True
             sys.exit(143)
