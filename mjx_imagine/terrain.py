@@ -171,12 +171,13 @@ GENERATORS: dict[str, Callable[..., Terrain]] = {
 }
 
 
-def check_length(kind: str, length: float) -> float:
-    """Raises TerrainError unless a `kind` course can be generated `length` m long."""
+def check_length(kind: str, length: float, what: str = "") -> float:
+    """Raises TerrainError (its line begun with `what`, e.g. the flag that set the length) unless a
+    `kind` course can be generated `length` m long."""
     lo = MIN_GENERATED[kind]
     if not lo <= length <= MAX_LENGTH:  # NaN fails too
         article = "an" if kind[0] in "aeiou" else "a"
-        raise TerrainError(f"{article} {kind} course must be {lo:g} to {MAX_LENGTH:g} m long, got {length:g} m"
+        raise TerrainError(f"{what}{article} {kind} course must be {lo:g} to {MAX_LENGTH:g} m long, got {length:g} m"
                            + (" (its obstacles lie between 1 m and 0.3 m before the finish)"
                               if lo > MIN_LENGTH and length < lo else ""))
     return length

@@ -1,6 +1,7 @@
 """The trials command: a tiny grid end to end, kill-and-resume, the report's statistics, bad input."""
 
 import csv
+import hashlib
 import json
 import shutil
 
@@ -14,7 +15,6 @@ from mjx_imagine.cli.trials import main
 from mjx_imagine.errors import InputError
 from mjx_imagine.io import repair_jsonl_tail
 from mjx_imagine.studies.trials import store
-from mjx_imagine.studies.trials.execute import sha256
 
 EXPECTED = expected_keys(2)
 
@@ -77,7 +77,7 @@ def test_every_search_of_a_trial_saw_the_same_terrain_file(tiny):
         assert len({r["terrain_sha256"] for r in mine}) == 1
         assert {r["algo"] for r in mine} == {"random", "de"}
         path = tiny / mine[0]["terrain_file"]
-        assert sha256(path) == mine[0]["terrain_sha256"]
+        assert hashlib.sha256(path.read_bytes()).hexdigest() == mine[0]["terrain_sha256"]
         assert terrain.load(path) == terrain.generate("flat", trial, length=1.5)
         for r in mine:
             record = json.loads((tiny / r["moves_file"]).read_text())

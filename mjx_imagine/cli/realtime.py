@@ -71,10 +71,7 @@ def main(argv=None) -> int:
         PlanConfig(generations=args.generations, population=args.population, backend=args.backend,
                    max_seconds=args.max_seconds)  # validates
         for kind in kinds:
-            try:
-                check_length(kind, args.length)
-            except InputError as e:
-                raise InputError(f"--length: {e}") from None
+            check_length(kind, args.length, what="--length: ")
         backend = imagine.resolve_backend(args.backend)
     say = None if args.quiet else stderr_progress
     realtime.study(out, terrains_=kinds, algos=algos, trials=args.trials, population=args.population,

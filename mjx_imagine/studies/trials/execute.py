@@ -17,10 +17,6 @@ from mjx_imagine.io import write_json
 from mjx_imagine.studies.trials.grid import FORMAT, Run, Sweep, terrain_path
 
 
-def sha256(path) -> str:
-    return hashlib.sha256(pathlib.Path(path).read_bytes()).hexdigest()
-
-
 def threads_per_run(workers: int, runs: int) -> int:
     """The CPU threads each run gets: the cores shared out among the runs in parallel."""
     return max(1, (os.cpu_count() or 1) // max(1, min(workers, runs or 1)))

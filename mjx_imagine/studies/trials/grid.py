@@ -115,10 +115,7 @@ class Sweep:
 
         if self.length is not None:
             for kind in self.terrains:
-                try:
-                    terrain.check_length(kind, self.length)
-                except InputError as e:
-                    raise InputError(f"--length: {e}") from None
+                terrain.check_length(kind, self.length, what="--length: ")
         for g, p in self.configs:
             for algo in self.algos:
                 try:
