@@ -1,0 +1,787 @@
+"""The fused imagination: one Warp kernel runs a whole imagined second of each robot, one thread per
+robot, its state in the thread's registers and local memory from the first step to the last.
+
+A step is MuJoCo's mj_step for the planar subset of model.py, in float32, in MuJoCo's order:
+kinematics, the mass matrix (composite rigid body: the bodies' masses and inertias seen through
+their centre-of-mass Jacobians, plus armature), the bias forces (recursive Newton-Euler with zero
+acceleration), the contacts (geometry.py) with their pyramidal rows, impedance and reference
+acceleration (MJX's constraint.py), actuators and passive damping, the Newton solver (MJX's
+solver.py, line search included), and the Euler step with implicit damping. The guards of
+physics/guards.py run after every step in their order (non-finite, speed, penetration, saturation),
+and a contact set fuller than the kernel's slots counts as non-finite, as the warp backend's full
+buffers do.
+
+`build(planar)` generates the kernel from a model's structure (model.Planar.structure): its bodies,
+joints and robot geoms are unrolled at code generation (wp.static), while the world's geoms, the
+contact parameters, gravity and the solver's effort are arrays read at run time. Warp compiles it
+once per structure (and caches the binary on disk): any course, gravity or friction runs on it.
+"""
+
+
+from typing import NamedTuple
+
+import numpy as np
+import warp as wp
+
+from mjx_imagine.physics.fused import geometry as geo
+from mjx_imagine.physics.fused.model import BOX, CAPSULE, HINGE, PLANE, SLIDE, SPHERE, Planar
+
+CONTACTS = 16  # contact slots per robot and step (4 pyramid rows each); a fuller step flags the robot
+MINVAL = 1e-15  # mujoco.mjMINVAL
+MINIMP, MAXIMP = 0.0001, 0.9999  # mujoco.mjMINIMP, mjMAXIMP
+EPS = float(np.finfo(np.float32).eps)
+MAX_SPEED = 50.0  # constants.MAX_SPEED (numbers, not imports: the kernel is generated code)
+MAXVAL = 1e10  # mujoco.mjMAXVAL: C MuJoCo resets a simulation whose qacc passes it
+PENETRATION = -0.05  # guards.PENETRATION_LIMIT
+SATURATION_SECONDS, SATURATION_TOLERANCE = 0.5, 1e-4  # guards'
+OK, NONFINITE, SPEED, PENETRATED, SATURATED = 0, 1, 2, 3, 4  # guards.REASONS
+
+# The run-time options (opt array): timestep, gravity x and z, impratio, tolerance, ls_tolerance.
+OPTIONS = 6
+
+_kernels: dict = {}
+
+
+class Kernels(NamedTuple):
+    rollout: object  # one imagined second of each robot (a thread each)
+    probe: object  # one step of each of n states, every stage written out (tests)
+
+
+def options(planar: Planar) -> np.ndarray:
+    return np.array([planar.timestep, *planar.gravity, planar.impratio, planar.tolerance,
+                     planar.ls_tolerance], np.float32)
+
+
+def build(planar: Planar, contacts: int = CONTACTS):
+    """The rollout kernel of planar's structure (cached per structure and slot count).
+
+    Launch over p threads with: qpos0, qvel0, warm0 (nv,) the start; rates (p, nu); world (nw, 8);
+    pair (ng, nw, PARAMS); opt (OPTIONS,); the steps per frame, frames, solver iterations and line
+    search iterations, and record (1: write every frame's qpos); outputs qpos, qvel, qacc_warmstart
+    (p, nv), code (p,) and frames (p, frames, nv) (one row when not recording)."""
+    key = (planar.structure, contacts, tuple(planar.body_pos.ravel()), tuple(planar.body_angle),
+           tuple(planar.body_mass), tuple(planar.body_com.ravel()), tuple(planar.body_inertia),
+           tuple(planar.body_invweight), tuple(planar.armature), tuple(planar.damping),
+           tuple(planar.geom_pos.ravel()), tuple(planar.geom_angle), tuple(planar.geom_size.ravel()),
+           tuple(planar.actuator.ravel()), tuple(planar.actuator_limited.ravel()),
+           tuple(q for js in planar.joints for *_, q in js),
+           tuple(float(v) for js in planar.joints for _, _, a, _, _ in js for v in a))
+    if key not in _kernels:
+        _kernels[key] = _generate(planar, contacts)
+    return _kernels[key]
+
+
+def _generate(planar: Planar, contacts: int):
+    wp.config.max_unroll = max(wp.config.max_unroll, 64)  # the static loops below must all unroll
+    NV, NB, NG, NU = planar.nv, planar.nb, planar.ng, planar.nu
+    NR = 4 * contacts
+    vec = wp.types.vector(length=NV, dtype=wp.float32)
+    mat = wp.types.matrix(shape=(NV, NV), dtype=wp.float32)
+    rows = wp.types.matrix(shape=(NR, NV), dtype=wp.float32)
+    rvec = wp.types.vector(length=NR, dtype=wp.float32)
+    cmat = wp.types.matrix(shape=(contacts, 8), dtype=wp.float32)
+    bvec = wp.types.vector(length=NB, dtype=wp.float32)
+    uvec = wp.types.vector(length=NU, dtype=wp.float32)
+    uint = wp.types.vector(length=NU, dtype=wp.int32)
+
+    parent = list(planar.parent)
+    bpos = [tuple(map(float, p)) for p in planar.body_pos]
+    bcos = [float(np.cos(a)) for a in planar.body_angle]
+    bsin = [float(np.sin(a)) for a in planar.body_angle]
+    mass = [float(v) for v in planar.body_mass]
+    com = [tuple(map(float, p)) for p in planar.body_com]
+    inertia = [float(v) for v in planar.body_inertia]
+    invweight = [float(v) for v in planar.body_invweight]
+    # Joints flattened in body order: (body, kind, dof, a0, a1, sign, qpos0).
+    joints = [(b, k, d, float(a[0]), float(a[1]), float(s), float(q0))
+              for b, js in enumerate(planar.joints) for k, d, a, s, q0 in js]
+    NJ = len(joints)
+    jbody = [j[0] for j in joints]
+    jkind = [j[1] for j in joints]
+    jdof = [j[2] for j in joints]
+    ja0 = [j[3] for j in joints]
+    ja1 = [j[4] for j in joints]
+    jsign = [j[5] for j in joints]
+    jq0 = [j[6] for j in joints]
+    dof_kind = [0] * NV
+    dof_sign = [0.0] * NV
+    for _, k, d, _, _, s, _ in joints:
+        dof_kind[d], dof_sign[d] = k, s
+    in_chain = [[d in planar.chain[b] for d in range(NV)] for b in range(NB)]
+    armature = [float(v) for v in planar.armature]
+    damping = [float(v) for v in planar.damping]
+    gbody = list(planar.geom_body)
+    gkind = list(planar.geom_kind)
+    gpos = [tuple(map(float, p)) for p in planar.geom_pos]
+    gcos = [float(np.cos(a)) for a in planar.geom_angle]
+    gsin = [float(np.sin(a)) for a in planar.geom_angle]
+    gsize = [tuple(map(float, s)) for s in planar.geom_size]
+    adof = list(planar.actuator_dof)
+    act = [tuple(map(float, a)) for a in planar.actuator]
+    ctrl_limited = [bool(v) for v in planar.actuator_limited[:, 0]]
+    force_limited = [bool(v) for v in planar.actuator_limited[:, 1]]
+    chassis = planar.qpos_chassis
+
+    @wp.func
+    def cholesky_solve(a: mat, b: vec):
+        """x with a x = b, a symmetric positive definite (a Cholesky factor, written out)."""
+        L = mat()
+        for j in range(wp.static(NV)):
+            s = a[j, j]
+            for k in range(wp.static(j)):
+                s -= L[j, k] * L[j, k]
+            d = wp.sqrt(wp.max(s, 1e-30))
+            L[j, j] = d
+            for i in range(wp.static(j + 1), wp.static(NV)):
+                t = a[i, j]
+                for k in range(wp.static(j)):
+                    t -= L[i, k] * L[j, k]
+                L[i, j] = t / d
+        y = vec()
+        for i in range(wp.static(NV)):
+            t = b[i]
+            for k in range(wp.static(i)):
+                t -= L[i, k] * y[k]
+            y[i] = t / L[i, i]
+        x = vec()
+        for ii in range(wp.static(NV)):
+            i = wp.static(NV - 1 - ii)
+            t = y[i]
+            for k in range(wp.static(NV - ii), wp.static(NV)):
+                t -= L[k, i] * x[k]
+            x[i] = t / L[i, i]
+        return x
+
+    @wp.func
+    def ls_point(alpha: float, jaref: rvec, jv: rvec, q0: rvec, q1: rvec, q2: rvec, nrow: int,
+                 g0: float, g1: float, g2: float):
+        """MJX's _LSPoint.create for the pyramidal cone: (cost, first and second derivative) at alpha."""
+        t0 = g0
+        t1 = g1
+        t2 = g2
+        for r in range(nrow):
+            if jaref[r] + alpha * jv[r] < 0.0:
+                t0 += q0[r]
+                t1 += q1[r]
+                t2 += q2[r]
+        d1 = 2.0 * t2
+        if t2 == 0.0:
+            d1 += MINVAL
+        return alpha * alpha * t2 + alpha * t1 + t0, 2.0 * alpha * t2 + t1, d1
+
+    @wp.func
+    def in_bracket(x: float, y: float):
+        return (x < y and y < 0.0) or (x > y and y > 0.0)
+
+    @wp.func
+    def constraint(jaref: rvec, D: rvec, nrow: int, ma: vec, qfrc_smooth: vec, qacc: vec,
+                   qacc_smooth: vec, J: rows):
+        """MJX's _update_constraint, pyramidal: (efc_force, qfrc_constraint, cost, gauss, active)."""
+        force = rvec()
+        active = rvec()
+        cost = float(0.0)
+        qfrc = vec()
+        for r in range(nrow):
+            if jaref[r] < 0.0:
+                active[r] = 1.0
+                force[r] = -D[r] * jaref[r]
+                cost += 0.5 * D[r] * jaref[r] * jaref[r]
+                for j in range(wp.static(NV)):
+                    qfrc[j] += J[r, j] * force[r]
+        gauss = 0.5 * wp.dot(ma - qfrc_smooth, qacc - qacc_smooth)
+        return force, qfrc, cost + gauss, gauss, active
+
+    @wp.func
+    def newton_dir(M: mat, J: rows, D: rvec, active: rvec, nrow: int, grad: vec):
+        """H^-1 grad with H = M + J' diag(D active) J (MJX's _update_gradient for Newton)."""
+        H = M
+        for r in range(nrow):
+            if active[r] > 0.0:
+                for i in range(wp.static(NV)):
+                    w = D[r] * J[r, i]
+                    for k in range(wp.static(NV)):
+                        H[i, k] = H[i, k] + w * J[r, k]
+        return cholesky_solve(H, grad)
+
+    @wp.func
+    def mul(M: mat, v: vec):
+        out = vec()
+        for i in range(wp.static(NV)):
+            s = float(0.0)
+            for k in range(wp.static(NV)):
+                s += M[i, k] * v[k]
+            out[i] = s
+        return out
+
+    @wp.func
+    def jmul(J: rows, v: vec, nrow: int):
+        out = rvec()
+        for r in range(nrow):
+            s = float(0.0)
+            for k in range(wp.static(NV)):
+                s += J[r, k] * v[k]
+            out[r] = s
+        return out
+
+    @wp.func
+    def kbi(tc: float, dr: float, i0: float, i1: float, i2: float, i3: float, i4: float, pos: float,
+            dt: float):
+        """MJX's _kbi: stiffness, damping and impedance of a constraint row at violation pos."""
+        timeconst = wp.max(tc, 2.0 * dt)  # MuJoCo's refsafe
+        dmin = wp.clamp(i0, MINIMP, MAXIMP)
+        dmax = wp.clamp(i1, MINIMP, MAXIMP)
+        width = wp.max(MINVAL, i2)
+        mid = wp.clamp(i3, MINIMP, MAXIMP)
+        power = wp.max(1.0, i4)
+        k = 1.0 / (dmax * dmax * timeconst * timeconst * dr * dr)
+        b = 2.0 / (dmax * timeconst)
+        if tc <= 0.0:
+            k = -tc / (dmax * dmax)
+        if dr <= 0.0:
+            b = -dr / dmax
+        x = wp.abs(pos) / width
+        y = float(0.0)
+        if x < mid:
+            y = wp.pow(x, power) / wp.pow(mid, power - 1.0)
+        else:
+            y = 1.0 - wp.pow(1.0 - x, power) / wp.pow(1.0 - mid, power - 1.0)
+        imp = wp.clamp(dmin + y * (dmax - dmin), dmin, dmax)
+        if x > 1.0:
+            imp = dmax
+        return k, b, imp
+
+    @wp.func
+    def step(qpos: vec, qvel: vec, warm: vec, ctrl: uvec, world: wp.array2d(dtype=wp.float32),
+             pair: wp.array3d(dtype=wp.float32), dt: float, grav: wp.vec2, impratio: float, tolerance: float,
+             ls_tolerance: float, iterations: int, ls_iterations: int):
+        """One mj_step: (qpos, qvel, warm start, actuator forces, deepest contact, contact overflow,
+        qacc past MuJoCo's limit, then the stages: M, bias, qfrc_smooth, qfrc_constraint, qacc, the
+        contact count and the contacts (dist, x, y, z, normal x, y, z, 0 per row))."""
+        nw = world.shape[0]
+        cons = cmat()
+        # ---- kinematics: each body's origin, turn, angular rate, origin velocity and the
+        # origin's acceleration at zero qacc; each dof's world axis (slide) or anchor (hinge)
+        ox = bvec()
+        oz = bvec()
+        bc = bvec()
+        bs = bvec()
+        om = bvec()
+        vx = bvec()
+        vz = bvec()
+        ax = bvec()
+        az = bvec()
+        th = bvec()
+        dpx = vec()
+        dpz = vec()
+        for b in range(wp.static(NB)):
+            o = wp.vec2(0.0, 0.0)
+            t = float(0.0)
+            w = float(0.0)
+            v = wp.vec2(0.0, 0.0)
+            acc = wp.vec2(0.0, 0.0)
+            if wp.static(parent[b] >= 0):
+                pb = wp.static(max(parent[b], 0))
+                o = wp.vec2(ox[pb], oz[pb])
+                t = th[pb]
+                w = om[pb]
+                v = wp.vec2(vx[pb], vz[pb])
+                acc = wp.vec2(ax[pb], az[pb])
+            d = geo.rot(wp.cos(t), wp.sin(t), wp.vec2(wp.static(bpos[b][0]), wp.static(bpos[b][1])))
+            o = o + d
+            v = v + w * geo.perp(d)
+            acc = acc - w * w * d
+            t = t + wp.static(float(np.arctan2(bsin[b], bcos[b])))
+            for jj in range(wp.static(NJ)):
+                if wp.static(jbody[jj] == b):
+                    dof = wp.static(jdof[jj])
+                    q = qpos[dof] - wp.static(jq0[jj])
+                    qd = qvel[dof]
+                    if wp.static(jkind[jj] == SLIDE):
+                        u = geo.rot(wp.cos(t), wp.sin(t), wp.vec2(wp.static(ja0[jj]), wp.static(ja1[jj])))
+                        dpx[dof] = u[0]
+                        dpz[dof] = u[1]
+                        disp = u * q
+                        v = v + w * geo.perp(disp) + u * qd
+                        acc = acc - w * w * disp + 2.0 * w * qd * geo.perp(u)
+                        o = o + disp
+                    else:
+                        anchor = o + geo.rot(wp.cos(t), wp.sin(t),
+                                             wp.vec2(wp.static(ja0[jj]), wp.static(ja1[jj])))
+                        dpx[dof] = anchor[0]
+                        dpz[dof] = anchor[1]
+                        va = v + w * geo.perp(anchor - o)
+                        aa = acc - w * w * (anchor - o)
+                        t = t + wp.static(jsign[jj]) * q
+                        w = w + wp.static(jsign[jj]) * qd
+                        o_new = anchor - geo.rot(wp.cos(t), wp.sin(t),
+                                                 wp.vec2(wp.static(ja0[jj]), wp.static(ja1[jj])))
+                        v = va + w * geo.perp(o_new - anchor)
+                        acc = aa - w * w * (o_new - anchor)
+                        o = o_new
+            ox[b] = o[0]
+            oz[b] = o[1]
+            th[b] = t
+            bc[b] = wp.cos(t)
+            bs[b] = wp.sin(t)
+            om[b] = w
+            vx[b] = v[0]
+            vz[b] = v[1]
+            ax[b] = acc[0]
+            az[b] = acc[1]
+        # ---- mass matrix and bias forces, from each body's centre-of-mass Jacobian
+        M = mat()
+        bias = vec()
+        for b in range(wp.static(NB)):
+            o = wp.vec2(ox[b], oz[b])
+            rc = geo.rot(bc[b], bs[b], wp.vec2(wp.static(com[b][0]), wp.static(com[b][1])))
+            cm = o + rc
+            ac = wp.vec2(ax[b], az[b]) - om[b] * om[b] * rc - grav
+            jx = vec()
+            jz = vec()
+            jr = vec()
+            for j in range(wp.static(NV)):
+                if wp.static(in_chain[b][j]):
+                    if wp.static(dof_kind[j] == SLIDE):
+                        jx[j] = dpx[j]
+                        jz[j] = dpz[j]
+                    else:
+                        jx[j] = wp.static(dof_sign[j]) * (cm[1] - dpz[j])
+                        jz[j] = -wp.static(dof_sign[j]) * (cm[0] - dpx[j])
+                        jr[j] = wp.static(dof_sign[j])
+            for i in range(wp.static(NV)):
+                if wp.static(in_chain[b][i]):
+                    bias[i] = bias[i] + wp.static(mass[b]) * (jx[i] * ac[0] + jz[i] * ac[1])
+                    for k in range(wp.static(NV)):
+                        if wp.static(in_chain[b][k]):
+                            M[i, k] = M[i, k] + wp.static(mass[b]) * (jx[i] * jx[k] + jz[i] * jz[k]) \
+                                + wp.static(inertia[b]) * jr[i] * jr[k]
+        for j in range(wp.static(NV)):
+            M[j, j] = M[j, j] + wp.static(armature[j])
+        # ---- contacts and their pyramidal rows
+        J = rows()
+        D = rvec()
+        aref = rvec()
+        ncon = int(0)
+        deepest = float(0.0)
+        overflow = bool(False)
+        for g in range(wp.static(NG)):
+            b = wp.static(gbody[g])
+            gc = wp.vec2(ox[b], oz[b]) + geo.rot(bc[b], bs[b], wp.vec2(wp.static(gpos[g][0]),
+                                                                       wp.static(gpos[g][2])))
+            gcs = bc[b] * wp.static(gcos[g]) - bs[b] * wp.static(gsin[g])
+            gsn = bs[b] * wp.static(gcos[g]) + bc[b] * wp.static(gsin[g])
+            c3 = wp.vec3(gc[0], wp.static(gpos[g][1]), gc[1])
+            s3 = wp.vec3(wp.static(gsize[g][0]), wp.static(gsize[g][1]), wp.static(gsize[g][2]))
+            axis = wp.vec3(gsn, 0.0, gcs)  # the geom's local z in the world
+            for wi in range(nw):
+                bound = pair[g, wi, 10]
+                if bound < 0.0:
+                    continue
+                kind = int(world[wi, 0])
+                wc = wp.vec3(world[wi, 1], world[wi, 2], world[wi, 3])
+                wcos = wp.cos(world[wi, 4])
+                wsin = wp.sin(world[wi, 4])
+                ws = wp.vec3(world[wi, 5], world[wi, 6], world[wi, 7])
+                pn = wp.vec3(wsin, 0.0, wcos)  # a plane's normal, its local z
+                if kind == wp.static(PLANE):
+                    if wp.dot(c3 - wc, pn) > bound:
+                        continue
+                elif wp.length(c3 - wc) > bound:
+                    continue
+                A = wp.mat44()
+                B = wp.mat44()
+                ns = int(0)
+                robot_first = bool(False)  # the robot's geom is MuJoCo's geom 1 of the pair
+                if wp.static(gkind[g] == SPHERE):
+                    if kind == wp.static(PLANE):
+                        A, B, ns = geo.plane_sphere(wc, pn, c3, s3[0])
+                    elif kind == wp.static(SPHERE):
+                        A, B, ns = geo.sphere_sphere4(wc, ws[0], c3, s3[0])
+                    else:
+                        A, B, ns = geo.sphere_box(c3, s3[0], wc, wcos, wsin, ws)
+                        robot_first = bool(True)
+                elif wp.static(gkind[g] == CAPSULE):
+                    if kind == wp.static(PLANE):
+                        A, B, ns = geo.plane_capsule(wc, pn, c3, axis, s3[0], s3[1])
+                    elif kind == wp.static(SPHERE):
+                        A, B, ns = geo.sphere_capsule(wc, ws[0], c3, axis, s3[0], s3[1])
+                    else:
+                        A, B, ns = geo.capsule_box(c3, gcs, gsn, s3[0], s3[1], wc, wcos, wsin, ws)
+                        robot_first = bool(True)
+                else:
+                    if kind == wp.static(PLANE):
+                        A, B, ns = geo.plane_box(wc, pn, c3, gcs, gsn, s3)
+                    elif kind == wp.static(SPHERE):
+                        A, B, ns = geo.sphere_box(wc, ws[0], c3, gcs, gsn, s3)
+                    else:
+                        A, B, ns = geo.box_box(wc, wcos, wsin, ws, c3, gcs, gsn, s3)
+                sgn = float(1.0)
+                if robot_first:
+                    sgn = -1.0
+                margin = pair[g, wi, 9]
+                for slot in range(ns):
+                    dist = A[slot, 0]
+                    if dist > margin:
+                        continue
+                    deepest = wp.min(deepest, dist)
+                    if ncon >= wp.static(contacts):
+                        overflow = bool(True)
+                        continue
+                    n = wp.vec3(B[slot, 0], B[slot, 1], B[slot, 2])
+                    # The contact frame as MJX's math.make_frame builds it.
+                    t1 = wp.vec3(0.0, 1.0, 0.0)
+                    if not (n[1] > -0.5 and n[1] < 0.5):
+                        t1 = wp.vec3(0.0, 0.0, 1.0)
+                    t1 = wp.normalize(t1 - n * wp.dot(n, t1))
+                    t2 = wp.cross(n, t1)
+                    px = A[slot, 1]
+                    pz = A[slot, 3]
+                    jx = vec()
+                    jz = vec()
+                    for j in range(wp.static(NV)):
+                        if wp.static(in_chain[gbody[g]][j]):
+                            if wp.static(dof_kind[j] == SLIDE):
+                                jx[j] = dpx[j]
+                                jz[j] = dpz[j]
+                            else:
+                                jx[j] = wp.static(dof_sign[j]) * (pz - dpz[j])
+                                jz[j] = -wp.static(dof_sign[j]) * (px - dpx[j])
+                    mu = pair[g, wi, 0]
+                    pos = dist - pair[g, wi, 8]
+                    kk, bb, imp = kbi(pair[g, wi, 1], pair[g, wi, 2], pair[g, wi, 3], pair[g, wi, 4],
+                                      pair[g, wi, 5], pair[g, wi, 6], pair[g, wi, 7], pos, dt)
+                    iw = wp.static(invweight[gbody[g]])
+                    iw = (iw + mu * mu * iw) * 2.0 * mu * mu / impratio
+                    R = wp.max(iw * (1.0 - imp) / imp, MINVAL)
+                    for e in range(4):
+                        tv = t1
+                        if e >= 2:
+                            tv = t2
+                        f = mu
+                        if e % 2 == 1:
+                            f = -mu
+                        dirx = n[0] + f * tv[0]
+                        dirz = n[2] + f * tv[2]
+                        ri = 4 * ncon + e
+                        jvel = float(0.0)
+                        for j in range(wp.static(NV)):
+                            val = sgn * (dirx * jx[j] + dirz * jz[j])
+                            J[ri, j] = val
+                            jvel += val * qvel[j]
+                        D[ri] = 1.0 / R
+                        aref[ri] = -bb * jvel - kk * imp * pos
+                    cons[ncon, 0] = dist
+                    cons[ncon, 1] = A[slot, 1]
+                    cons[ncon, 2] = A[slot, 2]
+                    cons[ncon, 3] = A[slot, 3]
+                    cons[ncon, 4] = n[0]
+                    cons[ncon, 5] = n[1]
+                    cons[ncon, 6] = n[2]
+                    ncon += 1
+        nrow = 4 * ncon
+        # ---- actuators, passive damping: the smooth force
+        qfrc_smooth = vec()
+        force = uvec()
+        for j in range(wp.static(NV)):
+            qfrc_smooth[j] = -bias[j] - wp.static(damping[j]) * qvel[j]
+        for a in range(wp.static(NU)):
+            dof = wp.static(adof[a])
+            gear = wp.static(act[a][0])
+            f = wp.static(act[a][1]) * ctrl[a] + wp.static(act[a][2]) \
+                + wp.static(act[a][3]) * gear * qpos[dof] + wp.static(act[a][4]) * gear * qvel[dof]
+            if wp.static(force_limited[a]):
+                f = wp.clamp(f, wp.static(act[a][7]), wp.static(act[a][8]))
+            force[a] = f
+            qfrc_smooth[dof] = qfrc_smooth[dof] + gear * f
+        qacc_smooth = cholesky_solve(M, qfrc_smooth)
+        # ---- the Newton solver (MJX's solve): warm start, then iterations of line search
+        trace = float(0.0)
+        for j in range(wp.static(NV)):
+            trace += M[j, j]
+        trace = wp.max(trace, MINVAL)
+        qacc = qacc_smooth
+        if nrow > 0:
+            jw = jmul(J, warm, nrow) - aref
+            js = jmul(J, qacc_smooth, nrow) - aref
+            fw, qw, cw, gw, aw = constraint(jw, D, nrow, mul(M, warm), qfrc_smooth, warm, qacc_smooth, J)
+            fs, qs, cs, gs, as_ = constraint(js, D, nrow, mul(M, qacc_smooth), qfrc_smooth, qacc_smooth,
+                                             qacc_smooth, J)
+            if cw < cs:
+                qacc = warm
+        jaref = jmul(J, qacc, nrow) - aref
+        ma = mul(M, qacc)
+        efc, qfrc_c, cost, gauss, active = constraint(jaref, D, nrow, ma, qfrc_smooth, qacc, qacc_smooth, J)
+        prev_cost = float(1e30)
+        grad = ma - qfrc_smooth - qfrc_c
+        mgrad = newton_dir(M, J, D, active, nrow, grad)
+        search = -mgrad
+        it = int(0)
+        while it < iterations:
+            if iterations > 1:
+                improvement = (prev_cost - cost) / trace
+                gnorm = wp.length(grad) / trace
+                if improvement < tolerance or gnorm < tolerance:
+                    break
+            # line search (MJX's _linesearch)
+            smag = wp.length(search) * trace
+            gtol = tolerance * ls_tolerance * smag
+            mv = mul(M, search)
+            jv = jmul(J, search, nrow)
+            g0 = gauss
+            g1 = wp.dot(search, ma) - wp.dot(search, qfrc_smooth)
+            g2 = 0.5 * wp.dot(search, mv)
+            q0 = rvec()
+            q1 = rvec()
+            q2 = rvec()
+            for r in range(nrow):
+                q0[r] = 0.5 * jaref[r] * jaref[r] * D[r]
+                q1[r] = jv[r] * jaref[r] * D[r]
+                q2[r] = 0.5 * jv[r] * jv[r] * D[r]
+            p0c, p0d0, p0d1 = ls_point(0.0, jaref, jv, q0, q1, q2, nrow, g0, g1, g2)
+            rows0 = wp.max(p0c - g0, 0.0)
+            rows2 = wp.max(0.5 * p0d1 - g2, 0.0)
+            dmag = 2.0 * wp.sqrt(rows0 * rows2) + wp.abs(g1)
+            gacc = wp.max(gtol, 8.0 * EPS * dmag)
+            la = 0.0 - p0d0 / p0d1
+            lc, ld0, ld1 = ls_point(la, jaref, jv, q0, q1, q2, nrow, g0, g1, g2)
+            ha = float(0.0)
+            hc = p0c
+            hd0 = p0d0
+            hd1 = p0d1
+            if not (ld0 < p0d0):
+                ha = la
+                hc = lc
+                hd0 = ld0
+                hd1 = ld1
+                la = 0.0
+                lc = p0c
+                ld0 = p0d0
+                ld1 = p0d1
+            swap = bool(True)
+            lsit = int(0)
+            while lsit < ls_iterations and swap:
+                if (wp.abs(ld0) < gacc and lc < p0c) or (wp.abs(hd0) < gacc and hc < p0c):
+                    break
+                a1 = la - ld0 / ld1
+                c1, e1, f1 = ls_point(a1, jaref, jv, q0, q1, q2, nrow, g0, g1, g2)
+                a2 = ha - hd0 / hd1
+                c2, e2, f2 = ls_point(a2, jaref, jv, q0, q1, q2, nrow, g0, g1, g2)
+                a3 = 0.5 * (la + ha)
+                c3_, e3, f3 = ls_point(a3, jaref, jv, q0, q1, q2, nrow, g0, g1, g2)
+                sw1 = in_bracket(ld0, e1)
+                if sw1:
+                    la = a1
+                    lc = c1
+                    ld0 = e1
+                    ld1 = f1
+                sw2 = in_bracket(ld0, e3)
+                if sw2:
+                    la = a3
+                    lc = c3_
+                    ld0 = e3
+                    ld1 = f3
+                sw3 = in_bracket(ld0, e2)
+                if sw3:
+                    la = a2
+                    lc = c2
+                    ld0 = e2
+                    ld1 = f2
+                sw4 = in_bracket(hd0, e2) or (hd0 < 0.0 and e2 > 0.0)
+                if sw4:
+                    ha = a2
+                    hc = c2
+                    hd0 = e2
+                    hd1 = f2
+                sw5 = in_bracket(hd0, e3)
+                if sw5:
+                    ha = a3
+                    hc = c3_
+                    hd0 = e3
+                    hd1 = f3
+                sw6 = in_bracket(hd0, e1)
+                if sw6:
+                    ha = a1
+                    hc = c1
+                    hd0 = e1
+                    hd1 = f1
+                swap = sw1 or sw2 or sw3 or sw4 or sw5 or sw6
+                # a converged candidate ends the search (the cheapest of them)
+                best = float(1e30)
+                ba = float(0.0)
+                bc_ = float(0.0)
+                bd0 = float(0.0)
+                bd1 = float(0.0)
+                found = bool(False)
+                if wp.abs(e1) < gacc and c1 < p0c and c1 < best:
+                    best = c1
+                    ba = a1
+                    bc_ = c1
+                    bd0 = e1
+                    bd1 = f1
+                    found = bool(True)
+                if wp.abs(e2) < gacc and c2 < p0c and c2 < best:
+                    best = c2
+                    ba = a2
+                    bc_ = c2
+                    bd0 = e2
+                    bd1 = f2
+                    found = bool(True)
+                if wp.abs(e3) < gacc and c3_ < p0c and c3_ < best:
+                    best = c3_
+                    ba = a3
+                    bc_ = c3_
+                    bd0 = e3
+                    bd1 = f3
+                    found = bool(True)
+                if found:
+                    la = ba
+                    lc = bc_
+                    ld0 = bd0
+                    ld1 = bd1
+                    ha = ba
+                    hc = bc_
+                    hd0 = bd0
+                    hd1 = bd1
+                    swap = bool(False)
+                lsit += 1
+            if lc < p0c or hc < p0c:
+                alpha = ha
+                if lc < hc:
+                    alpha = la
+                qacc = qacc + search * alpha
+                ma = ma + mv * alpha
+                for r in range(nrow):
+                    jaref[r] = jaref[r] + jv[r] * alpha
+            prev_cost = cost
+            efc, qfrc_c, cost, gauss, active = constraint(jaref, D, nrow, ma, qfrc_smooth, qacc,
+                                                          qacc_smooth, J)
+            grad = ma - qfrc_smooth - qfrc_c
+            mgrad = newton_dir(M, J, D, active, nrow, grad)
+            search = -mgrad
+            it += 1
+        # ---- Euler, damping implicit: (M + h B) qacc' = qfrc_smooth + qfrc_constraint
+        Mh = M
+        for j in range(wp.static(NV)):
+            Mh[j, j] = Mh[j, j] + dt * wp.static(damping[j])
+        qacc_e = cholesky_solve(Mh, qfrc_smooth + qfrc_c)
+        bad = bool(False)
+        for j in range(wp.static(NV)):
+            if not (wp.abs(qacc[j]) <= MAXVAL):
+                bad = bool(True)
+        qvel = qvel + qacc_e * dt
+        qpos = qpos + qvel * dt
+        warm = qacc
+        return qpos, qvel, warm, force, deepest, overflow, bad, M, bias, qfrc_smooth, qfrc_c, qacc, ncon, cons
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def rollout(qpos0: wp.array(dtype=wp.float32), qvel0: wp.array(dtype=wp.float32),
+                warm0: wp.array(dtype=wp.float32), rates: wp.array2d(dtype=wp.float32),
+                world: wp.array2d(dtype=wp.float32), pair: wp.array3d(dtype=wp.float32),
+                opt: wp.array(dtype=wp.float32), steps_per_frame: int, frames: int, iterations: int,
+                ls_iterations: int, record: int,
+                qpos_out: wp.array2d(dtype=wp.float32), qvel_out: wp.array2d(dtype=wp.float32),
+                warm_out: wp.array2d(dtype=wp.float32), code_out: wp.array(dtype=wp.int32),
+                frames_out: wp.array3d(dtype=wp.float32)):
+        tid = wp.tid()
+        dt = opt[0]
+        grav = wp.vec2(opt[1], opt[2])
+        impratio = opt[3]
+        tolerance = opt[4]
+        ls_tolerance = opt[5]
+        qpos = vec()
+        qvel = vec()
+        warm = vec()
+        for j in range(wp.static(NV)):
+            qpos[j] = qpos0[j]
+            qvel[j] = qvel0[j]
+            warm[j] = warm0[j]
+        ctrl = uvec()
+        for a in range(wp.static(NU)):
+            c = rates[tid, a]
+            if wp.static(ctrl_limited[a]):
+                c = wp.clamp(c, wp.static(act[a][5]), wp.static(act[a][6]))
+            ctrl[a] = c
+        saturated = uint()
+        code = int(0)
+        for frame in range(frames):
+            for sub in range(steps_per_frame):
+                qpos, qvel, warm, force, deepest, overflow, bad, M, bias, qfrc_smooth, qfrc_c, qacc, ncon, cons = step(
+                    qpos, qvel, warm, ctrl, world, pair, dt, grav, impratio, tolerance, ls_tolerance, iterations,
+                    ls_iterations)
+                # ---- the guards, in their order
+                if code == OK:
+                    speed = float(0.0)
+                    finite = not bad
+                    for j in range(wp.static(NV)):
+                        if not (wp.abs(qpos[j]) < 1e30 and wp.abs(qvel[j]) < 1e30):
+                            finite = bool(False)
+                        speed = wp.max(speed, wp.abs(qvel[j]))
+                    steps_too_long = bool(False)
+                    for a in range(wp.static(NU)):
+                        if wp.static(force_limited[a]):
+                            lo = wp.static(act[a][7])
+                            hi = wp.static(act[a][8])
+                            tol = wp.static(SATURATION_TOLERANCE * max(abs(act[a][7]), abs(act[a][8])))
+                            if force[a] >= hi - tol or force[a] <= lo + tol:
+                                saturated[a] = saturated[a] + 1
+                            else:
+                                saturated[a] = 0
+                            if float(saturated[a]) * dt > SATURATION_SECONDS:
+                                steps_too_long = bool(True)
+                    if not finite or overflow:
+                        code = NONFINITE
+                    elif speed > MAX_SPEED:
+                        code = SPEED
+                    elif deepest < PENETRATION:
+                        code = PENETRATED
+                    elif steps_too_long:
+                        code = SATURATED
+            if record != 0:
+                for j in range(wp.static(NV)):
+                    frames_out[tid, frame, j] = qpos[j]
+        for j in range(wp.static(NV)):
+            qpos_out[tid, j] = qpos[j]
+            qvel_out[tid, j] = qvel[j]
+            warm_out[tid, j] = warm[j]
+        code_out[tid] = code
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def probe(qpos0: wp.array2d(dtype=wp.float32), qvel0: wp.array2d(dtype=wp.float32),
+              warm0: wp.array2d(dtype=wp.float32), ctrl0: wp.array2d(dtype=wp.float32),
+              world: wp.array2d(dtype=wp.float32), pair: wp.array3d(dtype=wp.float32),
+              opt: wp.array(dtype=wp.float32), iterations: int, ls_iterations: int,
+              m_out: wp.array3d(dtype=wp.float32), bias_out: wp.array2d(dtype=wp.float32),
+              smooth_out: wp.array2d(dtype=wp.float32), constraint_out: wp.array2d(dtype=wp.float32),
+              qacc_out: wp.array2d(dtype=wp.float32), qpos_out: wp.array2d(dtype=wp.float32),
+              qvel_out: wp.array2d(dtype=wp.float32), ncon_out: wp.array(dtype=wp.int32),
+              contact_out: wp.array3d(dtype=wp.float32)):
+        """One step of each of n states (one a thread), every stage written out, for the tests."""
+        tid = wp.tid()
+        qpos = vec()
+        qvel = vec()
+        warm = vec()
+        for j in range(wp.static(NV)):
+            qpos[j] = qpos0[tid, j]
+            qvel[j] = qvel0[tid, j]
+            warm[j] = warm0[tid, j]
+        ctrl = uvec()
+        for a in range(wp.static(NU)):
+            ctrl[a] = ctrl0[tid, a]
+        qpos, qvel, warm, force, deepest, overflow, bad, M, bias, qfrc_smooth, qfrc_c, qacc, ncon, cons = step(
+            qpos, qvel, warm, ctrl, world, pair, opt[0], wp.vec2(opt[1], opt[2]), opt[3], opt[4], opt[5],
+            iterations, ls_iterations)
+        for i in range(wp.static(NV)):
+            for k in range(wp.static(NV)):
+                m_out[tid, i, k] = M[i, k]
+            bias_out[tid, i] = bias[i]
+            smooth_out[tid, i] = qfrc_smooth[i]
+            constraint_out[tid, i] = qfrc_c[i]
+            qacc_out[tid, i] = qacc[i]
+            qpos_out[tid, i] = qpos[i]
+            qvel_out[tid, i] = qvel[i]
+        ncon_out[tid] = ncon
+        for c in range(ncon):
+            for k in range(8):
+                contact_out[tid, c, k] = cons[c, k]
+
+    return Kernels(rollout, probe)
