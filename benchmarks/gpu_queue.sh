@@ -4,7 +4,7 @@
 # one that fails or overruns costs only itself. Logs and JSON rows go to $OUT/r/, packed as
 # $OUT/PART.tgz after each part (the device tool returns few files). A short table is printed last.
 #
-#   bash benchmarks/gpu_queue.sh PART [PART ...]   PART: smoke | solver | profile | cycle | caps | baseline | latency | grid | warp
+#   bash benchmarks/gpu_queue.sh PART [PART ...]   PART: smoke | solver | profile | cycle | caps | baseline | latency | grid | warp | fused
 #
 #   smoke     does the imagination compile? (An H200 call of 2026-12-17, jax 0.11.2 and
 #             mujoco-mjx 4.1.0, aborted in XLA's GEMM-fusion pass compiling the default of that
@@ -34,9 +34,12 @@
 #   warp      the warp backend (MJX's Warp implementation) beside the mjx backend (warp_throughput.py),
 #             rectangles, p = 4,096 and 16,384, ranked against C MuJoCo on 4,096 candidates
 #             (no recompile); the planning cycle on both; warp's cost against course length
+#   fused     the fused backend (one Warp kernel per imagined second, a thread a robot): rollout
+#             throughput and the g = 4 cycle on rectangles at p = 32 to 65,536, beside mjx at p = 30
+#             and 4,096 in the same call, and the other four courses at 4,096 (needs warp-lang, as warp)
 #
 # CALL_S=N: the call's whole time; the grid then stops in time for the tables and the tarball.
-# Sizes can be shrunk for a dry run on a CPU: P_SMOKE, P_CYCLE, P_LARGE, P_BASE, P_MJX, P_SMALL, P_PROFILE, REPEATS.
+# Sizes can be shrunk for a dry run on a CPU: P_SMOKE, P_CYCLE, P_LARGE, P_BASE, P_MJX, P_SMALL, P_FUSED, P_PROFILE, REPEATS.
 #
 # On an offline GPU machine without mujoco: fetch the wheels here first
 # (../shared/device/wheels.sh pymunk cffi pycparser, into .whl/), carry .whl, and begin the command with
@@ -50,11 +53,11 @@
 # stay between calls; it is given back after 30 s idle), and unpack with:
 #   cat .warp/a/* .warp/b/* | xz -d | tar x -C /tmp/site
 set -uo pipefail
-[ $# -ge 1 ] || { echo "usage: gpu_queue.sh smoke|solver|profile|cycle|caps|baseline|latency|grid|warp ..." >&2; exit 2; }
+[ $# -ge 1 ] || { echo "usage: gpu_queue.sh smoke|solver|profile|cycle|caps|baseline|latency|grid|warp|fused ..." >&2; exit 2; }
 for part in "$@"; do
   case "$part" in
-    smoke|solver|profile|cycle|caps|baseline|latency|grid|warp) ;;
-    *) echo "unknown part $part (choose smoke, solver, profile, cycle, caps, baseline, latency, grid or warp)" >&2; exit 2 ;;
+    smoke|solver|profile|cycle|caps|baseline|latency|grid|warp|fused) ;;
+    *) echo "unknown part $part (choose smoke, solver, profile, cycle, caps, baseline, latency, grid, warp or fused)" >&2; exit 2 ;;
   esac
 done
 out=${OUT:-/tmp/gpu_queue}
@@ -67,6 +70,7 @@ p_base=${P_BASE:-256,4096}
 p_mjx=${P_MJX:-4096,16384}
 p_large=${P_LARGE:-16384,65536}
 p_small=${P_SMALL:-30}
+p_fused=${P_FUSED:-32,256,4096,16384,65536}
 p_profile=${P_PROFILE:-30,4096,16384}
 repeats=${REPEATS:-3}
 grid_s=${GRID_S:-540}
@@ -161,6 +165,14 @@ case "$part" in
       --terrains rectangles --populations "$p_cycle" --cycle 4 --repeats "$repeats"
     run warp_length 120 "XLA_FLAGS=$xla" -- "$here/rollout_throughput.py" --backends warp \
       --terrains rectangles@10,rectangles@40,rectangles@160 --populations "${p_cycle##*,}" --repeats "$repeats"
+    ;;
+  fused)
+    run fused 200 "XLA_FLAGS=$xla" -- "$here/rollout_throughput.py" --backends fused \
+      --terrains rectangles --populations "$p_fused" --cycle 4 --repeats "$repeats"
+    run fused_small 120 "XLA_FLAGS=$xla" -- "$here/rollout_throughput.py" --backends fused,mjx \
+      --terrains rectangles --populations "$p_small,${p_cycle%%,*}" --cycle 4 --repeats "$repeats"
+    run fused_terrains 150 "XLA_FLAGS=$xla" -- "$here/rollout_throughput.py" --backends fused \
+      --terrains flat,spheres,staircase,alternator --populations "${p_cycle%%,*}" --cycle 4 --repeats "$repeats"
     ;;
   grid)
     [ -n "$call_s" ] && [ $((call_s - SECONDS - 30)) -lt "$grid_s" ] && grid_s=$((call_s - SECONDS - 30))

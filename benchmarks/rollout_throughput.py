@@ -6,7 +6,7 @@ For each row: compile seconds (first call minus a steady call), wall seconds per
 imagination (median of --repeats), physics steps per second and imagined robot-seconds per wall
 second (ISPS). With --raw, the cpu rows are paired with raw `mujoco.rollout` on the same model and
 threads, so the backend's overhead is visible. With --cycle G, a whole planning cycle of G
-generations (one jitted call on the mjx and warp backends) is timed too. Prints the versions and
+generations (one jitted call on the mjx, warp and fused backends) is timed too. Prints the versions and
 device first, a table last.
 """
 
@@ -51,7 +51,7 @@ def main(argv=None):
     ap.add_argument("--threads", type=int, default=None, help="cpu backend threads (default: all)")
     ap.add_argument("--raw", action="store_true", help="pair cpu rows with raw mujoco.rollout")
     ap.add_argument("--cycle", type=int, default=0,
-                    help="also time a planning cycle of G generations (mjx and warp backends)")
+                    help="also time a planning cycle of G generations (mjx, warp and fused backends)")
     ap.add_argument("--physics", type=csv(str), default=["default"],
                     help=f"imagination settings to compare: {SETTING_HELP}, e.g. default,0.005/4/4/16/24/capsule")
     ap.add_argument("--json", default=None, help="write the rows to this file")
@@ -93,7 +93,7 @@ def main(argv=None):
                 if backend == "cpu" and args.raw:
                     row["raw_isps"] = raw_rollout_isps(im, state, rates, args.repeats)
                     row["vs_raw"] = row["isps"] / row["raw_isps"]
-                if backend in ("mjx", "warp") and args.cycle:
+                if backend in ("mjx", "warp", "fused") and args.cycle:
                     row |= time_cycle(im, state, p, args.cycle)
                 emit(rows, row)
             im.close()

@@ -10,7 +10,7 @@ import math
 
 from mjx_imagine import constants
 
-BACKENDS = ("auto", "mjx", "warp", "cpu")
+BACKENDS = ("auto", "mjx", "warp", "cpu", "fused")
 ALGOS = ("random", "de", "pso")  # planning.search.SEARCHES, in this order
 
 CHASSIS_COLLIDERS = ("box", "capsule")

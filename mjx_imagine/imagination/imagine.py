@@ -10,11 +10,15 @@ Three backends share that signature:
 - warp: the same kernel on MJX's Warp implementation (MuJoCo Warp, the `warp` extra; a CUDA GPU for
   speed): the full course and every contact, no window and no caps, since Warp has a real
   broadphase; it ranks candidates nearest to C MuJoCo (benchmarks/RESULTS.md);
-- cpu: the same population through mujoco.rollout's thread pool on the float64 C engine (cpu.py).
+- cpu: the same population through mujoco.rollout's thread pool on the float64 C engine (cpu.py);
+- fused: the whole population's second as one Warp kernel, a thread a robot, MuJoCo's physics for
+  planar models written out (fused.py, physics/fused/): a CUDA GPU where Warp finds one, else Warp's
+  CPU device. The full course, every contact.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import os
 from typing import NamedTuple
 
@@ -59,6 +63,8 @@ def resolve_backend(backend: str) -> str:
         return "mjx" if jax.default_backend() != "cpu" else "cpu"
     if backend == "warp" and not mjx_model.import_mjx().warp.WARP_INSTALLED:
         raise InputError("the warp backend needs warp-lang: pip install -e '.[warp]' in the project")
+    if backend == "fused" and importlib.util.find_spec("warp") is None:
+        raise InputError("the fused backend needs warp-lang: pip install -e '.[warp]' in the project")
     return backend
 
 
@@ -108,9 +114,12 @@ class Imagination:
             # already skip distant pairs), so slots moved at run time would be culled wrongly.
             raise ValueError(f"obstacle windowing is for the mjx backend; the {self.backend} backend "
                              "has a broadphase")
-        if self.backend == "warp":
+        if self.backend in ("warp", "fused"):
             if devices not in (None, 1):
-                raise ValueError("the warp backend runs on one device")
+                raise ValueError(f"the {self.backend} backend runs on one device")
+        if self.backend == "fused":
+            self.model = world.imagination_model(terrain, physics)
+        elif self.backend == "warp":
             # With the guards' sensors: the first, a contact sensor, gives each world its deepest
             # contact (guards.penetration).
             self.model = world.compile_world(terrain, physics, guard_sensors=True)
@@ -132,6 +141,11 @@ class Imagination:
             self.sharding = kernel.population_sharding(devices)
             self.devices = 1 if self.sharding is None else self.sharding.mesh.size
             self.mx, self.template = self.place((self.mx, self.template))
+        elif self.backend == "fused":
+            from mjx_imagine.imagination.fused import Fused
+
+            self.devices = 1
+            self.fused = Fused(self.model)
         elif self.backend == "warp":
             import warp
 
@@ -155,6 +169,9 @@ class Imagination:
             return f"{jax.devices()[0].device_kind} x {self.devices}"
         if self.backend == "warp":
             return f"{jax.devices()[0].device_kind} x 1 (MuJoCo Warp)"
+        if self.backend == "fused":
+            d = self.fused.device
+            return f"{d.name} x 1 (fused Warp kernel)" if d.is_cuda else "cpu (fused Warp kernel, 1 thread)"
         return f"cpu ({self.nthread} threads)"
 
     def reput(self) -> None:
@@ -233,6 +250,8 @@ class Imagination:
             knobs.set_knobs(self.model, g, mu, nu)
             if self.backend == "warp":
                 self.reput()
+            elif self.backend == "fused":
+                self.fused.refresh(self.model)
         self.physics = physics
 
     def ensure_fluid(self) -> None:
@@ -261,6 +280,8 @@ class Imagination:
             qpos = np.asarray(out.qpos, np.float64)
             flagged = np.asarray(out.flagged)
             frames = None if out.frames is None else np.asarray(out.frames, np.float64)
+        elif self.backend == "fused":
+            qpos, flagged, frames = self.fused.imagine(state, rates, record, self.steps_per_frame)
         else:
             qpos, flagged, frames = self._imagine_cpu(state, rates, record)
         dx = qpos[:, 0] - state.qpos[0]

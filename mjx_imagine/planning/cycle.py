@@ -1,7 +1,7 @@
 """One planning cycle: g generations of p imagined robots from one real state, the fittest kept.
 
-On the mjx and warp backends the whole cycle is one jitted program over the rollout kernel; on the
-cpu backend each generation is one call of the imagination. Both draw the same keys in the same
+On the mjx and warp backends the whole cycle is one jitted program over the rollout kernel, on the
+fused backend one jitted program of g launches of the fused kernel; on the cpu backend each generation is one call of the imagination. Both draw the same keys in the same
 order (cycle_keys), so a search behaves alike on every backend.
 """
 
@@ -61,6 +61,29 @@ def plan_cycle_mjx(mx, d0, key, seeds, mask, algo: str, generations: int, popula
     return state.best_rates, state.best_fitness, history, state.population, rates[0], fitness[0]
 
 
+@functools.partial(jax.jit, static_argnames=("population_fn", "algo", "generations", "population",
+                                             "steps_per_frame"))
+def plan_cycle_fused(population_fn, args, key, seeds, mask, algo: str, generations: int, population: int,
+                     steps_per_frame: int):
+    """All g generations of one planning cycle as one jitted function on the fused backend: each
+    generation one launch of the fused kernel (population_fn: Fused.population, args: its arrays)."""
+    s = search.make(algo)
+    k_init, keys = cycle_keys(key, generations)
+    state = search.seed(s.init(k_init, population), seeds, mask)
+    x0 = args[0][0]
+
+    def generation(state, k):
+        k_ask, k_tell = jax.random.split(k)
+        rates, state = s.ask(k_ask, state)
+        qpos, code = population_fn(args, rates, steps_per_frame)
+        fitness = kernel.fitness_of(qpos[:, 0] - x0, code != 0)
+        state = s.tell(k_tell, rates, fitness, state)
+        return state, (state.best_fitness, rates, fitness)
+
+    state, (history, rates, fitness) = jax.lax.scan(generation, state, keys)
+    return state.best_rates, state.best_fitness, history, state.population, rates[0], fitness[0]
+
+
 @functools.lru_cache(maxsize=None)
 def _jitted(algo: str):
     s = search.make(algo)
@@ -88,6 +111,11 @@ def plan_cycle(imagination: Imagination, state: world.State, key, algo: str,
         key, padded, mask = imagination.place((key, padded, mask))
         out = plan_cycle_mjx(imagination.mx, d0, key, padded, mask, algo, generations, population,
                              imagination.steps_per_frame, imagination.options, imagination.sharding)
+        rates, fitness, history, last, first, first_fitness = (np.asarray(a, np.float64) for a in out)
+        return Cycle(rates, float(fitness), history, last, first, first_fitness)
+    if imagination.backend == "fused":
+        out = plan_cycle_fused(imagination.fused.population, imagination.fused.arguments(state), key, padded,
+                               mask, algo, generations, population, imagination.steps_per_frame)
         rates, fitness, history, last, first, first_fitness = (np.asarray(a, np.float64) for a in out)
         return Cycle(rates, float(fitness), history, last, first, first_fitness)
     init, ask, tell = _jitted(algo)

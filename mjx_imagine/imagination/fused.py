@@ -1,0 +1,113 @@
+"""The fused backend: the whole population's imagined second as one Warp kernel launch (one thread a
+robot, physics/fused/kernel.py), on a CUDA GPU where Warp finds one, else on Warp's CPU device.
+
+    fused = Fused(model)                      # refuses a model outside the planar subset (one line)
+    qpos, flagged, frames = fused.imagine(state, rates)
+
+`population` is the same launch as a JAX function (Warp's jax_kernel, an XLA custom call), so that
+the planning cycle stays one jitted program of g launches and the search's array work
+(planning/cycle.py). Warp compiles the kernel once per robot structure and keeps the binary in its
+kernel cache (~/.cache/warp), so a course, gravity or friction costs no compile.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import mujoco
+import numpy as np
+
+from mjx_imagine import world
+from mjx_imagine.errors import InputError
+from mjx_imagine.physics.fused import kernel as fkernel
+from mjx_imagine.physics.fused import model as fmodel
+
+
+def warp_device():
+    """Warp's device for the kernel: the first CUDA device, else the CPU."""
+    import warp as wp
+
+    return wp.get_device("cuda:0" if wp.is_cuda_available() else "cpu")
+
+
+class Fused:
+    """One imagination's fused kernel and its run-time data (world geoms, pair parameters, options)."""
+
+    def __init__(self, model: mujoco.MjModel):
+        import warp as wp
+
+        wp.config.quiet = True  # no banner on stdout when Warp starts
+        try:
+            self.planar = fmodel.read(model)
+        except fmodel.NotPlanar as e:
+            raise InputError(f"the fused backend cannot run this model: {e}") from None
+        self.device = warp_device()
+        self.kernels = fkernel.build(self.planar)
+        self._put()
+
+    def _put(self) -> None:
+        import warp as wp
+
+        p = self.planar
+        self.world = wp.array(p.world.astype(np.float32), device=self.device)
+        self.pair = wp.array(p.pair.astype(np.float32), device=self.device)
+        self.opt = wp.array(fkernel.options(p), device=self.device)
+
+    def refresh(self, model: mujoco.MjModel) -> None:
+        """The run-time data again after the model's gravity, friction or geoms changed (no compile
+        unless its structure changed)."""
+        self.planar = fmodel.read(model)
+        self.kernels = fkernel.build(self.planar)
+        self._put()
+
+    @property
+    def on_gpu(self) -> bool:
+        return self.device.is_cuda
+
+    def imagine(self, state: world.State, rates: np.ndarray, record: bool = False,
+                steps_per_frame: int = 1, iterations: int | None = None, ls_iterations: int | None = None):
+        """rates: (p, nu) held for one second from state -> (qpos (p, nq), flagged (p,), frames
+        (p, 50, nq) or None), float64 numpy."""
+        import warp as wp
+
+        p, nv = len(rates), self.planar.nv
+        d = self.device
+        frames = 50
+        out = [wp.empty((p, nv), dtype=wp.float32, device=d) for _ in range(3)]
+        code = wp.empty(p, dtype=wp.int32, device=d)
+        frames_out = wp.empty((p, frames, nv) if record else (1, 1, nv), dtype=wp.float32, device=d)
+        start = [wp.array(np.asarray(v, np.float32), device=d) for v in (state.qpos, state.qvel, state.qacc_warmstart)]
+        wp.launch(self.kernels.rollout, dim=p, device=d, inputs=[
+            *start, wp.array(np.asarray(rates, np.float32), device=d), self.world, self.pair, self.opt,
+            steps_per_frame, frames, iterations or self.planar.iterations,
+            ls_iterations or self.planar.ls_iterations, int(record)],
+            outputs=[*out, code, frames_out])
+        qpos = out[0].numpy().astype(np.float64)
+        flagged = code.numpy() != fkernel.OK
+        return qpos, flagged, frames_out.numpy().astype(np.float64) if record else None
+
+    @functools.cached_property
+    def _jax_rollout(self):
+        import warp as wp
+
+        return wp.jax_kernel(self.kernels.rollout, num_outputs=5)
+
+    def population(self, args, rates, steps_per_frame: int):
+        """The launch as a JAX function, for jitted programs: args = self.arguments(state);
+        rates (p, nu) float32 -> (qpos (p, nv), code (p,) int32)."""
+        qpos0, qvel0, warm0, world_, pair, opt = args
+        p, nv = rates.shape[0], self.planar.nv
+        qpos, _, _, code, _ = self._jax_rollout(
+            qpos0, qvel0, warm0, rates, world_, pair, opt, steps_per_frame, 50, self.planar.iterations,
+            self.planar.ls_iterations, 0, launch_dims=p,
+            output_dims={"qpos_out": (p, nv), "qvel_out": (p, nv), "warm_out": (p, nv), "code_out": p,
+                         "frames_out": (1, 1, nv)})
+        return qpos, code
+
+    def arguments(self, state: world.State):
+        """The JAX arrays population() reads: the start state and the run-time data."""
+        import jax.numpy as jnp
+
+        return (jnp.asarray(state.qpos, jnp.float32), jnp.asarray(state.qvel, jnp.float32),
+                jnp.asarray(state.qacc_warmstart, jnp.float32), jnp.asarray(self.planar.world, jnp.float32),
+                jnp.asarray(self.planar.pair, jnp.float32), jnp.asarray(fkernel.options(self.planar)))
