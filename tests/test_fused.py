@@ -1,0 +1,205 @@
+"""The fused backend against C MuJoCo, stage by stage, on Warp's CPU device: the model check, mass
+matrix and bias forces, contacts, constraint forces, one step, one second, the guards and a planning
+cycle. Float32 against float64: each tolerance below is the measured error with room, and says so."""
+
+import mujoco
+import numpy as np
+import pytest
+
+pytest.importorskip("warp")
+
+from mjx_imagine import terrain, world  # noqa: E402
+from mjx_imagine.config import IMAGINED  # noqa: E402
+from mjx_imagine.errors import InputError  # noqa: E402
+from mjx_imagine.imagination.imagine import Imagination  # noqa: E402
+from mjx_imagine.physics.fused import kernel as fkernel  # noqa: E402
+from mjx_imagine.physics.fused import model as fmodel  # noqa: E402
+
+KINDS = ("flat", "rectangles", "spheres", "staircase", "alternator")
+# Mass matrix and bias forces: float32 rounding, measured 4e-8 and 8e-8 relative to their largest entry.
+SMOOTH_RTOL = 1e-6
+CONTACT_ATOL = 2e-5  # m: contact depths and positions, measured 3e-6
+# The constraint force and qacc after 50 Newton iterations, relative to the largest entry (+1):
+# measured 1.2e-3 and 1.6e-2 on stiff contacts (float32 Newton steps on a float64 optimum).
+FORCE_RTOL = 5e-3
+QACC_RTOL = 5e-2
+# One step's qpos and qvel (the qacc error above times the 5 ms step): measured 7e-6 and 1.4e-3.
+QPOS_RTOL, QVEL_RTOL = 5e-5, 5e-3
+
+
+@pytest.fixture(scope="module")
+def rectangles():
+    return terrain.resolve("rectangles")
+
+
+def _poses(model, t, n, seed=0):
+    """n states of the robot among the course's obstacles: set down at random x, then moved for a
+    random number of steps with random rates (each a (qpos, qvel, warm start, ctrl))."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n):
+        if i % 8 == 0:
+            x = float(rng.uniform(0.5, t.length - 1))
+            d = world.start(model, x=x, lift=world.drop_lift(t, x))
+        d.ctrl[:] = rng.uniform(-6, 6, model.nu)
+        for _ in range(int(rng.integers(0, 150))):
+            mujoco.mj_step(model, d)
+        out.append((d.qpos.copy(), d.qvel.copy(), d.qacc_warmstart.copy(), d.ctrl.copy()))
+    return out
+
+
+def _probe(planar, kernels, states, iterations=50):
+    import warp as wp
+
+    n, nv = len(states), planar.nv
+    arr = lambda a: wp.array(np.ascontiguousarray(a, np.float32), device="cpu")  # noqa: E731
+    names = ("m", "bias", "smooth", "constraint", "qacc", "qpos", "qvel")
+    outs = [wp.zeros((n, nv, nv) if k == "m" else (n, nv), dtype=wp.float32, device="cpu") for k in names]
+    outs += [wp.zeros(n, dtype=wp.int32, device="cpu"), wp.zeros((n, fkernel.CONTACTS, 8), dtype=wp.float32, device="cpu")]
+    wp.launch(kernels.probe, dim=n, device="cpu", inputs=[
+        *(arr([s[i] for s in states]) for i in range(4)), arr(planar.world), arr(planar.pair),
+        arr(fkernel.options(planar)), iterations, iterations], outputs=outs)
+    return dict(zip(names + ("ncon", "contacts"), (o.numpy() for o in outs)))
+
+
+@pytest.fixture(scope="module")
+def stages(rectangles):
+    """One step of 48 poses among the rectangles, fused and C MuJoCo, the solvers run to convergence
+    (50 iterations each) so that both reach the same optimum."""
+    model = world.imagination_model(rectangles, IMAGINED)
+    model.opt.iterations = model.opt.ls_iterations = 50
+    planar = fmodel.read(model)
+    states = _poses(model, rectangles, 48)
+    return model, states, _probe(planar, fkernel.build(planar), states)
+
+
+def _c(model, state):
+    d = mujoco.MjData(model)
+    d.qpos[:], d.qvel[:], d.qacc_warmstart[:], d.ctrl[:] = state
+    mujoco.mj_forward(model, d)
+    return d
+
+
+def _rel(got, want):
+    return np.abs(got - want).max() / (1.0 + np.abs(want).max())
+
+
+def test_mass_matrix_and_bias_forces_are_c_mujocos(stages):
+    model, states, out = stages
+    for i, s in enumerate(states):
+        d = _c(model, s)
+        full = np.zeros((model.nv, model.nv))
+        mujoco.mj_fullM(model, d, full)
+        assert _rel(out["m"][i], full) < SMOOTH_RTOL
+        assert _rel(out["bias"][i], d.qfrc_bias) < SMOOTH_RTOL
+        assert _rel(out["smooth"][i], d.qfrc_smooth) < SMOOTH_RTOL
+
+
+def test_contacts_are_c_mujocos(stages):
+    model, states, out = stages
+    touching = 0
+    for i, s in enumerate(states):
+        d = _c(model, s)
+        want = sorted((c.dist, *c.pos) for c in d.contact[:d.ncon])
+        got = sorted(tuple(row[:4]) for row in out["contacts"][i][:out["ncon"][i]])
+        assert len(got) == len(want), (i, want, got)
+        if want:
+            np.testing.assert_allclose(got, want, atol=CONTACT_ATOL)
+        touching += len(want) > 0
+    assert touching > len(states) // 2  # the poses do touch the obstacles and the floor
+
+
+def test_constraint_forces_and_one_step_are_c_mujocos(stages):
+    model, states, out = stages
+    for i, s in enumerate(states):
+        d = _c(model, s)
+        assert _rel(out["constraint"][i], d.qfrc_constraint) < FORCE_RTOL
+        assert _rel(out["qacc"][i], d.qacc) < QACC_RTOL
+        mujoco.mj_step(model, d)
+        assert _rel(out["qpos"][i], d.qpos) < QPOS_RTOL
+        assert _rel(out["qvel"][i], d.qvel) < QVEL_RTOL
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_one_second_ranks_as_the_cpu_backend(kind):
+    """The ranking protocol of benchmarks/warp_throughput.py --check: 128 candidates from the settled
+    start and from a start among the obstacles; measured Spearman >= 0.99999, no regret, and the
+    largest |dx| difference 9 mm (staircase), the mean 0.05 mm or less."""
+    from scipy.stats import spearmanr
+
+    t = terrain.resolve(kind)
+    fused, cpu = Imagination(t, backend="fused"), Imagination(t, backend="cpu")
+    rates = np.random.default_rng(1).uniform(-6, 6, (128, 4))
+    try:
+        for x in (0.0, 2.5):
+            state = world.capture(world.start(cpu.model, x=x, lift=world.drop_lift(t, x)))
+            a, b = fused.imagine(state, rates), cpu.imagine(state, rates)
+            np.testing.assert_array_equal(a.flagged, b.flagged)
+            ok = ~a.flagged
+            assert spearmanr(a.dx[ok], b.dx[ok])[0] > 0.999
+            assert np.abs(a.dx[ok] - b.dx[ok]).max() < 0.02
+            assert np.abs(a.dx[ok] - b.dx[ok]).mean() < 1e-3
+            assert b.fitness.max() - b.fitness[np.argmax(a.fitness)] < 1e-3  # the pick's regret
+    finally:
+        cpu.close()
+
+
+def test_saturation_flags_as_on_the_cpu_backend():
+    """Weak motors pinned at their force limit for more than half a second: both backends flag the
+    same candidates (the guards' saturation rule), the fused one by its in-kernel counter."""
+    t = terrain.resolve("flat")
+    fused, cpu = Imagination(t, backend="fused"), Imagination(t, backend="cpu")
+    for im in (fused, cpu):
+        im.model.actuator_forcerange[:] = [-3.0, 3.0]
+    fused.fused.refresh(fused.model)  # the force range is in the kernel's code: a new kernel
+    rates = np.random.default_rng(2).uniform(-6, 6, (32, 4))
+    state = world.capture(world.start(cpu.model))
+    a, b = fused.imagine(state, rates), cpu.imagine(state, rates)
+    cpu.close()
+    assert b.flagged.sum() > 4  # weak enough that some motors stall
+    np.testing.assert_array_equal(a.flagged, b.flagged)
+
+
+def test_planning_cycle_is_one_program_picking_as_the_cpu_backend():
+    import jax
+
+    from mjx_imagine.planning.cycle import plan_cycle
+
+    t = terrain.resolve("spheres")
+    fused, cpu = Imagination(t, backend="fused"), Imagination(t, backend="cpu")
+    state = world.capture(world.start(cpu.model))
+    a = plan_cycle(fused, state, jax.random.key(0), "de", 3, 32)
+    b = plan_cycle(cpu, state, jax.random.key(0), "de", 3, 32)
+    cpu.close()
+    assert a.history.shape == (3,)
+    np.testing.assert_allclose(a.rates, b.rates, atol=1e-6)  # the same fittest found
+    assert abs(a.fitness - b.fitness) < 1e-3
+
+
+def _spec_model(xml_edit):
+    spec = world.build_spec(terrain.resolve("flat"), IMAGINED)
+    xml_edit(spec)
+    return spec.compile()
+
+
+@pytest.mark.parametrize("edit, words", [
+    (lambda s: setattr(s.option, "cone", mujoco.mjtCone.mjCONE_ELLIPTIC), "pyramidal friction cone only"),
+    (lambda s: setattr(s.option, "integrator", mujoco.mjtIntegrator.mjINT_RK4), "Euler only"),
+    (lambda s: setattr(s.option, "viscosity", 0.5), "fluid forces"),
+    (lambda s: setattr(s.joint("front_knee"), "axis", [1, 0, 0]), "joint front_knee turns out of the x-z plane"),
+    (lambda s: setattr(s.joint("front_knee"), "type", mujoco.mjtJoint.mjJNT_BALL), "ball or free joint"),
+    (lambda s: setattr(s.geom("chassis"), "type", mujoco.mjtGeom.mjGEOM_CYLINDER), "geom chassis is a cylinder"),
+    (lambda s: [s.delete(a) for a in list(s.actuators)], "no actuators"),
+    (lambda s: setattr(s.geom("front_L2"), "conaffinity", 1), "self-collision"),
+])
+def test_a_model_outside_the_subset_is_refused_in_one_line(edit, words):
+    with pytest.raises(fmodel.NotPlanar) as e:
+        fmodel.read(_spec_model(edit))
+    assert words in str(e.value) and "\n" not in str(e.value)
+
+
+def test_the_backend_refuses_a_model_outside_the_subset_as_input_error():
+    from mjx_imagine.config import Physics
+
+    with pytest.raises(InputError, match="fused backend cannot run this model: .*pyramidal"):
+        Imagination(terrain.resolve("flat"), Physics(cone="elliptic"), backend="fused")
