@@ -55,11 +55,13 @@ def _probe(planar, kernels, states, iterations=50):
     arr = lambda a: wp.array(np.ascontiguousarray(a, np.float32), device="cpu")  # noqa: E731
     names = ("m", "bias", "smooth", "constraint", "qacc", "qpos", "qvel")
     outs = [wp.zeros((n, nv, nv) if k == "m" else (n, nv), dtype=wp.float32, device="cpu") for k in names]
-    outs += [wp.zeros(n, dtype=wp.int32, device="cpu"), wp.zeros((n, fkernel.CONTACTS, 8), dtype=wp.float32, device="cpu")]
+    outs += [wp.zeros(n, dtype=wp.int32, device="cpu"), wp.zeros((n, fkernel.CONTACTS, 8), dtype=wp.float32, device="cpu"),
+             wp.zeros((n, fkernel.rows(), nv), dtype=wp.float32, device="cpu"),
+             wp.zeros((n, fkernel.ROW_VECTORS, fkernel.rows()), dtype=wp.float32, device="cpu")]
     wp.launch(kernels.probe, dim=n, device="cpu", inputs=[
         *(arr([s[i] for s in states]) for i in range(4)), arr(planar.world), arr(planar.pair),
         arr(fkernel.options(planar)), iterations, iterations], outputs=outs)
-    return dict(zip(names + ("ncon", "contacts"), (o.numpy() for o in outs)))
+    return dict(zip(names + ("ncon", "contacts"), (o.numpy() for o in outs[:-2])))
 
 
 @pytest.fixture(scope="module")

@@ -76,32 +76,44 @@ class Fused:
         out = [wp.empty((p, nv), dtype=wp.float32, device=d) for _ in range(3)]
         code = wp.empty(p, dtype=wp.int32, device=d)
         frames_out = wp.empty((p, frames, nv) if record else (1, 1, nv), dtype=wp.float32, device=d)
+        scratch = self.scratch(p)
         start = [wp.array(np.asarray(v, np.float32), device=d) for v in (state.qpos, state.qvel, state.qacc_warmstart)]
         wp.launch(self.kernels.rollout, dim=p, device=d, inputs=[
             *start, wp.array(np.asarray(rates, np.float32), device=d), self.world, self.pair, self.opt,
             steps_per_frame, frames, iterations or self.planar.iterations,
             ls_iterations or self.planar.ls_iterations, int(record)],
-            outputs=[*out, code, frames_out])
+            outputs=[*out, code, frames_out, *scratch])
         qpos = out[0].numpy().astype(np.float64)
         flagged = code.numpy() != fkernel.OK
         return qpos, flagged, frames_out.numpy().astype(np.float64) if record else None
+
+    def scratch(self, p: int):
+        """The constraint rows' scratch arrays for p robots (kept for the next call of that size)."""
+        import warp as wp
+
+        if getattr(self, "_scratch", (None,))[0] != p:
+            n = fkernel.rows()
+            self._scratch = (p, wp.empty((p, n, self.planar.nv), dtype=wp.float32, device=self.device),
+                             wp.empty((p, fkernel.ROW_VECTORS, n), dtype=wp.float32, device=self.device))
+        return self._scratch[1:]
 
     @functools.cached_property
     def _jax_rollout(self):
         import warp as wp
 
-        return wp.jax_kernel(self.kernels.rollout, num_outputs=5)
+        return wp.jax_kernel(self.kernels.rollout, num_outputs=7)
 
     def population(self, args, rates, steps_per_frame: int):
         """The launch as a JAX function, for jitted programs: args = self.arguments(state);
         rates (p, nu) float32 -> (qpos (p, nv), code (p,) int32)."""
         qpos0, qvel0, warm0, world_, pair, opt = args
         p, nv = rates.shape[0], self.planar.nv
-        qpos, _, _, code, _ = self._jax_rollout(
+        n = fkernel.rows()
+        qpos, _, _, code, *_ = self._jax_rollout(
             qpos0, qvel0, warm0, rates, world_, pair, opt, steps_per_frame, 50, self.planar.iterations,
             self.planar.ls_iterations, 0, launch_dims=p,
             output_dims={"qpos_out": (p, nv), "qvel_out": (p, nv), "warm_out": (p, nv), "code_out": p,
-                         "frames_out": (1, 1, nv)})
+                         "frames_out": (1, 1, nv), "J": (p, n, nv), "R": (p, fkernel.ROW_VECTORS, n)})
         return qpos, code
 
     def arguments(self, state: world.State):

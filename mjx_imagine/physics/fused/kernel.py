@@ -36,6 +36,10 @@ PENETRATION = -0.05  # guards.PENETRATION_LIMIT
 SATURATION_SECONDS, SATURATION_TOLERANCE = 0.5, 1e-4  # guards'
 OK, NONFINITE, SPEED, PENETRATED, SATURATED = 0, 1, 2, 3, 4  # guards.REASONS
 
+# The row vectors of the scratch array R (kernel.py's solver): slots of (p, ROW_VECTORS, rows).
+DIAG, AREF, JAREF, JV, Q0, Q1, Q2, FORCE, ACTIVE = range(9)
+ROW_VECTORS = 9
+
 # The run-time options (opt array): timestep, gravity x and z, impratio, tolerance, ls_tolerance.
 OPTIONS = 6
 
@@ -47,6 +51,11 @@ class Kernels(NamedTuple):
     probe: object  # one step of each of n states, every stage written out (tests)
 
 
+def rows(contacts: int = CONTACTS) -> int:
+    """Constraint rows a robot can hold: 4 pyramid edges a contact."""
+    return 4 * contacts
+
+
 def options(planar: Planar) -> np.ndarray:
     return np.array([planar.timestep, *planar.gravity, planar.impratio, planar.tolerance,
                      planar.ls_tolerance], np.float32)
@@ -55,10 +64,11 @@ def options(planar: Planar) -> np.ndarray:
 def build(planar: Planar, contacts: int = CONTACTS):
     """The rollout kernel of planar's structure (cached per structure and slot count).
 
-    Launch over p threads with: qpos0, qvel0, warm0 (nv,) the start; rates (p, nu); world (nw, 8);
+    Launch over p threads with: qpos0, qvel0, warm0 (nv,) the start; rates (p, nu); world (nw, 9);
     pair (ng, nw, PARAMS); opt (OPTIONS,); the steps per frame, frames, solver iterations and line
     search iterations, and record (1: write every frame's qpos); outputs qpos, qvel, qacc_warmstart
-    (p, nv), code (p,) and frames (p, frames, nv) (one row when not recording)."""
+    (p, nv), code (p,) and frames (p, frames, nv) (one row when not recording), then the scratch of
+    the constraint rows, J (p, rows(contacts), nv) and R (p, ROW_VECTORS, rows(contacts))."""
     key = (planar.structure, contacts, tuple(planar.body_pos.ravel()), tuple(planar.body_angle),
            tuple(planar.body_mass), tuple(planar.body_com.ravel()), tuple(planar.body_inertia),
            tuple(planar.body_invweight), tuple(planar.armature), tuple(planar.damping),
@@ -77,8 +87,6 @@ def _generate(planar: Planar, contacts: int):
     NR = 4 * contacts
     vec = wp.types.vector(length=NV, dtype=wp.float32)
     mat = wp.types.matrix(shape=(NV, NV), dtype=wp.float32)
-    rows = wp.types.matrix(shape=(NR, NV), dtype=wp.float32)
-    rvec = wp.types.vector(length=NR, dtype=wp.float32)
     cmat = wp.types.matrix(shape=(contacts, 8), dtype=wp.float32)
     bvec = wp.types.vector(length=NB, dtype=wp.float32)
     uvec = wp.types.vector(length=NU, dtype=wp.float32)
@@ -152,18 +160,22 @@ def _generate(planar: Planar, contacts: int):
             x[i] = t / L[i, i]
         return x
 
+    # The constraint rows live in two per-thread scratch arrays, not in the thread's registers: J
+    # (p, NR, NV) and the row vectors R (p, ROW_VECTORS, NR), slots D, AREF, JAREF, JV, Q0..Q2, FORCE,
+    # ACTIVE. Warp passes values to functions by copy, and a row matrix copied into every call of
+    # the line search cost 5x the step's arithmetic (measured on an H100); an array is a reference.
     @wp.func
-    def ls_point(alpha: float, jaref: rvec, jv: rvec, q0: rvec, q1: rvec, q2: rvec, nrow: int,
-                 g0: float, g1: float, g2: float):
+    def ls_point(alpha: float, R: wp.array3d(dtype=wp.float32), tid: int, nrow: int, g0: float, g1: float,
+                 g2: float):
         """MJX's _LSPoint.create for the pyramidal cone: (cost, first and second derivative) at alpha."""
         t0 = g0
         t1 = g1
         t2 = g2
         for r in range(nrow):
-            if jaref[r] + alpha * jv[r] < 0.0:
-                t0 += q0[r]
-                t1 += q1[r]
-                t2 += q2[r]
+            if R[tid, JAREF, r] + alpha * R[tid, JV, r] < 0.0:
+                t0 += R[tid, Q0, r]
+                t1 += R[tid, Q1, r]
+                t2 += R[tid, Q2, r]
         d1 = 2.0 * t2
         if t2 == 0.0:
             d1 += MINVAL
@@ -174,33 +186,40 @@ def _generate(planar: Planar, contacts: int):
         return (x < y and y < 0.0) or (x > y and y > 0.0)
 
     @wp.func
-    def constraint(jaref: rvec, D: rvec, nrow: int, ma: vec, qfrc_smooth: vec, qacc: vec,
-                   qacc_smooth: vec, J: rows):
-        """MJX's _update_constraint, pyramidal: (efc_force, qfrc_constraint, cost, gauss, active)."""
-        force = rvec()
-        active = rvec()
+    def constraint(J: wp.array3d(dtype=wp.float32), R: wp.array3d(dtype=wp.float32), tid: int, nrow: int,
+                   ma: vec, qfrc_smooth: vec, qacc: vec, qacc_smooth: vec):
+        """MJX's _update_constraint, pyramidal, from R's JAREF: FORCE and ACTIVE written, and
+        (qfrc_constraint, cost, gauss) returned."""
         cost = float(0.0)
         qfrc = vec()
         for r in range(nrow):
-            if jaref[r] < 0.0:
-                active[r] = 1.0
-                force[r] = -D[r] * jaref[r]
-                cost += 0.5 * D[r] * jaref[r] * jaref[r]
+            jaref = R[tid, JAREF, r]
+            if jaref < 0.0:
+                d = R[tid, DIAG, r]
+                f = -d * jaref
+                R[tid, ACTIVE, r] = 1.0
+                R[tid, FORCE, r] = f
+                cost += 0.5 * d * jaref * jaref
                 for j in range(wp.static(NV)):
-                    qfrc[j] += J[r, j] * force[r]
+                    qfrc[j] += J[tid, r, j] * f
+            else:
+                R[tid, ACTIVE, r] = 0.0
+                R[tid, FORCE, r] = 0.0
         gauss = 0.5 * wp.dot(ma - qfrc_smooth, qacc - qacc_smooth)
-        return force, qfrc, cost + gauss, gauss, active
+        return qfrc, cost + gauss, gauss
 
     @wp.func
-    def newton_dir(M: mat, J: rows, D: rvec, active: rvec, nrow: int, grad: vec):
+    def newton_dir(M: mat, J: wp.array3d(dtype=wp.float32), R: wp.array3d(dtype=wp.float32), tid: int,
+                   nrow: int, grad: vec):
         """H^-1 grad with H = M + J' diag(D active) J (MJX's _update_gradient for Newton)."""
         H = M
         for r in range(nrow):
-            if active[r] > 0.0:
+            if R[tid, ACTIVE, r] > 0.0:
+                d = R[tid, DIAG, r]
                 for i in range(wp.static(NV)):
-                    w = D[r] * J[r, i]
+                    w = d * J[tid, r, i]
                     for k in range(wp.static(NV)):
-                        H[i, k] = H[i, k] + w * J[r, k]
+                        H[i, k] = H[i, k] + w * J[tid, r, k]
         return cholesky_solve(H, grad)
 
     @wp.func
@@ -214,14 +233,14 @@ def _generate(planar: Planar, contacts: int):
         return out
 
     @wp.func
-    def jmul(J: rows, v: vec, nrow: int):
-        out = rvec()
+    def jmul(J: wp.array3d(dtype=wp.float32), R: wp.array3d(dtype=wp.float32), tid: int, nrow: int, v: vec,
+             slot: int, minus_aref: float):
+        """R[slot] = J v (- aref where minus_aref is 1)."""
         for r in range(nrow):
             s = float(0.0)
             for k in range(wp.static(NV)):
-                s += J[r, k] * v[k]
-            out[r] = s
-        return out
+                s += J[tid, r, k] * v[k]
+            R[tid, slot, r] = s - minus_aref * R[tid, AREF, r]
 
     @wp.func
     def kbi(tc: float, dr: float, i0: float, i1: float, i2: float, i3: float, i4: float, pos: float,
@@ -253,7 +272,8 @@ def _generate(planar: Planar, contacts: int):
     @wp.func
     def step(qpos: vec, qvel: vec, warm: vec, ctrl: uvec, world: wp.array2d(dtype=wp.float32),
              pair: wp.array3d(dtype=wp.float32), dt: float, grav: wp.vec2, impratio: float, tolerance: float,
-             ls_tolerance: float, iterations: int, ls_iterations: int):
+             ls_tolerance: float, iterations: int, ls_iterations: int, J: wp.array3d(dtype=wp.float32),
+             Rw: wp.array3d(dtype=wp.float32), tid: int):
         """One mj_step: (qpos, qvel, warm start, actuator forces, deepest contact, contact overflow,
         qacc past MuJoCo's limit, then the stages: M, bias, qfrc_smooth, qfrc_constraint, qacc, the
         contact count and the contacts (dist, x, y, z, normal x, y, z, 0 per row))."""
@@ -358,9 +378,6 @@ def _generate(planar: Planar, contacts: int):
         for j in range(wp.static(NV)):
             M[j, j] = M[j, j] + wp.static(armature[j])
         # ---- contacts and their pyramidal rows
-        J = rows()
-        D = rvec()
-        aref = rvec()
         ncon = int(0)
         deepest = float(0.0)
         overflow = bool(False)
@@ -379,9 +396,9 @@ def _generate(planar: Planar, contacts: int):
                     continue
                 kind = int(world[wi, 0])
                 wc = wp.vec3(world[wi, 1], world[wi, 2], world[wi, 3])
-                wcos = wp.cos(world[wi, 4])
-                wsin = wp.sin(world[wi, 4])
-                ws = wp.vec3(world[wi, 5], world[wi, 6], world[wi, 7])
+                wcos = world[wi, 4]
+                wsin = world[wi, 5]
+                ws = wp.vec3(world[wi, 6], world[wi, 7], world[wi, 8])
                 pn = wp.vec3(wsin, 0.0, wcos)  # a plane's normal, its local z
                 if kind == wp.static(PLANE):
                     if wp.dot(c3 - wc, pn) > bound:
@@ -452,7 +469,7 @@ def _generate(planar: Planar, contacts: int):
                                       pair[g, wi, 5], pair[g, wi, 6], pair[g, wi, 7], pos, dt)
                     iw = wp.static(invweight[gbody[g]])
                     iw = (iw + mu * mu * iw) * 2.0 * mu * mu / impratio
-                    R = wp.max(iw * (1.0 - imp) / imp, MINVAL)
+                    Rreg = wp.max(iw * (1.0 - imp) / imp, MINVAL)
                     for e in range(4):
                         tv = t1
                         if e >= 2:
@@ -466,10 +483,10 @@ def _generate(planar: Planar, contacts: int):
                         jvel = float(0.0)
                         for j in range(wp.static(NV)):
                             val = sgn * (dirx * jx[j] + dirz * jz[j])
-                            J[ri, j] = val
+                            J[tid, ri, j] = val
                             jvel += val * qvel[j]
-                        D[ri] = 1.0 / R
-                        aref[ri] = -bb * jvel - kk * imp * pos
+                        Rw[tid, DIAG, ri] = 1.0 / Rreg
+                        Rw[tid, AREF, ri] = -bb * jvel - kk * imp * pos
                     cons[ncon, 0] = dist
                     cons[ncon, 1] = A[slot, 1]
                     cons[ncon, 2] = A[slot, 2]
@@ -501,20 +518,18 @@ def _generate(planar: Planar, contacts: int):
         trace = wp.max(trace, MINVAL)
         qacc = qacc_smooth
         if nrow > 0:
-            jw = jmul(J, warm, nrow) - aref
-            js = jmul(J, qacc_smooth, nrow) - aref
-            fw, qw, cw, gw, aw = constraint(jw, D, nrow, mul(M, warm), qfrc_smooth, warm, qacc_smooth, J)
-            fs, qs, cs, gs, as_ = constraint(js, D, nrow, mul(M, qacc_smooth), qfrc_smooth, qacc_smooth,
-                                             qacc_smooth, J)
+            jmul(J, Rw, tid, nrow, warm, JAREF, 1.0)
+            qw, cw, gw = constraint(J, Rw, tid, nrow, mul(M, warm), qfrc_smooth, warm, qacc_smooth)
+            jmul(J, Rw, tid, nrow, qacc_smooth, JAREF, 1.0)
+            qs, cs, gs = constraint(J, Rw, tid, nrow, mul(M, qacc_smooth), qfrc_smooth, qacc_smooth, qacc_smooth)
             if cw < cs:
                 qacc = warm
-        jaref = jmul(J, qacc, nrow) - aref
+        jmul(J, Rw, tid, nrow, qacc, JAREF, 1.0)
         ma = mul(M, qacc)
-        efc, qfrc_c, cost, gauss, active = constraint(jaref, D, nrow, ma, qfrc_smooth, qacc, qacc_smooth, J)
+        qfrc_c, cost, gauss = constraint(J, Rw, tid, nrow, ma, qfrc_smooth, qacc, qacc_smooth)
         prev_cost = float(1e30)
         grad = ma - qfrc_smooth - qfrc_c
-        mgrad = newton_dir(M, J, D, active, nrow, grad)
-        search = -mgrad
+        search = -newton_dir(M, J, Rw, tid, nrow, grad)
         it = int(0)
         while it < iterations:
             if iterations > 1:
@@ -526,24 +541,24 @@ def _generate(planar: Planar, contacts: int):
             smag = wp.length(search) * trace
             gtol = tolerance * ls_tolerance * smag
             mv = mul(M, search)
-            jv = jmul(J, search, nrow)
+            jmul(J, Rw, tid, nrow, search, JV, 0.0)
             g0 = gauss
             g1 = wp.dot(search, ma) - wp.dot(search, qfrc_smooth)
             g2 = 0.5 * wp.dot(search, mv)
-            q0 = rvec()
-            q1 = rvec()
-            q2 = rvec()
             for r in range(nrow):
-                q0[r] = 0.5 * jaref[r] * jaref[r] * D[r]
-                q1[r] = jv[r] * jaref[r] * D[r]
-                q2[r] = 0.5 * jv[r] * jv[r] * D[r]
-            p0c, p0d0, p0d1 = ls_point(0.0, jaref, jv, q0, q1, q2, nrow, g0, g1, g2)
+                row_d = Rw[tid, DIAG, r]
+                row_j = Rw[tid, JAREF, r]
+                row_v = Rw[tid, JV, r]
+                Rw[tid, Q0, r] = 0.5 * row_j * row_j * row_d
+                Rw[tid, Q1, r] = row_v * row_j * row_d
+                Rw[tid, Q2, r] = 0.5 * row_v * row_v * row_d
+            p0c, p0d0, p0d1 = ls_point(0.0, Rw, tid, nrow, g0, g1, g2)
             rows0 = wp.max(p0c - g0, 0.0)
             rows2 = wp.max(0.5 * p0d1 - g2, 0.0)
             dmag = 2.0 * wp.sqrt(rows0 * rows2) + wp.abs(g1)
             gacc = wp.max(gtol, 8.0 * EPS * dmag)
             la = 0.0 - p0d0 / p0d1
-            lc, ld0, ld1 = ls_point(la, jaref, jv, q0, q1, q2, nrow, g0, g1, g2)
+            lc, ld0, ld1 = ls_point(la, Rw, tid, nrow, g0, g1, g2)
             ha = float(0.0)
             hc = p0c
             hd0 = p0d0
@@ -563,11 +578,11 @@ def _generate(planar: Planar, contacts: int):
                 if (wp.abs(ld0) < gacc and lc < p0c) or (wp.abs(hd0) < gacc and hc < p0c):
                     break
                 a1 = la - ld0 / ld1
-                c1, e1, f1 = ls_point(a1, jaref, jv, q0, q1, q2, nrow, g0, g1, g2)
+                c1, e1, f1 = ls_point(a1, Rw, tid, nrow, g0, g1, g2)
                 a2 = ha - hd0 / hd1
-                c2, e2, f2 = ls_point(a2, jaref, jv, q0, q1, q2, nrow, g0, g1, g2)
+                c2, e2, f2 = ls_point(a2, Rw, tid, nrow, g0, g1, g2)
                 a3 = 0.5 * (la + ha)
-                c3_, e3, f3 = ls_point(a3, jaref, jv, q0, q1, q2, nrow, g0, g1, g2)
+                c3_, e3, f3 = ls_point(a3, Rw, tid, nrow, g0, g1, g2)
                 sw1 = in_bracket(ld0, e1)
                 if sw1:
                     la = a1
@@ -651,13 +666,11 @@ def _generate(planar: Planar, contacts: int):
                 qacc = qacc + search * alpha
                 ma = ma + mv * alpha
                 for r in range(nrow):
-                    jaref[r] = jaref[r] + jv[r] * alpha
+                    Rw[tid, JAREF, r] = Rw[tid, JAREF, r] + Rw[tid, JV, r] * alpha
             prev_cost = cost
-            efc, qfrc_c, cost, gauss, active = constraint(jaref, D, nrow, ma, qfrc_smooth, qacc,
-                                                          qacc_smooth, J)
+            qfrc_c, cost, gauss = constraint(J, Rw, tid, nrow, ma, qfrc_smooth, qacc, qacc_smooth)
             grad = ma - qfrc_smooth - qfrc_c
-            mgrad = newton_dir(M, J, D, active, nrow, grad)
-            search = -mgrad
+            search = -newton_dir(M, J, Rw, tid, nrow, grad)
             it += 1
         # ---- Euler, damping implicit: (M + h B) qacc' = qfrc_smooth + qfrc_constraint
         Mh = M
@@ -681,7 +694,8 @@ def _generate(planar: Planar, contacts: int):
                 ls_iterations: int, record: int,
                 qpos_out: wp.array2d(dtype=wp.float32), qvel_out: wp.array2d(dtype=wp.float32),
                 warm_out: wp.array2d(dtype=wp.float32), code_out: wp.array(dtype=wp.int32),
-                frames_out: wp.array3d(dtype=wp.float32)):
+                frames_out: wp.array3d(dtype=wp.float32), J: wp.array3d(dtype=wp.float32),
+                R: wp.array3d(dtype=wp.float32)):
         tid = wp.tid()
         dt = opt[0]
         grav = wp.vec2(opt[1], opt[2])
@@ -707,7 +721,7 @@ def _generate(planar: Planar, contacts: int):
             for sub in range(steps_per_frame):
                 qpos, qvel, warm, force, deepest, overflow, bad, M, bias, qfrc_smooth, qfrc_c, qacc, ncon, cons = step(
                     qpos, qvel, warm, ctrl, world, pair, dt, grav, impratio, tolerance, ls_tolerance, iterations,
-                    ls_iterations)
+                    ls_iterations, J, R, tid)
                 # ---- the guards, in their order
                 if code == OK:
                     speed = float(0.0)
@@ -754,7 +768,8 @@ def _generate(planar: Planar, contacts: int):
               smooth_out: wp.array2d(dtype=wp.float32), constraint_out: wp.array2d(dtype=wp.float32),
               qacc_out: wp.array2d(dtype=wp.float32), qpos_out: wp.array2d(dtype=wp.float32),
               qvel_out: wp.array2d(dtype=wp.float32), ncon_out: wp.array(dtype=wp.int32),
-              contact_out: wp.array3d(dtype=wp.float32)):
+              contact_out: wp.array3d(dtype=wp.float32), J: wp.array3d(dtype=wp.float32),
+              R: wp.array3d(dtype=wp.float32)):
         """One step of each of n states (one a thread), every stage written out, for the tests."""
         tid = wp.tid()
         qpos = vec()
@@ -769,7 +784,7 @@ def _generate(planar: Planar, contacts: int):
             ctrl[a] = ctrl0[tid, a]
         qpos, qvel, warm, force, deepest, overflow, bad, M, bias, qfrc_smooth, qfrc_c, qacc, ncon, cons = step(
             qpos, qvel, warm, ctrl, world, pair, opt[0], wp.vec2(opt[1], opt[2]), opt[3], opt[4], opt[5],
-            iterations, ls_iterations)
+            iterations, ls_iterations, J, R, tid)
         for i in range(wp.static(NV)):
             for k in range(wp.static(NV)):
                 m_out[tid, i, k] = M[i, k]

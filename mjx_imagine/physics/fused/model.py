@@ -70,7 +70,7 @@ class Planar:
     geom_angle: np.ndarray  # (ng,)
     geom_size: np.ndarray  # (ng, 3)
     geom_rbound: np.ndarray  # (ng,)
-    world: np.ndarray  # (nw, 8) world geoms: kind, x, y, z, angle, size (3)
+    world: np.ndarray  # (nw, 9) world geoms: kind, x, y, z, cos and sin of the turn about y, size (3)
     world_rbound: np.ndarray  # (nw,) (inf for planes)
     pair: np.ndarray  # (ng, nw, PARAMS) each pair's contact parameters, see PARAMS
     actuator_dof: tuple  # (nu,)
@@ -243,10 +243,10 @@ def read(model: mujoco.MjModel, chassis: str = "chassis") -> Planar:
         gangle[i] = _about_y(m.geom_quat[g], f"geom {_name(m, mujoco.mjtObj.mjOBJ_GEOM, g)}")
         gpos[i] = m.geom_pos[g]
         gpos[i, 1] += bodies_y[m.geom_bodyid[g]]
-    world = np.zeros((len(world_geoms), 8))
+    world = np.zeros((len(world_geoms), 9))
     for i, g in enumerate(world_geoms):
         a = _about_y(m.geom_quat[g], f"geom {_name(m, mujoco.mjtObj.mjOBJ_GEOM, g)}")
-        world[i] = [_KIND[int(m.geom_type[g])], *m.geom_pos[g], a, *m.geom_size[g]]
+        world[i] = [_KIND[int(m.geom_type[g])], *m.geom_pos[g], np.cos(a), np.sin(a), *m.geom_size[g]]
     world_rbound = np.where(world[:, 0] == PLANE, np.inf, m.geom_rbound[world_geoms])
     pair = np.zeros((len(robot), len(world_geoms), PARAMS))
     for i, g1 in enumerate(robot):
