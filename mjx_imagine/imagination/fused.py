@@ -42,6 +42,7 @@ class Fused:
         except fmodel.NotPlanar as e:
             raise InputError(f"the fused backend cannot run this model: {e}") from None
         self.device = warp_device()
+        self.block_dim = fkernel.BLOCK_DIM
         self.kernels = fkernel.build(self.planar)
         self._put()
 
@@ -78,7 +79,7 @@ class Fused:
         frames_out = wp.empty((p, frames, nv) if record else (1, 1, nv), dtype=wp.float32, device=d)
         scratch = self.scratch(p)
         start = [wp.array(np.asarray(v, np.float32), device=d) for v in (state.qpos, state.qvel, state.qacc_warmstart)]
-        wp.launch(self.kernels.rollout, dim=p, device=d, inputs=[
+        wp.launch(self.kernels.rollout, dim=p, device=d, block_dim=self.block_dim, inputs=[
             *start, wp.array(np.asarray(rates, np.float32), device=d), self.world, self.pair, self.opt,
             steps_per_frame, frames, iterations or self.planar.iterations,
             ls_iterations or self.planar.ls_iterations, int(record)],
@@ -101,7 +102,7 @@ class Fused:
     def _jax_rollout(self):
         import warp as wp
 
-        return wp.jax_kernel(self.kernels.rollout, num_outputs=7)
+        return wp.jax_kernel(self.kernels.rollout, num_outputs=7, block_dim=self.block_dim)
 
     def population(self, args, rates, steps_per_frame: int):
         """The launch as a JAX function, for jitted programs: args = self.arguments(state);

@@ -26,6 +26,10 @@ import warp as wp
 from mjx_imagine.physics.fused import geometry as geo
 from mjx_imagine.physics.fused.model import BOX, CAPSULE, HINGE, PLANE, SLIDE, SPHERE, Planar
 
+# Threads a block. A thread's second is a long serial chain, so at the populations of a planning
+# cycle the card is latency-bound: small blocks spread the robots over every multiprocessor instead
+# of filling a few (Warp's default of 256 puts p = 4,096 on 16 of an H100's 132).
+BLOCK_DIM = 32
 CONTACTS = 16  # contact slots per robot and step (4 pyramid rows each); a fuller step flags the robot
 MINVAL = 1e-15  # mujoco.mjMINVAL
 MINIMP, MAXIMP = 0.0001, 0.9999  # mujoco.mjMINIMP, mjMAXIMP
@@ -260,7 +264,12 @@ def _generate(planar: Planar, contacts: int):
             b = -dr / dmax
         x = wp.abs(pos) / width
         y = float(0.0)
-        if x < mid:
+        if power == 2.0:  # MuJoCo's default: no pow() (an exp and a log each) on a thread's chain
+            if x < mid:
+                y = x * x / mid
+            else:
+                y = 1.0 - (1.0 - x) * (1.0 - x) / (1.0 - mid)
+        elif x < mid:
             y = wp.pow(x, power) / wp.pow(mid, power - 1.0)
         else:
             y = 1.0 - wp.pow(1.0 - x, power) / wp.pow(1.0 - mid, power - 1.0)
@@ -670,7 +679,8 @@ def _generate(planar: Planar, contacts: int):
             prev_cost = cost
             qfrc_c, cost, gauss = constraint(J, Rw, tid, nrow, ma, qfrc_smooth, qacc, qacc_smooth)
             grad = ma - qfrc_smooth - qfrc_c
-            search = -newton_dir(M, J, Rw, tid, nrow, grad)
+            if it + 1 < iterations:  # the last direction would go unused: MJX's result without it
+                search = -newton_dir(M, J, Rw, tid, nrow, grad)
             it += 1
         # ---- Euler, damping implicit: (M + h B) qacc' = qfrc_smooth + qfrc_constraint
         Mh = M
