@@ -33,7 +33,8 @@ def warp_device():
 class Fused:
     """One imagination's fused kernel and its run-time data (world geoms, pair parameters, options)."""
 
-    def __init__(self, model: mujoco.MjModel):
+    def __init__(self, model: mujoco.MjModel, **kernel_options):
+        """kernel_options: kernel.build's fast_math and max_registers (default: neither)."""
         import warp as wp
 
         wp.config.quiet = True  # no banner on stdout when Warp starts
@@ -43,7 +44,8 @@ class Fused:
             raise InputError(f"the fused backend cannot run this model: {e}") from None
         self.device = warp_device()
         self.block_dim = fkernel.BLOCK_DIM
-        self.kernels = fkernel.build(self.planar)
+        self.kernel_options = kernel_options
+        self.kernels = fkernel.build(self.planar, **kernel_options)
         self._put()
 
     def _put(self) -> None:
@@ -58,7 +60,7 @@ class Fused:
         """The run-time data again after the model's gravity, friction or geoms changed (no compile
         unless its structure changed)."""
         self.planar = fmodel.read(model)
-        self.kernels = fkernel.build(self.planar)
+        self.kernels = fkernel.build(self.planar, **self.kernel_options)
         self._put()
 
     @property

@@ -65,15 +65,17 @@ def options(planar: Planar) -> np.ndarray:
                      planar.ls_tolerance], np.float32)
 
 
-def build(planar: Planar, contacts: int = CONTACTS):
-    """The rollout kernel of planar's structure (cached per structure and slot count).
+def build(planar: Planar, contacts: int = CONTACTS, fast_math: bool = False, max_registers: int | None = None):
+    """The rollout kernel of planar's structure (cached per structure, slot count and options).
+    fast_math: CUDA's fast division, square root and trigonometry; max_registers: a cap on the
+    registers a thread may hold (CUDA spills the rest), both for benchmarks/fused_tuning.py.
 
     Launch over p threads with: qpos0, qvel0, warm0 (nv,) the start; rates (p, nu); world (nw, 9);
     pair (ng, nw, PARAMS); opt (OPTIONS,); the steps per frame, frames, solver iterations and line
     search iterations, and record (1: write every frame's qpos); outputs qpos, qvel, qacc_warmstart
     (p, nv), code (p,) and frames (p, frames, nv) (one row when not recording), then the scratch of
     the constraint rows, J (p, rows(contacts), nv) and R (p, ROW_VECTORS, rows(contacts))."""
-    key = (planar.structure, contacts, tuple(planar.body_pos.ravel()), tuple(planar.body_angle),
+    key = (planar.structure, contacts, fast_math, max_registers, tuple(planar.body_pos.ravel()), tuple(planar.body_angle),
            tuple(planar.body_mass), tuple(planar.body_com.ravel()), tuple(planar.body_inertia),
            tuple(planar.body_invweight), tuple(planar.armature), tuple(planar.damping),
            tuple(planar.geom_pos.ravel()), tuple(planar.geom_angle), tuple(planar.geom_size.ravel()),
@@ -81,11 +83,11 @@ def build(planar: Planar, contacts: int = CONTACTS):
            tuple(q for js in planar.joints for *_, q in js),
            tuple(float(v) for js in planar.joints for _, _, a, _, _ in js for v in a))
     if key not in _kernels:
-        _kernels[key] = _generate(planar, contacts)
+        _kernels[key] = _generate(planar, contacts, fast_math, max_registers)
     return _kernels[key]
 
 
-def _generate(planar: Planar, contacts: int):
+def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int | None):
     wp.config.max_unroll = max(wp.config.max_unroll, 64)  # the static loops below must all unroll
     NV, NB, NG, NU = planar.nv, planar.nb, planar.ng, planar.nu
     NR = 4 * contacts
@@ -696,7 +698,8 @@ def _generate(planar: Planar, contacts: int):
         warm = qacc
         return qpos, qvel, warm, force, deepest, overflow, bad, M, bias, qfrc_smooth, qfrc_c, qacc, ncon, cons
 
-    @wp.kernel(module="unique", enable_backward=False)
+    @wp.kernel(module="unique", enable_backward=False, module_options={"fast_math": fast_math},
+               cuda_max_registers=max_registers)
     def rollout(qpos0: wp.array(dtype=wp.float32), qvel0: wp.array(dtype=wp.float32),
                 warm0: wp.array(dtype=wp.float32), rates: wp.array2d(dtype=wp.float32),
                 world: wp.array2d(dtype=wp.float32), pair: wp.array3d(dtype=wp.float32),
