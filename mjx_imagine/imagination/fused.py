@@ -34,7 +34,9 @@ class Fused:
     """One imagination's fused kernel and its run-time data (world geoms, pair parameters, options)."""
 
     def __init__(self, model: mujoco.MjModel, **kernel_options):
-        """kernel_options: kernel.build's fast_math and max_registers (default: neither)."""
+        """kernel_options: kernel.build's fast_math and max_registers (default: fast_math on a GPU,
+        where it cut a second's wall by a quarter and ranked as well: an H200, 2026-12-22,
+        benchmarks/RESULTS.md; on Warp's CPU device it gains nothing)."""
         import warp as wp
 
         wp.config.quiet = True  # no banner on stdout when Warp starts
@@ -44,8 +46,8 @@ class Fused:
             raise InputError(f"the fused backend cannot run this model: {e}") from None
         self.device = warp_device()
         self.block_dim = fkernel.BLOCK_DIM
-        self.kernel_options = kernel_options
-        self.kernels = fkernel.build(self.planar, **kernel_options)
+        self.kernel_options = {"fast_math": self.device.is_cuda} | kernel_options
+        self.kernels = fkernel.build(self.planar, **self.kernel_options)
         self._put()
 
     def _put(self) -> None:
