@@ -225,8 +225,58 @@ def test_grid_schedule_replays_the_stacked_runner():
     assert grid_schedule.cost(s["axis"], {8: 1.0, 35: 2.0}) == pytest.approx(5 * 2.0 + 4 * 1.0)
     # Size 8 compiles (3 s) behind 35 while 35's five calls run: only the first compilation waits.
     assert grid_schedule.wall(s["axis"], {8: 1.0, 35: 2.0}, 3.0, [35, 8]) == pytest.approx(3 + 14)
-    # At 12 s it is ready at 24, 2 s after the five calls end (12 + 10): size 8's calls wait for it.
-    assert grid_schedule.wall(s["axis"], {8: 1.0, 35: 2.0}, 12.0, [35, 8]) == pytest.approx(24 + 4)
+    # At 12 s it is ready at 24, 2 s after the five calls end (12 + 10): without the fallback to a
+    # ready larger program, size 8's calls wait for it.
+    assert grid_schedule.wall(s["axis"], {8: 1.0, 35: 2.0}, 12.0, [35, 8],
+                              fallback=False) == pytest.approx(24 + 4)
+
+
+def test_grid_schedule_replays_admission_longest_first():
+    import grid_schedule
+
+    # a: g = 2, 3 moves (9 calls); b: g = 4, 1 move (5 calls); c: g = 30, 1 move (31 calls)
+    rows = [{"key": "a", "planned_moves": 3, "generations": 2, "population": 5},
+            {"key": "b", "planned_moves": 1, "generations": 4, "population": 30},
+            {"key": "c", "planned_moves": 1, "generations": 30, "population": 10}]
+    s = grid_schedule.schedule(rows, floor=8, admit=40)
+    # c first (g = 30), then b (10 + 30 fits 40); a waits until b ends at call 5
+    assert s["start"] == [5, 0, 0]
+    assert s["live"].tolist() == [40] * 5 + [15] * 9 + [10] * 17
+    assert (s["calls"], s["longest"]) == (31, "c")
+    # a planned move is executed beside its cycle's last call: b at call 4, c at 30, a at 7, 10, 13
+    assert np.flatnonzero(s["moves"]).tolist() == [4, 7, 10, 13, 30]
+    every = grid_schedule.schedule(rows, floor=8)
+    assert every["start"] == [0, 0, 0] and every["live"][:5].tolist() == [45] * 5
+    assert grid_schedule.schedule(rows, floor=8, admit=1)["start"] == [36, 31, 0]  # one at a time
+
+
+def test_grid_schedule_runs_on_a_larger_ready_program():
+    import grid_schedule
+
+    axis = np.array([35] * 5 + [8] * 4)
+    # Size 8 is ready at 24 s (12 s behind 35): calls 6 runs on 35 from 22 to 24, then 8's three.
+    assert grid_schedule.wall(axis, {8: 1.0, 35: 2.0}, 12.0, [35, 8]) == pytest.approx(24 + 3)
+    assert grid_schedule.wall(axis, {8: 1.0, 35: 2.0}, 12.0, [35, 8], fallback=False) == pytest.approx(28)
+    times = []
+    assert grid_schedule.wall(axis, {8: 1.0, 35: 2.0}, 3.0, [35, 8], np.array([0] * 8 + [2]), 0.5,
+                              times=times) == pytest.approx(3 + 14 + 1)
+    assert times[0] == pytest.approx(5) and len(times) == 9
+
+
+def test_grid_schedule_refuses_bad_arguments(tmp_path, capsys):
+    import grid_schedule
+
+    rows = tmp_path / "trials.jsonl"
+    rows.write_text('{"key": "a", "planned_moves": 1, "generations": 2, "population": 5}\n')
+    for bad in (["--add", "30x5/flat/0/de"], ["--add", "flat/0/de=3"], ["--admit", "0"], ["--admit", "x"]):
+        with pytest.raises(SystemExit) as e:
+            grid_schedule.main([str(rows), *bad])
+        assert e.value.code == 2
+    assert grid_schedule.main([str(rows), "--add", "30x5/flat/0/de=2", "--admit", "all,8"]) == 0
+    out = capsys.readouterr().out
+    assert "admit all: 2 runs, 10 robots, 62 calls (last to end: 30x5/flat/0/de)" in out
+    assert "admit 8:" in out
+    assert grid_schedule.main([str(tmp_path / "none.jsonl")]) == 2
 
 
 def test_real_moves_smoke(tmp_path, capsys):

@@ -118,3 +118,50 @@ def test_calibration_is_refused(jobs):
     t, cfg = jobs[0]
     with pytest.raises(ValueError, match="unbatched"):
         episodes.run_batched([(t, PlanConfig(**{**cfg.__dict__, "calibrate": True}))])
+
+
+def test_a_call_runs_on_a_larger_ready_program_rather_than_wait():
+    import threading
+
+    gate = threading.Event()
+
+    def compile(size):
+        if size == 256:
+            gate.wait(10)  # 256's compilation is still running when its first call comes
+        return lambda: size
+
+    programs = episodes.Programs([4096, 1024, 256], compile)
+    assert programs.pick(4096)[0] == 4096
+    programs.get(1024)  # 1024 ready; 256 queued behind it, held at the gate
+    size, program = programs.pick(256)
+    assert (size, program()) == (1024, 1024)  # the smallest ready one that fits, not 4096
+    gate.set()
+    programs._futures[256].result()
+    assert programs.pick(256)[0] == 256  # its own once ready
+    programs.close()
+    waits = episodes.Programs([4096, 256], lambda s: (lambda: s), ahead=False)
+    assert waits.pick(4096)[0] == 4096 and waits.pick(256)[0] == 256  # the CPU backend waits
+    waits.close()
+
+
+def test_priority_puts_the_longest_expected_episodes_first():
+    from types import SimpleNamespace as C
+
+    configs = [C(generations=2, population=30), C(generations=30, population=30),
+               C(generations=4, population=5), C(generations=30, population=5),
+               C(generations=30, population=5)]
+    # g first (calls a move), then the smaller population; the two 30x5 keep their order
+    assert episodes.priority(configs) == [3, 4, 1, 2, 0]
+
+
+def test_admit_fills_the_budget_in_priority_order():
+    pops = [30, 5, 30, 5, 100]
+    assert episodes.admit([0, 1, 2, 3], pops, 0, None) == [0, 1, 2, 3]  # no budget: all at once
+    assert episodes.admit([0, 1, 2, 3], pops, 0, 40) == [0, 1, 3]  # 2 does not fit; 3 fills behind it
+    assert episodes.admit([0, 1, 2, 3], pops, 35, 40) == [1]
+    assert episodes.admit([0, 1], pops, 40, 40) == []  # full
+    assert episodes.admit([4, 1], pops, 0, 40) == [4]  # larger than the budget: alone, never starved
+    assert episodes.admit([4, 1], pops, 5, 40) == [1]  # 4 waits for an empty axis; 1 fits now
+    assert episodes.admit([], pops, 0, 40) == []
+    with pytest.raises(ValueError, match="positive"):
+        episodes.admit([0], pops, 0, 0)

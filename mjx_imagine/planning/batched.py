@@ -12,7 +12,16 @@ Only the robots of episodes in mid-cycle are imagined. The robot axis is compact
 few fixed sizes (FLOOR x 4^k, at most every robot of the group), so a handful of programs compile
 however the episodes finish. On an accelerator each is compiled on a host thread before it is first
 needed (the next size down, as soon as a size is in use), while the device runs the larger calls
-(run_batched's compile_ahead says otherwise).
+(run_batched's compile_ahead says otherwise); a call whose size is still compiling runs on a larger
+program that is ready rather than wait.
+
+Episodes are admitted longest-expected first (`priority`), and only while the robots admitted fit a
+budget (`admit`, ADMIT robots a device): a grid lasts at least its longest episode's calls, one after
+another, so those start first and run at the small-axis cost while the short episodes fill the axis
+beside them, instead of every episode starting together and the long ones paying the large-axis cost
+of the first calls, then walking alone at the end. Which call an episode starts at changes none of
+its keys or draws (each carries its own), so its record does not depend on the schedule beyond what
+the axis's size and layout change in XLA's float32 (tests/test_episodes.py bounds that).
 """
 
 from __future__ import annotations
@@ -43,6 +52,11 @@ WINDOW_FIELDS = ("geom_pos", "geom_size", "geom_rbound", "geom_aabb")
 # count (it is bound by kernel latency), so smaller axes would only add compilations.
 FLOOR = 256
 PROGRESS_SECONDS = 10.0
+# Robots admitted at once, per device. On the H100 (the grid of 2026-12-21, host work included) a
+# call on a 256-robot axis cost 0.12 s and one on 4,096 robots 0.22 to 0.27 s, while every robot of
+# the paper's grid at once (8,400) cost 0.33 to 0.9 s a call: 4,096 keeps the long episodes' calls
+# cheap and still fits the grid's work inside them (benchmarks/grid_schedule.py --admit).
+ADMIT = 4096
 
 
 class Cohort(NamedTuple):
@@ -215,6 +229,19 @@ class Programs:
             self._submit(smaller[0])
         return program
 
+    def pick(self, size: int) -> tuple[int, Callable]:
+        """(size used, program) for a call of `size` robots: its own program if it is ready or no
+        larger one is (then it waits for it), else the smallest larger one ready, the call padded to
+        it: a call never waits out a compilation while a program that fits sits idle (the H100 grid
+        of 2026-12-21 lost about 100 s so, its axis jumping past the size compiled ahead). Without
+        `ahead`, as get."""
+        own = self._submit(size)
+        if self.ahead and not own.done():
+            ready = [s for s in self.sizes if s > size and s in self._futures and self._futures[s].done()]
+            if ready:
+                return min(ready), self._futures[min(ready)].result()
+        return size, self.get(size)
+
     def submitted(self) -> list[int]:
         return list(self._futures)
 
@@ -227,6 +254,31 @@ class Programs:
         if size not in self._futures:
             self._futures[size] = self._pool.submit(self._compile, size)
         return self._futures[size]
+
+
+def priority(configs: list[PlanConfig]) -> list[int]:
+    """Episode indices, longest-expected first. An episode takes g + 1 calls a planned move, so g
+    orders its length in calls before it runs; at the same g a smaller population plans weaker moves
+    and needs more of them (the H100 grid of 2026-12-21: 30x5's DE episodes planned 25 to 43 moves
+    where they ended, one over 58). Ties keep the order given."""
+    return sorted(range(len(configs)), key=lambda i: (-configs[i].generations, configs[i].population))
+
+
+def admit(pending: list[int], populations: list[int], running: int, budget: int | None) -> list[int]:
+    """Which of `pending` (episode indices in priority order) start now, given `running` robots
+    admitted and not yet done: each in turn that fits what the budget leaves (a smaller one behind a
+    larger that does not fit takes the room), and the first alone when nothing runs (so an episode
+    larger than the budget still runs). budget None: all of them, every episode at once."""
+    if budget is None:
+        return list(pending)
+    if budget < 1:
+        raise ValueError(f"the admission budget must be a positive number of robots, got {budget}")
+    chosen = []
+    for i in pending:
+        if running + populations[i] <= budget or (running == 0 and not chosen):
+            chosen.append(i)
+            running += populations[i]
+    return chosen
 
 
 def _ahead() -> bool:
@@ -245,16 +297,18 @@ def run_batched(jobs: list[tuple[Terrain, PlanConfig]],
                 on_record: Callable[[int, dict], None] | None = None,
                 devices: int | None = None, floor: int = FLOOR,
                 compile_ahead: bool | None = None,
-                on_compile: Callable[[int, float], None] | None = None) -> list[dict]:
+                on_compile: Callable[[int, float], None] | None = None,
+                admit_robots: int | None = ADMIT) -> list[dict]:
     """Runs every (terrain, config) episode; returns their records in the order given.
 
     Episodes with the same imagined physics share one robot axis (see the module docstring).
     on_record(index, record) is called the moment an episode ends (so a sweep can save it at once).
     compile_ahead: whether each robot-axis size is compiled on a host thread before it is first
     needed (Programs); None: on an accelerator only (_ahead). on_compile(size, seconds) is called
-    on the compiling thread as each size's program is ready (lowering and XLA's compile)."""
+    on the compiling thread as each size's program is ready (lowering and XLA's compile).
+    admit_robots: robots admitted at once per device (`admit`); None: every episode at once."""
     records: list[dict | None] = [None] * len(jobs)
-    for i, record in iter_batched(jobs, progress, devices, floor, compile_ahead, on_compile):
+    for i, record in iter_batched(jobs, progress, devices, floor, compile_ahead, on_compile, admit_robots):
         records[i] = record
         if on_record is not None:
             on_record(i, record)
@@ -265,7 +319,8 @@ def iter_batched(jobs: list[tuple[Terrain, PlanConfig]],
                  progress: Callable[[str], None] | None = None,
                  devices: int | None = None, floor: int = FLOOR,
                  compile_ahead: bool | None = None,
-                 on_compile: Callable[[int, float], None] | None = None):
+                 on_compile: Callable[[int, float], None] | None = None,
+                 admit_robots: int | None = ADMIT):
     """run_batched as a generator: yields (index in jobs, record) the moment each episode ends (what
     a Ray task streams back to its driver, studies/trials/ray_executor.py)."""
     for _, config in jobs:
@@ -276,17 +331,18 @@ def iter_batched(jobs: list[tuple[Terrain, PlanConfig]],
         groups.setdefault(_group_key(config), []).append(i)
     ahead = _ahead() if compile_ahead is None else compile_ahead
     for indices in groups.values():
-        for i, record in _run_group([jobs[i] for i in indices], progress, devices, floor, ahead, on_compile):
+        for i, record in _run_group([jobs[i] for i in indices], progress, devices, floor, ahead,
+                                    on_compile, admit_robots):
             yield indices[i], record
 
 
-def _run_group(jobs, progress, devices, floor, ahead, on_compile):
+def _run_group(jobs, progress, devices, floor, ahead, on_compile, admit_robots):
     """Yields (index in jobs, record) as each episode ends."""
     with concurrent.futures.ThreadPoolExecutor(min(32, os.cpu_count() or 1)) as movers:
-        yield from _run_stacked(jobs, progress, devices, floor, movers, ahead, on_compile)
+        yield from _run_stacked(jobs, progress, devices, floor, movers, ahead, on_compile, admit_robots)
 
 
-def _run_stacked(jobs, progress, devices, floor, movers, ahead, on_compile):
+def _run_stacked(jobs, progress, devices, floor, movers, ahead, on_compile, admit_robots):
     slots = [windowing.slots_for(t) for t, _ in jobs]
     slots = (max(s[0] for s in slots), max(s[1] for s in slots))
     # One imagination (model, template, sharding) for the whole group; each episode its window.
@@ -295,18 +351,27 @@ def _run_stacked(jobs, progress, devices, floor, movers, ahead, on_compile):
     windows = [windowing.Window(t, im.model, windowing.HALF_WIDTH) for t, _ in jobs]
     episodes = [Episode(t, c) for t, c in jobs]
     stack = _Stack(jobs, im, floor, ahead, on_compile)
+    budget = None if admit_robots is None else admit_robots * im.devices
     try:
-        yield from _advance(jobs, im, windows, episodes, stack, progress, movers)
+        yield from _advance(jobs, im, windows, episodes, stack, progress, movers, budget)
     finally:
         stack.programs.close()
 
 
-def _advance(jobs, im, windows, episodes, stack, progress, movers):
+def _advance(jobs, im, windows, episodes, stack, progress, movers, budget):
     t_start = t_shown = time.perf_counter()
     calls, reported, previous = 0, set(), None
     wall = [0.0] * len(jobs)  # planning wall of each episode's cycle in progress
+    populations = [c.population for _, c in jobs]
+    pending, admitted = priority([c for _, c in jobs]), set()
     while True:
-        for i, ep in enumerate(episodes):
+        running = sum(populations[i] for i in admitted - reported)
+        for i in admit(pending, populations, running, budget):
+            pending.remove(i)
+            admitted.add(i)
+            episodes[i].wall0 = time.perf_counter()  # its wall clock starts with its first call
+        for i in sorted(admitted):
+            ep = episodes[i]
             if stack.planning[i] or stack.waiting[i]:
                 continue
             while not ep.done:  # moves that need no planning (recovery) are executed at once
@@ -322,7 +387,9 @@ def _advance(jobs, im, windows, episodes, stack, progress, movers):
                                    im.devices)
         planning = [i for i in range(len(jobs)) if stack.planning[i]]
         if not planning and previous is None:
-            return
+            if not pending:
+                return
+            continue  # every episode admitted has ended: admit the next
         t0 = time.perf_counter()
         # Dispatched without waiting for it: while the device imagines, the host executes the real
         # moves the previous call's cycles chose (those episodes sit this call out).
@@ -347,7 +414,8 @@ def _advance(jobs, im, windows, episodes, stack, progress, movers):
         if progress is not None and time.perf_counter() - t_shown >= PROGRESS_SECONDS:
             t_shown = time.perf_counter()
             progress(f"stacked: {len(reported)}/{len(episodes)} episodes done, call {calls}, "
-                     f"{stack.live} robots imagined (axis {stack.axis}), {t_shown - t_start:.0f} s")
+                     f"{stack.live} robots imagined (axis {stack.axis}), {len(pending)} not started, "
+                     f"{t_shown - t_start:.0f} s")
 
 
 class _Stack:
@@ -427,14 +495,15 @@ class _Stack:
         live = [i for i in self.order if self.planning[i]]
         robots = np.concatenate([self.robots[i] for i in live]).astype(np.int32)
         owners = np.concatenate([np.full(len(self.robots[i]), self.slot[i]) for i in live])
-        self.live, self.axis = len(robots), axis_size(len(robots), self.total, self.floor, im.devices)
+        self.live = len(robots)
+        self.axis, program = self.programs.pick(axis_size(self.live, self.total, self.floor, im.devices))
         pad = self.axis - len(robots)
         robots = np.concatenate([robots, np.full(pad, self.total, np.int32)])
         owners = np.concatenate([owners, np.zeros(pad, owners.dtype)]).astype(np.int32)
         args = im.place((self.cycles, self.begins, self.starts, self.fields, robots, owners))
         if self._inputs is None:
             self._inputs = args[:4]  # what every program is lowered for (only the axis differs)
-        self.cycles = self.programs.get(self.axis)(im.mx, im.template, *args)
+        self.cycles = program(im.mx, im.template, *args)
         self._clear()
         ended = []
         for i in live:
