@@ -29,7 +29,9 @@
 #   latency   per-step latency at small p (what bounds the batched grid) under XLA command-buffer
 #             settings that may capture the scan loops as CUDA graphs
 #   grid      the paper's whole grid (480 runs) on the mjx backend, every episode on one stacked
-#             robot axis (episodes.py), for up to GRID_S seconds; a rerun of the same command resumes,
+#             robot axis (planning/batched.py: longest-expected episodes first, 4,096 robots at once),
+#             for up to GRID_S seconds (target: done in 360), then grid_schedule.py's model of it
+#             (grid_schedule.log); a rerun of the same command resumes,
 #             and GRID_RESUME=DIR (a fetched $OUT/r/grid, carried) resumes an earlier call's sweep
 #   warp      the warp backend (MJX's Warp implementation) beside the mjx backend (warp_throughput.py),
 #             rectangles, p = 4,096 and 16,384, ranked against C MuJoCo on 4,096 candidates
@@ -174,6 +176,13 @@ case "$part" in
     ( cd "$here/.." && XLA_FLAGS="$xla" timeout "$grid_s" python3 -m mjx_imagine.trials --backend mjx --out "$r/grid" \
         --no-moves --no-report $grid_args ) > "$r/grid.log" 2>&1
     echo "   exit $? (grid.log)"
+    # The schedule (episodes admitted longest-expected first, 4,096 robots a device; a call never
+    # waits for a compile while a larger program is ready) against its model from the 2026-12-21
+    # costs: the model's wall beside the measured one (the last ended run's wall_seconds).
+    ( cd "$here/.." && python3 benchmarks/grid_schedule.py "$r/grid/trials.jsonl" \
+        --cost 256:0.121,1024:0.159,4096:0.182,8400:0.249 --move-cost 0.0086 --compile 30 \
+        --admit 4096,all ) > "$r/grid_schedule.log" 2>&1
+    grep -E "admit|estimated" "$r/grid_schedule.log"
     ;;
 esac
 tar czf "$out/$part.tgz" -C "$out" r
