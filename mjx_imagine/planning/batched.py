@@ -495,15 +495,15 @@ class _Stack:
         live = [i for i in self.order if self.planning[i]]
         robots = np.concatenate([self.robots[i] for i in live]).astype(np.int32)
         owners = np.concatenate([np.full(len(self.robots[i]), self.slot[i]) for i in live])
+        inputs = im.place((self.cycles, self.begins, self.starts, self.fields))
+        if self._inputs is None:
+            self._inputs = inputs  # what every program is lowered for (only the axis differs)
         self.live = len(robots)
         self.axis, program = self.programs.pick(axis_size(self.live, self.total, self.floor, im.devices))
         pad = self.axis - len(robots)
         robots = np.concatenate([robots, np.full(pad, self.total, np.int32)])
         owners = np.concatenate([owners, np.zeros(pad, owners.dtype)]).astype(np.int32)
-        args = im.place((self.cycles, self.begins, self.starts, self.fields, robots, owners))
-        if self._inputs is None:
-            self._inputs = args[:4]  # what every program is lowered for (only the axis differs)
-        self.cycles = program(im.mx, im.template, *args)
+        self.cycles = program(im.mx, im.template, *inputs, *im.place((robots, owners)))
         self._clear()
         ended = []
         for i in live:
