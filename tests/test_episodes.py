@@ -71,8 +71,11 @@ def test_stacked_equals_one_by_one(runs):
 def test_one_program_per_axis_size(runs):
     # Both sizes of 11 robots at floor 4, each compiled once: starting, ending and moving cycles
     # change no compiled shape (a compiled program refuses other shapes rather than recompiling).
+    # Size 4 may never run: while it compiles its calls run on 11's program (Programs.pick), and
+    # these short episodes can end first.
     lowered, used = runs[3]
-    assert sorted(lowered) == sorted(used) == [4, 11] == sorted(episodes.axis_sizes(11, floor=4))
+    assert sorted(lowered) == [4, 11] == sorted(episodes.axis_sizes(11, floor=4))
+    assert 11 in used and used <= set(lowered)
 
 
 def test_programs_compile_the_next_size_ahead():
