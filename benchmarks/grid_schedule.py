@@ -3,8 +3,8 @@
     python benchmarks/grid_schedule.py results/paper-grid/trials.jsonl \
         --cost 256:0.2,4096:0.572,16384:1.267 --compile 15
     python benchmarks/grid_schedule.py results/benchmarks/h100-2026-12-21/grid_trials.jsonl \
-        --add 30x5/rectangles/5/de=60 --cost 256:0.107,1024:0.143,4096:0.186,8400:0.228 \
-        --move-cost 0.0085 --compile 20 --admit 4096,all
+        --add 30x5/rectangles/5/de=60 --cost 256:0.121,1024:0.159,4096:0.182,8400:0.249 \
+        --move-cost 0.0086 --compile 30 --admit 4096,all
 
 Every episode of a sweep plans the same moves whatever runner imagines them, so a sweep's records
 (trials.jsonl: planned moves, g, p of each run) fix the stacked runner's schedule. An episode is
