@@ -1,5 +1,7 @@
-"""Planning while moving (planning/realtime.py): the pipelined loop on the cpu backend."""
+"""Planning while moving (planning/realtime.py): the pipelined loop on the cpu backend, and on every
+backend this machine has among obstacles, its predicted starts checked against the cpu backend's."""
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -9,16 +11,59 @@ import numpy as np
 import pytest
 from mujoco import rollout as mj_rollout
 
-from mjx_imagine import constants, world
+from mjx_imagine import constants, terrain, world
 from mjx_imagine.config import PlanConfig
 from mjx_imagine.errors import InputError
 from mjx_imagine.imagination import cpu
 from mjx_imagine.imagination.imagine import Imagination
+from mjx_imagine.physics import mjx_model
 from mjx_imagine.planning.episode import WALL_CLOCK_FIELDS, run_episode
 from mjx_imagine.planning.real import execute, execute_stepwise
 from mjx_imagine.planning.realtime import FixedLatency, WallClock, predict, run_pipelined, state_from
 
 CONFIG = PlanConfig(algo="pso", generations=2, population=8, backend="cpu", max_seconds=6)
+# Every backend this machine has (warp-lang is in the test extra; on a CPU Warp runs its CPU kernels).
+BACKENDS = ("cpu", "mjx") + (("warp",) if mjx_model.import_mjx().warp.WARP_INSTALLED else ())
+# A predicted start against the real one, at latency 0: the imagination's physics is not the real
+# world's (timestep, solver effort), so a start is a few cm off (the cpu backend's pipelined runs on
+# SPHERES: at most 1.1 cm in x). A prediction that misses the spheres is decimetres to metres off
+# (C MuJoCo on the mjx backend's windowed model: 0.31 m mean, 1.26 m at most over 10 s).
+START_DX_MAX = 0.1  # m, any move
+# Float32 MJX or Warp against float64 C MuJoCo from the same start and rates, over one second among
+# spheres: contacts amplify rounding, as in test_imagine; measured under 1 mm on the chassis.
+PREDICTION_ATOL = 1e-2  # m (and rad) on the chassis
+# Real seconds of the pipelined runs on SPHERES: Warp's CPU kernels take about 7 wall s per imagined
+# second, so the warp backend's run is shorter (its moves among the spheres all the same).
+SECONDS = {"warp": 4}
+SECONDS_DEFAULT = 6
+
+
+@pytest.fixture(scope="module")
+def spheres():
+    """A spheres course whose spheres start at 0.7 m: the robot is among them from its second move."""
+    base = terrain.generate("spheres", 2, length=4.0)
+    return dataclasses.replace(base, length=3.0, name="spheres-near", obstacles=tuple(
+        dataclasses.replace(o, x=o.x - 0.6) for o in base.obstacles if o.x < 3.6))
+
+
+@pytest.fixture(scope="module")
+def cpu_spheres(spheres):
+    return Imagination(spheres, CONFIG.imagined_physics, "cpu")
+
+
+@pytest.fixture(scope="module", params=BACKENDS)
+def pipelined(request, spheres, cpu_spheres):
+    """(imagination, run record) of one pipelined run at latency 0 on SPHERES per backend (for mjx
+    and warp, compiled once for the module)."""
+    backend = request.param
+    im = cpu_spheres if backend == "cpu" else Imagination(spheres, CONFIG.imagined_physics, backend)
+    config = dataclasses.replace(CONFIG, backend=backend, max_seconds=SECONDS.get(backend, SECONDS_DEFAULT))
+    return im, run_pipelined(spheres, config, FixedLatency(0.0), imagination=im)
+
+
+def consecutive_plans(moves):
+    return [(a, b) for a, b in zip(moves, moves[1:])
+            if a["kind"] == b["kind"] == "plan" and "guard_retries" not in a]
 
 
 def without_wall_clock(record):
@@ -47,8 +92,7 @@ def test_predicted_start_is_the_winners_imagined_end(obstacle):
     moves = rec["moves"]
     im = Imagination(obstacle, CONFIG.imagined_physics, "cpu")
     data = mujoco.MjData(im.model)
-    pairs = [(a, b) for a, b in zip(moves, moves[1:])
-             if a["kind"] == b["kind"] == "plan" and "guard_retries" not in a]
+    pairs = consecutive_plans(moves)
     assert len(pairs) >= 3
     for a, b in pairs:
         start, rates = state_from(a["real_start"]), np.asarray(a["rates"])
@@ -139,3 +183,39 @@ def test_cli_bad_realtime_values_exit_2_with_one_line(tmp_path, args):
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "error" in lines[0] and "Traceback" not in r.stderr
     assert not (tmp_path / "out").exists()
+
+
+def test_pipelined_runs_cross_obstacles_starting_where_predicted(pipelined, spheres):
+    im, rec = pipelined
+    moves = [m for m in rec["moves"] if m["kind"] == "plan"]
+    # The run met the spheres ...
+    assert max(m["x"] for m in rec["moves"]) > spheres.obstacles[0].x
+    # ... and every plan was made from a start the imagination could stand in: had the prediction
+    # put the robot inside a sphere, every imagined robot would be flagged (the worst fitness).
+    assert all(m["imagined_dx"] > constants.WORST_FITNESS / 2 for m in moves)
+    errors = [m["start_error"] for m in moves[1:]]
+    assert len(errors) >= 2 and rec["prediction"]["moves"] == len(errors)
+    assert max(abs(e["dx"]) for e in errors) < START_DX_MAX, errors
+    assert rec["backend"] == im.backend
+    # The first plan starts from the real start line, so the second move's predicted start is the
+    # winner's end as the imagination that ranked it imagined it: its dx is the winner's fitness.
+    first, second = rec["moves"][:2]
+    assert first["predicted_start"] == first["real_start"] and second["kind"] == "plan"
+    dx = second["predicted_start"]["qpos"][0] - first["real_start"]["qpos"][0]
+    assert dx == pytest.approx(first["imagined_dx"], abs=1e-4)
+
+
+def test_batched_predictions_are_their_own_rollouts_and_the_cpu_backends(pipelined, cpu_spheres):
+    im, rec = pipelined
+    if im.backend == "cpu":
+        pytest.skip("the cpu backend's predictions are checked bit for bit above")
+    pairs = consecutive_plans(rec["moves"])
+    assert len(pairs) >= 2
+    for a, b in pairs:
+        start, rates = state_from(a["real_start"]), np.asarray(a["rates"])
+        predicted = state_from(b["predicted_start"])
+        # In the real state's frame and clock, where the cpu backend puts it (float64 C MuJoCo on
+        # the full course).
+        assert predicted.time == pytest.approx(start.time + constants.MOVE_SECONDS, abs=1e-9)
+        cpu = predict(cpu_spheres, start, rates)
+        np.testing.assert_allclose(predicted.qpos[:3], cpu.qpos[:3], atol=PREDICTION_ATOL)

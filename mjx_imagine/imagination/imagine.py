@@ -269,6 +269,30 @@ class Imagination:
         final = qpos[:, :3] + self.offset
         return Imagined(fitness, dx, final, flagged, frames)
 
+    def end_state(self, state: world.State, rates) -> world.State:
+        """The state one imagined robot ends in after holding `rates` (4,) for one second from
+        `state`, on this imagination's own engine and model: the cpu backend's rollout (the same
+        numbers bit for bit, the solver's warm start included), the mjx and warp backends' kernel.
+        Never C MuJoCo on the mjx backend's windowed model: C MuJoCo's midphase keeps the bounding
+        volumes it built for the parked slots at compile time, so it misses contacts with the
+        obstacles the window moved in (the reason the cpu backend refuses a window)."""
+        rates = np.clip(np.asarray(rates, np.float64), -constants.RATE_LIMIT, constants.RATE_LIMIT)
+        check_rates(rates[None])
+        if self.backend == "cpu":
+            data = mujoco.MjData(self.model)
+            world.restore(self.model, data, state)
+            data.ctrl[:] = rates
+            for _ in range(self.nstep):
+                mujoco.mj_step(self.model, data)
+            return world.capture(data)
+        d0 = self.start(state, 1)
+        fields, _ = kernel.end_states(self.mx, d0, self.place(jnp.asarray(rates[None], d0.qpos.dtype)),
+                                      self.steps_per_frame, self.options)
+        out = {k: np.asarray(v[0], np.float64) for k, v in fields.items()}
+        # The real world's clock, in float64: float32 time is a few microseconds off after a minute.
+        time = state.time + self.nstep * float(self.model.opt.timestep)
+        return world.State(time, out["qpos"], out["qvel"], out["act"], out["qacc_warmstart"])
+
     def _imagine_cpu(self, state, rates, record):
         self.follow(state)
         init = cpu.full_state(self.model, self._scratch, state)

@@ -162,6 +162,21 @@ def imagine_population(mx, d0, rates, steps_per_frame: int, options: StepOptions
     return population(mx, d0, rates, steps_per_frame, options, record, sharding)
 
 
+@functools.partial(jax.jit, static_argnames=("steps_per_frame", "options"))
+def end_states(mx, d0, rates, steps_per_frame: int, options: StepOptions):
+    """The final START_FIELDS (each (p, ...)) and guard codes (p,) of p robots holding rates (p, 4)
+    for one second from the shared start d0: what a rollout ends in, whole, so that a caller can
+    start from it again (realtime.py's predicted start). One program per model structure and p."""
+    n = rates.shape[0]
+    starts = {k: jnp.broadcast_to(v, (n, *v.shape)) for k, v in _state(d0).items()}
+
+    def one(s, r):
+        out = rollout(mx, d0.replace(**s), r, steps_per_frame, options)
+        return {k: getattr(out.data, k) for k in START_FIELDS}, out.code
+
+    return jax.vmap(one)(starts, rates)
+
+
 def start_data(template, state):
     """The real state (world.State) copied into an mjx.Data (the template fixes shapes and dtypes)."""
     dtype = template.qpos.dtype

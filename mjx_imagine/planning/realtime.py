@@ -31,7 +31,6 @@ import time
 from typing import Callable, NamedTuple
 
 import jax
-import mujoco
 import numpy as np
 
 from mjx_imagine import constants, world
@@ -93,17 +92,10 @@ Clock = WallClock | FixedLatency
 
 
 def predict(imagination: Imagination, state: world.State, rates) -> world.State:
-    """The imagined end state of one second of `rates` (4,) from `state`: C MuJoCo steps the
-    imagination's model (the cpu backend's own rollout, the same numbers bit for bit; on mjx and
-    warp their model's C replica), with the solver's warm start the next rollout starts from."""
-    imagination.follow(state)  # a windowed imagination's obstacles around the start
-    model = imagination.model
-    data = mujoco.MjData(model)
-    world.restore(model, data, state)
-    data.ctrl[:] = np.clip(np.asarray(rates, np.float64), -constants.RATE_LIMIT, constants.RATE_LIMIT)
-    for _ in range(imagination.nstep):
-        mujoco.mj_step(model, data)
-    return world.capture(data)
+    """The predicted start of the next move: the imagined end state of one second of the winner's
+    `rates` (4,) from this move's real start `state`, on the imagination that ranked the winner
+    (Imagination.end_state: its own engine and model, in the real state's coordinates)."""
+    return imagination.end_state(state, rates)
 
 
 class Pending(NamedTuple):
@@ -173,11 +165,12 @@ def start_error(predicted: world.State, real: world.State) -> dict:
 
 
 def warm_up(imagination: Imagination, config: PlanConfig) -> None:
-    """Compiles the search's programs for this (algo, p) before the clock starts, so that no plan is
-    late because JAX compiled it (its key is its own: the episode's keys are untouched)."""
-    data = world.start(imagination.model)
-    plan_cycle(imagination, world.capture(data), jax.random.key(0), config.algo, config.generations,
-               config.population)
+    """Compiles the search's programs for this (algo, p) and the prediction's before the clock
+    starts, so that no plan is late because JAX compiled it (its key is its own: the episode's keys
+    are untouched)."""
+    state = world.capture(world.start(imagination.model))
+    plan_cycle(imagination, state, jax.random.key(0), config.algo, config.generations, config.population)
+    predict(imagination, state, np.zeros(constants.N_MOTORS))
 
 
 def run_pipelined(terrain: Terrain, config: PlanConfig = PlanConfig(), clock: Clock = FixedLatency(0.0),
