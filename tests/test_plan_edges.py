@@ -280,7 +280,7 @@ def test_the_mjx_and_warp_backends_say_while_they_compile(capsys, monkeypatch):
     from mjx_imagine.planning import realtime
 
     calls = []
-    monkeypatch.setattr(realtime, "warm_up", lambda im, config: calls.append((im, config)) or time.sleep(0.2))
+    monkeypatch.setattr(realtime, "warm_up", lambda im, config, prediction: calls.append((im, config)) or time.sleep(0.2))
     with interrupt.handled(PROG) as stop:
         plan_cli.compile_first("im", PlanConfig(population=4096), stop,
                                lambda text="", end="\n": print(text, end=end, file=sys.stderr), False)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import sys
 
 from mjx_imagine import cli
+from mjx_imagine.cli import cache
 from mjx_imagine import terrain as terrain_mod
 from mjx_imagine.config import BACKENDS, PlanConfig
 from mjx_imagine.imagination import imagine
@@ -49,7 +50,9 @@ def main(argv=None) -> int:
         out = check_out_dir(args.out)
         PlanConfig(algo=args.algo, generations=args.generations, population=args.population,
                    backend=args.backend, max_seconds=args.max_seconds)  # validates
-        backend = imagine.resolve_backend(args.backend)
+        backend = imagine.resolve_backend(args.backend, args.population, args.generations,
+                                          cached=cache.holds_programs())
+    cache.configure(PROG)
     say = None if args.quiet else stderr_progress
     adapt.study(t, out, mismatches, trials=args.trials, algo=args.algo, generations=args.generations,
                 population=args.population, seed=args.seed, backend=backend,

@@ -6,6 +6,7 @@ from __future__ import annotations
 import sys
 
 from mjx_imagine import cli
+from mjx_imagine.cli import cache
 from mjx_imagine.errors import InputError
 from mjx_imagine.io import check_out_dir
 from mjx_imagine.studies import consistency
@@ -73,6 +74,7 @@ def main(argv=None) -> int:
         config = StudyConfig(args.trials, args.repeats, args.mjx_repeats or args.repeats, backends,
                              modes, mjx_modes, solvers, args.physics, args.seed, args.sweep_moves)
         out.mkdir(parents=True, exist_ok=True)
+        cache.configure(PROG)
         summary = study(whole, config, out, command)
     print(out / "summary.md")
     for k, v in summary["answers"].items():

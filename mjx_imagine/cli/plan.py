@@ -19,6 +19,7 @@ one holding anything else is refused. Ctrl-C stops within a second with one line
 from __future__ import annotations
 
 import argparse
+import math
 import pathlib
 import sys
 import textwrap
@@ -27,11 +28,11 @@ import time
 
 from mjx_imagine import cli, constants, resources
 from mjx_imagine import terrain as terrains
-from mjx_imagine.cli import interrupt
+from mjx_imagine.cli import cache, interrupt
 from mjx_imagine.cli.run_folder import RunFolder
 from mjx_imagine.config import BACKENDS, IMAGINED, REAL
 from mjx_imagine.errors import InputError
-from mjx_imagine.imagination import imagine
+from mjx_imagine.imagination import cost, imagine
 from mjx_imagine.io import write_json
 from mjx_imagine.planning import memory as favourites
 from mjx_imagine.planning import search
@@ -39,7 +40,8 @@ from mjx_imagine.planning import search
 DEFAULT_OUT = "runs/{terrain}-{algo}-seed{seed}"
 PROG = "python -m mjx_imagine.plan"  # the command as typed, for its error lines
 BACKEND_HELP = {  # each of config.BACKENDS in a few words, for --help
-    "auto": "mjx where JAX sees a GPU or TPU, else cpu",
+    "auto": "the cheaper of cpu and mjx for this p and g on this machine, compile included "
+            "(README: the rule); cpu without a GPU",
     "mjx": "the population as one batched JAX program: fast on a GPU, slow on a CPU; compiles "
            "first (20 to 40 s, one line)",
     "warp": "the same program on MuJoCo Warp, every contact and no window: a CUDA GPU and "
@@ -203,7 +205,11 @@ def plan(args, stop: interrupt.Interrupt) -> int:
         t = terrains.resolve(args.terrain)
         real, imagined = physics_from(args)
         check_memory(args)  # a malformed memory file exits 2 here, before anything is written
-        backend = imagine.resolve_backend(args.backend)  # so does warp without warp-lang
+        # auto: the cheaper backend for this run on this machine (imagination/cost.py); warp
+        # without warp-lang exits 2 here.
+        backend = imagine.resolve_backend(
+            args.backend, args.population, args.generations,
+            moves=min(cost.RUN_MOVES, math.ceil(args.max_seconds)), cached=cache.holds_programs())
         clock = clock_from(args)
         config = PlanConfig(
             algo=args.algo, generations=args.generations, population=args.population,
@@ -216,6 +222,7 @@ def plan(args, stop: interrupt.Interrupt) -> int:
             steps=imagined.steps_per_frame * constants.FRAME_RATE)
         folder = RunFolder(args.out or DEFAULT_OUT.format(  # last: it makes the folder
             terrain=t.name or t.kind, algo=args.algo, seed=args.seed))
+    cache.configure(PROG)
     # A Ctrl-C before the first move leaves the disk as it was.
     stop.cleanups.append(folder.abandon)
     stop.message = "interrupted before the first move; nothing written" + (
@@ -228,10 +235,12 @@ def plan(args, stop: interrupt.Interrupt) -> int:
         raise
 
 
-def compile_first(imagination, config, stop: interrupt.Interrupt, say, quiet: bool) -> None:
+def compile_first(imagination, config, stop: interrupt.Interrupt, say, quiet: bool,
+                  realtime: bool = False) -> None:
     """The mjx and warp backends' planning cycle compiled (and run once from the start line, with a
     key of its own: the run's keys are untouched) before the first move, on a thread so that Ctrl-C
-    still ends the command at once; one line: "compiling the imagination for p = 4,096 ... 23 s"."""
+    still ends the command at once; one line: "compiling the imagination for p = 4,096 ... 23 s",
+    "... 3 s (from the cache)" when every program was read back from the persistent cache."""
     from mjx_imagine.planning.realtime import warm_up
 
     say(f"compiling the imagination for p = {config.population:,} ...", end="")
@@ -240,17 +249,18 @@ def compile_first(imagination, config, stop: interrupt.Interrupt, say, quiet: bo
 
     def work():
         try:
-            warm_up(imagination, config)
+            warm_up(imagination, config, prediction=realtime)
         except BaseException as e:  # noqa: BLE001 - raised again on the main thread
             failed.append(e)
 
-    t0 = time.perf_counter()
-    thread = threading.Thread(target=work, name="compile", daemon=True)
-    thread.start()
-    while thread.is_alive():
-        thread.join(0.1)  # Ctrl-C meanwhile: the handler ends the process ("exit" mode)
-    say(f" {time.perf_counter() - t0:.0f} s" if not failed else "")
-    stop.line_open = False
+    t0, counted = time.perf_counter(), cache.counts()
+    with cache.deferred():  # a cache's warning line waits for the end of this one
+        thread = threading.Thread(target=work, name="compile", daemon=True)
+        thread.start()
+        while thread.is_alive():
+            thread.join(0.1)  # Ctrl-C meanwhile: the handler ends the process ("exit" mode)
+        say(f" {time.perf_counter() - t0:.0f} s{cache.describe(counted, cache.counts())}" if not failed else "")
+        stop.line_open = False
     if failed:
         raise failed[0]
 
@@ -269,7 +279,7 @@ def run(args, stop: interrupt.Interrupt, say, t, config, backend: str, clock, ne
         say(f"{folder.path} holds an earlier run ({', '.join(folder.replaces)}): this run replaces "
             f"it as a whole when it ends")
     if im.backend in ("mjx", "warp"):
-        compile_first(im, config, stop, say, args.quiet)
+        compile_first(im, config, stop, say, args.quiet, realtime=clock is not None)
     recorder, on_move = None, None
     if args.video:
         from mjx_imagine import world

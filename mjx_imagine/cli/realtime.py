@@ -6,6 +6,7 @@ from __future__ import annotations
 import sys
 
 from mjx_imagine import cli
+from mjx_imagine.cli import cache
 from mjx_imagine.config import BACKENDS, PlanConfig
 from mjx_imagine.errors import InputError
 from mjx_imagine.imagination import imagine
@@ -72,7 +73,9 @@ def main(argv=None) -> int:
                    max_seconds=args.max_seconds)  # validates
         for kind in kinds:
             check_length(kind, args.length, what="--length: ")
-        backend = imagine.resolve_backend(args.backend)
+        backend = imagine.resolve_backend(args.backend, args.population, args.generations,
+                                          cached=cache.holds_programs())
+    cache.configure(PROG)
     say = None if args.quiet else stderr_progress
     realtime.study(out, terrains_=kinds, algos=algos, trials=args.trials, population=args.population,
                    generations=args.generations, length=args.length, max_seconds=args.max_seconds,

@@ -62,6 +62,7 @@ import time
 import uuid
 
 from mjx_imagine import cli, resources
+from mjx_imagine.cli import cache
 from mjx_imagine.config import BACKENDS
 from mjx_imagine.errors import InputError
 from mjx_imagine.io import append_jsonl, check_out_dir, line_numbers, repair_jsonl_tail, write_json
@@ -260,6 +261,7 @@ def _sweep(args, argv, leave: contextlib.ExitStack) -> int:
         grid.check_terrains(out, sweep)
 
     out.mkdir(parents=True, exist_ok=True)
+    cache.configure(PROG)
     with contextlib.ExitStack() as held:
         with cli.bad_input(PROG):  # another sweep holds the folder: exit 2, as for any bad input
             held.enter_context(store.sweep_lock(out))

@@ -27,7 +27,7 @@ from mujoco import rollout as mj_rollout
 from mjx_imagine import constants, world
 from mjx_imagine.config import BACKENDS, IMAGINED, Physics
 from mjx_imagine.errors import InputError
-from mjx_imagine.imagination import cpu, kernel, knobs
+from mjx_imagine.imagination import cost, cpu, kernel, knobs
 from mjx_imagine.imagination import window as windowing
 from mjx_imagine.physics import mjx_model
 from mjx_imagine.terrain import Terrain
@@ -52,11 +52,21 @@ class Imagined(NamedTuple):
     frames: np.ndarray | None = None  # (p, 50, nq) qpos at each 50 Hz frame, when record=True
 
 
-def resolve_backend(backend: str) -> str:
+def resolve_backend(backend: str, population: int | None = None, generations: int = 4,
+                    moves: int = cost.RUN_MOVES, cached: bool = False, platform: str | None = None,
+                    cores: int | None = None) -> str:
+    """The backend to run: `backend`, or for "auto" the cheaper of cpu and mjx for a run of
+    `moves` planned moves of g = generations and p = population on this machine (cost.py: its
+    rule and the figures it rests on); cached: the persistent compilation cache holds programs.
+    Without a population (the library's Imagination(backend="auto")), an accelerator means mjx.
+    platform and cores default to JAX's default backend and this machine's cores."""
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r} (choose from {', '.join(BACKENDS)})")
     if backend == "auto":
-        return "mjx" if jax.default_backend() != "cpu" else "cpu"
+        platform = jax.default_backend() if platform is None else platform
+        if population is None:
+            return "mjx" if platform != "cpu" else "cpu"
+        return cost.choose(population, generations, moves, platform, cores or os.cpu_count() or 1, cached)
     if backend == "warp" and not mjx_model.import_mjx().warp.WARP_INSTALLED:
         raise InputError("the warp backend needs warp-lang: pip install -e '.[warp]' in the project")
     return backend

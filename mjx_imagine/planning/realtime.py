@@ -164,13 +164,14 @@ def start_error(predicted: world.State, real: world.State) -> dict:
             "qpos_max_abs": float(np.abs(dq).max()), "qvel_max_abs": float(np.abs(dv).max())}
 
 
-def warm_up(imagination: Imagination, config: PlanConfig) -> None:
-    """Compiles the search's programs for this (algo, p) and the prediction's before the clock
-    starts, so that no plan is late because JAX compiled it (its key is its own: the episode's keys
-    are untouched)."""
+def warm_up(imagination: Imagination, config: PlanConfig, prediction: bool = True) -> None:
+    """Compiles the search's programs for this (algo, p) and, with prediction, the prediction's
+    (planning while moving only) before the clock starts, so that no plan is late because JAX
+    compiled it (its key is its own: the episode's keys are untouched)."""
     state = world.capture(world.start(imagination.model))
     plan_cycle(imagination, state, jax.random.key(0), config.algo, config.generations, config.population)
-    predict(imagination, state, np.zeros(constants.N_MOTORS))
+    if prediction:
+        predict(imagination, state, np.zeros(constants.N_MOTORS))
 
 
 def run_pipelined(terrain: Terrain, config: PlanConfig = PlanConfig(), clock: Clock = FixedLatency(0.0),

@@ -1,0 +1,55 @@
+"""--backend auto's rule (imagination/cost.py), without a GPU: the platform and the core count are
+given to it."""
+
+import pytest
+
+from mjx_imagine.imagination import cost
+from mjx_imagine.imagination.imagine import resolve_backend
+
+
+@pytest.mark.parametrize("backend, population, cores, measured", [
+    # ../shared/measurements/h100-2026-12-21/cpu16.json: the cpu backend on 16 threads
+    ("cpu", 32, 16, 0.0097), ("cpu", 256, 16, 0.037), ("cpu", 4096, 16, 0.612),
+    # cycle_default.json there: mjx on the H100
+    ("mjx", 4096, 16, 0.146), ("mjx", 16384, 16, 0.247),
+])
+def test_the_rule_gives_back_the_measured_seconds_of_an_imagination(backend, population, cores, measured):
+    # One planned move of one generation, the compile taken out: one imagination's wall seconds.
+    compile_s = cost.CPU_COMPILE if backend == "cpu" else cost.MJX_COMPILE
+    got = cost.seconds(backend, population, 1, 1, cores) - compile_s
+    assert got == pytest.approx(measured, rel=0.2)
+
+
+def test_auto_takes_the_cpu_backend_at_small_populations_on_the_h100s_host():
+    # The quick start (p = 32, g = 4) on 16 cores: 15 moves cost the cpu backend under 2 s and mjx
+    # its 30 s compile first.
+    assert cost.choose(32, 4, platform="gpu", cores=16) == "cpu"
+    assert cost.seconds("cpu", 32, 4, 15, 16) < 2 < 30 < cost.seconds("mjx", 32, 4, 15, 16)
+    assert cost.choose(16384, 4, platform="gpu", cores=16) == "mjx"
+
+
+def test_a_warm_cache_and_fewer_cores_favour_mjx_a_longer_run_too():
+    p = 2048
+    assert cost.choose(p, 4, platform="gpu", cores=16, cached=False) == "cpu"
+    assert cost.choose(p, 4, platform="gpu", cores=16, cached=True) == "mjx"
+    assert cost.choose(p, 4, platform="gpu", cores=64, cached=True) == "cpu"
+    assert cost.choose(p, 4, platform="gpu", cores=4) == "mjx"
+    assert cost.choose(p, 4, moves=1, platform="gpu", cores=4) == "cpu"  # the compile outweighs one move
+    assert cost.choose(p, 4, moves=300, platform="gpu", cores=16) == "mjx"
+
+
+@pytest.mark.parametrize("population", [1, 32, 4096, 65536])
+def test_without_an_accelerator_auto_is_always_the_cpu_backend(population):
+    assert cost.choose(population, 4, platform="cpu", cores=1, cached=True) == "cpu"
+    assert resolve_backend("auto", population, platform="cpu", cores=2) == "cpu"
+
+
+def test_resolve_backend_applies_the_rule_only_to_auto():
+    assert resolve_backend("auto", 32, 4, platform="gpu", cores=16) == "cpu"
+    assert resolve_backend("auto", 16384, 4, platform="gpu", cores=16) == "mjx"
+    # No population known (the library's Imagination(backend="auto")): an accelerator means mjx.
+    assert resolve_backend("auto", platform="gpu") == "mjx"
+    assert resolve_backend("mjx", 32, platform="gpu", cores=16) == "mjx"
+    assert resolve_backend("cpu", 16384, platform="gpu", cores=1) == "cpu"
+    with pytest.raises(ValueError):
+        cost.seconds("warp", 32, 4, 15, 16)
