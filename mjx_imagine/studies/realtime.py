@@ -155,7 +155,8 @@ def budget(imagination_for, populations, generations: int, algo: str, cycles: in
         if row is None:
             walls = []
             warm_up(imagination_for(starts[0][0]), PlanConfig(algo=algo, generations=generations,
-                                                              population=p, backend=backend))
+                                                              population=p, backend=backend),
+                    prediction=False)  # cycles alone are timed here
             for i in range(cycles):
                 kind, state = starts[i % len(starts)]
                 im = imagination_for(kind)
