@@ -6,8 +6,8 @@ from __future__ import annotations
 import sys
 
 from mjx_imagine import cli
-from mjx_imagine.cli import cache
 from mjx_imagine import terrain as terrain_mod
+from mjx_imagine.cli import cache
 from mjx_imagine.config import BACKENDS, PlanConfig
 from mjx_imagine.imagination import imagine
 from mjx_imagine.io import check_out_dir
