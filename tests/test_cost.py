@@ -1,6 +1,9 @@
 """--backend auto's rule (imagination/cost.py), without a GPU: the platform and the core count are
 given to it."""
 
+import json
+import os
+
 import pytest
 
 from mjx_imagine.imagination import cost
@@ -53,3 +56,21 @@ def test_resolve_backend_applies_the_rule_only_to_auto():
     assert resolve_backend("cpu", 16384, platform="gpu", cores=1) == "cpu"
     with pytest.raises(ValueError):
         cost.seconds("warp", 32, 4, 15, 16)
+
+
+def test_plan_gives_auto_its_population_and_generations(tmp_path, monkeypatch):
+    # As on the H100's 16-core host: JAX sees a GPU. The quick start's p = 32 is the cpu backend's.
+    import jax
+
+    from mjx_imagine.cli import plan
+
+    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+    monkeypatch.setattr(os, "cpu_count", lambda: 16)
+    for name in ("JAX_ENABLE_COMPILATION_CACHE", "JAX_COMPILATION_CACHE_DIR",
+                 "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"):
+        monkeypatch.setenv(name, os.environ.get(name, ""))  # plan's cache.configure writes them
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", jax.config.jax_compilation_cache_dir)
+    out = tmp_path / "run"
+    assert plan.main(["--terrain", "flat", "-p", "32", "-g", "2", "--max-seconds", "1", "--quiet",
+                      "--out", str(out)]) == 0
+    assert json.loads((out / "run.json").read_text())["backend"] == "cpu"
