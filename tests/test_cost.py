@@ -74,3 +74,16 @@ def test_plan_gives_auto_its_population_and_generations(tmp_path, monkeypatch):
     assert plan.main(["--terrain", "flat", "-p", "32", "-g", "2", "--max-seconds", "1", "--quiet",
                       "--out", str(out)]) == 0
     assert json.loads((out / "run.json").read_text())["backend"] == "cpu"
+
+
+def test_a_short_run_counts_its_own_moves(monkeypatch):
+    # 2,048 robots on a 4-core GPU host: mjx over 15 moves, but a one-move run pays its compile
+    # for one move and stays on the cpu backend.
+    import jax
+
+    from mjx_imagine.imagination import imagine
+
+    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+    monkeypatch.setattr(os, "cpu_count", lambda: 4)
+    assert imagine.backend_for_run("auto", 2048, 4, 300.0) == "mjx"
+    assert imagine.backend_for_run("auto", 2048, 4, 0.5) == "cpu"

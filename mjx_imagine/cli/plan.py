@@ -19,7 +19,6 @@ one holding anything else is refused. Ctrl-C stops within a second with one line
 from __future__ import annotations
 
 import argparse
-import math
 import pathlib
 import sys
 import textwrap
@@ -32,7 +31,7 @@ from mjx_imagine.cli import cache, interrupt
 from mjx_imagine.cli.run_folder import RunFolder
 from mjx_imagine.config import BACKENDS, IMAGINED, REAL
 from mjx_imagine.errors import InputError
-from mjx_imagine.imagination import cost, imagine
+from mjx_imagine.imagination import imagine
 from mjx_imagine.io import write_json
 from mjx_imagine.planning import memory as favourites
 from mjx_imagine.planning import search
@@ -207,9 +206,8 @@ def plan(args, stop: interrupt.Interrupt) -> int:
         check_memory(args)  # a malformed memory file exits 2 here, before anything is written
         # auto: the cheaper backend for this run on this machine (imagination/cost.py); warp
         # without warp-lang exits 2 here.
-        backend = imagine.resolve_backend(
-            args.backend, args.population, args.generations,
-            moves=min(cost.RUN_MOVES, math.ceil(args.max_seconds)), cached=cache.holds_programs())
+        backend = imagine.backend_for_run(args.backend, args.population, args.generations,
+                                          args.max_seconds, cached=cache.holds_programs())
         clock = clock_from(args)
         config = PlanConfig(
             algo=args.algo, generations=args.generations, population=args.population,

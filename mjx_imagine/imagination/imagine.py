@@ -15,6 +15,7 @@ Three backends share that signature:
 
 from __future__ import annotations
 
+import math
 import os
 from typing import NamedTuple
 
@@ -70,6 +71,13 @@ def resolve_backend(backend: str, population: int | None = None, generations: in
     if backend == "warp" and not mjx_model.import_mjx().warp.WARP_INSTALLED:
         raise InputError("the warp backend needs warp-lang: pip install -e '.[warp]' in the project")
     return backend
+
+
+def backend_for_run(backend: str, population: int, generations: int, max_seconds: float,
+                    cached: bool = False) -> str:
+    """resolve_backend for one run of up to max_seconds moves (at most cost.RUN_MOVES counted)."""
+    moves = max(1, min(cost.RUN_MOVES, math.ceil(max_seconds)))
+    return resolve_backend(backend, population, generations, moves, cached)
 
 
 def check_rates(rates) -> np.ndarray:

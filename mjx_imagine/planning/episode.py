@@ -25,7 +25,7 @@ import numpy as np
 
 from mjx_imagine import __version__, constants, world
 from mjx_imagine.config import PlanConfig, describe
-from mjx_imagine.imagination.imagine import Imagination, chassis_offset
+from mjx_imagine.imagination.imagine import Imagination, backend_for_run, chassis_offset
 from mjx_imagine.planning import search
 from mjx_imagine.planning.cycle import Cycle, plan_cycle
 from mjx_imagine.planning.real import execute, sector
@@ -281,7 +281,8 @@ def run_episode(terrain: Terrain, config: PlanConfig = PlanConfig(),
     stop: asked before every move; when it is true, or a KeyboardInterrupt arrives during a move,
     the run ends with the moves so far and "interrupted": true (the module docstring).
     """
-    imagination = imagination or Imagination(terrain, config.imagined_physics, config.backend)
+    imagination = imagination or Imagination(terrain, config.imagined_physics, backend_for_run(
+        config.backend, config.population, config.generations, config.max_seconds))
     episode = Episode(terrain, config, imagination, progress, on_move)
     while not episode.done:
         recorded, state = len(episode.moves), world.capture(episode.data)

@@ -36,7 +36,7 @@ import numpy as np
 from mjx_imagine import constants, world
 from mjx_imagine.config import PlanConfig
 from mjx_imagine.errors import InputError
-from mjx_imagine.imagination.imagine import Imagination
+from mjx_imagine.imagination.imagine import Imagination, backend_for_run
 from mjx_imagine.planning.cycle import Cycle, plan_cycle
 from mjx_imagine.planning.episode import Episode, Request
 from mjx_imagine.planning.real import execute
@@ -184,7 +184,8 @@ def run_pipelined(terrain: Terrain, config: PlanConfig = PlanConfig(), clock: Cl
     difference, its planning wall time and whether it was late, and for the run the mode, the
     late moves and seconds, the holds and the discarded plans. stop: as run_episode's (a move
     stopped half-made is dropped with its hold; the plan under way is discarded)."""
-    imagination = imagination or Imagination(terrain, config.imagined_physics, config.backend)
+    imagination = imagination or Imagination(terrain, config.imagined_physics, backend_for_run(
+        config.backend, config.population, config.generations, config.max_seconds))
     if isinstance(clock, WallClock):
         warm_up(imagination, config)
     episode = Episode(terrain, config, imagination, progress, on_move)
