@@ -19,6 +19,7 @@ Three backends share that signature:
 from __future__ import annotations
 
 import importlib.util
+import math
 import os
 from typing import NamedTuple
 
@@ -31,7 +32,7 @@ from mujoco import rollout as mj_rollout
 from mjx_imagine import constants, world
 from mjx_imagine.config import BACKENDS, IMAGINED, Physics
 from mjx_imagine.errors import InputError
-from mjx_imagine.imagination import cpu, kernel, knobs
+from mjx_imagine.imagination import cost, cpu, kernel, knobs
 from mjx_imagine.imagination import window as windowing
 from mjx_imagine.physics import mjx_model
 from mjx_imagine.terrain import Terrain
@@ -56,16 +57,33 @@ class Imagined(NamedTuple):
     frames: np.ndarray | None = None  # (p, 50, nq) qpos at each 50 Hz frame, when record=True
 
 
-def resolve_backend(backend: str) -> str:
+def resolve_backend(backend: str, population: int | None = None, generations: int = 4,
+                    moves: int = cost.RUN_MOVES, cached: bool = False, platform: str | None = None,
+                    cores: int | None = None) -> str:
+    """The backend to run: `backend`, or for "auto" the cheaper of cpu and mjx for a run of
+    `moves` planned moves of g = generations and p = population on this machine (cost.py: its
+    rule and the figures it rests on); cached: the persistent compilation cache holds programs.
+    Without a population (the library's Imagination(backend="auto")), an accelerator means mjx.
+    platform and cores default to JAX's default backend and this machine's cores."""
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r} (choose from {', '.join(BACKENDS)})")
     if backend == "auto":
-        return "mjx" if jax.default_backend() != "cpu" else "cpu"
+        platform = jax.default_backend() if platform is None else platform
+        if population is None:
+            return "mjx" if platform != "cpu" else "cpu"
+        return cost.choose(population, generations, moves, platform, cores or os.cpu_count() or 1, cached)
     if backend == "warp" and not mjx_model.import_mjx().warp.WARP_INSTALLED:
         raise InputError("the warp backend needs warp-lang: pip install -e '.[warp]' in the project")
     if backend == "fused" and importlib.util.find_spec("warp") is None:
         raise InputError("the fused backend needs warp-lang: pip install -e '.[warp]' in the project")
     return backend
+
+
+def backend_for_run(backend: str, population: int, generations: int, max_seconds: float,
+                    cached: bool = False) -> str:
+    """resolve_backend for one run of up to max_seconds moves (at most cost.RUN_MOVES counted)."""
+    moves = max(1, min(cost.RUN_MOVES, math.ceil(max_seconds)))
+    return resolve_backend(backend, population, generations, moves, cached)
 
 
 def check_rates(rates) -> np.ndarray:
@@ -289,6 +307,30 @@ class Imagination:
         fitness = np.asarray(kernel.fitness_of(jnp.asarray(dx), jnp.asarray(flagged)), np.float64)
         final = qpos[:, :3] + self.offset
         return Imagined(fitness, dx, final, flagged, frames)
+
+    def end_state(self, state: world.State, rates) -> world.State:
+        """The state one imagined robot ends in after holding `rates` (4,) for one second from
+        `state`, on this imagination's own engine and model: the cpu backend's rollout (the same
+        numbers bit for bit, the solver's warm start included), the mjx and warp backends' kernel.
+        Never C MuJoCo on the mjx backend's windowed model: C MuJoCo's midphase keeps the bounding
+        volumes it built for the parked slots at compile time, so it misses contacts with the
+        obstacles the window moved in (the reason the cpu backend refuses a window)."""
+        rates = np.clip(np.asarray(rates, np.float64), -constants.RATE_LIMIT, constants.RATE_LIMIT)
+        check_rates(rates[None])
+        if self.backend == "cpu":
+            data = mujoco.MjData(self.model)
+            world.restore(self.model, data, state)
+            data.ctrl[:] = rates
+            for _ in range(self.nstep):
+                mujoco.mj_step(self.model, data)
+            return world.capture(data)
+        d0 = self.start(state, 1)
+        fields, _ = kernel.end_states(self.mx, d0, self.place(jnp.asarray(rates[None], d0.qpos.dtype)),
+                                      self.steps_per_frame, self.options)
+        out = {k: np.asarray(v[0], np.float64) for k, v in fields.items()}
+        # The real world's clock, in float64: float32 time is a few microseconds off after a minute.
+        time = state.time + self.nstep * float(self.model.opt.timestep)
+        return world.State(time, out["qpos"], out["qvel"], out["act"], out["qacc_warmstart"])
 
     def _imagine_cpu(self, state, rates, record):
         self.follow(state)

@@ -31,13 +31,12 @@ import time
 from typing import Callable, NamedTuple
 
 import jax
-import mujoco
 import numpy as np
 
 from mjx_imagine import constants, world
 from mjx_imagine.config import PlanConfig
 from mjx_imagine.errors import InputError
-from mjx_imagine.imagination.imagine import Imagination
+from mjx_imagine.imagination.imagine import Imagination, backend_for_run
 from mjx_imagine.planning.cycle import Cycle, plan_cycle
 from mjx_imagine.planning.episode import Episode, Request
 from mjx_imagine.planning.real import execute
@@ -93,17 +92,10 @@ Clock = WallClock | FixedLatency
 
 
 def predict(imagination: Imagination, state: world.State, rates) -> world.State:
-    """The imagined end state of one second of `rates` (4,) from `state`: C MuJoCo steps the
-    imagination's model (the cpu backend's own rollout, the same numbers bit for bit; on mjx and
-    warp their model's C replica), with the solver's warm start the next rollout starts from."""
-    imagination.follow(state)  # a windowed imagination's obstacles around the start
-    model = imagination.model
-    data = mujoco.MjData(model)
-    world.restore(model, data, state)
-    data.ctrl[:] = np.clip(np.asarray(rates, np.float64), -constants.RATE_LIMIT, constants.RATE_LIMIT)
-    for _ in range(imagination.nstep):
-        mujoco.mj_step(model, data)
-    return world.capture(data)
+    """The predicted start of the next move: the imagined end state of one second of the winner's
+    `rates` (4,) from this move's real start `state`, on the imagination that ranked the winner
+    (Imagination.end_state: its own engine and model, in the real state's coordinates)."""
+    return imagination.end_state(state, rates)
 
 
 class Pending(NamedTuple):
@@ -172,12 +164,14 @@ def start_error(predicted: world.State, real: world.State) -> dict:
             "qpos_max_abs": float(np.abs(dq).max()), "qvel_max_abs": float(np.abs(dv).max())}
 
 
-def warm_up(imagination: Imagination, config: PlanConfig) -> None:
-    """Compiles the search's programs for this (algo, p) before the clock starts, so that no plan is
-    late because JAX compiled it (its key is its own: the episode's keys are untouched)."""
-    data = world.start(imagination.model)
-    plan_cycle(imagination, world.capture(data), jax.random.key(0), config.algo, config.generations,
-               config.population)
+def warm_up(imagination: Imagination, config: PlanConfig, prediction: bool = True) -> None:
+    """Compiles the search's programs for this (algo, p) and, with prediction, the prediction's
+    (planning while moving only) before the clock starts, so that no plan is late because JAX
+    compiled it (its key is its own: the episode's keys are untouched)."""
+    state = world.capture(world.start(imagination.model))
+    plan_cycle(imagination, state, jax.random.key(0), config.algo, config.generations, config.population)
+    if prediction:
+        predict(imagination, state, np.zeros(constants.N_MOTORS))
 
 
 def run_pipelined(terrain: Terrain, config: PlanConfig = PlanConfig(), clock: Clock = FixedLatency(0.0),
@@ -190,7 +184,8 @@ def run_pipelined(terrain: Terrain, config: PlanConfig = PlanConfig(), clock: Cl
     difference, its planning wall time and whether it was late, and for the run the mode, the
     late moves and seconds, the holds and the discarded plans. stop: as run_episode's (a move
     stopped half-made is dropped with its hold; the plan under way is discarded)."""
-    imagination = imagination or Imagination(terrain, config.imagined_physics, config.backend)
+    imagination = imagination or Imagination(terrain, config.imagined_physics, backend_for_run(
+        config.backend, config.population, config.generations, config.max_seconds))
     if isinstance(clock, WallClock):
         warm_up(imagination, config)
     episode = Episode(terrain, config, imagination, progress, on_move)
