@@ -51,6 +51,10 @@ MJX_BYTES_PER_ROBOT = 12_996
 # CPU) grew by 34,985 bytes a robot, of which 5,376 are the Data's buffers that make_data
 # preallocates (WARP_CONTACTS = 32 contacts and WARP_NJMAX = 160 constraint rows a robot).
 WARP_BYTES_PER_ROBOT = 34_985
+# fused: the kernel's arrays for the tumblebot (physics/fused/kernel.py): the constraint rows'
+# scratch (64 rows x 7 dofs, and 9 vectors of 64) and the start, rates and outputs, float32; the
+# state itself lives in the thread.
+FUSED_BYTES_PER_ROBOT = 4 * (64 * 7 + 9 * 64 + 3 * 7 + 4 + 1)
 # A worker process of `trials` that imported JAX and MuJoCo and planned a run (30 x 30 on
 # rectangles, 2 threads): VmRSS 510 MB, less the 20 MB of grid tasks the measuring process held.
 PROCESS_BYTES = 490_000_000
@@ -71,6 +75,8 @@ RATES = {
     ("warp", "cpu"): (1.5, True, "3 ISPS on the 2-core CPU, p = 8"),
     # Not yet measured on a GPU: taken as mjx's figure there.
     ("warp", "accelerator"): (68_413.0, False, "mjx's 68,413 ISPS on an H100 (warp not measured)"),
+    ("fused", "cpu"): (830.0, True, "1,662 ISPS on the 2-core CPU, p = 1,024"),
+    ("fused", "accelerator"): (321_490.0, False, "321,490 ISPS on an H200, p = 16,384"),
 }
 
 MAX_SECONDS = 30 * 86400  # a request that cannot end within 30 days is refused, not started
@@ -135,13 +141,15 @@ def device_free_memory() -> int | None:
 
 
 def bytes_per_robot(backend: str, steps: int = STEPS) -> int:
-    """Memory one imagined robot alive at once needs on `backend` ("cpu", "mjx", "warp")."""
+    """Memory one imagined robot alive at once needs on `backend` ("cpu", "mjx", "warp", "fused")."""
     if backend == "cpu":
         return CPU_BYTES_PER_ROBOT_STEP * steps
     if backend == "mjx":
         return MJX_BYTES_PER_ROBOT
     if backend == "warp":
         return WARP_BYTES_PER_ROBOT
+    if backend == "fused":
+        return FUSED_BYTES_PER_ROBOT
     raise ValueError(f"unknown backend {backend!r}")
 
 
@@ -216,7 +224,7 @@ def estimate(backend: str, configs, runs: int = 1, workers: int = 1, *, max_seco
     an imagined second (Physics.steps_per_frame x 50); threads: the cpu backend's rollout threads a
     run (default all cores); on: the platform (default: jax's, imported only for mjx and warp)."""
     configs = [(int(g), int(p)) for g, p in configs]
-    if backend not in ("cpu", "mjx", "warp"):
+    if backend not in ("cpu", "mjx", "warp", "fused"):
         raise ValueError(f"unknown backend {backend!r}")
     if not configs or runs < 1 or workers < 1:
         raise ValueError("a request needs a config, a run and a worker")

@@ -41,6 +41,19 @@ def test_a_warm_cache_and_fewer_cores_favour_mjx_a_longer_run_too():
     assert cost.choose(p, 4, moves=300, platform="gpu", cores=16) == "mjx"
 
 
+@pytest.mark.parametrize("population, measured", [
+    # results/benchmarks/h200-2026-12-22/variants.log: the fused backend on an H200
+    (32, 0.0318), (4096, 0.0318), (16384, 0.0510), (65536, 0.212)])
+def test_the_fused_figures_come_back_and_it_wins_where_the_gpu_is_busy(population, measured):
+    got = cost.seconds("fused", population, 1, 1, 16) - cost.FUSED_COMPILE
+    assert got == pytest.approx(measured, rel=0.2)
+    pick = cost.choose(population, 4, platform="gpu", cores=16, fused=True)
+    assert pick == ("cpu" if population <= 1024 else "fused")
+    # Never on a machine without CUDA, and never when it cannot run.
+    assert cost.choose(population, 4, platform="cpu", cores=16, fused=True) == "cpu"
+    assert cost.choose(population, 4, platform="gpu", cores=16, fused=False) != "fused"
+
+
 @pytest.mark.parametrize("population", [1, 32, 4096, 65536])
 def test_without_an_accelerator_auto_is_always_the_cpu_backend(population):
     assert cost.choose(population, 4, platform="cpu", cores=1, cached=True) == "cpu"
@@ -48,8 +61,11 @@ def test_without_an_accelerator_auto_is_always_the_cpu_backend(population):
 
 
 def test_resolve_backend_applies_the_rule_only_to_auto():
+    import importlib.util
+
+    large = "fused" if importlib.util.find_spec("warp") else "mjx"  # fused where warp-lang is installed
     assert resolve_backend("auto", 32, 4, platform="gpu", cores=16) == "cpu"
-    assert resolve_backend("auto", 16384, 4, platform="gpu", cores=16) == "mjx"
+    assert resolve_backend("auto", 16384, 4, platform="gpu", cores=16) == large
     # No population known (the library's Imagination(backend="auto")): an accelerator means mjx.
     assert resolve_backend("auto", platform="gpu") == "mjx"
     assert resolve_backend("mjx", 32, platform="gpu", cores=16) == "mjx"

@@ -146,6 +146,22 @@ def test_one_second_ranks_as_the_cpu_backend(kind):
         cpu.close()
 
 
+def test_the_predicted_end_state_is_the_fused_rollouts_own():
+    """Planning while moving starts move k+1 from the winner's end on the imagination that ranked
+    it: the fused backend's end_state is its own rollout's, close to C MuJoCo's."""
+    t = terrain.resolve("spheres")
+    fused, cpu = Imagination(t, backend="fused"), Imagination(t, backend="cpu")
+    state = world.capture(world.start(cpu.model))
+    rates = np.array([3.0, -2.0, 4.0, 1.0])
+    end = fused.end_state(state, rates)
+    ranked = fused.imagine(state, rates[None])
+    np.testing.assert_allclose(end.qpos[:3] + fused.offset, ranked.final[0], atol=1e-6)
+    want = cpu.end_state(state, rates)
+    cpu.close()
+    np.testing.assert_allclose(end.qpos, want.qpos, atol=2e-3)
+    assert end.time == pytest.approx(want.time)
+
+
 def test_saturation_flags_as_on_the_cpu_backend():
     """Weak motors pinned at their force limit for more than half a second: both backends flag the
     same candidates (the guards' saturation rule), the fused one by its in-kernel counter."""
@@ -162,10 +178,12 @@ def test_saturation_flags_as_on_the_cpu_backend():
     np.testing.assert_array_equal(a.flagged, b.flagged)
 
 
-def test_planning_cycle_is_one_program_picking_as_the_cpu_backend():
+def test_planning_cycle_picks_as_the_cpu_backend_as_one_program_too():
+    """The host loop (Warp's CPU device) and the one jitted program of g launches through
+    jax_kernel (a GPU's path, run here on the CPU) find the cpu backend's fittest."""
     import jax
 
-    from mjx_imagine.planning.cycle import plan_cycle
+    from mjx_imagine.planning.cycle import plan_cycle, plan_cycle_fused, seed_arrays
 
     t = terrain.resolve("spheres")
     fused, cpu = Imagination(t, backend="fused"), Imagination(t, backend="cpu")
@@ -173,9 +191,14 @@ def test_planning_cycle_is_one_program_picking_as_the_cpu_backend():
     a = plan_cycle(fused, state, jax.random.key(0), "de", 3, 32)
     b = plan_cycle(cpu, state, jax.random.key(0), "de", 3, 32)
     cpu.close()
-    assert a.history.shape == (3,)
-    np.testing.assert_allclose(a.rates, b.rates, atol=1e-6)  # the same fittest found
-    assert abs(a.fitness - b.fitness) < 1e-3
+    seeds, mask = seed_arrays(None, 32)
+    rates, fitness, history, *_ = plan_cycle_fused(
+        fused.fused.population, fused.fused.arguments(state), jax.random.key(0), seeds, mask, "de", 3, 32,
+        fused.steps_per_frame)
+    assert a.history.shape == history.shape == (3,)
+    for found in (a.rates, np.asarray(rates)):
+        np.testing.assert_allclose(found, b.rates, atol=1e-5)  # the same fittest found
+    assert abs(a.fitness - b.fitness) < 1e-3 and abs(float(fitness) - b.fitness) < 1e-3
 
 
 def _spec_model(xml_edit):

@@ -39,13 +39,15 @@ from mjx_imagine.planning import search
 DEFAULT_OUT = "runs/{terrain}-{algo}-seed{seed}"
 PROG = "python -m mjx_imagine.plan"  # the command as typed, for its error lines
 BACKEND_HELP = {  # each of config.BACKENDS in a few words, for --help
-    "auto": "the cheaper of cpu and mjx for this p and g on this machine, compile included "
-            "(README: the rule); cpu without a GPU",
+    "auto": "the cheapest of cpu, mjx and fused for this p and g on this machine, compile "
+            "included (README: the rule); cpu without a GPU",
     "mjx": "the population as one batched JAX program: fast on a GPU, slow on a CPU; compiles "
            "first (20 to 40 s, one line)",
     "warp": "the same program on MuJoCo Warp, every contact and no window: a CUDA GPU and "
             "pip install -e '.[warp]'",
     "cpu": "C MuJoCo in mujoco.rollout's threads: the fast choice on a laptop",
+    "fused": "the whole population's second as one Warp kernel, MuJoCo's physics for planar "
+             "models: a CUDA GPU (else Warp's CPU) and pip install -e '.[warp]'",
 }
 LONG_FIRST_MOVE = 30.0  # wall seconds: a request whose first move may take longer says so first
 
@@ -235,7 +237,7 @@ def plan(args, stop: interrupt.Interrupt) -> int:
 
 def compile_first(imagination, config, stop: interrupt.Interrupt, say, quiet: bool,
                   realtime: bool = False) -> None:
-    """The mjx and warp backends' planning cycle compiled (and run once from the start line, with a
+    """The mjx, warp and fused backends' planning cycle compiled (and run once from the start line, with a
     key of its own: the run's keys are untouched) before the first move, on a thread so that Ctrl-C
     still ends the command at once; one line: "compiling the imagination for p = 4,096 ... 23 s",
     "... 3 s (from the cache)" when every program was read back from the persistent cache."""
@@ -276,7 +278,7 @@ def run(args, stop: interrupt.Interrupt, say, t, config, backend: str, clock, ne
     if folder.replaces:
         say(f"{folder.path} holds an earlier run ({', '.join(folder.replaces)}): this run replaces "
             f"it as a whole when it ends")
-    if im.backend in ("mjx", "warp"):
+    if im.backend in ("mjx", "warp", "fused"):
         compile_first(im, config, stop, say, args.quiet, realtime=clock is not None)
     recorder, on_move = None, None
     if args.video:

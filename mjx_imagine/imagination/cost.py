@@ -10,7 +10,10 @@ is its compile plus that many one-second imaginations:
     mjx: MJX_COMPILE (MJX_COMPILE_CACHED when the compilation cache holds programs)
          + imagined_seconds x (MJX_CALL + p x MJX_ROBOT)
 
-and auto takes the cheaper. Without an accelerator (JAX on the CPU) mjx is never the cheaper
+    fused (a CUDA GPU and warp-lang): FUSED_COMPILE (FUSED_COMPILE_CACHED)
+         + imagined_seconds x max(FUSED_CALL, p x FUSED_ROBOT)
+
+and auto takes the cheapest. Without an accelerator (JAX on the CPU) mjx is never the cheaper
 (benchmarks/RESULTS.md: the cpu backend is several times faster on a CPU at every p), so auto is the
 cpu backend there, as before.
 
@@ -27,6 +30,12 @@ host cores, jax 0.11.2, mujoco 4.1.0, mujoco-mjx 4.1.0, 2026-12-21):
 - mjx's compile: the quick start's compile line read 30 s with nothing cached
   (plan_auto_default.log, p = 32), and 22 s then 6 s for two runs one after the other with the
   persistent compilation cache (README.md there, "Also seen").
+- the fused backend, one NVIDIA H200 (16 host cores, jax 0.11.2, mujoco 4.1.0, warp-lang 1.19.0,
+  2026-12-22; benchmarks/fused_tuning.py, results/benchmarks/h200-2026-12-22/variants.log, its
+  default of fast_math, 4/4 solver effort and 32 threads a block): 31.8 ms per one-second imagination
+  at p = 32 and 4,096 alike (a thread's 200 serial steps), 51.0 ms at 16,384 and 212 ms at 65,536
+  (3.2e-6 s a robot once the card is full). Its first compile took 14.5 s (Warp's kernel through
+  NVRTC) and 1.2 to 1.8 s once Warp's kernel cache held it (rollout_throughput.py, the same day).
 Between those cards and core counts the rule scales the cpu backend by the cores it has and takes
 the H100's figures for any accelerator: a slower GPU moves the break-even up, not the ranking at the
 small and large ends. With the figures above on 16 cores and g = 4 over 15 moves (the quick start's
@@ -42,28 +51,34 @@ MJX_CALL = 0.11  # s an imagination at small p: 200 steps x 0.55 ms (profile_rec
 MJX_ROBOT = 8.2e-6  # s a robot (cycle_default.json: 0.146 s at p = 4,096, 0.247 s at 16,384)
 MJX_COMPILE = 30.0  # s with nothing cached (plan_auto_default.log, p = 32)
 MJX_COMPILE_CACHED = 6.0  # s with the programs in the persistent cache (the README there)
+FUSED_CALL = 0.032  # s an imagination while the card has room: 200 steps of one thread (H200, p <= 4,096)
+FUSED_ROBOT = 3.2e-6  # s a robot once the card is full (H200: 51 ms at p = 16,384, 212 ms at 65,536)
+FUSED_COMPILE = 15.0  # s: Warp compiles the kernel (14.5 s on the H200)
+FUSED_COMPILE_CACHED = 1.5  # s with the kernel in Warp's cache and the cycle in JAX's (1.2 to 1.8 s)
 RUN_MOVES = 15  # planned moves of a typical run: the quick start's (plan_auto_default.log)
 
 
 def seconds(backend: str, population: int, generations: int, moves: int, cores: int,
             cached: bool = False) -> float:
-    """The estimated wall seconds of a run's imagination on `backend` ("cpu" or "mjx" on an
-    accelerator), compile included."""
+    """The estimated wall seconds of a run's imagination on `backend` ("cpu", or "mjx" or "fused"
+    on an accelerator), compile included."""
     imagined = generations * moves
     if backend == "cpu":
         return CPU_COMPILE + imagined * (CPU_CALL + population * CPU_CORE_SECONDS / max(cores, 1))
     if backend == "mjx":
         return (MJX_COMPILE_CACHED if cached else MJX_COMPILE) + imagined * (MJX_CALL + population * MJX_ROBOT)
+    if backend == "fused":
+        return (FUSED_COMPILE_CACHED if cached else FUSED_COMPILE) + imagined * max(FUSED_CALL, population * FUSED_ROBOT)
     raise ValueError(f"no cost figures for the {backend!r} backend")
 
 
 def choose(population: int, generations: int = 4, moves: int = RUN_MOVES, platform: str = "cpu",
-           cores: int = 1, cached: bool = False) -> str:
-    """"cpu" or "mjx": the cheaper for this run on this machine. platform: JAX's default backend
-    ("cpu", "gpu", "tpu"); cores: the cpu backend's threads; cached: whether the persistent
-    compilation cache holds programs (a compile then costs MJX_COMPILE_CACHED)."""
+           cores: int = 1, cached: bool = False, fused: bool = False) -> str:
+    """"cpu", "mjx" or "fused": the cheapest for this run on this machine. platform: JAX's default
+    backend ("cpu", "gpu", "tpu"); cores: the cpu backend's threads; cached: whether the persistent
+    compilation cache holds programs (a compile then costs MJX_COMPILE_CACHED); fused: whether the
+    fused backend can run here (warp-lang and a CUDA GPU)."""
     if platform == "cpu":
         return "cpu"
-    cpu = seconds("cpu", population, generations, moves, cores)
-    mjx = seconds("mjx", population, generations, moves, cores, cached)
-    return "mjx" if mjx < cpu else "cpu"
+    candidates = ["cpu", "mjx"] + (["fused"] if fused and platform == "gpu" else [])
+    return min(candidates, key=lambda b: seconds(b, population, generations, moves, cores, cached))

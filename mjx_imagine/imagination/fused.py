@@ -12,7 +12,9 @@ kernel cache (~/.cache/warp), so a course, gravity or friction costs no compile.
 
 from __future__ import annotations
 
+import concurrent.futures
 import functools
+import os
 
 import mujoco
 import numpy as np
@@ -21,6 +23,9 @@ from mjx_imagine import world
 from mjx_imagine.errors import InputError
 from mjx_imagine.physics.fused import kernel as fkernel
 from mjx_imagine.physics.fused import model as fmodel
+
+
+CPU_SLICE_MIN = 16  # robots a CPU thread's launch takes at least: fewer cost more in the launch than they gain
 
 
 def warp_device():
@@ -46,6 +51,7 @@ class Fused:
             raise InputError(f"the fused backend cannot run this model: {e}") from None
         self.device = warp_device()
         self.block_dim = fkernel.BLOCK_DIM
+        self.threads = os.cpu_count() or 1  # Warp's CPU device: launches in parallel, a slice each
         self.kernel_options = {"fast_math": self.device.is_cuda} | kernel_options
         self.kernels = fkernel.build(self.planar, **self.kernel_options)
         self._put()
@@ -73,6 +79,26 @@ class Fused:
                 steps_per_frame: int = 1, iterations: int | None = None, ls_iterations: int | None = None):
         """rates: (p, nu) held for one second from state -> (qpos (p, nq), flagged (p,), frames
         (p, 50, nq) or None), float64 numpy."""
+        qpos, _, _, code, frames = self.run(state, rates, record, steps_per_frame, iterations, ls_iterations)
+        return qpos, code != fkernel.OK, frames
+
+    def run(self, state: world.State, rates: np.ndarray, record: bool = False, steps_per_frame: int = 1,
+            iterations: int | None = None, ls_iterations: int | None = None):
+        """Every output of one launch: (qpos, qvel, qacc_warmstart (p, nv), code (p,), frames or
+        None), float64 numpy. On Warp's CPU device the population is cut into one slice a core, each
+        launched from its own thread (a CPU launch runs on the calling thread, outside the GIL)."""
+        rates = np.asarray(rates, np.float32)
+        if self.device.is_cuda or len(rates) < 2 * CPU_SLICE_MIN:
+            return self._launch(state, rates, record, steps_per_frame, iterations, ls_iterations)
+        n = min(self.threads, len(rates) // CPU_SLICE_MIN)
+        parts = np.array_split(rates, n)
+        with concurrent.futures.ThreadPoolExecutor(n) as pool:
+            outs = list(pool.map(lambda r: self._launch(state, r, record, steps_per_frame, iterations,
+                                                        ls_iterations), parts))
+        joined = [np.concatenate([o[k] for o in outs]) for k in range(4)]
+        return (*joined, np.concatenate([o[4] for o in outs]) if record else None)
+
+    def _launch(self, state, rates, record, steps_per_frame, iterations, ls_iterations):
         import warp as wp
 
         p, nv = len(rates), self.planar.nv
@@ -81,26 +107,24 @@ class Fused:
         out = [wp.empty((p, nv), dtype=wp.float32, device=d) for _ in range(3)]
         code = wp.empty(p, dtype=wp.int32, device=d)
         frames_out = wp.empty((p, frames, nv) if record else (1, 1, nv), dtype=wp.float32, device=d)
-        scratch = self.scratch(p)
+        n = fkernel.rows()
+        scratch = (wp.empty((p, n, nv), dtype=wp.float32, device=d),
+                   wp.empty((p, fkernel.ROW_VECTORS, n), dtype=wp.float32, device=d))
         start = [wp.array(np.asarray(v, np.float32), device=d) for v in (state.qpos, state.qvel, state.qacc_warmstart)]
         wp.launch(self.kernels.rollout, dim=p, device=d, block_dim=self.block_dim, inputs=[
-            *start, wp.array(np.asarray(rates, np.float32), device=d), self.world, self.pair, self.opt,
+            *start, wp.array(rates, device=d), self.world, self.pair, self.opt,
             steps_per_frame, frames, iterations or self.planar.iterations,
             ls_iterations or self.planar.ls_iterations, int(record)],
             outputs=[*out, code, frames_out, *scratch])
-        qpos = out[0].numpy().astype(np.float64)
-        flagged = code.numpy() != fkernel.OK
-        return qpos, flagged, frames_out.numpy().astype(np.float64) if record else None
+        qpos, qvel, warm = (o.numpy().astype(np.float64) for o in out)
+        return qpos, qvel, warm, code.numpy(), frames_out.numpy().astype(np.float64) if record else None
 
-    def scratch(self, p: int):
-        """The constraint rows' scratch arrays for p robots (kept for the next call of that size)."""
-        import warp as wp
-
-        if getattr(self, "_scratch", (None,))[0] != p:
-            n = fkernel.rows()
-            self._scratch = (p, wp.empty((p, n, self.planar.nv), dtype=wp.float32, device=self.device),
-                             wp.empty((p, fkernel.ROW_VECTORS, n), dtype=wp.float32, device=self.device))
-        return self._scratch[1:]
+    def end_state(self, state: world.State, rates, steps_per_frame: int = 1):
+        """(qpos, qvel, qacc_warmstart) one imagined robot ends in after holding rates (nu,) for a
+        second from state (planning while moving's prediction)."""
+        qpos, qvel, warm, _, _ = self._launch(state, np.asarray(rates, np.float32)[None], False, steps_per_frame,
+                                              None, None)
+        return qpos[0], qvel[0], warm[0]
 
     @functools.cached_property
     def _jax_rollout(self):

@@ -60,7 +60,8 @@ class Imagined(NamedTuple):
 def resolve_backend(backend: str, population: int | None = None, generations: int = 4,
                     moves: int = cost.RUN_MOVES, cached: bool = False, platform: str | None = None,
                     cores: int | None = None) -> str:
-    """The backend to run: `backend`, or for "auto" the cheaper of cpu and mjx for a run of
+    """The backend to run: `backend`, or for "auto" the cheapest of cpu, mjx and (with warp-lang on a
+    GPU) fused for a run of
     `moves` planned moves of g = generations and p = population on this machine (cost.py: its
     rule and the figures it rests on); cached: the persistent compilation cache holds programs.
     Without a population (the library's Imagination(backend="auto")), an accelerator means mjx.
@@ -71,7 +72,8 @@ def resolve_backend(backend: str, population: int | None = None, generations: in
         platform = jax.default_backend() if platform is None else platform
         if population is None:
             return "mjx" if platform != "cpu" else "cpu"
-        return cost.choose(population, generations, moves, platform, cores or os.cpu_count() or 1, cached)
+        return cost.choose(population, generations, moves, platform, cores or os.cpu_count() or 1, cached,
+                           fused=importlib.util.find_spec("warp") is not None)
     if backend == "warp" and not mjx_model.import_mjx().warp.WARP_INSTALLED:
         raise InputError("the warp backend needs warp-lang: pip install -e '.[warp]' in the project")
     if backend == "fused" and importlib.util.find_spec("warp") is None:
@@ -189,7 +191,8 @@ class Imagination:
             return f"{jax.devices()[0].device_kind} x 1 (MuJoCo Warp)"
         if self.backend == "fused":
             d = self.fused.device
-            return f"{d.name} x 1 (fused Warp kernel)" if d.is_cuda else "cpu (fused Warp kernel, 1 thread)"
+            return f"{d.name} x 1 (fused Warp kernel)" if d.is_cuda else \
+                f"cpu (fused Warp kernel, {self.fused.threads} threads)"
         return f"cpu ({self.nthread} threads)"
 
     def reput(self) -> None:
@@ -311,7 +314,8 @@ class Imagination:
     def end_state(self, state: world.State, rates) -> world.State:
         """The state one imagined robot ends in after holding `rates` (4,) for one second from
         `state`, on this imagination's own engine and model: the cpu backend's rollout (the same
-        numbers bit for bit, the solver's warm start included), the mjx and warp backends' kernel.
+        numbers bit for bit, the solver's warm start included), the mjx and warp backends' kernel,
+        the fused backend's.
         Never C MuJoCo on the mjx backend's windowed model: C MuJoCo's midphase keeps the bounding
         volumes it built for the parked slots at compile time, so it misses contacts with the
         obstacles the window moved in (the reason the cpu backend refuses a window)."""
@@ -324,6 +328,10 @@ class Imagination:
             for _ in range(self.nstep):
                 mujoco.mj_step(self.model, data)
             return world.capture(data)
+        if self.backend == "fused":
+            qpos, qvel, warm = self.fused.end_state(state, rates, self.steps_per_frame)
+            time = state.time + self.nstep * float(self.model.opt.timestep)
+            return world.State(time, qpos, qvel, np.asarray(state.act, np.float64), warm)
         d0 = self.start(state, 1)
         fields, _ = kernel.end_states(self.mx, d0, self.place(jnp.asarray(rates[None], d0.qpos.dtype)),
                                       self.steps_per_frame, self.options)

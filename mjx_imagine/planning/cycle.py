@@ -1,8 +1,10 @@
 """One planning cycle: g generations of p imagined robots from one real state, the fittest kept.
 
 On the mjx and warp backends the whole cycle is one jitted program over the rollout kernel, on the
-fused backend one jitted program of g launches of the fused kernel; on the cpu backend each generation is one call of the imagination. Both draw the same keys in the same
-order (cycle_keys), so a search behaves alike on every backend.
+fused backend on a GPU one jitted program of g launches of the fused kernel (plan_cycle_fused); on
+the cpu backend, and the fused backend on Warp's CPU device (its launches then run on the host's
+threads), each generation is one call of the imagination. All draw the same keys in the same order
+(cycle_keys), so a search behaves alike on every backend.
 """
 
 from __future__ import annotations
@@ -113,7 +115,7 @@ def plan_cycle(imagination: Imagination, state: world.State, key, algo: str,
                              imagination.steps_per_frame, imagination.options, imagination.sharding)
         rates, fitness, history, last, first, first_fitness = (np.asarray(a, np.float64) for a in out)
         return Cycle(rates, float(fitness), history, last, first, first_fitness)
-    if imagination.backend == "fused":
+    if imagination.backend == "fused" and imagination.fused.on_gpu:  # on Warp's CPU: the host loop's threads
         out = plan_cycle_fused(imagination.fused.population, imagination.fused.arguments(state), key, padded,
                                mask, algo, generations, population, imagination.steps_per_frame)
         rates, fitness, history, last, first, first_fitness = (np.asarray(a, np.float64) for a in out)
