@@ -32,6 +32,16 @@ def warp_device():
     """Warp's device for the kernel: the first CUDA device, else the CPU."""
     import warp as wp
 
+    # Warp's native start-up writes "Could not find or load the NVIDIA CUDA driver" to stderr on
+    # every machine without a GPU, where the fused backend runs on Warp's CPU device by design.
+    err = os.dup(2)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 2)
+            wp.init()
+    finally:
+        os.dup2(err, 2)
+        os.close(err)
     return wp.get_device("cuda:0" if wp.is_cuda_available() else "cpu")
 
 
@@ -44,7 +54,7 @@ class Fused:
         benchmarks/RESULTS.md; on Warp's CPU device it gains nothing)."""
         import warp as wp
 
-        wp.config.quiet = True  # no banner on stdout when Warp starts
+        wp.config.log_level = wp.LOG_ERROR  # no banner when Warp starts, nor its "no CUDA driver" on a CPU
         try:
             self.planar = fmodel.read(model)
         except fmodel.NotPlanar as e:
