@@ -186,6 +186,8 @@ def check_length(kind: str, length: float, what: str = "") -> float:
 def generate(kind: str, seed: int = 0, **params) -> Terrain:
     if kind not in GENERATORS:
         raise TerrainError(f"unknown terrain kind {kind!r} (choose from {', '.join(KINDS)})")
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**63:
+        raise TerrainError(f"a terrain's seed must be an integer in [0, 2**63), got {seed!r:.40}")
     if "length" in params:
         check_length(kind, params["length"])
     return dataclasses.replace(GENERATORS[kind](seed, **params), name=f"{kind}-{seed}")

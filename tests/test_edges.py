@@ -208,3 +208,38 @@ def test_a_list_of_names_keeps_its_order_and_drops_repeats():
     assert cli.choices(" b, a,b ,", ("a", "b", "c"), "letter") == ["b", "a"]
     with pytest.raises(InputError, match="unknown letter d"):
         cli.choices("a,d", ("a", "b"), "letter")
+
+
+# ------------------------------------------------------------------------------------------------
+# Seeds: the same range on every command, refused with one line outside it
+
+
+SEEDED = [("plan", []), ("terrain", ["generate", "--kind", "spheres", "--out", "{tmp}/t.json"]),
+          ("trials", ["--out", "{tmp}/sweep"]), ("adapt", ["--out", "{tmp}/out"]),
+          ("consistency", ["--out", "{tmp}/out"])]
+
+
+@pytest.mark.parametrize("seed", ["-1", "99999999999999999999999", str(2**63)])
+@pytest.mark.parametrize("module, argv", SEEDED, ids=[m for m, _ in SEEDED])
+def test_a_seed_out_of_range_is_refused_alike_everywhere(tmp_path, capsys, module, argv, seed):
+    import importlib
+
+    main = importlib.import_module(f"mjx_imagine.cli.{module}").main
+    with pytest.raises(SystemExit) as e:
+        main([a.replace("{tmp}", str(tmp_path)) for a in argv] + [f"--seed={seed}"])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and len(err.strip().splitlines()) == 1, err
+    assert err.strip().endswith(f"argument --seed: '{seed}' must be an integer in [0, 2**63)")
+    assert files(tmp_path) == []
+
+
+def test_the_largest_seed_runs_and_the_trials_after_it_are_refused(tmp_path, capsys):
+    from mjx_imagine import terrain
+    from mjx_imagine.cli import adapt
+
+    assert terrain.generate("spheres", 2**63 - 1).seed == 2**63 - 1
+    with pytest.raises(InputError, match=r"seed must be an integer in \[0, 2\*\*63\), got -1"):
+        terrain.generate("spheres", -1)
+    with pytest.raises(SystemExit):
+        adapt.main(["--out", str(tmp_path / "out"), "--seed", str(2**63 - 2), "--trials", "3"])
+    assert "with 3 trials runs past the largest seed" in capsys.readouterr().err

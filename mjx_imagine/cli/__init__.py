@@ -63,3 +63,15 @@ positive_float = _number(float, lambda v: 0 < v < float("inf"), "a positive numb
 
 
 nonnegative_float = _number(float, lambda v: 0 <= v < float("inf"), "a number >= 0")
+
+
+# jax.random.key takes a signed 64-bit seed and numpy's generators no negative one: every command
+# takes the seeds both accept, so one seed means the same run wherever it is given.
+SEEDS = 2**63
+seed = _number(int, lambda v: 0 <= v < SEEDS, "an integer in [0, 2**63)")
+
+
+def check_seeds(first: int, count: int) -> None:
+    """Raises InputError unless the seeds first, first + 1, ..., first + count - 1 are all seeds."""
+    if first + count > SEEDS:
+        raise InputError(f"--seed {first} with {count} trials runs past the largest seed, 2**63 - 1")

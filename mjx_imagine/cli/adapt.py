@@ -31,7 +31,7 @@ def build_parser():
     p.add_argument("--algo", default="random", choices=tuple(search.SEARCHES))
     p.add_argument("-g", "--generations", type=cli.positive_int, default=4)
     p.add_argument("-p", "--population", type=cli.positive_int, default=32)
-    p.add_argument("--seed", type=int, default=0, help="first trial's search seed (default 0)")
+    p.add_argument("--seed", type=cli.seed, default=0, help="first trial's search seed (default 0)")
     p.add_argument("--backend", default="cpu", choices=BACKENDS)
     p.add_argument("--max-seconds", type=cli.positive_float, default=120.0,
                    help="time cap per trial in real seconds (default 120)")
@@ -45,6 +45,7 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     with cli.bad_input(PROG):
         mismatches = cli.choices(args.mismatch, MISMATCHES, "mismatch")
+        cli.check_seeds(args.seed, args.trials)
         t = resolve_terrain(args.terrain)
         out = check_out_dir(args.out)
         PlanConfig(algo=args.algo, generations=args.generations, population=args.population,

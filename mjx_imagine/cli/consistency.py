@@ -34,7 +34,7 @@ def parse(argv=None):
                         "(an iterative impulse solver like PyMunk's); default newton,pgs")
     p.add_argument("--physics", default="real", choices=tuple(PHYSICS),
                    help="the real world's or the imagination's settings (default real)")
-    p.add_argument("--seed", type=int, default=0, help="seeds the rates and the start state")
+    p.add_argument("--seed", type=cli.seed, default=0, help="seeds the rates and the start state")
     p.add_argument("--terrain", default="rectangles", help="shipped terrain, terrain file or kind")
     p.add_argument("--sweep-moves", type=int, default=200,
                    help="random moves per force range in the force range sweep (0: no sweep)")
@@ -60,8 +60,6 @@ def main(argv=None) -> int:
             raise InputError("--trials must be <= 1000 and --repeats <= 100000")
         if not 0 <= args.sweep_moves <= 100_000:
             raise InputError("--sweep-moves must lie in [0, 100000]")
-        if not 0 <= args.seed < 2**63:
-            raise InputError("--seed must lie in [0, 2**63)")
         if args.gpu_runs is not None:
             summary = merge_gpu_runs(out, [d for d in args.gpu_runs.split(",") if d])
             print(out / "summary.md")

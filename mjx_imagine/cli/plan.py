@@ -134,9 +134,9 @@ def build_parser():
                    help="generations of each planning cycle (default 4)")
     p.add_argument("-p", "--population", type=cli.positive_int, default=32, metavar="P",
                    help="imagined robots of each generation (default 32)")
-    p.add_argument("--seed", type=int, default=0,
-                   help="the run's random seed: the same seed, the same run on the cpu backend "
-                        "(default 0)")
+    p.add_argument("--seed", type=cli.seed, default=0,
+                   help="the run's random seed, an integer in [0, 2**63): the same seed, the same "
+                        "run on the cpu backend (default 0)")
     p.add_argument("--backend", default="auto", choices=BACKENDS,
                    help="where the imagination runs, see below (default auto)")
     p.add_argument("--out", default=None, metavar="DIR",

@@ -19,7 +19,7 @@ def main(argv=None) -> int:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=cli.Parser)
     g = sub.add_parser("generate", help="generate a terrain file from a kind and a seed")
     g.add_argument("--kind", required=True, choices=KINDS)
-    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--seed", type=cli.seed, default=0, help="an integer in [0, 2**63) (default 0)")
     g.add_argument("--length", type=cli.positive_float, default=None, help="course length L_x (m)")
     g.add_argument("--out", required=True, help="terrain file to write (.json)")
     g.add_argument("--force", action="store_true", help="overwrite an existing file")

@@ -135,7 +135,7 @@ def build_parser():
                    help=f"searches (default {','.join(grid.PAPER_ALGOS)})")
     p.add_argument("--trials", type=cli.positive_int, default=grid.PAPER_TRIALS,
                    help=f"trials, each with its own terrains (default {grid.PAPER_TRIALS})")
-    p.add_argument("--seed", type=_nonnegative_int, default=0,
+    p.add_argument("--seed", type=cli.seed, default=0,
                    help="trial i uses seed SEED + i for its terrains and its planner (default 0)")
     p.add_argument("--length", type=cli.positive_float, default=None,
                    help="course length L_x in m for every terrain (default: each generator's, 8 m)")
@@ -183,6 +183,7 @@ def sweep_from(args) -> grid.Sweep:
     from mjx_imagine.cli import plan
 
     real, imagined = plan.physics_from(args)
+    cli.check_seeds(args.seed, args.trials)
     return grid.Sweep(args.configs, args.terrains, args.algos, args.trials, args.seed, args.length,
                       args.backend, args.max_seconds, args.memory, args.warm_start, real,
                       imagined).check()
