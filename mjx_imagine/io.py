@@ -4,6 +4,7 @@ output paths checked before any work (so a run is never computed only to be thro
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
 import pathlib
@@ -16,6 +17,17 @@ def _reason(e: OSError) -> str:
     return e.strerror or type(e).__name__
 
 
+def _refusal(where: pathlib.Path, e: OSError) -> str:
+    """Why `where` refused a new entry, in words that agree with the system's reason: "not writable"
+    only where permissions or a read-only mount say so (/proc refuses new entries with "No such
+    file or directory", a full disk with "No space left on device")."""
+    if e.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
+        return f"{str(where)!r} is not writable ({_reason(e)})"
+    if e.errno == errno.ENOENT and where.is_dir():
+        return f"{str(where)!r} takes no new files or folders ({_reason(e)})"
+    return f"{str(where)!r} refused it ({_reason(e)})"
+
+
 def _probe(directory: pathlib.Path) -> None:
     """Creates and removes a temporary file in `directory`: the one test of writability that holds
     for root, read-only mounts and /proc alike. Raises OSError."""
@@ -24,11 +36,19 @@ def _probe(directory: pathlib.Path) -> None:
     os.unlink(name)
 
 
+def given_path(path, what: str) -> pathlib.Path:
+    """`path` as a Path; raises InputError for an empty one, which pathlib reads as ".", so that an
+    empty --out would quietly write into the current directory."""
+    if not str(path).strip():
+        raise InputError(f"{what} is empty: give a path")
+    return pathlib.Path(path)
+
+
 def check_out_dir(path, create: bool = False, what: str = "output directory") -> pathlib.Path:
     """An output directory, checked before any work: not a file, and writable. Missing directories
     are made to probe it (a temporary file is created and removed inside); with create=False they are
     removed again, so the check leaves the disk as it found it. Raises InputError with one line."""
-    out = pathlib.Path(path)
+    out = given_path(path, what)
     try:
         if out.exists() and not out.is_dir():
             raise InputError(f"{what} {str(out)!r} is a file")
@@ -49,7 +69,7 @@ def check_out_dir(path, create: bool = False, what: str = "output directory") ->
     except OSError as e:
         where = out if at is None else at.parent
         raise InputError(f"cannot {'write to' if at is None else 'create'} {what} {str(out)!r}: "
-                         f"{str(where)!r} is not writable ({_reason(e)})") from None
+                         f"{_refusal(where, e)}") from None
     finally:
         if not (create and ok):
             for d in reversed(made):
@@ -63,7 +83,7 @@ def check_out_file(path, suffixes=(".png",), what: str = "output file", allow_no
     """A file to write, checked before any work: its directory exists and is writable, it is not a
     directory, and its suffix is one of `suffixes` (lower case, with the dot; a file without a suffix
     only if allow_no_suffix). Raises InputError with one line."""
-    out = pathlib.Path(path)
+    out = given_path(path, what)
     if out.is_dir():
         raise InputError(f"{str(out)!r} is a directory")
     suffix = out.suffix.lower()
@@ -78,8 +98,7 @@ def check_out_file(path, suffixes=(".png",), what: str = "output file", allow_no
     try:
         _probe(parent)
     except OSError as e:
-        raise InputError(f"cannot write {what} {str(out)!r}: {str(parent)!r} is not writable "
-                         f"({_reason(e)})") from None
+        raise InputError(f"cannot write {what} {str(out)!r}: {_refusal(parent, e)}") from None
     return out
 
 

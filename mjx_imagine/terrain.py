@@ -286,10 +286,26 @@ def available() -> list[str]:
     return sorted(p.stem for p in TERRAIN_DIR.glob("*.json"))
 
 
+def _looks_like_path(name_or_path: str) -> bool:
+    return os.sep in name_or_path or name_or_path.endswith(".json")
+
+
+def is_shipped(name_or_path: str) -> bool:
+    """Whether `name_or_path` (as resolve takes it) names one of the shipped terrains: by its name,
+    or by a path to its file under terrains/."""
+    if not _looks_like_path(name_or_path):
+        return (TERRAIN_DIR / f"{name_or_path}.json").exists()
+    path = pathlib.Path(name_or_path)
+    try:
+        return path.resolve().parent == TERRAIN_DIR and path.stem in available()
+    except (OSError, RuntimeError):  # a path that cannot be resolved is no shipped file
+        return False
+
+
 def resolve(name_or_path: str) -> Terrain:
     """A shipped terrain by name (e.g. "spheres"), or a terrain file by path."""
     candidate = TERRAIN_DIR / f"{name_or_path}.json"
-    looks_like_path = os.sep in name_or_path or name_or_path.endswith(".json")
+    looks_like_path = _looks_like_path(name_or_path)
     if not looks_like_path and candidate.exists():
         return load(candidate)
     if looks_like_path or os.path.exists(name_or_path):

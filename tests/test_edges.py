@@ -87,7 +87,8 @@ def inputs(tmp_path):
 
 OUTPUTS = [
     ("trials", ["--configs", "1x2", *TINY, "--out", "/proc/x"], "cannot create output directory '/proc/x'"),
-    ("trials", ["--configs", "1x2", *TINY, "--out", "/proc/1/x"], "'/proc/1' is not writable"),
+    ("trials", ["--configs", "1x2", *TINY, "--out", "/proc/1/x"],
+     "'/proc/1' takes no new files or folders (No such file or directory)"),
     ("trials", ["--configs", "1x2", *TINY, "--out", "{tmp}/sweep", "--moves-dir", "/proc/sys/x"],
      "cannot create output directory '/proc/sys/x'"),
     ("trials", ["--configs", "1x2", *TINY, "--out", "{tmp}/sweep", "--moves-dir", "{in}/run.json"],
@@ -113,6 +114,27 @@ def test_an_output_that_cannot_be_written_exits_2_before_any_work(tmp_path, inpu
     line = one_line(run(module, *args))
     assert says in line, line
     assert files(tmp_path) == given  # nothing written, nothing left behind by the checks
+
+
+def test_a_refused_output_is_worded_as_its_reason(tmp_path, monkeypatch):
+    import errno
+    import os
+
+    # /proc refuses a new entry with ENOENT: "not writable (No such file or directory)" contradicted
+    # itself. "Not writable" is kept for what permissions or a read-only mount refuse.
+    with pytest.raises(InputError, match=r"^cannot create output directory '/proc/x': '/proc' takes "
+                                         r"no new files or folders \(No such file or directory\)$"):
+        io.check_out_dir("/proc/x")
+
+    def refuse(*_, code):
+        raise OSError(code, os.strerror(code))
+
+    for code, says in [(errno.EACCES, "is not writable (Permission denied)"),
+                       (errno.ENOSPC, "refused it (No space left on device)")]:
+        monkeypatch.setattr(io.tempfile, "mkstemp", lambda *a, **k: refuse(code=code))
+        with pytest.raises(InputError, match=f"^cannot write to output directory '{tmp_path}': "
+                                             f"'{tmp_path}' {says.replace('(', '.').replace(')', '.')}$"):
+            io.check_out_dir(tmp_path)
 
 
 def test_checking_an_output_folder_leaves_the_disk_as_it_was(tmp_path):

@@ -117,6 +117,43 @@ def test_a_folder_holding_anything_but_a_run_is_refused(tmp_path):
     assert files(tmp_path) == ["mine", *sorted(f"mine/{n}" for n in before)]
 
 
+def test_an_empty_out_is_refused(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as e:
+        plan_cli.main([*TINY, "--out", ""])
+    assert e.value.code == 2 and one_line(capsys.readouterr().err) == \
+        f"{PROG}: error: output directory is empty: give a path"
+    assert files(tmp_path) == []
+
+
+def test_a_second_run_into_a_folder_is_refused_while_the_first_goes_on(tmp_path, capsys):
+    first = run_folder.RunFolder(tmp_path / "run")  # what a running plan holds
+    with pytest.raises(SystemExit) as e:
+        plan_cli.main([*TINY, "--out", str(tmp_path / "run")])
+    line = one_line(capsys.readouterr().err)
+    assert e.value.code == 2 and line.startswith(f"{PROG}: error: another run is writing "
+                                                 f"'{tmp_path / 'run'}'"), line
+    first.commit()  # the first run ends: the folder is free again
+    run_folder.RunFolder(tmp_path / "run").abandon()
+
+
+@pytest.mark.parametrize("name, folder, says", [
+    ("../escaped", "runs/mine-random-seed0", "is named '../escaped', which is no folder name"),
+    ("spheres", "runs/spheres-file-random-seed0", "is named 'spheres', as a shipped terrain is"),
+])
+def test_a_course_file_names_its_default_folder_by_its_stem(tmp_path, monkeypatch, capsys, name,
+                                                             folder, says):
+    course = tmp_path / "courses" / ("spheres.json" if name == "spheres" else "mine.json")
+    course.parent.mkdir()
+    course.write_text(json.dumps(terrain.flat(0, 1.2).to_dict() | {"name": name}))
+    monkeypatch.chdir(tmp_path)
+    assert plan_cli.main([*TINY, "--max-seconds", "1", "--terrain", str(course)]) == 0
+    assert files(tmp_path) == sorted(["courses", f"courses/{course.name}", "runs", folder,
+                                      f"{folder}/run.json"])
+    err = capsys.readouterr().err
+    assert f"{says}: its default folder is named after the file ({folder})" in err, err
+
+
 # ------------------------------------------------------------------------------------------------
 # A run folder is replaced as a whole
 

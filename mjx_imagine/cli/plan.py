@@ -28,7 +28,7 @@ import time
 from mjx_imagine import cli, constants, resources
 from mjx_imagine import terrain as terrains
 from mjx_imagine.cli import interrupt
-from mjx_imagine.cli.run_folder import RunFolder
+from mjx_imagine.cli.run_folder import RunFolder, safe_name
 from mjx_imagine.config import BACKENDS, IMAGINED, REAL
 from mjx_imagine.errors import InputError
 from mjx_imagine.imagination import imagine
@@ -182,6 +182,24 @@ def check_memory(args) -> None:
             raise InputError(f"--memory: {e}") from None
 
 
+def course_name(given: str, t) -> tuple[str, str | None]:
+    """The course's part of the default folder's name (DEFAULT_OUT's {terrain}), and a notice when
+    it is not the course's own name. A shipped terrain gives its name; a terrain file its file's
+    stem, never the "name" inside it: that is the user's text, which may climb out of runs/
+    ("../x") or be a shipped terrain's name, whose folder the quick start's runs use."""
+    if terrains.is_shipped(given):
+        return safe_name(t.name or t.kind), None
+    shipped = terrains.available()
+    stem = safe_name(pathlib.Path(given).stem)
+    if stem in shipped:
+        stem += "-file"
+    if t.name in shipped or (t.name and safe_name(t.name) != t.name):
+        why = "as a shipped terrain is" if t.name in shipped else "which is no folder name"
+        return stem, (f"the course in {given} is named {t.name!r:.60}, {why}: its default folder "
+                      f"is named after the file")
+    return stem, None
+
+
 def main(argv=None) -> int:
     """The plan command; returns its exit status (0; 130 after Ctrl-C). Bad input exits 2 with one
     line (SystemExit), before anything is written."""
@@ -214,8 +232,11 @@ def plan(args, stop: interrupt.Interrupt) -> int:
         need = resources.check_request(
             backend, config.population, config.generations, max_seconds=config.max_seconds,
             steps=imagined.steps_per_frame * constants.FRAME_RATE)
-        folder = RunFolder(args.out or DEFAULT_OUT.format(  # last: it makes the folder
-            terrain=t.name or t.kind, algo=args.algo, seed=args.seed))
+        course, notice = course_name(args.terrain, t)
+        folder = RunFolder(DEFAULT_OUT.format(  # last: it makes the folder
+            terrain=course, algo=args.algo, seed=args.seed) if args.out is None else args.out)
+    if notice and args.out is None:
+        say(f"{notice} ({folder.path})")
     # A Ctrl-C before the first move leaves the disk as it was.
     stop.cleanups.append(folder.abandon)
     stop.message = "interrupted before the first move; nothing written" + (
