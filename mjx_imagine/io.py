@@ -169,8 +169,12 @@ def write_text(path, text: str) -> None:
     """Atomic: a reader never sees a half-written file, and a crash keeps the old one."""
     path = pathlib.Path(path)
     tmp = _tmp(path)
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    except BaseException:  # a full disk: no half-written temporary left beside the file
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def write_json(path, obj, compact: bool = False) -> None:

@@ -154,6 +154,40 @@ def test_a_course_file_names_its_default_folder_by_its_stem(tmp_path, monkeypatc
     assert f"{says}: its default folder is named after the file ({folder})" in err, err
 
 
+def _full_disk(*_, **__):
+    import errno
+
+    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+
+def test_a_full_disk_during_the_video_keeps_run_json_and_exits_3(tmp_path, monkeypatch, capfd):
+    # The real thing (a 1 MB tmpfs, 16 real s of video) takes 20 s: the writer fails here instead.
+    from mjx_imagine.render.video import VideoRecorder
+
+    monkeypatch.setattr(VideoRecorder, "close", _full_disk)
+    out = tmp_path / "run"
+    assert plan_cli.main([*TINY, "--max-seconds", "2", "--video", "--out", str(out)]) == \
+        plan_cli.VIDEO_LOST == 3
+    err = capfd.readouterr().err.strip().splitlines()
+    assert err[-1] == f"{PROG}: the video was not written (No space left on device); " \
+                      f"{out / 'run.json'} holds the run" and err[-2].startswith("did not finish")
+    assert files(tmp_path) == ["run", "run/run.json"]
+    assert "video" not in json.loads((out / "run.json").read_text())
+
+
+def test_a_full_disk_for_run_json_keeps_the_earlier_run_and_exits_4(tmp_path, monkeypatch, capfd):
+    out = tmp_path / "run"
+    earlier_run(out)
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    monkeypatch.setattr(plan_cli, "write_json", _full_disk)
+    assert plan_cli.main([*TINY, "--max-seconds", "2", "--out", str(out)]) == plan_cli.RUN_LOST == 4
+    assert capfd.readouterr().err.strip().splitlines()[-1] == \
+        f"{PROG}: cannot write the run into {out} (No space left on device): nothing written, the " \
+        f"earlier run kept"
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert files(tmp_path) == ["run", *sorted(f"run/{n}" for n in before)]
+
+
 # ------------------------------------------------------------------------------------------------
 # A run folder is replaced as a whole
 

@@ -46,6 +46,10 @@ BACKEND_HELP = {  # each of config.BACKENDS in a few words, for --help
             "pip install -e '.[warp]'",
     "cpu": "C MuJoCo in mujoco.rollout's threads: the fast choice on a laptop",
 }
+# Exit statuses besides 0, 2 (bad input) and 130 (Ctrl-C), for scripts: the disk refused part of
+# the output (a full disk, mostly), so the run is not all there although it ran.
+VIDEO_LOST = 3  # DIR/run.json holds the run; its video was not written
+RUN_LOST = 4  # not even run.json could be written: nothing of this run is on disk
 LONG_FIRST_MOVE = 30.0  # wall seconds: a request whose first move may take longer says so first
 
 
@@ -324,7 +328,7 @@ def run(args, stop: interrupt.Interrupt, say, t, config, backend: str, clock, ne
         return stop.status
     interrupted = bool(record.get("interrupted"))
     record["interrupted"] = interrupted
-    video_lost = False
+    video_lost, no_video = False, None  # no_video: why the disk refused the video
     if recorder is not None:
         if stop.requested:
             video_lost = True
@@ -338,9 +342,18 @@ def run(args, stop: interrupt.Interrupt, say, t, config, backend: str, clock, ne
             except KeyboardInterrupt:
                 stop.mode = "hold"
                 video_lost = True
-    if "memory" in record:  # favourite motions for a later run's --memory-file
-        favourites.Memory.from_dict(record["memory"]).save(folder.work / "memory.json")
-    write_json(folder.work / "run.json", record)
+            except OSError as e:  # the record is small and may still fit: keep it
+                stop.mode = "hold"
+                no_video = e.strerror or str(e)
+    try:
+        if "memory" in record:  # favourite motions for a later run's --memory-file
+            favourites.Memory.from_dict(record["memory"]).save(folder.work / "memory.json")
+        write_json(folder.work / "run.json", record)
+    except OSError as e:
+        folder.abandon()
+        kept = ", the earlier run kept" if folder.replaces else ""
+        stop.say(f"cannot write the run into {folder.path} ({e.strerror or e}): nothing written{kept}")
+        return RUN_LOST
     folder.commit()
     written = folder.path / "run.json"
     if stop.requested:
@@ -353,6 +366,9 @@ def run(args, stop: interrupt.Interrupt, say, t, config, backend: str, clock, ne
     verdict = "finished" if record["finished"] else "did not finish (time cap)"
     say(f"{verdict} in {record['real_seconds']:.2f} real s, {record['wall_seconds']:.1f} wall s, "
         f"{record['stuck_events']} stuck events -> {written}")
+    if no_video is not None:
+        stop.say(f"the video was not written ({no_video}); {written} holds the run")
+        return VIDEO_LOST
     return 0
 
 

@@ -3,10 +3,13 @@ ffmpeg plugin, when imageio-ffmpeg is installed) or run.gif, with a progress lin
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import importlib.util
 import math
 import os
 import pathlib
+import shutil
 import sys
 import time as _time
 
@@ -48,17 +51,34 @@ class _GifWriter:
 
 
 class _Mp4Writer:
+    """imageio's pipe to ffmpeg, which writes the file. ffmpeg's own lines are silenced: when it
+    fails (a full disk, mostly) the pipe breaks and imageio raises an OSError holding ffmpeg's whole
+    command line; it is raised again here as one short OSError, naming a full disk as such."""
+
     def __init__(self, path: pathlib.Path, fps: int):
         import imageio.v2 as iio2
 
+        self._dir = path.parent
         self._writer = iio2.get_writer(str(path), format="FFMPEG", fps=fps, codec="libx264",
-                                       quality=7, macro_block_size=2, pixelformat="yuv420p")
+                                       quality=7, macro_block_size=2, pixelformat="yuv420p",
+                                       ffmpeg_log_level="quiet")
+
+    def _failed(self, e: OSError) -> OSError:
+        if shutil.disk_usage(self._dir).free < 2**20:
+            return OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return OSError(e.errno, "ffmpeg failed: " + (str(e).strip().splitlines() or ["?"])[0])
 
     def append(self, frame: np.ndarray) -> None:
-        self._writer.append_data(frame)
+        try:
+            self._writer.append_data(frame)
+        except OSError as e:
+            raise self._failed(e) from None
 
     def close(self) -> None:
-        self._writer.close()
+        try:
+            self._writer.close()
+        except OSError as e:
+            raise self._failed(e) from None
 
 
 class _Progress:
@@ -187,12 +207,13 @@ class VideoRecorder:
                     if progress:
                         progress.update(done)
                 last_end = t0 + len(real) / constants.FRAME_RATE
+            writer.close()  # flushes: a full disk may refuse the last bytes here
+            os.replace(tmp, target)
         except BaseException:
-            writer.close()
+            with contextlib.suppress(Exception):  # the first error is the one to tell
+                writer.close()
             tmp.unlink(missing_ok=True)
             raise
-        writer.close()
-        os.replace(tmp, target)
         if progress:
             progress.done()
         self.path = target
