@@ -265,3 +265,19 @@ def test_the_largest_seed_runs_and_the_trials_after_it_are_refused(tmp_path, cap
     with pytest.raises(SystemExit):
         adapt.main(["--out", str(tmp_path / "out"), "--seed", str(2**63 - 2), "--trials", "3"])
     assert "with 3 trials runs past the largest seed" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("module, argv", [
+    ("plan", ["--backend", "cpu", "--out", "{tmp}/run"]),
+    ("trials", ["--configs", "1x2", *TINY, "--out", "{tmp}/sweep"]),
+])
+def test_a_jax_platform_that_is_not_there_is_one_line(tmp_path, module, argv):
+    import os
+
+    # Without a CUDA build of JAX its first array raised a 31-64 line AssertionError, cpu backend too.
+    r = subprocess.run([sys.executable, "-m", f"mjx_imagine.{module}",
+                        *[a.replace("{tmp}", str(tmp_path)) for a in argv]], capture_output=True,
+                       text=True, timeout=300, cwd=ROOT, env=dict(os.environ, JAX_PLATFORMS="bogus"))
+    line = one_line(r)
+    assert "error: JAX_PLATFORMS=bogus asks for a platform JAX cannot start on this machine" in line
+    assert files(tmp_path) == []

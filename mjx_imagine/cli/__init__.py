@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import sys
 
 from mjx_imagine.errors import InputError
@@ -31,6 +32,27 @@ def bad_input(prog: str = "mjx_imagine"):
         yield
     except InputError as e:
         fail(str(e), prog)
+
+
+def check_jax_platforms() -> None:
+    """Raises InputError when the JAX_PLATFORMS environment variable asks for a platform that JAX
+    cannot start here (JAX_PLATFORMS=cuda without a CUDA build of JAX): JAX would fail later, at its
+    first array, with a long traceback (for "cuda", an AssertionError without a message). Every
+    backend needs it, cpu included: the planner's keys are JAX arrays. Nothing is done, and JAX is
+    not loaded, when the variable is unset."""
+    asked = os.environ.get("JAX_PLATFORMS", "").strip()
+    if not asked:
+        return
+    import jax
+
+    try:
+        jax.devices()
+    except Exception as e:  # noqa: BLE001 - RuntimeError or AssertionError, by platform
+        said = str(e).split(" (set JAX_PLATFORMS")[0].strip().splitlines()
+        why = f" ({said[0][:160]})" if said else ""
+        raise InputError(f"JAX_PLATFORMS={asked} asks for a platform JAX cannot start on this "
+                         f"machine{why}: unset it to let JAX choose, or install JAX for that "
+                         f"platform") from None
 
 
 def choices(text: str, allowed, what: str) -> list[str]:

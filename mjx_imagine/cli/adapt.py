@@ -50,6 +50,7 @@ def main(argv=None) -> int:
         out = check_out_dir(args.out)
         PlanConfig(algo=args.algo, generations=args.generations, population=args.population,
                    backend=args.backend, max_seconds=args.max_seconds)  # validates
+        cli.check_jax_platforms()
         backend = imagine.resolve_backend(args.backend)
     say = None if args.quiet else stderr_progress
     adapt.study(t, out, mismatches, trials=args.trials, algo=args.algo, generations=args.generations,

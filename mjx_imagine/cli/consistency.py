@@ -65,6 +65,7 @@ def main(argv=None) -> int:
             print(out / "summary.md")
             print(f"gpu_run_to_run: {summary['answers']['gpu_run_to_run']}")
             return 0
+        cli.check_jax_platforms()
         whole = study_terrain(args.terrain)
         command = " ".join(["python -m mjx_imagine.consistency"] + list(sys.argv[1:] if argv is None
                                                                          else argv))

@@ -225,6 +225,7 @@ def plan(args, stop: interrupt.Interrupt) -> int:
         t = terrains.resolve(args.terrain)
         real, imagined = physics_from(args)
         check_memory(args)  # a malformed memory file exits 2 here, before anything is written
+        cli.check_jax_platforms()
         backend = imagine.resolve_backend(args.backend)  # so does warp without warp-lang
         clock = clock_from(args)
         config = PlanConfig(

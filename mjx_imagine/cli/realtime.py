@@ -72,6 +72,7 @@ def main(argv=None) -> int:
                    max_seconds=args.max_seconds)  # validates
         for kind in kinds:
             check_length(kind, args.length, what="--length: ")
+        cli.check_jax_platforms()
         backend = imagine.resolve_backend(args.backend)
     say = None if args.quiet else stderr_progress
     realtime.study(out, terrains_=kinds, algos=algos, trials=args.trials, population=args.population,

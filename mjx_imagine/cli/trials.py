@@ -249,6 +249,7 @@ def _sweep(args, argv, leave: contextlib.ExitStack) -> int:
             cluster = ray_executor.connect(args.address)
             leave.callback(ray_executor.disconnect, cluster)
         if cluster is None:
+            cli.check_jax_platforms()
             backend = imagine.resolve_backend(sweep.backend)
             check_resources(sweep, backend, args.workers, args.unbatched)  # before any loop over trials
         else:
