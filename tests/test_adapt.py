@@ -256,3 +256,16 @@ def test_adapt_study_writes_its_table(flat, tmp_path, monkeypatch):
     code = adapt.main(["--out", str(out), "--trials", "1", "-g", "1", "-p", "8", "--backend", "cpu",
                        "--max-seconds", "3", "--mismatch", "gravity", "--quiet"])
     assert code == 0
+
+
+def test_ctrl_c_mid_study_is_one_line_and_exit_130(tmp_path):
+    from ctrl_c import interrupted
+
+    out = tmp_path / "out"
+    status, lines, seconds = interrupted("adapt", "--out", out, "--trials", "2", "-g", "1", "-p", "4",
+                                         "--max-seconds", "20", "--mismatch", "gravity",
+                                         after="[  1/")
+    assert status == 130 and seconds < 10 and not any("Traceback" in s for s in lines), lines
+    assert lines[-1] == f"python -m mjx_imagine.adapt: interrupted: {out} keeps the runs finished so " \
+                        f"far; the same command goes on from them"
+    assert not (out / "summary.json").exists()

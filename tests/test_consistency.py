@@ -374,3 +374,15 @@ def test_gpu_runs_are_merged_into_a_cpu_summary(tmp_path, capsys):
     assert "1/2 trials bitwise identical between two runs, largest dx difference 0.25 px" in md
     merged = json.loads((main / "summary.json").read_text())
     assert merged["runs"] == summary["runs"] and merged["gpu_runs"][0]["device"] == "Test GPU"
+
+
+def test_ctrl_c_mid_study_is_one_line_and_exit_130(tmp_path):
+    from ctrl_c import interrupted
+
+    out = tmp_path / "out"
+    status, lines, seconds = interrupted("consistency", "--out", out, "--trials", "50", "--repeats",
+                                         "2", "--backends", "cpu", "--sweep-moves", "0",
+                                         after="cpu full")
+    assert status == 130 and seconds < 10 and not any("Traceback" in s for s in lines), lines
+    assert lines[-1] == f"python -m mjx_imagine.consistency: interrupted: nothing written to {out}"
+    assert not (out / "summary.json").exists()

@@ -139,3 +139,16 @@ def test_cli_bad_realtime_values_exit_2_with_one_line(tmp_path, args):
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "error" in lines[0] and "Traceback" not in r.stderr
     assert not (tmp_path / "out").exists()
+
+
+def test_ctrl_c_mid_study_is_one_line_and_exit_130(tmp_path):
+    from ctrl_c import interrupted
+
+    out = tmp_path / "out"
+    status, lines, seconds = interrupted("realtime", "--out", out, "--parts", "loops", "--terrains",
+                                         "flat", "--algos", "random", "--trials", "2", "-g", "1",
+                                         "-p", "4", "--max-seconds", "20", after="trial 0")
+    assert status == 130 and seconds < 10 and not any("Traceback" in s for s in lines), lines
+    assert lines[-1] == f"python -m mjx_imagine.realtime: interrupted: {out} keeps the runs finished " \
+                        f"so far; the same command goes on from them"
+    assert not (out / "summary.json").exists()

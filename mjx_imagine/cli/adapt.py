@@ -6,6 +6,7 @@ from __future__ import annotations
 import sys
 
 from mjx_imagine import cli
+from mjx_imagine.cli import interrupt
 from mjx_imagine import terrain as terrain_mod
 from mjx_imagine.config import BACKENDS, PlanConfig
 from mjx_imagine.imagination import imagine
@@ -42,7 +43,12 @@ def build_parser():
 
 
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+    """The adapt command; returns its exit status (0; 130 after Ctrl-C)."""
+    with interrupt.handled(PROG) as stop:
+        return _main(build_parser().parse_args(argv), stop)
+
+
+def _main(args, stop: interrupt.Interrupt) -> int:
     with cli.bad_input(PROG):
         mismatches = cli.choices(args.mismatch, MISMATCHES, "mismatch")
         cli.check_seeds(args.seed, args.trials)
@@ -53,9 +59,13 @@ def main(argv=None) -> int:
         cli.check_jax_platforms()
         backend = imagine.resolve_backend(args.backend)
     say = None if args.quiet else stderr_progress
-    adapt.study(t, out, mismatches, trials=args.trials, algo=args.algo, generations=args.generations,
-                population=args.population, seed=args.seed, backend=backend,
-                max_seconds=args.max_seconds, say=say)
+    done = interrupt.study(stop, lambda: adapt.study(
+        t, out, mismatches, trials=args.trials, algo=args.algo, generations=args.generations,
+        population=args.population, seed=args.seed, backend=backend, max_seconds=args.max_seconds,
+        say=say) or True, f"interrupted: {out} keeps the runs finished so far; the same command "
+                          f"goes on from them")
+    if done is None:
+        return stop.status
     if say:
         say(f"wrote {out / 'table.md'}, table.csv, summary.json, adaptation.png")
     return 0

@@ -6,6 +6,7 @@ from __future__ import annotations
 import sys
 
 from mjx_imagine import cli
+from mjx_imagine.cli import interrupt
 from mjx_imagine.errors import InputError
 from mjx_imagine.io import check_out_dir
 from mjx_imagine.studies import consistency
@@ -45,7 +46,12 @@ def parse(argv=None):
 
 
 def main(argv=None) -> int:
-    args = parse(argv)
+    """The consistency command; returns its exit status (0; 130 after Ctrl-C)."""
+    with interrupt.handled(PROG) as stop:
+        return _main(argv, parse(argv), stop)
+
+
+def _main(argv, args, stop: interrupt.Interrupt) -> int:
     with cli.bad_input(PROG):
         out = check_out_dir(args.out)
         backends = tuple(cli.choices(args.backends, BACKENDS, "backend"))
@@ -72,7 +78,11 @@ def main(argv=None) -> int:
         config = StudyConfig(args.trials, args.repeats, args.mjx_repeats or args.repeats, backends,
                              modes, mjx_modes, solvers, args.physics, args.seed, args.sweep_moves)
         out.mkdir(parents=True, exist_ok=True)
-        summary = study(whole, config, out, command)
+        # Written once, at the end: a stopped study leaves its folder as it was.
+        summary = interrupt.study(stop, lambda: study(whole, config, out, command),
+                                  f"interrupted: nothing written to {out}")
+    if summary is None:
+        return stop.status
     print(out / "summary.md")
     for k, v in summary["answers"].items():
         print(f"{k}: {v}")

@@ -101,6 +101,21 @@ def _send_again(signum) -> None:
     timer.start()
 
 
+def study(stop: Interrupt, work, line: str):
+    """Runs a study command's work() (its checks done) with Ctrl-C raising in it; returns what
+    work() returns, or after Ctrl-C prints `line` (what the output folder keeps) and returns None:
+    the command then exits with stop.status."""
+    stop.mode = "raise"
+    try:
+        result = work()
+    except KeyboardInterrupt:
+        stop.mode = "hold"
+        stop.say(line)
+        return None
+    stop.mode = "hold"
+    return result
+
+
 @contextlib.contextmanager
 def handled(prog: str):
     """Yields the command's Interrupt, its handler installed for SIGNALS for the duration (the one

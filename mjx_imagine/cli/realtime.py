@@ -6,6 +6,7 @@ from __future__ import annotations
 import sys
 
 from mjx_imagine import cli
+from mjx_imagine.cli import interrupt
 from mjx_imagine.config import BACKENDS, PlanConfig
 from mjx_imagine.errors import InputError
 from mjx_imagine.imagination import imagine
@@ -60,7 +61,12 @@ def build_parser():
 
 
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+    """The realtime command; returns its exit status (0; 130 after Ctrl-C)."""
+    with interrupt.handled(PROG) as stop:
+        return _main(build_parser().parse_args(argv), stop)
+
+
+def _main(args, stop: interrupt.Interrupt) -> int:
     with cli.bad_input(PROG):
         out = check_out_dir(args.out)
         parts = cli.choices(args.parts, realtime.PARTS, "part")
@@ -75,11 +81,15 @@ def main(argv=None) -> int:
         cli.check_jax_platforms()
         backend = imagine.resolve_backend(args.backend)
     say = None if args.quiet else stderr_progress
-    realtime.study(out, terrains_=kinds, algos=algos, trials=args.trials, population=args.population,
-                   generations=args.generations, length=args.length, max_seconds=args.max_seconds,
-                   populations=pops, budget_populations=budget_pops, budget_cycles=args.budget_cycles,
-                   figure_terrain=args.figure_terrain, figure_algo=args.figure_algo,
-                   figure_trials=args.figure_trials, parts=parts, backend=backend, say=say)
+    done = interrupt.study(stop, lambda: realtime.study(
+        out, terrains_=kinds, algos=algos, trials=args.trials, population=args.population,
+        generations=args.generations, length=args.length, max_seconds=args.max_seconds,
+        populations=pops, budget_populations=budget_pops, budget_cycles=args.budget_cycles,
+        figure_terrain=args.figure_terrain, figure_algo=args.figure_algo,
+        figure_trials=args.figure_trials, parts=parts, backend=backend, say=say) or True,
+        f"interrupted: {out} keeps the runs finished so far; the same command goes on from them")
+    if done is None:
+        return stop.status
     if say:
         say(f"wrote {out / 'table.md'}, summary.json, realtime.png, loops.png")
     return 0
