@@ -281,3 +281,23 @@ def test_a_jax_platform_that_is_not_there_is_one_line(tmp_path, module, argv):
     line = one_line(r)
     assert "error: JAX_PLATFORMS=bogus asks for a platform JAX cannot start on this machine" in line
     assert files(tmp_path) == []
+
+
+# ------------------------------------------------------------------------------------------------
+# --help: every option explained with its default, a description that ends its sentence, and
+# words about the product alone
+
+
+@pytest.mark.parametrize("module", ["plan", "trials", "adapt", "realtime", "consistency"])
+def test_help_explains_every_option_with_its_default(module):
+    import argparse
+    import importlib
+
+    parser = importlib.import_module(f"mjx_imagine.cli.{module}").build_parser()
+    for a in parser._actions:
+        if isinstance(a, (argparse._HelpAction, argparse._StoreTrueAction)) or a.required:
+            continue
+        assert a.help and "default" in a.help, (a.option_strings, a.help)
+    words = parser.format_help()
+    assert parser.description.rstrip().endswith((".", "?", ")")), parser.description
+    assert "issue" not in words.lower() and "#" not in words

@@ -10,6 +10,12 @@ import sys
 from mjx_imagine.errors import InputError
 
 
+def description(doc: str) -> str:
+    """A module docstring's first paragraph on one line, for --help: its first line alone may stop
+    mid-sentence."""
+    return " ".join(doc.strip().split("\n\n")[0].split())
+
+
 def fail(message: str, prog: str = "mjx_imagine"):
     """One line on stderr naming the command, then exit status 2."""
     print(f"{prog}: error: {message}", file=sys.stderr)

@@ -25,15 +25,19 @@ def resolve_terrain(name):
 
 
 def build_parser():
-    p = cli.Parser(prog=PROG, description=adapt.__doc__.split("\n")[0])
+    p = cli.Parser(prog=PROG, description=cli.description(adapt.__doc__))
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--trials", type=cli.positive_int, default=3, help="trials per cell (default 3)")
     p.add_argument("--terrain", default="flat", help="shipped terrain name or file (default flat)")
-    p.add_argument("--algo", default="random", choices=tuple(search.SEARCHES))
-    p.add_argument("-g", "--generations", type=cli.positive_int, default=4)
-    p.add_argument("-p", "--population", type=cli.positive_int, default=32)
+    p.add_argument("--algo", default="random", choices=tuple(search.SEARCHES),
+                   help="the search (default random)")
+    p.add_argument("-g", "--generations", type=cli.positive_int, default=4, metavar="G",
+                   help="generations of each planning cycle (default 4)")
+    p.add_argument("-p", "--population", type=cli.positive_int, default=32, metavar="P",
+                   help="imagined robots of each generation (default 32)")
     p.add_argument("--seed", type=cli.seed, default=0, help="first trial's search seed (default 0)")
-    p.add_argument("--backend", default="cpu", choices=BACKENDS)
+    p.add_argument("--backend", default="cpu", choices=BACKENDS,
+                   help="where the imagination runs, as plan's --backend (default cpu)")
     p.add_argument("--max-seconds", type=cli.positive_float, default=120.0,
                    help="time cap per trial in real seconds (default 120)")
     p.add_argument("--mismatch", default=",".join(MISMATCHES),

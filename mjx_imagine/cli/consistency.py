@@ -17,9 +17,8 @@ from mjx_imagine.studies.consistency.study import PHYSICS, StudyConfig, merge_gp
 PROG = "python -m mjx_imagine.consistency"  # the command as typed, for its error lines
 
 
-def parse(argv=None):
-    p = cli.Parser(prog=PROG,
-                   description=consistency.__doc__.split("\n")[0])
+def build_parser():
+    p = cli.Parser(prog=PROG, description=cli.description(consistency.__doc__))
     p.add_argument("--out", required=True, help="directory for summary.json, summary.md and the figures")
     p.add_argument("--trials", type=cli.positive_int, default=20, help="rate vectors (default 20)")
     p.add_argument("--repeats", type=cli.positive_int, default=100,
@@ -35,14 +34,19 @@ def parse(argv=None):
                         "(an iterative impulse solver like PyMunk's); default newton,pgs")
     p.add_argument("--physics", default="real", choices=tuple(PHYSICS),
                    help="the real world's or the imagination's settings (default real)")
-    p.add_argument("--seed", type=cli.seed, default=0, help="seeds the rates and the start state")
-    p.add_argument("--terrain", default="rectangles", help="shipped terrain, terrain file or kind")
+    p.add_argument("--seed", type=cli.seed, default=0, help="seeds the rates and the start state, an integer in [0, 2**63) (default 0)")
+    p.add_argument("--terrain", default="rectangles", help="shipped terrain, terrain file or kind (default rectangles)")
     p.add_argument("--sweep-moves", type=int, default=200,
-                   help="random moves per force range in the force range sweep (0: no sweep)")
+                   help="random moves per force range in the force range sweep (0: no sweep; default 200)")
     p.add_argument("--gpu-runs", default=None, metavar="DIR[,DIR...]",
                    help="run nothing: add the GPU run-to-run results of these earlier GPU studies "
-                        "(their summary.json) to --out's summary and rewrite its summary.md")
-    return p.parse_args(argv)
+                        "(their summary.json) to --out's summary and rewrite its summary.md (default: "
+                        "none, run the study)")
+    return p
+
+
+def parse(argv=None):
+    return build_parser().parse_args(argv)
 
 
 def main(argv=None) -> int:

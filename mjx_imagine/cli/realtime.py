@@ -30,16 +30,17 @@ def populations(text: str, what: str) -> list[int]:
 
 
 def build_parser():
-    p = cli.Parser(prog=PROG, description=realtime.__doc__.split("\n")[0])
+    p = cli.Parser(prog=PROG, description=cli.description(realtime.__doc__))
     p.add_argument("--out", required=True, help="output directory (resumes the runs already there)")
     p.add_argument("--parts", default=",".join(realtime.PARTS),
                    help=f"comma-separated subset of {','.join(realtime.PARTS)} (default all)")
-    p.add_argument("--terrains", default=",".join(realtime.TERRAINS), help="terrain kinds of the loops part")
-    p.add_argument("--algos", default=",".join(realtime.ALGOS), help="searches of the loops part")
+    p.add_argument("--terrains", default=",".join(realtime.TERRAINS), help=f"terrain kinds of the loops part (default {','.join(realtime.TERRAINS)})")
+    p.add_argument("--algos", default=",".join(realtime.ALGOS), help=f"searches of the loops part (default {','.join(realtime.ALGOS)})")
     p.add_argument("--trials", type=cli.positive_int, default=6,
                    help="trials per cell of the loops part (default 6)")
-    p.add_argument("-g", "--generations", type=cli.positive_int, default=4)
-    p.add_argument("-p", "--population", type=cli.positive_int, default=32,
+    p.add_argument("-g", "--generations", type=cli.positive_int, default=4, metavar="G",
+                   help="generations of each planning cycle (default 4)")
+    p.add_argument("-p", "--population", type=cli.positive_int, default=32, metavar="P",
                    help="the loops part's population (default 32)")
     p.add_argument("--length", type=cli.positive_float, default=4.0,
                    help="course length L_x in m (default 4: short courses)")
@@ -51,11 +52,14 @@ def build_parser():
                    help="the budget part's p grid (default 8,...,512; refined around the budget)")
     p.add_argument("--budget-cycles", type=cli.positive_int, default=3,
                    help="timed cycles per p in the budget part (default 3)")
-    p.add_argument("--figure-terrain", default="spheres", choices=KINDS)
-    p.add_argument("--figure-algo", default="pso", choices=tuple(search.SEARCHES))
+    p.add_argument("--figure-terrain", default="spheres", choices=KINDS,
+                   help="the population part's terrain kind (default spheres)")
+    p.add_argument("--figure-algo", default="pso", choices=tuple(search.SEARCHES),
+                   help="the population part's search (default pso)")
     p.add_argument("--figure-trials", type=cli.positive_int, default=3,
                    help="trials per population and loop in the population part (default 3)")
-    p.add_argument("--backend", default="cpu", choices=BACKENDS)
+    p.add_argument("--backend", default="cpu", choices=BACKENDS,
+                   help="where the imagination runs, as plan's --backend (default cpu)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     return p
 

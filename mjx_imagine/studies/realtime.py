@@ -1,4 +1,4 @@
-"""python -m mjx_imagine.realtime: planning while moving against stopping to think (issue 33).
+"""python -m mjx_imagine.realtime: planning while moving against stopping to think.
 
     python -m mjx_imagine.realtime --out results/realtime
     python -m mjx_imagine.realtime --out DIR --terrains flat,spheres --algos pso --trials 2 \\
