@@ -301,3 +301,32 @@ def test_help_explains_every_option_with_its_default(module):
     words = parser.format_help()
     assert parser.description.rstrip().endswith((".", "?", ")")), parser.description
     assert "issue" not in words.lower() and "#" not in words
+
+
+@pytest.mark.parametrize("module", ["plan", "trials", "adapt", "realtime"])
+def test_a_time_cap_below_one_move_is_refused(tmp_path, capsys, module):
+    import importlib
+
+    # A run moves in one-second moves: a 0.5 s cap made a whole move and reported "time cap in 1.00".
+    main = importlib.import_module(f"mjx_imagine.cli.{module}").main
+    with pytest.raises(SystemExit) as e:
+        main(["--max-seconds", "0.5"] + ([] if module == "plan" else ["--out", str(tmp_path / "o")]))
+    err = capsys.readouterr().err.strip()
+    assert e.value.code == 2 and err.endswith(
+        "argument --max-seconds: '0.5' must be a number of real seconds >= 1 (one move)"), err
+    assert files(tmp_path) == []
+
+
+def test_plan_answers_help_without_loading_jax():
+    # JAX takes seconds to load: --help and bad flags are answered before it.
+    r = subprocess.run([sys.executable, "-c", "import sys; from mjx_imagine.cli import plan; "
+                        "plan.build_parser().format_help(); print(sorted({'jax', 'mujoco'} & "
+                        "set(sys.modules)))"], capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert r.stdout.strip() == "[]", r.stderr
+
+
+def test_the_searches_named_before_jax_loads_are_the_searches():
+    from mjx_imagine.config import ALGOS
+    from mjx_imagine.planning import search
+
+    assert tuple(search.SEARCHES) == ALGOS

@@ -93,6 +93,11 @@ positive_float = _number(float, lambda v: 0 < v < float("inf"), "a positive numb
 nonnegative_float = _number(float, lambda v: 0 <= v < float("inf"), "a number >= 0")
 
 
+# A run moves in whole one-second moves and stops at the first move that ends past its cap: a cap
+# below one move would still make a whole move, and report the cap as 1 s.
+time_cap = _number(float, lambda v: 1.0 <= v < float("inf"), "a number of real seconds >= 1 (one move)")
+
+
 # jax.random.key takes a signed 64-bit seed and numpy's generators no negative one: every command
 # takes the seeds both accept, so one seed means the same run wherever it is given.
 SEEDS = 2**63

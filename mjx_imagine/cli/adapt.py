@@ -38,7 +38,7 @@ def build_parser():
     p.add_argument("--seed", type=cli.seed, default=0, help="first trial's search seed (default 0)")
     p.add_argument("--backend", default="cpu", choices=BACKENDS,
                    help="where the imagination runs, as plan's --backend (default cpu)")
-    p.add_argument("--max-seconds", type=cli.positive_float, default=120.0,
+    p.add_argument("--max-seconds", type=cli.time_cap, default=120.0,
                    help="time cap per trial in real seconds (default 120)")
     p.add_argument("--mismatch", default=",".join(MISMATCHES),
                    help=f"comma-separated subset of {','.join(MISMATCHES)} (default all)")

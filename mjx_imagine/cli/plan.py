@@ -29,12 +29,13 @@ from mjx_imagine import cli, constants, resources
 from mjx_imagine import terrain as terrains
 from mjx_imagine.cli import interrupt
 from mjx_imagine.cli.run_folder import RunFolder, safe_name
-from mjx_imagine.config import BACKENDS, IMAGINED, REAL
+from mjx_imagine.config import ALGOS, BACKENDS, IMAGINED, REAL
 from mjx_imagine.errors import InputError
-from mjx_imagine.imagination import imagine
 from mjx_imagine.io import write_json
 from mjx_imagine.planning import memory as favourites
-from mjx_imagine.planning import search
+
+# JAX (imagination/, planning/search.py) is imported where a run begins, not here: --help and bad
+# flags are answered in a fraction of the seconds JAX takes to load.
 
 DEFAULT_OUT = "runs/{terrain}-{algo}-seed{seed}"
 PROG = "python -m mjx_imagine.plan"  # the command as typed, for its error lines
@@ -131,7 +132,7 @@ def build_parser():
                    formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--terrain", default="flat", metavar="NAME|FILE",
                    help=f"a shipped terrain ({', '.join(shipped)}) or a terrain file (default flat)")
-    p.add_argument("--algo", default="random", choices=tuple(search.SEARCHES),
+    p.add_argument("--algo", default="random", choices=ALGOS,
                    help="the search: uniform random, the paper's Differential Evolution or Particle "
                         "Swarm Optimisation (default random)")
     p.add_argument("-g", "--generations", type=cli.positive_int, default=4, metavar="G",
@@ -146,8 +147,8 @@ def build_parser():
     p.add_argument("--out", default=None, metavar="DIR",
                    help=f"output directory, new or an earlier run's, which this run replaces "
                         f"(default {DEFAULT_OUT})")
-    p.add_argument("--max-seconds", type=cli.positive_float, default=300.0, metavar="S",
-                   help="time cap in real seconds (default 300)")
+    p.add_argument("--max-seconds", type=cli.time_cap, default=300.0, metavar="S",
+                   help="time cap in real seconds, at least one move's 1 s (default 300)")
     p.add_argument("--reverse-and-repeat", action="store_true",
                    help="reverse a planned move that did not advance (the paper's early behaviour; "
                         "default off)")
@@ -221,6 +222,7 @@ def plan(args, stop: interrupt.Interrupt) -> int:
 
     with cli.bad_input(PROG):
         from mjx_imagine.config import PlanConfig
+        from mjx_imagine.imagination import imagine
 
         t = terrains.resolve(args.terrain)
         real, imagined = physics_from(args)
@@ -284,6 +286,7 @@ def compile_first(imagination, config, stop: interrupt.Interrupt, say, quiet: bo
 def run(args, stop: interrupt.Interrupt, say, t, config, backend: str, clock, need,
         folder: RunFolder) -> int:
     """Plans into folder.work, then makes it the run at folder.path; returns the exit status."""
+    from mjx_imagine.imagination import imagine
     from mjx_imagine.planning.episode import run_episode, stderr_progress
 
     im = imagine.Imagination(t, config.imagined_physics, backend)

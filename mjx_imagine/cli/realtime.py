@@ -44,7 +44,7 @@ def build_parser():
                    help="the loops part's population (default 32)")
     p.add_argument("--length", type=cli.positive_float, default=4.0,
                    help="course length L_x in m (default 4: short courses)")
-    p.add_argument("--max-seconds", type=cli.positive_float, default=30.0,
+    p.add_argument("--max-seconds", type=cli.time_cap, default=30.0,
                    help="time cap per run in real seconds (default 30)")
     p.add_argument("--populations", default="8,16,32,64,128,256",
                    help="the population part's p (default 8,16,32,64,128,256)")

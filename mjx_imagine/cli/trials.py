@@ -141,7 +141,7 @@ def build_parser():
                    help="course length L_x in m for every terrain (default: each generator's, 8 m)")
     p.add_argument("--backend", default="auto", choices=BACKENDS,
                    help="imagination backend (default auto: mjx on an accelerator, else cpu)")
-    p.add_argument("--max-seconds", type=cli.positive_float, default=300.0,
+    p.add_argument("--max-seconds", type=cli.time_cap, default=300.0,
                    help="time cap of every run in real seconds (default 300)")
     p.add_argument("--out", default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
     p.add_argument("--workers", type=cli.positive_int, default=1,
