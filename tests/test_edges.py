@@ -158,7 +158,15 @@ def _row(trial, algo, seconds):
             "course_length": 8.0}
 
 
+def _sweep_json(folder, trials=3):
+    from mjx_imagine.studies.trials.grid import FORMAT
+
+    (folder / "sweep.json").write_text(json.dumps({"format": FORMAT, "configs": ["2x30"], "terrains": [
+        "flat"], "algos": ["random", "de"], "trials": trials, "seed": 0, "max_seconds": 20.0}))
+
+
 def test_trials_report_names_damaged_lines_and_reports_from_the_good_ones(tmp_path):
+    _sweep_json(tmp_path)
     rows = [json.dumps(_row(t, a, 5.0 + t)) for t in range(3) for a in ("random", "de")]
     rows[1] = rows[1][:50]  # truncated
     rows.insert(3, "not json")
@@ -170,6 +178,21 @@ def test_trials_report_names_damaged_lines_and_reports_from_the_good_ones(tmp_pa
     table = (tmp_path / "table.csv").read_text().splitlines()
     assert len(table) == 3 and sum(int(c.split(",")[5]) for c in table[1:]) == 4  # the 4 good runs
     assert "damaged: line 2, 4, 5, 8" in (tmp_path / "report.md").read_text()
+
+
+@pytest.mark.parametrize("spec, says", [(None, "sweep.json is missing"),
+                                         ("{\"format\": ", "sweep.json is not valid JSON"),
+                                         ("[1]", "sweep.json is not a mjx_imagine.trials/")])
+def test_trials_report_names_a_missing_or_damaged_sweep_json(tmp_path, spec, says):
+    if spec is not None:
+        (tmp_path / "sweep.json").write_text(spec)
+    (tmp_path / "trials.jsonl").write_text(
+        "".join(json.dumps(_row(t, a, 5.0)) + "\n" for t in range(4) for a in ("random", "de")))
+    line = one_line(run("trials", "report", tmp_path), code=0)
+    assert says in line and line.endswith("the report's grid and run count come from trials.jsonl "
+                                          "alone"), line
+    report = (tmp_path / "report.md").read_text()
+    assert says in report and "searches random, de; 4 trials" in report
 
 
 @pytest.mark.parametrize("content, says", [("", "it is empty"),

@@ -379,7 +379,12 @@ def _sweep(args, argv, leave: contextlib.ExitStack) -> int:
 
 
 def _say_damaged(out: pathlib.Path) -> None:
-    """One line on stderr naming trials.jsonl's damaged lines, if it has any."""
+    """One line on stderr naming trials.jsonl's damaged lines, if it has any, and one naming a
+    missing or damaged sweep.json."""
+    damage = store.spec_damage(out)
+    if damage:
+        print(f"{PROG} report: warning: {damage}: the report's grid and run count come from "
+              f"trials.jsonl alone", file=sys.stderr, flush=True)
     _, info = store.read_report_rows(out / "trials.jsonl")
     bad = info["unreadable_lines"]
     if bad:

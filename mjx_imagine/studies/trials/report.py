@@ -12,7 +12,7 @@ from mjx_imagine.io import line_numbers, write_json, write_text
 from mjx_imagine.studies.trials.figures import boxplots, fig5
 from mjx_imagine.studies.trials.grid import ALPHA, PAPER_P, PAPER_SKEW
 from mjx_imagine.studies.trials.stats import TABLE_FIELDS, Grid, fmt, hms, load_grid, statistics, table_rows
-from mjx_imagine.studies.trials.store import sessions_summary
+from mjx_imagine.studies.trials.store import sessions_summary, spec_damage
 
 
 def write_tables(out: pathlib.Path, table: list[dict]) -> None:
@@ -185,6 +185,10 @@ def report_markdown(out, grid: Grid, spec: dict, table, stats) -> str:
     L = ["# The paper's trials, rerun in MuJoCo", ""]
     if spec.get("command"):
         L += [f"Command: `{spec['command']}`", ""]
+    damage = spec_damage(pathlib.Path(out))
+    if damage:
+        L += [f"**{damage}**: the grid and the trial count come from trials.jsonl alone, and how "
+              f"many runs the sweep planned is not known.", ""]
     L += [
         f"- Grid: configs {', '.join(grid.configs)}; terrains {', '.join(grid.terrains)}; searches "
         f"{', '.join(grid.algos)}; {grid.trials} trials (terrain and planner seed of trial i: "

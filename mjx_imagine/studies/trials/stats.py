@@ -80,7 +80,8 @@ def describe_times(times) -> dict:
     a = np.asarray(times, float)
     return {"n": int(a.size), "mean": _float(a.mean()), "median": _float(np.median(a)),
             "std": _float(a.std(ddof=1)) if a.size > 1 else None,
-            "skew": _float(stats.skew(a)) if a.size > 2 else None}
+            # equal times have no skew (scipy would warn of a precision loss and return NaN)
+            "skew": (_float(stats.skew(a)) if np.ptp(a) > 0 else None) if a.size > 2 else None}
 
 
 @dataclasses.dataclass
@@ -116,7 +117,10 @@ def load_grid(out: pathlib.Path) -> tuple[Grid, dict, dict]:
 
     caps = sorted({float(r["max_seconds"]) for r in rows})
     grid = Grid(rows, order("config", spec.get("configs")), order("terrain", spec.get("terrains")),
-                order("algo", spec.get("algos")), spec.get("trials", 0),
+                order("algo", spec.get("algos")),
+                # without sweep.json's count, the trials the runs hold
+                spec.get("trials", 1 + max((r["trial"] for r in rows
+                                            if isinstance(r["trial"], int)), default=-1)),
                 caps[-1] if caps else spec.get("max_seconds"))
     return grid, spec, info
 

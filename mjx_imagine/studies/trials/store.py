@@ -151,6 +151,23 @@ def check_folder(out: pathlib.Path) -> None:
             f"every line is damaged (line {line_numbers(bad)})" if bad else "it is empty"))
 
 
+def spec_damage(out: pathlib.Path) -> str | None:
+    """What is wrong with OUT's sweep.json, in a few words (None when it is a sweep definition):
+    `report` goes on from the runs alone, and says so."""
+    spec = out / "sweep.json"
+    try:
+        stored = json.loads(spec.read_text())
+    except FileNotFoundError:
+        return f"{spec} is missing"
+    except (OSError, UnicodeDecodeError) as e:
+        return f"cannot read {spec} ({getattr(e, 'strerror', None) or e})"
+    except (ValueError, RecursionError) as e:
+        return f"{spec} is not valid JSON ({str(e)[:80]})"
+    if not isinstance(stored, dict) or stored.get("format") != FORMAT:
+        return f"{spec} is not a {FORMAT} sweep definition"
+    return None
+
+
 def read_spec(out: pathlib.Path) -> dict:
     """sweep.json's fields that `report` reads, each kept only if of its kind ({} for a missing or
     damaged file): the report then orders the grid by the runs alone."""
