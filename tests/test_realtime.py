@@ -152,3 +152,18 @@ def test_ctrl_c_mid_study_is_one_line_and_exit_130(tmp_path):
     assert lines[-1] == f"python -m mjx_imagine.realtime: interrupted: {out} keeps the runs finished " \
                         f"so far; the same command goes on from them"
     assert not (out / "summary.json").exists()
+
+
+def test_the_study_names_the_files_it_wrote_and_no_other(tmp_path, capfd):
+    from mjx_imagine.cli import realtime as realtime_cli
+
+    out = tmp_path / "out"
+    assert realtime_cli.main(["--out", str(out), "--parts", "loops", "--terrains", "flat", "--algos",
+                              "random", "--trials", "1", "-g", "1", "-p", "4", "--length", "1.2",
+                              "--max-seconds", "2"]) == 0
+    assert capfd.readouterr().err.strip().splitlines()[-1] == \
+        f"wrote {out / 'table.md'}, summary.json, loops.png"
+    assert sorted(p.name for p in out.iterdir() if p.suffix != ".jsonl") == \
+        ["loops.png", "summary.json", "table.md"]
+    assert json.loads((out / "summary.json").read_text())["files"] == \
+        ["table.md", "summary.json", "loops.png"]

@@ -90,12 +90,12 @@ def _main(args, stop: interrupt.Interrupt) -> int:
         generations=args.generations, length=args.length, max_seconds=args.max_seconds,
         populations=pops, budget_populations=budget_pops, budget_cycles=args.budget_cycles,
         figure_terrain=args.figure_terrain, figure_algo=args.figure_algo,
-        figure_trials=args.figure_trials, parts=parts, backend=backend, say=say) or True,
+        figure_trials=args.figure_trials, parts=parts, backend=backend, say=say),
         f"interrupted: {out} keeps the runs finished so far; the same command goes on from them")
     if done is None:
         return stop.status
     if say:
-        say(f"wrote {out / 'table.md'}, summary.json, realtime.png, loops.png")
+        say(f"wrote {out / done['files'][0]}, {', '.join(done['files'][1:])}")
     return 0
 
 

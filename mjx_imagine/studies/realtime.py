@@ -299,13 +299,16 @@ def population_table(cells: list[dict], settings: dict) -> list[str]:
     return lines
 
 
-def figures(out: pathlib.Path, loop_cells, budget_rows, largest, pop_cells, settings, where: str):
+def figures(out: pathlib.Path, loop_cells, budget_rows, largest, pop_cells, settings,
+            where: str) -> list[str]:
+    """Draws the figures the parts run have data for; returns their file names."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     colours = {"stop-and-think": "#c8553d", "latency": "#7f9cc8", "realtime": "#3d6fc8"}
+    written = []
     if pop_cells or budget_rows:
         fig, axes = plt.subplots(1, 2, figsize=(13, 4.6))
         ax = axes[0]
@@ -349,6 +352,7 @@ def figures(out: pathlib.Path, loop_cells, budget_rows, largest, pop_cells, sett
         fig.tight_layout()
         fig.savefig(out / "realtime.png", dpi=110)
         plt.close(fig)
+        written.append("realtime.png")
     if loop_cells:
         names = [(t, a) for t in settings["terrains"] for a in settings["algos"]]
         index = {(c["terrain"], c["algo"], c["loop"]): c for c in loop_cells}
@@ -377,6 +381,8 @@ def figures(out: pathlib.Path, loop_cells, budget_rows, largest, pop_cells, sett
         fig.tight_layout()
         fig.savefig(out / "loops.png", dpi=110)
         plt.close(fig)
+        written.append("loops.png")
+    return written
 
 
 def study(out: pathlib.Path, *, terrains_=TERRAINS, algos=ALGOS, trials: int = 6, population: int = 32,
@@ -458,8 +464,10 @@ def study(out: pathlib.Path, *, terrains_=TERRAINS, algos=ALGOS, trials: int = 6
     if pop_cells:
         lines += population_table(pop_cells, settings) + [""]
     (out / "table.md").write_text("\n".join(lines))
-    figures(out, loop_cells, budget_rows, largest, pop_cells, settings, where_text)
-    summary = {"settings": settings, "machine": where, "loops": loop_cells,
+    drawn = figures(out, loop_cells, budget_rows, largest, pop_cells, settings, where_text)
+    summary = {"settings": settings, "machine": where,
+               "files": ["table.md", "summary.json", *drawn],  # what this study wrote in DIR
+               "loops": loop_cells,
                "budget": [{"population": r["key"]["population"], "median": r["median"],
                            "walls": r["walls"]} for r in budget_rows],
                "largest_population_within_budget": largest, "population": pop_cells,
