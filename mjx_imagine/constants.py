@@ -16,6 +16,9 @@ RECOVERY_MOVES = 5  # one-second uniform random moves performed to get free
 # contact solve produces.
 MAX_SPEED = 50.0
 WORST_FITNESS = -1.0e6  # fitness of a flagged candidate: it can never be the fittest
+# A winner's imagined dx at or below this is WORST_FITNESS, the guards' marker (every imagined robot
+# of the cycle was flagged), not a prediction: fidelity summaries and plots leave it out.
+FLAGGED_DX = 0.1 * WORST_FITNESS
 
 # Fig. 2: the direction sectors of a move's displacement, in degrees from +x, counter-clockwise.
 # The rightward sector is wider than the others, as in the paper.

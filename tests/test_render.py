@@ -221,6 +221,21 @@ def test_run_plot(tmp_path):
     assert empty["moves"] == 0 and (tmp_path / "empty.png").exists()
 
 
+def test_run_plot_leaves_the_guards_marker_out_and_marks_those_moves(tmp_path):
+    from mjx_imagine import constants
+    from mjx_imagine.planning.episode import fidelity
+
+    record = json.loads(json.dumps(fake_run()))
+    for i in (3, 20):  # every imagined robot of these cycles was flagged by the guards
+        record["moves"][i]["imagined_dx"] = constants.WORST_FITNESS
+    good = [m for i, m in enumerate(record["moves"]) if m["imagined_dx"] is not None and i not in (3, 20)]
+    info = figures.run_plot(record, tmp_path / "run.png")
+    assert info["planned"] == 23 and info["flagged"] == 2
+    assert info["mean_abs_error"] < 1.0 and info["mean_abs_error"] == pytest.approx(
+        np.mean([abs(m["imagined_dx"] - m["real_dx"]) for m in good]))
+    assert info["mean_abs_error"] == pytest.approx(fidelity(record["moves"])["mean_abs_dx_error"])
+
+
 def test_render_command_plots_a_run_and_takes_a_still(flat_world, tmp_path):
     (tmp_path / "run.json").write_text(json.dumps(fake_run()))
     _, real, imagined, data = flat_world

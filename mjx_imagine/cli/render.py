@@ -53,7 +53,9 @@ def main(argv=None) -> int:
             run = pathlib.Path(args.run)
             info = run_plot(_load_run(run / "run.json" if run.is_dir() else run), out)
             print(f"{out}: {info['moves']} moves, mean |imagined - real| dx "
-                  f"{info['mean_abs_error']:.3f} m over {info['planned']} planned moves")
+                  f"{info['mean_abs_error']:.3f} m over {info['planned']} planned moves"
+                  + (f" ({info['flagged']} more with every imagined robot flagged by the guards, "
+                     f"left out)" if info["flagged"] else ""))
         else:
             import imageio.v3 as iio
 

@@ -310,7 +310,7 @@ WALL_CLOCK_FIELDS = ("wall_seconds", "planning_wall_seconds", "mission_wall_seco
 def fidelity(moves: list[dict]) -> dict:
     """How well the imagination predicted reality: |imagined dx - real dx| of the planned moves."""
     err = np.array([abs(m["imagined_dx"] - m["real_dx"]) for m in moves
-                    if m["imagined_dx"] is not None and m["imagined_dx"] > -1e5])
+                    if m["imagined_dx"] is not None and m["imagined_dx"] > constants.FLAGGED_DX])
     if err.size == 0:
         return {"moves": 0, "mean_abs_dx_error": None, "trend_per_move": None,
                 "first_half": None, "second_half": None}

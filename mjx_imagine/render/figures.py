@@ -146,7 +146,9 @@ def terrain_figure(terrains, out_path, *, columns: int = 1, scale: float = 100.0
 def run_plot(run_record: dict, out_path, *, dpi: int = 110) -> dict:
     """From a run.json dict: chassis x over real time with stuck events marked (top), and the winner's
     imagined dx against the real dx per move: a scatter with y = x (bottom left) and per move (bottom
-    right). Returns {"path", "moves", "planned", "mean_abs_error"}."""
+    right). A move whose winner is the guards' marker (constants.FLAGGED_DX: every imagined robot was
+    flagged) is no prediction: it is marked as such, left out of the error and of the dx scales.
+    Returns {"path", "moves", "planned", "flagged", "mean_abs_error"}."""
     from matplotlib.figure import Figure
 
     out = check_figure_out(out_path)
@@ -158,7 +160,8 @@ def run_plot(run_record: dict, out_path, *, dpi: int = 110) -> dict:
                         float)
     kinds = [m.get("kind", "plan") for m in moves]
     stuck = np.array([bool(m.get("stuck")) for m in moves], bool)
-    planned = np.isfinite(imagined)
+    flagged = np.isfinite(imagined) & (imagined <= constants.FLAGGED_DX)
+    planned = np.isfinite(imagined) & ~flagged
 
     fig = Figure(figsize=(10, 7.2), layout="constrained")
     grid = fig.add_gridspec(2, 2, height_ratios=(1.0, 1.0), width_ratios=(1.0, 1.6))
@@ -235,6 +238,9 @@ def run_plot(run_record: dict, out_path, *, dpi: int = 110) -> dict:
                  label="real dx (recovery move)")
     ax_m.plot(index[planned], imagined[planned], "_", color="tab:purple", ms=10, mew=2,
               label="winner's imagined dx")
+    if flagged.any():
+        ax_m.plot(index[flagged], np.zeros(int(flagged.sum())), "x", color="tab:red", ms=7, mew=1.5,
+                  label="every imagined robot flagged by the guards (no prediction)")
     ax_m.axhline(constants.STUCK_PIXELS / constants.PIXELS_PER_METRE, color="tab:red", lw=0.8, ls=":",
                  label=f"stuck threshold ({constants.STUCK_PIXELS:g} px of displacement)")
     ax_m.axhline(0, color="0.3", lw=0.8)
@@ -244,4 +250,5 @@ def run_plot(run_record: dict, out_path, *, dpi: int = 110) -> dict:
     ax_m.legend(loc="upper right", fontsize=8)
 
     _save(fig, out, dpi)
-    return {"path": out, "moves": len(moves), "planned": int(planned.sum()), "mean_abs_error": mae}
+    return {"path": out, "moves": len(moves), "planned": int(planned.sum()),
+            "flagged": int(flagged.sum()), "mean_abs_error": mae}
