@@ -4,8 +4,9 @@ A request (population p and generations g, a number of runs of them, worker proc
 for the imagined robots alive at once and time for every imagined robot-second it asks for.
 `check_request` estimates both from the figures below (measured; each says where and how) and the
 machine (free memory from /proc/meminfo and the cgroup limit; an accelerator's free memory from
-jax), and refuses with one line (InputError: exit 2) a request that cannot fit, or one that would
-take longer than MAX_SECONDS even at the fastest measured rate with every run ending after one move.
+jax), and refuses with one line (InputError: exit 2) a request that cannot fit, or one that may
+take longer than MAX_SECONDS at the fastest measured rate with every run going to its time cap (the
+estimate's upper end: a request is refused when it might not end, not only when it cannot).
 A request that passes starts; the Need it returns says what it may take, for a progress line.
 
     from mjx_imagine import resources
@@ -73,7 +74,7 @@ RATES = {
     ("warp", "accelerator"): (68_413.0, False, "mjx's 68,413 ISPS on an H100 (warp not measured)"),
 }
 
-MAX_SECONDS = 30 * 86400  # a request that cannot end within 30 days is refused, not started
+MAX_SECONDS = 30 * 86400  # a request that may not end within 30 days is refused, not started
 
 # ------------------------------------------------------------------------------------------------
 # The machine
@@ -267,8 +268,8 @@ def estimate(backend: str, configs, runs: int = 1, workers: int = 1, *, max_seco
 
 def check(need: Need, free: int | None = None, device_free: int | None = None) -> Need:
     """Raises InputError with one line when `need` cannot fit the free memory (default: this
-    machine's, and its accelerator's for the mjx and warp backends there) or cannot end within
-    MAX_SECONDS; returns `need` with the free memory filled in."""
+    machine's, and its accelerator's for the mjx and warp backends there) or may not end within
+    MAX_SECONDS (its upper end, seconds_max); returns `need` with the free memory filled in."""
     if free is None:
         free = free_memory()
     if device_free is None and need.device_bytes:
@@ -281,11 +282,11 @@ def check(need: Need, free: int | None = None, device_free: int | None = None) -
     if free is not None and need.host_bytes > free:
         raise InputError(f"{need.subject} {verb} about {size(need.host_bytes)} on the {need.backend} "
                          f"backend; this machine has {size(free)} free")
-    if need.seconds_min > MAX_SECONDS:
+    if need.seconds_max > MAX_SECONDS:
         raise InputError(
-            f"{need.work} would take at least {duration(need.seconds_min)} on the {need.backend} "
-            f"backend ({need.runs_phrase}, at the fastest measured {need.rate_source}); the "
-            f"limit is {duration(MAX_SECONDS)}")
+            f"{need.work} may take up to {duration(need.seconds_max)} on the {need.backend} backend "
+            f"(at least {duration(need.seconds_min)}, {need.runs_phrase}; at the fastest measured "
+            f"{need.rate_source}); the limit is {duration(MAX_SECONDS)}")
     return need._replace(free=free, device_free=device_free)
 
 

@@ -40,7 +40,7 @@ def files(folder: pathlib.Path) -> list[str]:
 @pytest.mark.parametrize("argv, says", [
     (["--configs", "2x100000000", *TINY], "p = 100,000,000 needs about 6.1 TB on the cpu backend; "
                                           "this machine has"),
-    (["--configs", "1000000000x5", *TINY], "g = 1,000,000,000 with p = 5 would take at least"),
+    (["--configs", "1000000000x5", *TINY], "g = 1,000,000,000 with p = 5 may take up to"),
     (["--configs", "1x2", *TINY, "--trials", "1000000000"], "1,000,000,000 runs need about"),
     (["--configs", "1x2", *TINY, "--trials", "400", "--workers", "400"], "400 worker processes"),
 ])

@@ -88,7 +88,9 @@ def interrupted(out: pathlib.Path, *args, after_moves: int | None = 2, after_lin
 
 @pytest.mark.parametrize("args, says", [
     (["-p", "100000000"], "p = 100,000,000 needs about 6.1 TB on the cpu backend; this machine has "),
-    (["-g", "1000000000"], "g = 1,000,000,000 with p = 4 would take at least "),
+    (["-g", "1000000000"], "g = 1,000,000,000 with p = 4 may take up to "),
+    # On 2 cores at least 3.1 days, within the limit, but up to 2.5 years: refused on the upper end.
+    (["-g", "100000000"], "g = 100,000,000 with p = 4 may take up to "),
 ])
 def test_a_request_too_big_for_the_machine_exits_2_before_any_work(tmp_path, args, says):
     r = plan("--backend", "cpu", "-p", "4", *args, "--out", tmp_path / "run")
