@@ -197,8 +197,9 @@ class Need(NamedTuple):
     def describe(self) -> str:
         """One line: memory and time, for a progress line."""
         mem = size(self.host_bytes + self.device_bytes)
-        return (f"about {mem} of memory; {duration(self.seconds_min)} to {duration(self.seconds_max)} "
-                f"of imagining at up to {self.rate:,.0f} imagined robot-seconds a second")
+        lo, hi = duration(self.seconds_min), duration(self.seconds_max)
+        return (f"about {mem} of memory; " + (f"about {lo}" if lo == hi else f"{lo} to {hi}")
+                + f" of imagining at up to {self.rate:,.0f} imagined robot-seconds a second")
 
 
 def _count(n: int, one: str, many: str) -> str:

@@ -104,6 +104,17 @@ def test_plan_cycle_returns_the_fittest_it_imagined():
     assert cycle.fitness >= analytic(cycle.first_rates).max() - 1e-4
 
 
+def test_plan_cycle_reports_each_generation_and_plans_the_same():
+    fake = FakeImagination()
+    state = mi.capture(mi.start(mi.real_world(mi.generate_terrain("flat", 0, length=3.0))))
+    done = []
+    cycle = mi.plan_cycle(fake, state, jax.random.key(0), "de", 3, 8,
+                          on_generation=lambda i, g: done.append((i, g, len(fake.calls))))
+    assert done == [(1, 3, 1), (2, 3, 2), (3, 3, 3)]  # after each generation's imagining
+    same = mi.plan_cycle(FakeImagination(), state, jax.random.key(0), "de", 3, 8)
+    assert np.array_equal(cycle.rates, same.rates) and cycle.fitness == same.fitness
+
+
 def test_seeded_rates_enter_the_first_generation():
     fake = FakeImagination()
     state = mi.capture(mi.start(mi.real_world(mi.generate_terrain("flat", 0, length=3.0))))

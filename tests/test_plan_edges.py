@@ -328,6 +328,15 @@ def test_the_handler_does_not_lose_ctrl_c_inside_a_gc_callback(capfd):
 # Help and progress
 
 
+def test_long_generations_get_a_progress_line_each(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(plan_cli, "LONG_GENERATION", 0.0)  # every generation counts as long here
+    assert plan_cli.main(["--backend", "cpu", "-p", "4", "-g", "2", "--max-seconds", "2", "--out",
+                          str(tmp_path / "run")]) == 0
+    lines = [s for s in capsys.readouterr().err.splitlines() if s.startswith("  generation")]
+    assert [s.rsplit(":", 1)[0] for s in lines] == [
+        f"  generation {i}/2 of planning cycle {c}" for c in (1, 2) for i in (1, 2)], lines
+
+
 def test_quiet_prints_nothing(tmp_path):
     r = plan(*TINY, "--max-seconds", "2", "--quiet", "--out", tmp_path / "run")
     assert r.returncode == 0 and r.stderr == "" and r.stdout == ""

@@ -52,6 +52,7 @@ BACKEND_HELP = {  # each of config.BACKENDS in a few words, for --help
 VIDEO_LOST = 3  # DIR/run.json holds the run; its video was not written
 RUN_LOST = 4  # not even run.json could be written: nothing of this run is on disk
 LONG_FIRST_MOVE = 30.0  # wall seconds: a request whose first move may take longer says so first
+LONG_GENERATION = 10.0  # wall seconds: generations that may take longer get a progress line each
 
 
 def physics_arguments(parser) -> None:
@@ -312,12 +313,21 @@ def run(args, stop: interrupt.Interrupt, say, t, config, backend: str, clock, ne
         on_move = lambda move, frames, ghosts, fittest: recorder.add_move(  # noqa: E731
             frames, ghosts, fittest, t0=move["t"] - 1.0)
     progress = None if args.quiet else stderr_progress
+    on_generation = None
+    if not args.quiet and need.seconds_min / config.generations > LONG_GENERATION:
+        cycle = {"n": 1, "t0": time.perf_counter()}  # the planning cycle under way, its start
+
+        def on_generation(done: int, generations: int) -> None:
+            say(f"  generation {done}/{generations} of planning cycle {cycle['n']}: "
+                f"{time.perf_counter() - cycle['t0']:.0f} s")
+            if done == generations:
+                cycle.update(n=cycle["n"] + 1, t0=time.perf_counter())
     record = None
     stop.mode = "raise"  # from here Ctrl-C stops the run cleanly, between or during moves
     try:
         if clock is None:
             record = run_episode(t, config, progress=progress, on_move=on_move, imagination=im,
-                                 stop=stop)
+                                 stop=stop, on_generation=on_generation)
         else:
             from mjx_imagine.planning.realtime import run_pipelined
 

@@ -78,10 +78,12 @@ def seed_arrays(seeds, population: int):
 
 
 def plan_cycle(imagination: Imagination, state: world.State, key, algo: str,
-               generations: int, population: int, seeds=None) -> Cycle:
+               generations: int, population: int, seeds=None, on_generation=None) -> Cycle:
     """Search g generations of p imagined robots from `state`; returns the fittest.
 
-    seeds: optional (k, 4) rate vectors placed in the first generation (k <= p are used)."""
+    seeds: optional (k, 4) rate vectors placed in the first generation (k <= p are used).
+    on_generation(done, generations): called after each generation on the cpu backend (a progress
+    line for long ones); the mjx and warp backends run the cycle as one program and never call it."""
     padded, mask = seed_arrays(seeds, population)
     if imagination.backend in ("mjx", "warp"):
         d0 = imagination.start(state, population)
@@ -103,5 +105,7 @@ def plan_cycle(imagination: Imagination, state: world.State, key, algo: str,
         s = tell(k_tell, rates, jnp.asarray(fitness, jnp.float32), s)
         history.append(float(s.best_fitness))
         first = first or (rates_np, fitness)
+        if on_generation is not None:
+            on_generation(len(history), generations)
     return Cycle(np.asarray(s.best_rates, np.float64), float(s.best_fitness), np.array(history),
                  np.asarray(s.population, np.float64), *first)

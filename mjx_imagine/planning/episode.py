@@ -273,13 +273,15 @@ def run_episode(terrain: Terrain, config: PlanConfig = PlanConfig(),
                 progress: Callable[[str], None] | None = None,
                 on_move: Callable[..., None] | None = None,
                 imagination: Imagination | None = None,
-                stop: Callable[[], bool] | None = None) -> dict:
+                stop: Callable[[], bool] | None = None,
+                on_generation: Callable[[int, int], None] | None = None) -> dict:
     """Algorithm 1 from the start line to the finish line (or the time cap); returns the run record.
 
     on_move(move, real_frames (50, nq), ghost_frames (p, 50, nq) | None, fittest_index | None) is
     called after every real move (the video recorder uses it); ghosts are imagined only then.
     stop: asked before every move; when it is true, or a KeyboardInterrupt arrives during a move,
     the run ends with the moves so far and "interrupted": true (the module docstring).
+    on_generation(done, generations): after each generation of a cycle on the cpu backend.
     """
     imagination = imagination or Imagination(terrain, config.imagined_physics, config.backend)
     episode = Episode(terrain, config, imagination, progress, on_move)
@@ -293,7 +295,8 @@ def run_episode(terrain: Terrain, config: PlanConfig = PlanConfig(),
             if request is not None:
                 t0 = time.perf_counter()
                 cycle = plan_cycle(imagination, request.state, request.key, config.algo,
-                                   config.generations, config.population, seeds=request.seeds)
+                                   config.generations, config.population, seeds=request.seeds,
+                                   on_generation=on_generation)
                 wall = time.perf_counter() - t0
             episode.finish(cycle, wall)
         except KeyboardInterrupt:
