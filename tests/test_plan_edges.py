@@ -337,6 +337,23 @@ def test_long_generations_get_a_progress_line_each(tmp_path, monkeypatch, capsys
         f"  generation {i}/2 of planning cycle {c}" for c in (1, 2) for i in (1, 2)], lines
 
 
+def test_mujoco_warnings_during_a_run_are_one_line_and_in_run_json(tmp_path, monkeypatch, capfd):
+    from test_planner import unstable_steps
+
+    episode = plan_cli._episode
+
+    def warned(*args):  # an unstable imagined step, as a mismatched or calibrating run meets them
+        unstable_steps(2)
+        return episode(*args)
+
+    monkeypatch.setattr(plan_cli, "_episode", warned)
+    assert plan_cli.main([*TINY, "--max-seconds", "1", "--out", str(tmp_path / "run")]) == 0
+    err = capfd.readouterr().err
+    assert "WARNING" not in err and "C MuJoCo warned of an unstable simulation 2 times" in err, err
+    record = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert record["mujoco_warnings"] == {"Nan, Inf or huge value in CTRL": 2}
+
+
 def test_quiet_prints_nothing(tmp_path):
     r = plan(*TINY, "--max-seconds", "2", "--quiet", "--out", tmp_path / "run")
     assert r.returncode == 0 and r.stderr == "" and r.stdout == ""

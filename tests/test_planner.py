@@ -198,3 +198,30 @@ def test_rollout_execute_agrees_on_divergence_and_early_stops(monkeypatch):
         execute(models[1], datas[1], [1, 2, 3, 4])
     assert a[1] is None and b[1] is None and np.array_equal(a[0], b[0])
     assert np.array_equal(datas[0].qpos, datas[1].qpos) and datas[0].time == datas[1].time
+
+
+UNSTABLE = """<mujoco><worldbody><body><joint name="j" type="slide"/><geom size=".1"/></body>
+</worldbody><actuator><motor joint="j" gear="1e30"/></actuator></mujoco>"""
+
+
+def unstable_steps(n: int) -> None:
+    """n steps that C MuJoCo warns of (a huge control), each on a fresh data."""
+    import mujoco
+
+    model = mujoco.MjModel.from_xml_string(UNSTABLE)
+    for _ in range(n):
+        data = mujoco.MjData(model)
+        data.ctrl[:] = 1e30
+        mujoco.mj_step(model, data)
+
+
+def test_mujoco_warnings_are_counted_not_printed(capfd):
+    import mujoco
+
+    with guards.counted() as warned:
+        unstable_steps(3)
+    assert capfd.readouterr() == ("", "")  # no raw "WARNING: Nan, Inf or huge value" lines
+    assert warned.kinds == {"Nan, Inf or huge value in CTRL": 3} and warned.total == 3
+    assert warned.explain().startswith("C MuJoCo warned of an unstable simulation 3 times (3 x Nan, "
+                                       "Inf or huge value in CTRL): each such step was caught")
+    assert mujoco.get_mju_user_warning() is None  # MuJoCo's own handler again

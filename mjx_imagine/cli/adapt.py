@@ -63,13 +63,18 @@ def _main(args, stop: interrupt.Interrupt) -> int:
         cli.check_jax_platforms()
         backend = imagine.resolve_backend(args.backend)
     say = None if args.quiet else stderr_progress
-    done = interrupt.study(stop, lambda: adapt.study(
-        t, out, mismatches, trials=args.trials, algo=args.algo, generations=args.generations,
-        population=args.population, seed=args.seed, backend=backend, max_seconds=args.max_seconds,
-        say=say) or True, f"interrupted: {out} keeps the runs finished so far; the same command "
-                          f"goes on from them")
+    from mjx_imagine.physics import guards
+
+    with guards.counted() as warned:  # mismatched worlds diverge now and then: one line, at the end
+        done = interrupt.study(stop, lambda: adapt.study(
+            t, out, mismatches, trials=args.trials, algo=args.algo, generations=args.generations,
+            population=args.population, seed=args.seed, backend=backend,
+            max_seconds=args.max_seconds, say=say) or True,
+            f"interrupted: {out} keeps the runs finished so far; the same command goes on from them")
     if done is None:
         return stop.status
+    if say and warned.total:
+        say(warned.explain())
     if say:
         say(f"wrote {out / 'table.md'}, table.csv, summary.json, adaptation.png")
     return 0

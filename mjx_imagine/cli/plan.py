@@ -284,11 +284,25 @@ def compile_first(imagination, config, stop: interrupt.Interrupt, say, quiet: bo
         raise failed[0]
 
 
+def _episode(t, config, clock, progress, on_move, im, stop, on_generation):
+    """The run itself: stop-and-think (clock None) or pipelined on `clock`; returns its record."""
+    if clock is None:
+        from mjx_imagine.planning.episode import run_episode
+
+        return run_episode(t, config, progress=progress, on_move=on_move, imagination=im,
+                           stop=stop, on_generation=on_generation)
+    from mjx_imagine.planning.realtime import run_pipelined
+
+    return run_pipelined(t, config, clock, progress=progress, on_move=on_move, imagination=im,
+                         stop=stop)
+
+
 def run(args, stop: interrupt.Interrupt, say, t, config, backend: str, clock, need,
         folder: RunFolder) -> int:
     """Plans into folder.work, then makes it the run at folder.path; returns the exit status."""
     from mjx_imagine.imagination import imagine
-    from mjx_imagine.planning.episode import run_episode, stderr_progress
+    from mjx_imagine.physics import guards
+    from mjx_imagine.planning.episode import stderr_progress
 
     im = imagine.Imagination(t, config.imagined_physics, backend)
     say(f"planning on {t.name or t.kind} (L_x = {t.length} m) with {config.algo}, "
@@ -325,14 +339,8 @@ def run(args, stop: interrupt.Interrupt, say, t, config, backend: str, clock, ne
     record = None
     stop.mode = "raise"  # from here Ctrl-C stops the run cleanly, between or during moves
     try:
-        if clock is None:
-            record = run_episode(t, config, progress=progress, on_move=on_move, imagination=im,
-                                 stop=stop, on_generation=on_generation)
-        else:
-            from mjx_imagine.planning.realtime import run_pipelined
-
-            record = run_pipelined(t, config, clock, progress=progress, on_move=on_move,
-                                   imagination=im, stop=stop)
+        with guards.counted() as warned:
+            record = _episode(t, config, clock, progress, on_move, im, stop, on_generation)
         stop.mode = "hold"
     except KeyboardInterrupt:  # before the first move began
         stop.mode = "hold"
@@ -340,6 +348,9 @@ def run(args, stop: interrupt.Interrupt, say, t, config, backend: str, clock, ne
         folder.abandon()
         stop.say(stop.message)
         return stop.status
+    record["mujoco_warnings"] = warned.kinds  # C MuJoCo's, by kind: guard events (guards.counted)
+    if warned.total:
+        say(warned.explain())
     interrupted = bool(record.get("interrupted"))
     record["interrupted"] = interrupted
     video_lost, no_video = False, None  # no_video: why the disk refused the video

@@ -58,6 +58,8 @@ The same checks in three forms:
 
 from __future__ import annotations
 
+import contextlib
+
 import jax.numpy as jnp
 import mujoco
 import numpy as np
@@ -284,3 +286,42 @@ def step_flags(m, d, saturated_steps):
 def first_flag(code, new_code):
     """Keeps the first non-zero code seen during a rollout (use in the scan carry)."""
     return jnp.where(code != OK, code, new_code)
+
+
+class Warnings:
+    """C MuJoCo's warnings while `counted()` holds, by kind ("Nan, Inf or huge value in QACC"),
+    counted instead of printed."""
+
+    def __init__(self):
+        self.kinds: dict[str, int] = {}
+
+    def __call__(self, message: str) -> None:
+        kind = message.split(" at ")[0].split(". ")[0].strip()
+        self.kinds[kind] = self.kinds.get(kind, 0) + 1
+
+    @property
+    def total(self) -> int:
+        return sum(self.kinds.values())
+
+    def explain(self) -> str:
+        """One line for a command's end: what the warnings were and why they are no error."""
+        shown = "; ".join(f"{n} x {k}" for k, n in sorted(self.kinds.items(), key=lambda kv: -kv[1]))
+        return (f"C MuJoCo warned of an unstable simulation {self.total} time"
+                f"{'s' * (self.total != 1)} ({shown}): each such step was caught (an imagined robot or "
+                f"a calibration hypothesis is flagged and scores the worst, a real move is rolled "
+                f"back by the guards): guard events, not errors")
+
+
+@contextlib.contextmanager
+def counted():
+    """Yields a Warnings that counts C MuJoCo's warnings until the block ends. MuJoCo prints each
+    one as a raw "WARNING: Nan, Inf or huge value in QACC ..." line among a command's progress
+    lines, from whichever thread stepped (mujoco.rollout's too); the guards already act on the
+    divergence these announce (diverged(), the nonfinite check)."""
+    seen = Warnings()
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(seen)
+    try:
+        yield seen
+    finally:
+        mujoco.set_mju_user_warning(previous)
