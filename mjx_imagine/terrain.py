@@ -4,7 +4,7 @@ A terrain is a frozen description (kind, seed, course length L_x, static obstacl
 The same description builds the MJCF of both worlds (see world.py). Obstacles are boxes (half sizes in
 x and z) and spheres (centred on the plane, so they act as circles).
 
-    python -m mjx_imagine.terrain generate --kind rectangles --seed 3 --out terrains/x.json
+    python -m mjx_imagine.terrain generate --kind rectangles --seed 3 --out runs/x.json
     python -m mjx_imagine.terrain list
 """
 
