@@ -353,3 +353,30 @@ def test_the_searches_named_before_jax_loads_are_the_searches():
     from mjx_imagine.planning import search
 
     assert tuple(search.SEARCHES) == ALGOS
+
+
+# ------------------------------------------------------------------------------------------------
+# The README, read as a newcomer runs it
+
+
+def _readme_commands() -> list[str]:
+    text = (ROOT / "README.md").read_text()
+    blocks = text.split("```bash")[1:]
+    return [line for b in blocks for line in b.split("```")[0].splitlines() if "mjx_imagine" in line]
+
+
+def test_the_readme_examples_write_under_runs_or_results_never_into_shipped_files():
+    import re
+
+    outs = [re.search(r"--out (\S+)", c).group(1) for c in _readme_commands() if "--out " in c]
+    assert outs and all(o.startswith(("runs/", "results/")) for o in outs), outs
+
+
+def test_the_readme_states_the_terrain_files_limits_as_the_code_has_them():
+    from mjx_imagine import terrain
+
+    text = " ".join((ROOT / "README.md").read_text().split())
+    assert f"at most {terrain.MAX_OBSTACLES:,}" in text
+    assert f"{terrain.MIN_LENGTH:g} to {terrain.MAX_LENGTH:g} m" in text
+    assert f"sizes 0.001 to {terrain.MAX_SIZE:g} m" in text and terrain.FORMAT in text
+    assert all(f"`{k}`" in text for k in terrain.KINDS)
