@@ -372,6 +372,8 @@ def test_help_gives_every_default_and_names_the_terrains_and_backends():
         assert name in text
     for backend, words in plan_cli.BACKEND_HELP.items():
         assert f"{backend} {words}" in text
+    # A compile figure says what was measured, where and when.
+    assert "2-core CPU, 2026-" in text and "on an H100, 2026-" in text
 
 
 def test_the_mjx_and_warp_backends_say_while_they_compile(capsys, monkeypatch):

@@ -41,8 +41,10 @@ DEFAULT_OUT = "runs/{terrain}-{algo}-seed{seed}"
 PROG = "python -m mjx_imagine.plan"  # the command as typed, for its error lines
 BACKEND_HELP = {  # each of config.BACKENDS in a few words, for --help
     "auto": "mjx where JAX sees a GPU or TPU, else cpu",
+    # The compile as `plan --backend mjx` times it (its "compiling ..." line), no compilation cache.
     "mjx": "the population as one batched JAX program: fast on a GPU, slow on a CPU; compiles "
-           "first (20 to 40 s, one line)",
+           "first, one line (p = 32: 25 to 77 s on a shared 2-core CPU, 2026-12-22; the "
+           "rollout alone at p = 256 to 16,384: 13 to 19 s on an H100, 2026-12-17)",
     "warp": "the same program on MuJoCo Warp, every contact and no window: a CUDA GPU and "
             "pip install -e '.[warp]'",
     "cpu": "C MuJoCo in mujoco.rollout's threads: the fast choice on a laptop",
