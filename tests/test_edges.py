@@ -340,11 +340,12 @@ def test_a_time_cap_below_one_move_is_refused(tmp_path, capsys, module):
     assert files(tmp_path) == []
 
 
-def test_plan_answers_help_without_loading_jax():
-    # JAX takes seconds to load: --help and bad flags are answered before it.
-    r = subprocess.run([sys.executable, "-c", "import sys; from mjx_imagine.cli import plan; "
-                        "plan.build_parser().format_help(); print(sorted({'jax', 'mujoco'} & "
-                        "set(sys.modules)))"], capture_output=True, text=True, timeout=60, cwd=ROOT)
+@pytest.mark.parametrize("module", ["plan", "trials", "adapt", "realtime"])
+def test_help_is_answered_without_loading_jax(module):
+    # JAX and MuJoCo take seconds to load: --help and bad flags are answered before them.
+    r = subprocess.run([sys.executable, "-c", f"import sys; from mjx_imagine.cli import {module}; "
+                        f"{module}.build_parser().format_help(); print(sorted({{'jax', 'mujoco'}} & "
+                        f"set(sys.modules)))"], capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert r.stdout.strip() == "[]", r.stderr
 
 

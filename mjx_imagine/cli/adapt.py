@@ -6,13 +6,10 @@ from __future__ import annotations
 import sys
 
 from mjx_imagine import cli
-from mjx_imagine.cli import interrupt
 from mjx_imagine import terrain as terrain_mod
-from mjx_imagine.config import BACKENDS, PlanConfig
-from mjx_imagine.imagination import imagine
+from mjx_imagine.cli import interrupt
+from mjx_imagine.config import ALGOS, BACKENDS, PlanConfig
 from mjx_imagine.io import check_out_dir
-from mjx_imagine.planning import search
-from mjx_imagine.planning.episode import stderr_progress
 from mjx_imagine.studies import adapt
 from mjx_imagine.studies.adapt import MISMATCHES
 
@@ -29,7 +26,7 @@ def build_parser():
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--trials", type=cli.positive_int, default=3, help="trials per cell (default 3)")
     p.add_argument("--terrain", default="flat", help="shipped terrain name or file (default flat)")
-    p.add_argument("--algo", default="random", choices=tuple(search.SEARCHES),
+    p.add_argument("--algo", default="random", choices=ALGOS,
                    help="the search (default random)")
     p.add_argument("-g", "--generations", type=cli.positive_int, default=4, metavar="G",
                    help="generations of each planning cycle (default 4)")
@@ -60,11 +57,14 @@ def _main(args, stop: interrupt.Interrupt) -> int:
         out = check_out_dir(args.out)
         PlanConfig(algo=args.algo, generations=args.generations, population=args.population,
                    backend=args.backend, max_seconds=args.max_seconds)  # validates
+        from mjx_imagine.imagination import imagine  # JAX: loaded only for a run
+
         cli.check_jax_platforms()
         backend = imagine.resolve_backend(args.backend)
-    say = None if args.quiet else stderr_progress
     from mjx_imagine.physics import guards
+    from mjx_imagine.planning.episode import stderr_progress
 
+    say = None if args.quiet else stderr_progress
     with guards.counted() as warned:  # mismatched worlds diverge now and then: one line, at the end
         done = interrupt.study(stop, lambda: adapt.study(
             t, out, mismatches, trials=args.trials, algo=args.algo, generations=args.generations,

@@ -7,12 +7,9 @@ import sys
 
 from mjx_imagine import cli
 from mjx_imagine.cli import interrupt
-from mjx_imagine.config import BACKENDS, PlanConfig
+from mjx_imagine.config import ALGOS, BACKENDS, PlanConfig
 from mjx_imagine.errors import InputError
-from mjx_imagine.imagination import imagine
 from mjx_imagine.io import check_out_dir
-from mjx_imagine.planning import search
-from mjx_imagine.planning.episode import stderr_progress
 from mjx_imagine.studies import realtime
 from mjx_imagine.terrain import KINDS, check_length
 
@@ -35,7 +32,8 @@ def build_parser():
     p.add_argument("--parts", default=",".join(realtime.PARTS),
                    help=f"comma-separated subset of {','.join(realtime.PARTS)} (default all)")
     p.add_argument("--terrains", default=",".join(realtime.TERRAINS), help=f"terrain kinds of the loops part (default {','.join(realtime.TERRAINS)})")
-    p.add_argument("--algos", default=",".join(realtime.ALGOS), help=f"searches of the loops part (default {','.join(realtime.ALGOS)})")
+    p.add_argument("--algos", default=",".join(realtime.ALGOS),
+                   help=f"searches of the loops part (default {','.join(realtime.ALGOS)})")
     p.add_argument("--trials", type=cli.positive_int, default=6,
                    help="trials per cell of the loops part (default 6)")
     p.add_argument("-g", "--generations", type=cli.positive_int, default=4, metavar="G",
@@ -54,7 +52,7 @@ def build_parser():
                    help="timed cycles per p in the budget part (default 3)")
     p.add_argument("--figure-terrain", default="spheres", choices=KINDS,
                    help="the population part's terrain kind (default spheres)")
-    p.add_argument("--figure-algo", default="pso", choices=tuple(search.SEARCHES),
+    p.add_argument("--figure-algo", default="pso", choices=ALGOS,
                    help="the population part's search (default pso)")
     p.add_argument("--figure-trials", type=cli.positive_int, default=3,
                    help="trials per population and loop in the population part (default 3)")
@@ -75,15 +73,19 @@ def _main(args, stop: interrupt.Interrupt) -> int:
         out = check_out_dir(args.out)
         parts = cli.choices(args.parts, realtime.PARTS, "part")
         kinds = cli.choices(args.terrains, KINDS, "terrain kind")
-        algos = cli.choices(args.algos, tuple(search.SEARCHES), "search")
+        algos = cli.choices(args.algos, ALGOS, "search")
         pops = populations(args.populations, "--populations")
         budget_pops = populations(args.budget_populations, "--budget-populations")
         PlanConfig(generations=args.generations, population=args.population, backend=args.backend,
                    max_seconds=args.max_seconds)  # validates
         for kind in kinds:
             check_length(kind, args.length, what="--length: ")
+        from mjx_imagine.imagination import imagine  # JAX: loaded only for a run
+
         cli.check_jax_platforms()
         backend = imagine.resolve_backend(args.backend)
+    from mjx_imagine.planning.episode import stderr_progress
+
     say = None if args.quiet else stderr_progress
     done = interrupt.study(stop, lambda: realtime.study(
         out, terrains_=kinds, algos=algos, trials=args.trials, population=args.population,

@@ -62,7 +62,7 @@ import time
 import uuid
 
 from mjx_imagine import cli, resources
-from mjx_imagine.config import BACKENDS
+from mjx_imagine.config import ALGOS, BACKENDS
 from mjx_imagine.errors import InputError
 from mjx_imagine.io import append_jsonl, check_out_dir, line_numbers, repair_jsonl_tail, write_json
 from mjx_imagine.studies.trials import execute, grid, store
@@ -118,7 +118,6 @@ def build_parser():
     # workers (each imports the main module, and with it this one, again) must not pay for on import.
     from mjx_imagine import terrain
     from mjx_imagine.cli import plan
-    from mjx_imagine.planning import search
 
     p = cli.Parser(
         prog=PROG, description=__doc__.split("\n")[0],
@@ -131,7 +130,7 @@ def build_parser():
                    default=grid.PAPER_TERRAINS,
                    help=f"terrain kinds (default {','.join(grid.PAPER_TERRAINS)}; "
                         f"choose from {','.join(terrain.KINDS)})")
-    p.add_argument("--algos", type=_names(tuple(search.SEARCHES), "algo"), default=grid.PAPER_ALGOS,
+    p.add_argument("--algos", type=_names(ALGOS, "algo"), default=grid.PAPER_ALGOS,
                    help=f"searches (default {','.join(grid.PAPER_ALGOS)})")
     p.add_argument("--trials", type=cli.positive_int, default=grid.PAPER_TRIALS,
                    help=f"trials, each with its own terrains (default {grid.PAPER_TRIALS})")

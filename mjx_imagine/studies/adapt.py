@@ -27,9 +27,10 @@ import pathlib
 import time
 
 from mjx_imagine.config import IMAGINED, REAL, PlanConfig
-from mjx_imagine.imagination import imagine
 from mjx_imagine.io import write_json
-from mjx_imagine.planning.episode import run_episode
+
+# JAX and MuJoCo (imagination/, planning/) are imported by study(), not here: the command's --help
+# and its bad flags, which need only this module's names, are answered without them.
 
 # name: (what it stands for, the real world's knobs, the mismatched imagination's knobs)
 MISMATCHES = {
@@ -273,6 +274,9 @@ def study(terrain, out: pathlib.Path, mismatches=tuple(MISMATCHES), *, trials: i
     table.csv, summary.json and adaptation.png. say: a progress line per episode, or None.
     Returns the summary."""
     say = say or (lambda line: None)
+    from mjx_imagine.imagination import imagine
+    from mjx_imagine.planning.episode import run_episode
+
     backend = imagine.resolve_backend(backend)
     settings = {"terrain": terrain.name or terrain.kind, "algo": algo, "generations": generations,
                 "population": population, "backend": backend, "trials": trials,

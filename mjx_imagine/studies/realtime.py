@@ -32,13 +32,17 @@ import platform
 import statistics
 import time
 
+from typing import TYPE_CHECKING
+
 from mjx_imagine import terrain as terrains
-from mjx_imagine import world
 from mjx_imagine.config import PlanConfig
-from mjx_imagine.imagination.imagine import Imagination
 from mjx_imagine.io import append_jsonl, repair_jsonl_tail, write_json
-from mjx_imagine.planning.episode import run_episode
-from mjx_imagine.planning.realtime import FixedLatency, WallClock, run_pipelined, warm_up
+
+if TYPE_CHECKING:
+    from mjx_imagine.imagination.imagine import Imagination
+
+# JAX and MuJoCo (world, imagination/, planning/) are imported by the functions that run the
+# physics, not here: the command's --help and its bad flags need only this module's names.
 
 TERRAINS = ("flat", "spheres", "rectangles", "alternator")
 ALGOS = ("random", "pso")
@@ -124,6 +128,9 @@ def episode(imagination: Imagination, kind: str, trial: int, loop: str, algo: st
             population: int, length: float, max_seconds: float, backend: str, warmed: set) -> dict:
     """One run of one loop, to the finish line or the cap; returns its summary. warmed: the
     (algo, g, p) whose search programs are compiled already."""
+    from mjx_imagine.planning.episode import run_episode
+    from mjx_imagine.planning.realtime import FixedLatency, WallClock, run_pipelined, warm_up
+
     config = PlanConfig(algo=algo, generations=generations, population=population, seed=trial,
                         backend=backend, max_seconds=max_seconds)
     t = course(kind, trial, length)
@@ -145,6 +152,7 @@ def budget(imagination_for, populations, generations: int, algo: str, cycles: in
     import jax
 
     from mjx_imagine.planning.cycle import plan_cycle
+    from mjx_imagine.planning.realtime import warm_up
 
     rows = []
 
@@ -392,6 +400,9 @@ def study(out: pathlib.Path, *, terrains_=TERRAINS, algos=ALGOS, trials: int = 6
           figure_trials: int = 3, parts=PARTS, backend: str = "cpu", say=None) -> dict:
     """Runs the study's parts into `out` (resumable) and writes table.md, summary.json and the figures.
     Returns the summary."""
+    from mjx_imagine import world
+    from mjx_imagine.imagination.imagine import Imagination
+
     say = say or (lambda line: None)
     out.mkdir(parents=True, exist_ok=True)
     store = Store(out / "runs.jsonl")
