@@ -156,6 +156,13 @@ def test_a_course_file_names_its_default_folder_by_its_stem(tmp_path, monkeypatc
     assert f"{says}: its default folder is named after the file ({folder})" in err, err
 
 
+def test_a_shipped_terrain_keeps_its_folder_by_name_or_path():
+    spheres = terrain.resolve("spheres")
+    for given in ("spheres", str(terrain.TERRAIN_DIR / "spheres.json")):
+        assert plan_cli.course_name(given, spheres) == ("spheres", None)
+    assert run_folder.safe_name("../../a b/.c") == "a-b-.c" and run_folder.safe_name("..") == "course"
+
+
 def _full_disk(*_, **__):
     import errno
 
