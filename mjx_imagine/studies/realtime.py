@@ -31,7 +31,6 @@ import pathlib
 import platform
 import statistics
 import time
-
 from typing import TYPE_CHECKING
 
 from mjx_imagine import terrain as terrains
