@@ -84,18 +84,22 @@ def _main(args, stop: interrupt.Interrupt) -> int:
 
         cli.check_jax_platforms()
         backend = imagine.resolve_backend(args.backend)
+    from mjx_imagine.physics import guards
     from mjx_imagine.planning.episode import stderr_progress
 
     say = None if args.quiet else stderr_progress
-    done = interrupt.study(stop, lambda: realtime.study(
-        out, terrains_=kinds, algos=algos, trials=args.trials, population=args.population,
-        generations=args.generations, length=args.length, max_seconds=args.max_seconds,
-        populations=pops, budget_populations=budget_pops, budget_cycles=args.budget_cycles,
-        figure_terrain=args.figure_terrain, figure_algo=args.figure_algo,
-        figure_trials=args.figure_trials, parts=parts, backend=backend, say=say),
-        f"interrupted: {out} keeps the runs finished so far; the same command goes on from them")
+    with guards.counted() as warned:  # C MuJoCo's warnings: one line at the end, not among the runs'
+        done = interrupt.study(stop, lambda: realtime.study(
+            out, terrains_=kinds, algos=algos, trials=args.trials, population=args.population,
+            generations=args.generations, length=args.length, max_seconds=args.max_seconds,
+            populations=pops, budget_populations=budget_pops, budget_cycles=args.budget_cycles,
+            figure_terrain=args.figure_terrain, figure_algo=args.figure_algo,
+            figure_trials=args.figure_trials, parts=parts, backend=backend, say=say),
+            f"interrupted: {out} keeps the runs finished so far; the same command goes on from them")
     if done is None:
         return stop.status
+    if say and warned.total:
+        say(warned.explain())
     if say:
         say(f"wrote {out / done['files'][0]}, {', '.join(done['files'][1:])}")
     return 0
