@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 
 from mjx_imagine import constants
 
@@ -248,3 +249,7 @@ class PlanConfig:
             raise ValueError(f"unknown backend {self.backend!r} (choose from {', '.join(BACKENDS)})")
         if not (self.max_seconds > 0 and math.isfinite(self.max_seconds)):
             raise ValueError("max_seconds must be a positive number")
+        # the range every command takes (cli.seed): jax.random.key's signed 64 bits, numpy's >= 0
+        if isinstance(self.seed, bool) or not isinstance(self.seed, numbers.Integral) or \
+                not 0 <= self.seed < 2**63:
+            raise ValueError(f"seed must be an integer in [0, 2**63), got {self.seed!r:.40}")

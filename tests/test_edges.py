@@ -282,9 +282,15 @@ def test_the_largest_seed_runs_and_the_trials_after_it_are_refused(tmp_path, cap
     from mjx_imagine import terrain
     from mjx_imagine.cli import adapt
 
+    from mjx_imagine.config import PlanConfig
+
     assert terrain.generate("spheres", 2**63 - 1).seed == 2**63 - 1
     with pytest.raises(InputError, match=r"seed must be an integer in \[0, 2\*\*63\), got -1"):
         terrain.generate("spheres", -1)
+    assert PlanConfig(seed=2**63 - 1).seed == 2**63 - 1
+    for bad in (-1, 2**63, 1.0):  # the library takes the commands' range too
+        with pytest.raises(ValueError, match=r"seed must be an integer in \[0, 2\*\*63\)"):
+            PlanConfig(seed=bad)
     with pytest.raises(SystemExit):
         adapt.main(["--out", str(tmp_path / "out"), "--seed", str(2**63 - 2), "--trials", "3"])
     assert "with 3 trials runs past the largest seed" in capsys.readouterr().err

@@ -11,9 +11,10 @@ later run can load with --memory-file. Progress goes to stderr, one line per mov
 
 Before any work the request is checked against the machine (resources.py) and DIR is made or
 checked (cli/run_folder.py): a DIR holding an earlier run is replaced as a whole when this run ends,
-one holding anything else is refused. Ctrl-C stops within a second with one line and exit status
-130 (cli/interrupt.py); after the first move, DIR/run.json then holds the moves so far with
-"finished": false and "interrupted": true.
+one holding anything else, or another run is writing, is refused. Ctrl-C stops within a second with
+one line and exit status 130 (cli/interrupt.py); after the first move, DIR/run.json then holds the
+moves so far with "finished": false and "interrupted": true. A disk that refuses the output ends
+the run with one line and VIDEO_LOST (3: run.json written, the video not) or RUN_LOST (4).
 """
 
 from __future__ import annotations
