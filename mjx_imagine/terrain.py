@@ -4,7 +4,7 @@ A terrain is a frozen description (kind, seed, course length L_x, static obstacl
 The same description builds the MJCF of both worlds (see world.py). Obstacles are boxes (half sizes in
 x and z) and spheres (centred on the plane, so they act as circles).
 
-    python -m mjx_imagine.terrain generate --kind rectangles --seed 3 --out terrains/x.json
+    python -m mjx_imagine.terrain generate --kind rectangles --seed 3 --out runs/x.json
     python -m mjx_imagine.terrain list
 """
 
@@ -186,6 +186,8 @@ def check_length(kind: str, length: float, what: str = "") -> float:
 def generate(kind: str, seed: int = 0, **params) -> Terrain:
     if kind not in GENERATORS:
         raise TerrainError(f"unknown terrain kind {kind!r} (choose from {', '.join(KINDS)})")
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**63:
+        raise TerrainError(f"a terrain's seed must be an integer in [0, 2**63), got {seed!r:.40}")
     if "length" in params:
         check_length(kind, params["length"])
     return dataclasses.replace(GENERATORS[kind](seed, **params), name=f"{kind}-{seed}")
@@ -284,10 +286,26 @@ def available() -> list[str]:
     return sorted(p.stem for p in TERRAIN_DIR.glob("*.json"))
 
 
+def _looks_like_path(name_or_path: str) -> bool:
+    return os.sep in name_or_path or name_or_path.endswith(".json")
+
+
+def is_shipped(name_or_path: str) -> bool:
+    """Whether `name_or_path` (as resolve takes it) names one of the shipped terrains: by its name,
+    or by a path to its file under terrains/."""
+    if not _looks_like_path(name_or_path):
+        return (TERRAIN_DIR / f"{name_or_path}.json").exists()
+    path = pathlib.Path(name_or_path)
+    try:
+        return path.resolve().parent == TERRAIN_DIR and path.stem in available()
+    except (OSError, RuntimeError):  # a path that cannot be resolved is no shipped file
+        return False
+
+
 def resolve(name_or_path: str) -> Terrain:
     """A shipped terrain by name (e.g. "spheres"), or a terrain file by path."""
     candidate = TERRAIN_DIR / f"{name_or_path}.json"
-    looks_like_path = os.sep in name_or_path or name_or_path.endswith(".json")
+    looks_like_path = _looks_like_path(name_or_path)
     if not looks_like_path and candidate.exists():
         return load(candidate)
     if looks_like_path or os.path.exists(name_or_path):

@@ -88,7 +88,9 @@ def interrupted(out: pathlib.Path, *args, after_moves: int | None = 2, after_lin
 
 @pytest.mark.parametrize("args, says", [
     (["-p", "100000000"], "p = 100,000,000 needs about 6.1 TB on the cpu backend; this machine has "),
-    (["-g", "1000000000"], "g = 1,000,000,000 with p = 4 would take at least "),
+    (["-g", "1000000000"], "g = 1,000,000,000 with p = 4 may take up to "),
+    # On 2 cores at least 3.1 days, within the limit, but up to 2.5 years: refused on the upper end.
+    (["-g", "100000000"], "g = 100,000,000 with p = 4 may take up to "),
 ])
 def test_a_request_too_big_for_the_machine_exits_2_before_any_work(tmp_path, args, says):
     r = plan("--backend", "cpu", "-p", "4", *args, "--out", tmp_path / "run")
@@ -115,6 +117,84 @@ def test_a_folder_holding_anything_but_a_run_is_refused(tmp_path):
     assert r.returncode == 2 and f"output directory '{out}' holds notes.txt, not a run" in line, line
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
     assert files(tmp_path) == ["mine", *sorted(f"mine/{n}" for n in before)]
+
+
+def test_an_empty_out_is_refused(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as e:
+        plan_cli.main([*TINY, "--out", ""])
+    assert e.value.code == 2 and one_line(capsys.readouterr().err) == \
+        f"{PROG}: error: output directory is empty: give a path"
+    assert files(tmp_path) == []
+
+
+def test_a_second_run_into_a_folder_is_refused_while_the_first_goes_on(tmp_path, capsys):
+    first = run_folder.RunFolder(tmp_path / "run")  # what a running plan holds
+    with pytest.raises(SystemExit) as e:
+        plan_cli.main([*TINY, "--out", str(tmp_path / "run")])
+    line = one_line(capsys.readouterr().err)
+    assert e.value.code == 2 and line.startswith(f"{PROG}: error: another run is writing "
+                                                 f"'{tmp_path / 'run'}'"), line
+    first.commit()  # the first run ends: the folder is free again
+    run_folder.RunFolder(tmp_path / "run").abandon()
+
+
+@pytest.mark.parametrize("name, folder, says", [
+    ("../escaped", "runs/mine-random-seed0", "is named '../escaped', which is no folder name"),
+    ("spheres", "runs/spheres-file-random-seed0", "is named 'spheres', as a shipped terrain is"),
+])
+def test_a_course_file_names_its_default_folder_by_its_stem(tmp_path, monkeypatch, capsys, name,
+                                                             folder, says):
+    course = tmp_path / "courses" / ("spheres.json" if name == "spheres" else "mine.json")
+    course.parent.mkdir()
+    course.write_text(json.dumps(terrain.flat(0, 1.2).to_dict() | {"name": name}))
+    monkeypatch.chdir(tmp_path)
+    assert plan_cli.main([*TINY, "--max-seconds", "1", "--terrain", str(course)]) == 0
+    assert files(tmp_path) == sorted(["courses", f"courses/{course.name}", "runs", folder,
+                                      f"{folder}/run.json"])
+    err = capsys.readouterr().err
+    assert f"{says}: its default folder is named after the file ({folder})" in err, err
+
+
+def test_a_shipped_terrain_keeps_its_folder_by_name_or_path():
+    spheres = terrain.resolve("spheres")
+    for given in ("spheres", str(terrain.TERRAIN_DIR / "spheres.json")):
+        assert plan_cli.course_name(given, spheres) == ("spheres", None)
+    assert run_folder.safe_name("../../a b/.c") == "a-b-.c" and run_folder.safe_name("..") == "course"
+
+
+def _full_disk(*_, **__):
+    import errno
+
+    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+
+def test_a_full_disk_during_the_video_keeps_run_json_and_exits_3(tmp_path, monkeypatch, capfd):
+    # The real thing (a 1 MB tmpfs, 16 real s of video) takes 20 s: the writer fails here instead.
+    from mjx_imagine.render.video import VideoRecorder
+
+    monkeypatch.setattr(VideoRecorder, "close", _full_disk)
+    out = tmp_path / "run"
+    assert plan_cli.main([*TINY, "--max-seconds", "2", "--video", "--out", str(out)]) == \
+        plan_cli.VIDEO_LOST == 3
+    err = capfd.readouterr().err.strip().splitlines()
+    assert err[-1] == f"{PROG}: the video was not written (No space left on device); " \
+                      f"{out / 'run.json'} holds the run" and err[-2].startswith("did not finish")
+    assert files(tmp_path) == ["run", "run/run.json"]
+    assert "video" not in json.loads((out / "run.json").read_text())
+
+
+def test_a_full_disk_for_run_json_keeps_the_earlier_run_and_exits_4(tmp_path, monkeypatch, capfd):
+    out = tmp_path / "run"
+    earlier_run(out)
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    monkeypatch.setattr(plan_cli, "write_json", _full_disk)
+    assert plan_cli.main([*TINY, "--max-seconds", "2", "--out", str(out)]) == plan_cli.RUN_LOST == 4
+    assert capfd.readouterr().err.strip().splitlines()[-1] == \
+        f"{PROG}: cannot write the run into {out} (No space left on device): nothing written, the " \
+        f"earlier run kept"
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert files(tmp_path) == ["run", *sorted(f"run/{n}" for n in before)]
 
 
 # ------------------------------------------------------------------------------------------------
@@ -255,6 +335,32 @@ def test_the_handler_does_not_lose_ctrl_c_inside_a_gc_callback(capfd):
 # Help and progress
 
 
+def test_long_generations_get_a_progress_line_each(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(plan_cli, "LONG_GENERATION", 0.0)  # every generation counts as long here
+    assert plan_cli.main(["--backend", "cpu", "-p", "4", "-g", "2", "--max-seconds", "2", "--out",
+                          str(tmp_path / "run")]) == 0
+    lines = [s for s in capsys.readouterr().err.splitlines() if s.startswith("  generation")]
+    assert [s.rsplit(":", 1)[0] for s in lines] == [
+        f"  generation {i}/2 of planning cycle {c}" for c in (1, 2) for i in (1, 2)], lines
+
+
+def test_mujoco_warnings_during_a_run_are_one_line_and_in_run_json(tmp_path, monkeypatch, capfd):
+    from test_planner import unstable_steps
+
+    episode = plan_cli._episode
+
+    def warned(*args):  # an unstable imagined step, as a mismatched or calibrating run meets them
+        unstable_steps(2)
+        return episode(*args)
+
+    monkeypatch.setattr(plan_cli, "_episode", warned)
+    assert plan_cli.main([*TINY, "--max-seconds", "1", "--out", str(tmp_path / "run")]) == 0
+    err = capfd.readouterr().err
+    assert "WARNING" not in err and "C MuJoCo warned of an unstable simulation 2 times" in err, err
+    record = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert record["mujoco_warnings"] == {"Nan, Inf or huge value in CTRL": 2}
+
+
 def test_quiet_prints_nothing(tmp_path):
     r = plan(*TINY, "--max-seconds", "2", "--quiet", "--out", tmp_path / "run")
     assert r.returncode == 0 and r.stderr == "" and r.stdout == ""
@@ -273,6 +379,8 @@ def test_help_gives_every_default_and_names_the_terrains_and_backends():
         assert name in text
     for backend, words in plan_cli.BACKEND_HELP.items():
         assert f"{backend} {words}" in text
+    # A compile figure says what was measured, where and when.
+    assert "2-core CPU, 2026-" in text and "on an H100, 2026-" in text
 
 
 def test_the_mjx_and_warp_backends_say_while_they_compile(capsys, monkeypatch):

@@ -6,7 +6,7 @@ from __future__ import annotations
 import sys
 
 from mjx_imagine import cli
-from mjx_imagine.cli import cache
+from mjx_imagine.cli import cache, interrupt
 from mjx_imagine.errors import InputError
 from mjx_imagine.io import check_out_dir
 from mjx_imagine.studies import consistency
@@ -17,9 +17,8 @@ from mjx_imagine.studies.consistency.study import PHYSICS, StudyConfig, merge_gp
 PROG = "python -m mjx_imagine.consistency"  # the command as typed, for its error lines
 
 
-def parse(argv=None):
-    p = cli.Parser(prog=PROG,
-                   description=consistency.__doc__.split("\n")[0])
+def build_parser():
+    p = cli.Parser(prog=PROG, description=cli.description(consistency.__doc__))
     p.add_argument("--out", required=True, help="directory for summary.json, summary.md and the figures")
     p.add_argument("--trials", type=cli.positive_int, default=20, help="rate vectors (default 20)")
     p.add_argument("--repeats", type=cli.positive_int, default=100,
@@ -35,18 +34,28 @@ def parse(argv=None):
                         "(an iterative impulse solver like PyMunk's); default newton,pgs")
     p.add_argument("--physics", default="real", choices=tuple(PHYSICS),
                    help="the real world's or the imagination's settings (default real)")
-    p.add_argument("--seed", type=int, default=0, help="seeds the rates and the start state")
-    p.add_argument("--terrain", default="rectangles", help="shipped terrain, terrain file or kind")
+    p.add_argument("--seed", type=cli.seed, default=0, help="seeds the rates and the start state, an integer in [0, 2**63) (default 0)")
+    p.add_argument("--terrain", default="rectangles", help="shipped terrain, terrain file or kind (default rectangles)")
     p.add_argument("--sweep-moves", type=int, default=200,
-                   help="random moves per force range in the force range sweep (0: no sweep)")
+                   help="random moves per force range in the force range sweep (0: no sweep; default 200)")
     p.add_argument("--gpu-runs", default=None, metavar="DIR[,DIR...]",
                    help="run nothing: add the GPU run-to-run results of these earlier GPU studies "
-                        "(their summary.json) to --out's summary and rewrite its summary.md")
-    return p.parse_args(argv)
+                        "(their summary.json) to --out's summary and rewrite its summary.md (default: "
+                        "none, run the study)")
+    return p
+
+
+def parse(argv=None):
+    return build_parser().parse_args(argv)
 
 
 def main(argv=None) -> int:
-    args = parse(argv)
+    """The consistency command; returns its exit status (0; 130 after Ctrl-C)."""
+    with interrupt.handled(PROG) as stop:
+        return _main(argv, parse(argv), stop)
+
+
+def _main(argv, args, stop: interrupt.Interrupt) -> int:
     with cli.bad_input(PROG):
         out = check_out_dir(args.out)
         backends = tuple(cli.choices(args.backends, BACKENDS, "backend"))
@@ -61,13 +70,12 @@ def main(argv=None) -> int:
             raise InputError("--trials must be <= 1000 and --repeats <= 100000")
         if not 0 <= args.sweep_moves <= 100_000:
             raise InputError("--sweep-moves must lie in [0, 100000]")
-        if not 0 <= args.seed < 2**63:
-            raise InputError("--seed must lie in [0, 2**63)")
         if args.gpu_runs is not None:
             summary = merge_gpu_runs(out, [d for d in args.gpu_runs.split(",") if d])
             print(out / "summary.md")
             print(f"gpu_run_to_run: {summary['answers']['gpu_run_to_run']}")
             return 0
+        cli.check_jax_platforms()
         whole = study_terrain(args.terrain)
         command = " ".join(["python -m mjx_imagine.consistency"] + list(sys.argv[1:] if argv is None
                                                                          else argv))
@@ -75,7 +83,11 @@ def main(argv=None) -> int:
                              modes, mjx_modes, solvers, args.physics, args.seed, args.sweep_moves)
         out.mkdir(parents=True, exist_ok=True)
         cache.configure(PROG)
-        summary = study(whole, config, out, command)
+        # Written once, at the end: a stopped study leaves its folder as it was.
+        summary = interrupt.study(stop, lambda: study(whole, config, out, command),
+                                  f"interrupted: nothing written to {out}")
+    if summary is None:
+        return stop.status
     print(out / "summary.md")
     for k, v in summary["answers"].items():
         print(f"{k}: {v}")

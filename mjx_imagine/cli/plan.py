@@ -11,9 +11,10 @@ later run can load with --memory-file. Progress goes to stderr, one line per mov
 
 Before any work the request is checked against the machine (resources.py) and DIR is made or
 checked (cli/run_folder.py): a DIR holding an earlier run is replaced as a whole when this run ends,
-one holding anything else is refused. Ctrl-C stops within a second with one line and exit status
-130 (cli/interrupt.py); after the first move, DIR/run.json then holds the moves so far with
-"finished": false and "interrupted": true.
+one holding anything else, or another run is writing, is refused. Ctrl-C stops within a second with
+one line and exit status 130 (cli/interrupt.py); after the first move, DIR/run.json then holds the
+moves so far with "finished": false and "interrupted": true. A disk that refuses the output ends
+the run with one line and VIDEO_LOST (3: run.json written, the video not) or RUN_LOST (4).
 """
 
 from __future__ import annotations
@@ -28,28 +29,36 @@ import time
 from mjx_imagine import cli, constants, resources
 from mjx_imagine import terrain as terrains
 from mjx_imagine.cli import cache, interrupt
-from mjx_imagine.cli.run_folder import RunFolder
-from mjx_imagine.config import BACKENDS, IMAGINED, REAL
+from mjx_imagine.cli.run_folder import RunFolder, safe_name
+from mjx_imagine.config import ALGOS, BACKENDS, IMAGINED, REAL
 from mjx_imagine.errors import InputError
-from mjx_imagine.imagination import imagine
 from mjx_imagine.io import write_json
 from mjx_imagine.planning import memory as favourites
-from mjx_imagine.planning import search
+
+# JAX (imagination/, planning/search.py) is imported where a run begins, not here: --help and bad
+# flags are answered in a fraction of the seconds JAX takes to load.
 
 DEFAULT_OUT = "runs/{terrain}-{algo}-seed{seed}"
 PROG = "python -m mjx_imagine.plan"  # the command as typed, for its error lines
 BACKEND_HELP = {  # each of config.BACKENDS in a few words, for --help
     "auto": "the cheapest of cpu, mjx and fused for this p and g on this machine, compile "
             "included (README: the rule); cpu without a GPU",
+    # The compile as `plan --backend mjx` times it (its "compiling ..." line), no compilation cache.
     "mjx": "the population as one batched JAX program: fast on a GPU, slow on a CPU; compiles "
-           "first (20 to 40 s, one line)",
+           "first, one line (p = 32: 25 to 77 s on a shared 2-core CPU, 2026-12-22; the "
+           "rollout alone at p = 256 to 16,384: 13 to 19 s on an H100, 2026-12-17)",
     "warp": "the same program on MuJoCo Warp, every contact and no window: a CUDA GPU and "
             "pip install -e '.[warp]'",
     "cpu": "C MuJoCo in mujoco.rollout's threads: the fast choice on a laptop",
     "fused": "the whole population's second as one Warp kernel, MuJoCo's physics for planar "
              "models: a CUDA GPU (else Warp's CPU) and pip install -e '.[warp]'",
 }
+# Exit statuses besides 0, 2 (bad input) and 130 (Ctrl-C), for scripts: the disk refused part of
+# the output (a full disk, mostly), so the run is not all there although it ran.
+VIDEO_LOST = 3  # DIR/run.json holds the run; its video was not written
+RUN_LOST = 4  # not even run.json could be written: nothing of this run is on disk
 LONG_FIRST_MOVE = 30.0  # wall seconds: a request whose first move may take longer says so first
+LONG_GENERATION = 10.0  # wall seconds: generations that may take longer get a progress line each
 
 
 def physics_arguments(parser) -> None:
@@ -130,23 +139,23 @@ def build_parser():
                    formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--terrain", default="flat", metavar="NAME|FILE",
                    help=f"a shipped terrain ({', '.join(shipped)}) or a terrain file (default flat)")
-    p.add_argument("--algo", default="random", choices=tuple(search.SEARCHES),
+    p.add_argument("--algo", default="random", choices=ALGOS,
                    help="the search: uniform random, the paper's Differential Evolution or Particle "
                         "Swarm Optimisation (default random)")
     p.add_argument("-g", "--generations", type=cli.positive_int, default=4, metavar="G",
                    help="generations of each planning cycle (default 4)")
     p.add_argument("-p", "--population", type=cli.positive_int, default=32, metavar="P",
                    help="imagined robots of each generation (default 32)")
-    p.add_argument("--seed", type=int, default=0,
-                   help="the run's random seed: the same seed, the same run on the cpu backend "
-                        "(default 0)")
+    p.add_argument("--seed", type=cli.seed, default=0,
+                   help="the run's random seed, an integer in [0, 2**63): the same seed, the same "
+                        "run on the cpu backend (default 0)")
     p.add_argument("--backend", default="auto", choices=BACKENDS,
                    help="where the imagination runs, see below (default auto)")
     p.add_argument("--out", default=None, metavar="DIR",
                    help=f"output directory, new or an earlier run's, which this run replaces "
                         f"(default {DEFAULT_OUT})")
-    p.add_argument("--max-seconds", type=cli.positive_float, default=300.0, metavar="S",
-                   help="time cap in real seconds (default 300)")
+    p.add_argument("--max-seconds", type=cli.time_cap, default=300.0, metavar="S",
+                   help="time cap in real seconds, at least one move's 1 s (default 300)")
     p.add_argument("--reverse-and-repeat", action="store_true",
                    help="reverse a planned move that did not advance (the paper's early behaviour; "
                         "default off)")
@@ -185,6 +194,24 @@ def check_memory(args) -> None:
             raise InputError(f"--memory: {e}") from None
 
 
+def course_name(given: str, t) -> tuple[str, str | None]:
+    """The course's part of the default folder's name (DEFAULT_OUT's {terrain}), and a notice when
+    it is not the course's own name. A shipped terrain gives its name; a terrain file its file's
+    stem, never the "name" inside it: that is the user's text, which may climb out of runs/
+    ("../x") or be a shipped terrain's name, whose folder the quick start's runs use."""
+    if terrains.is_shipped(given):
+        return safe_name(t.name or t.kind), None
+    shipped = terrains.available()
+    stem = safe_name(pathlib.Path(given).stem)
+    if stem in shipped:
+        stem += "-file"
+    if t.name in shipped or (t.name and safe_name(t.name) != t.name):
+        why = "as a shipped terrain is" if t.name in shipped else "which is no folder name"
+        return stem, (f"the course in {given} is named {t.name!r:.60}, {why}: its default folder "
+                      f"is named after the file")
+    return stem, None
+
+
 def main(argv=None) -> int:
     """The plan command; returns its exit status (0; 130 after Ctrl-C). Bad input exits 2 with one
     line (SystemExit), before anything is written."""
@@ -202,12 +229,14 @@ def plan(args, stop: interrupt.Interrupt) -> int:
 
     with cli.bad_input(PROG):
         from mjx_imagine.config import PlanConfig
+        from mjx_imagine.imagination import imagine
 
         t = terrains.resolve(args.terrain)
         real, imagined = physics_from(args)
         check_memory(args)  # a malformed memory file exits 2 here, before anything is written
-        # auto: the cheaper backend for this run on this machine (imagination/cost.py); warp
-        # without warp-lang exits 2 here.
+        cli.check_jax_platforms()
+        # auto: the cheapest backend for this run on this machine (imagination/cost.py); warp and
+        # fused without warp-lang exit 2 here.
         backend = imagine.backend_for_run(args.backend, args.population, args.generations,
                                           args.max_seconds, cached=cache.holds_programs())
         clock = clock_from(args)
@@ -220,9 +249,12 @@ def plan(args, stop: interrupt.Interrupt) -> int:
         need = resources.check_request(
             backend, config.population, config.generations, max_seconds=config.max_seconds,
             steps=imagined.steps_per_frame * constants.FRAME_RATE)
-        folder = RunFolder(args.out or DEFAULT_OUT.format(  # last: it makes the folder
-            terrain=t.name or t.kind, algo=args.algo, seed=args.seed))
+        course, notice = course_name(args.terrain, t)
+        folder = RunFolder(DEFAULT_OUT.format(  # last: it makes the folder
+            terrain=course, algo=args.algo, seed=args.seed) if args.out is None else args.out)
     cache.configure(PROG)
+    if notice and args.out is None:
+        say(f"{notice} ({folder.path})")
     # A Ctrl-C before the first move leaves the disk as it was.
     stop.cleanups.append(folder.abandon)
     stop.message = "interrupted before the first move; nothing written" + (
@@ -237,9 +269,9 @@ def plan(args, stop: interrupt.Interrupt) -> int:
 
 def compile_first(imagination, config, stop: interrupt.Interrupt, say, quiet: bool,
                   realtime: bool = False) -> None:
-    """The mjx, warp and fused backends' planning cycle compiled (and run once from the start line, with a
-    key of its own: the run's keys are untouched) before the first move, on a thread so that Ctrl-C
-    still ends the command at once; one line: "compiling the imagination for p = 4,096 ... 23 s",
+    """The mjx, warp and fused backends' planning cycle compiled (and run once from the start line,
+    with a key of its own: the run's keys are untouched) before the first move, on a thread so that
+    Ctrl-C still ends the command at once; one line: "compiling the imagination for p = 4,096 ... 23 s",
     "... 3 s (from the cache)" when every program was read back from the persistent cache."""
     from mjx_imagine.planning.realtime import warm_up
 
@@ -265,10 +297,25 @@ def compile_first(imagination, config, stop: interrupt.Interrupt, say, quiet: bo
         raise failed[0]
 
 
+def _episode(t, config, clock, progress, on_move, im, stop, on_generation):
+    """The run itself: stop-and-think (clock None) or pipelined on `clock`; returns its record."""
+    if clock is None:
+        from mjx_imagine.planning.episode import run_episode
+
+        return run_episode(t, config, progress=progress, on_move=on_move, imagination=im,
+                           stop=stop, on_generation=on_generation)
+    from mjx_imagine.planning.realtime import run_pipelined
+
+    return run_pipelined(t, config, clock, progress=progress, on_move=on_move, imagination=im,
+                         stop=stop)
+
+
 def run(args, stop: interrupt.Interrupt, say, t, config, backend: str, clock, need,
         folder: RunFolder) -> int:
     """Plans into folder.work, then makes it the run at folder.path; returns the exit status."""
-    from mjx_imagine.planning.episode import run_episode, stderr_progress
+    from mjx_imagine.imagination import imagine
+    from mjx_imagine.physics import guards
+    from mjx_imagine.planning.episode import stderr_progress
 
     im = imagine.Imagination(t, config.imagined_physics, backend)
     say(f"planning on {t.name or t.kind} (L_x = {t.length} m) with {config.algo}, "
@@ -293,17 +340,20 @@ def run(args, stop: interrupt.Interrupt, say, t, config, backend: str, clock, ne
         on_move = lambda move, frames, ghosts, fittest: recorder.add_move(  # noqa: E731
             frames, ghosts, fittest, t0=move["t"] - 1.0)
     progress = None if args.quiet else stderr_progress
+    on_generation = None
+    if not args.quiet and need.seconds_min / config.generations > LONG_GENERATION:
+        cycle = {"n": 1, "t0": time.perf_counter()}  # the planning cycle under way, its start
+
+        def on_generation(done: int, generations: int) -> None:
+            say(f"  generation {done}/{generations} of planning cycle {cycle['n']}: "
+                f"{time.perf_counter() - cycle['t0']:.0f} s")
+            if done == generations:
+                cycle.update(n=cycle["n"] + 1, t0=time.perf_counter())
     record = None
     stop.mode = "raise"  # from here Ctrl-C stops the run cleanly, between or during moves
     try:
-        if clock is None:
-            record = run_episode(t, config, progress=progress, on_move=on_move, imagination=im,
-                                 stop=stop)
-        else:
-            from mjx_imagine.planning.realtime import run_pipelined
-
-            record = run_pipelined(t, config, clock, progress=progress, on_move=on_move,
-                                   imagination=im, stop=stop)
+        with guards.counted() as warned:
+            record = _episode(t, config, clock, progress, on_move, im, stop, on_generation)
         stop.mode = "hold"
     except KeyboardInterrupt:  # before the first move began
         stop.mode = "hold"
@@ -311,9 +361,12 @@ def run(args, stop: interrupt.Interrupt, say, t, config, backend: str, clock, ne
         folder.abandon()
         stop.say(stop.message)
         return stop.status
+    record["mujoco_warnings"] = warned.kinds  # C MuJoCo's, by kind: guard events (guards.counted)
+    if warned.total:
+        say(warned.explain())
     interrupted = bool(record.get("interrupted"))
     record["interrupted"] = interrupted
-    video_lost = False
+    video_lost, no_video = False, None  # no_video: why the disk refused the video
     if recorder is not None:
         if stop.requested:
             video_lost = True
@@ -327,9 +380,18 @@ def run(args, stop: interrupt.Interrupt, say, t, config, backend: str, clock, ne
             except KeyboardInterrupt:
                 stop.mode = "hold"
                 video_lost = True
-    if "memory" in record:  # favourite motions for a later run's --memory-file
-        favourites.Memory.from_dict(record["memory"]).save(folder.work / "memory.json")
-    write_json(folder.work / "run.json", record)
+            except OSError as e:  # the record is small and may still fit: keep it
+                stop.mode = "hold"
+                no_video = e.strerror or str(e)
+    try:
+        if "memory" in record:  # favourite motions for a later run's --memory-file
+            favourites.Memory.from_dict(record["memory"]).save(folder.work / "memory.json")
+        write_json(folder.work / "run.json", record)
+    except OSError as e:
+        folder.abandon()
+        kept = ", the earlier run kept" if folder.replaces else ""
+        stop.say(f"cannot write the run into {folder.path} ({e.strerror or e}): nothing written{kept}")
+        return RUN_LOST
     folder.commit()
     written = folder.path / "run.json"
     if stop.requested:
@@ -342,6 +404,9 @@ def run(args, stop: interrupt.Interrupt, say, t, config, backend: str, clock, ne
     verdict = "finished" if record["finished"] else "did not finish (time cap)"
     say(f"{verdict} in {record['real_seconds']:.2f} real s, {record['wall_seconds']:.1f} wall s, "
         f"{record['stuck_events']} stuck events -> {written}")
+    if no_video is not None:
+        stop.say(f"the video was not written ({no_video}); {written} holds the run")
+        return VIDEO_LOST
     return 0
 
 

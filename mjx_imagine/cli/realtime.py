@@ -6,13 +6,10 @@ from __future__ import annotations
 import sys
 
 from mjx_imagine import cli
-from mjx_imagine.cli import cache
-from mjx_imagine.config import BACKENDS, PlanConfig
+from mjx_imagine.cli import cache, interrupt
+from mjx_imagine.config import ALGOS, BACKENDS, PlanConfig
 from mjx_imagine.errors import InputError
-from mjx_imagine.imagination import imagine
 from mjx_imagine.io import check_out_dir
-from mjx_imagine.planning import search
-from mjx_imagine.planning.episode import stderr_progress
 from mjx_imagine.studies import realtime
 from mjx_imagine.terrain import KINDS, check_length
 
@@ -30,20 +27,22 @@ def populations(text: str, what: str) -> list[int]:
 
 
 def build_parser():
-    p = cli.Parser(prog=PROG, description=realtime.__doc__.split("\n")[0])
+    p = cli.Parser(prog=PROG, description=cli.description(realtime.__doc__))
     p.add_argument("--out", required=True, help="output directory (resumes the runs already there)")
     p.add_argument("--parts", default=",".join(realtime.PARTS),
                    help=f"comma-separated subset of {','.join(realtime.PARTS)} (default all)")
-    p.add_argument("--terrains", default=",".join(realtime.TERRAINS), help="terrain kinds of the loops part")
-    p.add_argument("--algos", default=",".join(realtime.ALGOS), help="searches of the loops part")
+    p.add_argument("--terrains", default=",".join(realtime.TERRAINS), help=f"terrain kinds of the loops part (default {','.join(realtime.TERRAINS)})")
+    p.add_argument("--algos", default=",".join(realtime.ALGOS),
+                   help=f"searches of the loops part (default {','.join(realtime.ALGOS)})")
     p.add_argument("--trials", type=cli.positive_int, default=6,
                    help="trials per cell of the loops part (default 6)")
-    p.add_argument("-g", "--generations", type=cli.positive_int, default=4)
-    p.add_argument("-p", "--population", type=cli.positive_int, default=32,
+    p.add_argument("-g", "--generations", type=cli.positive_int, default=4, metavar="G",
+                   help="generations of each planning cycle (default 4)")
+    p.add_argument("-p", "--population", type=cli.positive_int, default=32, metavar="P",
                    help="the loops part's population (default 32)")
     p.add_argument("--length", type=cli.positive_float, default=4.0,
                    help="course length L_x in m (default 4: short courses)")
-    p.add_argument("--max-seconds", type=cli.positive_float, default=30.0,
+    p.add_argument("--max-seconds", type=cli.time_cap, default=30.0,
                    help="time cap per run in real seconds (default 30)")
     p.add_argument("--populations", default="8,16,32,64,128,256",
                    help="the population part's p (default 8,16,32,64,128,256)")
@@ -51,39 +50,60 @@ def build_parser():
                    help="the budget part's p grid (default 8,...,512; refined around the budget)")
     p.add_argument("--budget-cycles", type=cli.positive_int, default=3,
                    help="timed cycles per p in the budget part (default 3)")
-    p.add_argument("--figure-terrain", default="spheres", choices=KINDS)
-    p.add_argument("--figure-algo", default="pso", choices=tuple(search.SEARCHES))
+    p.add_argument("--figure-terrain", default="spheres", choices=KINDS,
+                   help="the population part's terrain kind (default spheres)")
+    p.add_argument("--figure-algo", default="pso", choices=ALGOS,
+                   help="the population part's search (default pso)")
     p.add_argument("--figure-trials", type=cli.positive_int, default=3,
                    help="trials per population and loop in the population part (default 3)")
-    p.add_argument("--backend", default="cpu", choices=BACKENDS)
+    p.add_argument("--backend", default="cpu", choices=BACKENDS,
+                   help="where the imagination runs, as plan's --backend (default cpu)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     return p
 
 
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+    """The realtime command; returns its exit status (0; 130 after Ctrl-C)."""
+    with interrupt.handled(PROG) as stop:
+        return _main(build_parser().parse_args(argv), stop)
+
+
+def _main(args, stop: interrupt.Interrupt) -> int:
     with cli.bad_input(PROG):
         out = check_out_dir(args.out)
         parts = cli.choices(args.parts, realtime.PARTS, "part")
         kinds = cli.choices(args.terrains, KINDS, "terrain kind")
-        algos = cli.choices(args.algos, tuple(search.SEARCHES), "search")
+        algos = cli.choices(args.algos, ALGOS, "search")
         pops = populations(args.populations, "--populations")
         budget_pops = populations(args.budget_populations, "--budget-populations")
         PlanConfig(generations=args.generations, population=args.population, backend=args.backend,
                    max_seconds=args.max_seconds)  # validates
         for kind in kinds:
             check_length(kind, args.length, what="--length: ")
+        from mjx_imagine.imagination import imagine  # JAX: loaded only for a run
+
+        cli.check_jax_platforms()
         backend = imagine.resolve_backend(args.backend, args.population, args.generations,
                                           cached=cache.holds_programs())
     cache.configure(PROG)
+    from mjx_imagine.physics import guards
+    from mjx_imagine.planning.episode import stderr_progress
+
     say = None if args.quiet else stderr_progress
-    realtime.study(out, terrains_=kinds, algos=algos, trials=args.trials, population=args.population,
-                   generations=args.generations, length=args.length, max_seconds=args.max_seconds,
-                   populations=pops, budget_populations=budget_pops, budget_cycles=args.budget_cycles,
-                   figure_terrain=args.figure_terrain, figure_algo=args.figure_algo,
-                   figure_trials=args.figure_trials, parts=parts, backend=backend, say=say)
+    with guards.counted() as warned:  # C MuJoCo's warnings: one line at the end, not among the runs'
+        done = interrupt.study(stop, lambda: realtime.study(
+            out, terrains_=kinds, algos=algos, trials=args.trials, population=args.population,
+            generations=args.generations, length=args.length, max_seconds=args.max_seconds,
+            populations=pops, budget_populations=budget_pops, budget_cycles=args.budget_cycles,
+            figure_terrain=args.figure_terrain, figure_algo=args.figure_algo,
+            figure_trials=args.figure_trials, parts=parts, backend=backend, say=say),
+            f"interrupted: {out} keeps the runs finished so far; the same command goes on from them")
+    if done is None:
+        return stop.status
+    if say and warned.total:
+        say(warned.explain())
     if say:
-        say(f"wrote {out / 'table.md'}, summary.json, realtime.png, loops.png")
+        say(f"wrote {out / done['files'][0]}, {', '.join(done['files'][1:])}")
     return 0
 
 

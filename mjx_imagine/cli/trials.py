@@ -63,7 +63,7 @@ import uuid
 
 from mjx_imagine import cli, resources
 from mjx_imagine.cli import cache
-from mjx_imagine.config import BACKENDS
+from mjx_imagine.config import ALGOS, BACKENDS
 from mjx_imagine.errors import InputError
 from mjx_imagine.io import append_jsonl, check_out_dir, line_numbers, repair_jsonl_tail, write_json
 from mjx_imagine.studies.trials import execute, grid, store
@@ -119,7 +119,6 @@ def build_parser():
     # workers (each imports the main module, and with it this one, again) must not pay for on import.
     from mjx_imagine import terrain
     from mjx_imagine.cli import plan
-    from mjx_imagine.planning import search
 
     p = cli.Parser(
         prog=PROG, description=__doc__.split("\n")[0],
@@ -132,17 +131,17 @@ def build_parser():
                    default=grid.PAPER_TERRAINS,
                    help=f"terrain kinds (default {','.join(grid.PAPER_TERRAINS)}; "
                         f"choose from {','.join(terrain.KINDS)})")
-    p.add_argument("--algos", type=_names(tuple(search.SEARCHES), "algo"), default=grid.PAPER_ALGOS,
+    p.add_argument("--algos", type=_names(ALGOS, "algo"), default=grid.PAPER_ALGOS,
                    help=f"searches (default {','.join(grid.PAPER_ALGOS)})")
     p.add_argument("--trials", type=cli.positive_int, default=grid.PAPER_TRIALS,
                    help=f"trials, each with its own terrains (default {grid.PAPER_TRIALS})")
-    p.add_argument("--seed", type=_nonnegative_int, default=0,
+    p.add_argument("--seed", type=cli.seed, default=0,
                    help="trial i uses seed SEED + i for its terrains and its planner (default 0)")
     p.add_argument("--length", type=cli.positive_float, default=None,
                    help="course length L_x in m for every terrain (default: each generator's, 8 m)")
     p.add_argument("--backend", default="auto", choices=BACKENDS,
                    help="imagination backend (default auto: mjx on an accelerator, else cpu)")
-    p.add_argument("--max-seconds", type=cli.positive_float, default=300.0,
+    p.add_argument("--max-seconds", type=cli.time_cap, default=300.0,
                    help="time cap of every run in real seconds (default 300)")
     p.add_argument("--out", default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
     p.add_argument("--workers", type=cli.positive_int, default=1,
@@ -184,6 +183,7 @@ def sweep_from(args) -> grid.Sweep:
     from mjx_imagine.cli import plan
 
     real, imagined = plan.physics_from(args)
+    cli.check_seeds(args.seed, args.trials)
     return grid.Sweep(args.configs, args.terrains, args.algos, args.trials, args.seed, args.length,
                       args.backend, args.max_seconds, args.memory, args.warm_start, real,
                       imagined).check()
@@ -249,6 +249,7 @@ def _sweep(args, argv, leave: contextlib.ExitStack) -> int:
             cluster = ray_executor.connect(args.address)
             leave.callback(ray_executor.disconnect, cluster)
         if cluster is None:
+            cli.check_jax_platforms()
             backend = imagine.resolve_backend(sweep.backend)
             check_resources(sweep, backend, args.workers, args.unbatched)  # before any loop over trials
         else:
@@ -379,7 +380,12 @@ def _sweep(args, argv, leave: contextlib.ExitStack) -> int:
 
 
 def _say_damaged(out: pathlib.Path) -> None:
-    """One line on stderr naming trials.jsonl's damaged lines, if it has any."""
+    """One line on stderr naming trials.jsonl's damaged lines, if it has any, and one naming a
+    missing or damaged sweep.json."""
+    damage = store.spec_damage(out)
+    if damage:
+        print(f"{PROG} report: warning: {damage}: the report's grid and run count come from "
+              f"trials.jsonl alone", file=sys.stderr, flush=True)
     _, info = store.read_report_rows(out / "trials.jsonl")
     bad = info["unreadable_lines"]
     if bad:

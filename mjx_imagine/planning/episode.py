@@ -273,13 +273,15 @@ def run_episode(terrain: Terrain, config: PlanConfig = PlanConfig(),
                 progress: Callable[[str], None] | None = None,
                 on_move: Callable[..., None] | None = None,
                 imagination: Imagination | None = None,
-                stop: Callable[[], bool] | None = None) -> dict:
+                stop: Callable[[], bool] | None = None,
+                on_generation: Callable[[int, int], None] | None = None) -> dict:
     """Algorithm 1 from the start line to the finish line (or the time cap); returns the run record.
 
     on_move(move, real_frames (50, nq), ghost_frames (p, 50, nq) | None, fittest_index | None) is
     called after every real move (the video recorder uses it); ghosts are imagined only then.
     stop: asked before every move; when it is true, or a KeyboardInterrupt arrives during a move,
     the run ends with the moves so far and "interrupted": true (the module docstring).
+    on_generation(done, generations): after each generation of a cycle on the cpu backend.
     """
     imagination = imagination or Imagination(terrain, config.imagined_physics, backend_for_run(
         config.backend, config.population, config.generations, config.max_seconds))
@@ -294,7 +296,8 @@ def run_episode(terrain: Terrain, config: PlanConfig = PlanConfig(),
             if request is not None:
                 t0 = time.perf_counter()
                 cycle = plan_cycle(imagination, request.state, request.key, config.algo,
-                                   config.generations, config.population, seeds=request.seeds)
+                                   config.generations, config.population, seeds=request.seeds,
+                                   on_generation=on_generation)
                 wall = time.perf_counter() - t0
             episode.finish(cycle, wall)
         except KeyboardInterrupt:
@@ -311,7 +314,7 @@ WALL_CLOCK_FIELDS = ("wall_seconds", "planning_wall_seconds", "mission_wall_seco
 def fidelity(moves: list[dict]) -> dict:
     """How well the imagination predicted reality: |imagined dx - real dx| of the planned moves."""
     err = np.array([abs(m["imagined_dx"] - m["real_dx"]) for m in moves
-                    if m["imagined_dx"] is not None and m["imagined_dx"] > -1e5])
+                    if m["imagined_dx"] is not None and m["imagined_dx"] > constants.FLAGGED_DX])
     if err.size == 0:
         return {"moves": 0, "mean_abs_dx_error": None, "trend_per_move": None,
                 "first_half": None, "second_half": None}

@@ -1,4 +1,4 @@
-"""python -m mjx_imagine.realtime: planning while moving against stopping to think (issue 33).
+"""python -m mjx_imagine.realtime: planning while moving against stopping to think.
 
     python -m mjx_imagine.realtime --out results/realtime
     python -m mjx_imagine.realtime --out DIR --terrains flat,spheres --algos pso --trials 2 \\
@@ -31,14 +31,17 @@ import pathlib
 import platform
 import statistics
 import time
+from typing import TYPE_CHECKING
 
 from mjx_imagine import terrain as terrains
-from mjx_imagine import world
 from mjx_imagine.config import PlanConfig
-from mjx_imagine.imagination.imagine import Imagination
 from mjx_imagine.io import append_jsonl, repair_jsonl_tail, write_json
-from mjx_imagine.planning.episode import run_episode
-from mjx_imagine.planning.realtime import FixedLatency, WallClock, run_pipelined, warm_up
+
+if TYPE_CHECKING:
+    from mjx_imagine.imagination.imagine import Imagination
+
+# JAX and MuJoCo (world, imagination/, planning/) are imported by the functions that run the
+# physics, not here: the command's --help and its bad flags need only this module's names.
 
 TERRAINS = ("flat", "spheres", "rectangles", "alternator")
 ALGOS = ("random", "pso")
@@ -124,6 +127,9 @@ def episode(imagination: Imagination, kind: str, trial: int, loop: str, algo: st
             population: int, length: float, max_seconds: float, backend: str, warmed: set) -> dict:
     """One run of one loop, to the finish line or the cap; returns its summary. warmed: the
     (algo, g, p) whose search programs are compiled already."""
+    from mjx_imagine.planning.episode import run_episode
+    from mjx_imagine.planning.realtime import FixedLatency, WallClock, run_pipelined, warm_up
+
     config = PlanConfig(algo=algo, generations=generations, population=population, seed=trial,
                         backend=backend, max_seconds=max_seconds)
     t = course(kind, trial, length)
@@ -145,6 +151,7 @@ def budget(imagination_for, populations, generations: int, algo: str, cycles: in
     import jax
 
     from mjx_imagine.planning.cycle import plan_cycle
+    from mjx_imagine.planning.realtime import warm_up
 
     rows = []
 
@@ -300,13 +307,16 @@ def population_table(cells: list[dict], settings: dict) -> list[str]:
     return lines
 
 
-def figures(out: pathlib.Path, loop_cells, budget_rows, largest, pop_cells, settings, where: str):
+def figures(out: pathlib.Path, loop_cells, budget_rows, largest, pop_cells, settings,
+            where: str) -> list[str]:
+    """Draws the figures the parts run have data for; returns their file names."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     colours = {"stop-and-think": "#c8553d", "latency": "#7f9cc8", "realtime": "#3d6fc8"}
+    written = []
     if pop_cells or budget_rows:
         fig, axes = plt.subplots(1, 2, figsize=(13, 4.6))
         ax = axes[0]
@@ -350,6 +360,7 @@ def figures(out: pathlib.Path, loop_cells, budget_rows, largest, pop_cells, sett
         fig.tight_layout()
         fig.savefig(out / "realtime.png", dpi=110)
         plt.close(fig)
+        written.append("realtime.png")
     if loop_cells:
         names = [(t, a) for t in settings["terrains"] for a in settings["algos"]]
         index = {(c["terrain"], c["algo"], c["loop"]): c for c in loop_cells}
@@ -378,6 +389,8 @@ def figures(out: pathlib.Path, loop_cells, budget_rows, largest, pop_cells, sett
         fig.tight_layout()
         fig.savefig(out / "loops.png", dpi=110)
         plt.close(fig)
+        written.append("loops.png")
+    return written
 
 
 def study(out: pathlib.Path, *, terrains_=TERRAINS, algos=ALGOS, trials: int = 6, population: int = 32,
@@ -387,6 +400,9 @@ def study(out: pathlib.Path, *, terrains_=TERRAINS, algos=ALGOS, trials: int = 6
           figure_trials: int = 3, parts=PARTS, backend: str = "cpu", say=None) -> dict:
     """Runs the study's parts into `out` (resumable) and writes table.md, summary.json and the figures.
     Returns the summary."""
+    from mjx_imagine import world
+    from mjx_imagine.imagination.imagine import Imagination
+
     say = say or (lambda line: None)
     out.mkdir(parents=True, exist_ok=True)
     store = Store(out / "runs.jsonl")
@@ -459,8 +475,10 @@ def study(out: pathlib.Path, *, terrains_=TERRAINS, algos=ALGOS, trials: int = 6
     if pop_cells:
         lines += population_table(pop_cells, settings) + [""]
     (out / "table.md").write_text("\n".join(lines))
-    figures(out, loop_cells, budget_rows, largest, pop_cells, settings, where_text)
-    summary = {"settings": settings, "machine": where, "loops": loop_cells,
+    drawn = figures(out, loop_cells, budget_rows, largest, pop_cells, settings, where_text)
+    summary = {"settings": settings, "machine": where,
+               "files": ["table.md", "summary.json", *drawn],  # what this study wrote in DIR
+               "loops": loop_cells,
                "budget": [{"population": r["key"]["population"], "median": r["median"],
                            "walls": r["walls"]} for r in budget_rows],
                "largest_population_within_budget": largest, "population": pop_cells,
