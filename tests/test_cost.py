@@ -93,13 +93,16 @@ def test_plan_gives_auto_its_population_and_generations(tmp_path, monkeypatch):
 
 
 def test_a_short_run_counts_its_own_moves(monkeypatch):
-    # 2,048 robots on a 4-core GPU host: mjx over 15 moves, but a one-move run pays its compile
-    # for one move and stays on the cpu backend.
+    # 2,048 robots on a 4-core GPU host: mjx (fused where warp-lang is installed) over 15 moves,
+    # but a one-move run pays its compile for one move and stays on the cpu backend.
+    import importlib.util
+
     import jax
 
     from mjx_imagine.imagination import imagine
 
     monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
     monkeypatch.setattr(os, "cpu_count", lambda: 4)
-    assert imagine.backend_for_run("auto", 2048, 4, 300.0) == "mjx"
+    large = "fused" if importlib.util.find_spec("warp") else "mjx"
+    assert imagine.backend_for_run("auto", 2048, 4, 300.0) == large
     assert imagine.backend_for_run("auto", 2048, 4, 0.5) == "cpu"
