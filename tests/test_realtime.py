@@ -22,8 +22,9 @@ from mjx_imagine.planning.real import execute, execute_stepwise
 from mjx_imagine.planning.realtime import FixedLatency, WallClock, predict, run_pipelined, state_from
 
 CONFIG = PlanConfig(algo="pso", generations=2, population=8, backend="cpu", max_seconds=6)
-# Every backend this machine has (warp-lang is in the test extra; on a CPU Warp runs its CPU kernels).
-BACKENDS = ("cpu", "mjx") + (("warp",) if mjx_model.import_mjx().warp.WARP_INSTALLED else ())
+# Every backend this machine has (warp-lang is in the test extra; on a CPU Warp runs its CPU kernels,
+# the warp backend's and the fused backend's).
+BACKENDS = ("cpu", "mjx") + (("warp", "fused") if mjx_model.import_mjx().warp.WARP_INSTALLED else ())
 # A predicted start against the real one, at latency 0: the imagination's physics is not the real
 # world's (timestep, solver effort), so a start is a few cm off (the cpu backend's pipelined runs on
 # SPHERES: at most 1.1 cm in x). A prediction that misses the spheres is decimetres to metres off
