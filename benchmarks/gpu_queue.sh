@@ -37,11 +37,13 @@
 #             rectangles, p = 4,096 and 16,384, ranked against C MuJoCo on 4,096 candidates
 #             (no recompile); the planning cycle on both; warp's cost against course length
 #   fused     the fused backend (one Warp kernel per imagined second, a thread a robot): rollout
-#             throughput and the g = 4 cycle on rectangles at p = 32 to 65,536, beside mjx at p = 30
-#             and 4,096 in the same call, and the other four courses at 4,096 (needs warp-lang, as warp)
+#             throughput and the g = 4 cycle on rectangles at p = 32 to 16,384, throughput at 65,536
+#             and 262,144, beside mjx at p = 30 and 4,096 in the same call, the other four courses at
+#             4,096, and on each course the ranking of 1,024 candidates against the cpu backend
+#             (fused_tuning.py --check) at 4/4 and 3/1 solver effort (needs warp-lang, as warp)
 #
 # CALL_S=N: the call's whole time; the grid then stops in time for the tables and the tarball.
-# Sizes can be shrunk for a dry run on a CPU: P_SMOKE, P_CYCLE, P_LARGE, P_BASE, P_MJX, P_SMALL, P_FUSED, P_PROFILE, REPEATS.
+# Sizes can be shrunk for a dry run on a CPU: P_SMOKE, P_CYCLE, P_LARGE, P_BASE, P_MJX, P_SMALL, P_FUSED, P_FUSED_LARGE, P_PROFILE, REPEATS.
 #
 # On an offline GPU machine without mujoco: fetch the wheels here first
 # (../shared/device/wheels.sh pymunk cffi pycparser, into .whl/), carry .whl, and begin the command with
@@ -72,7 +74,8 @@ p_base=${P_BASE:-256,4096}
 p_mjx=${P_MJX:-4096,16384}
 p_large=${P_LARGE:-16384,65536}
 p_small=${P_SMALL:-30}
-p_fused=${P_FUSED:-32,256,4096,16384,65536}
+p_fused=${P_FUSED:-32,256,4096,16384}
+p_fused_large=${P_FUSED_LARGE:-65536,262144}
 p_profile=${P_PROFILE:-30,4096,16384}
 repeats=${REPEATS:-3}
 grid_s=${GRID_S:-540}
@@ -171,10 +174,17 @@ case "$part" in
   fused)
     run fused 200 "XLA_FLAGS=$xla" -- "$here/rollout_throughput.py" --backends fused \
       --terrains rectangles --populations "$p_fused" --cycle 4 --repeats "$repeats"
+    # No cycle past 16,384: DE's draw of three partners a robot holds p x p arrays (112 GiB at 65,536).
+    run fused_large 120 "XLA_FLAGS=$xla" -- "$here/rollout_throughput.py" --backends fused \
+      --terrains rectangles --populations "$p_fused_large" --repeats "$repeats"
     run fused_small 120 "XLA_FLAGS=$xla" -- "$here/rollout_throughput.py" --backends fused,mjx \
       --terrains rectangles --populations "$p_small,${p_cycle%%,*}" --cycle 4 --repeats "$repeats"
     run fused_terrains 150 "XLA_FLAGS=$xla" -- "$here/rollout_throughput.py" --backends fused \
       --terrains flat,spheres,staircase,alternator --populations "${p_cycle%%,*}" --cycle 4 --repeats "$repeats"
+    for t in flat rectangles spheres staircase alternator; do
+      run "fused_check_$t" 60 "XLA_FLAGS=$xla" -- "$here/fused_tuning.py" --terrain "$t" \
+        --populations "${p_cycle%%,*}" --blocks 32 --efforts 4/4,3/1 --check 1024 --repeats "$repeats"
+    done
     ;;
   grid)
     [ -n "$call_s" ] && [ $((call_s - SECONDS - 30)) -lt "$grid_s" ] && grid_s=$((call_s - SECONDS - 30))
