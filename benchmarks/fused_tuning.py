@@ -3,10 +3,11 @@ imagination for threads per block, kernel variant and (iterations, line-search i
 population, on one course; with --check N, each variant's ranking of N candidates against the cpu
 backend's (Spearman, the largest |dx| difference, the regret of its pick).
 
-    python benchmarks/fused_tuning.py --populations 32,4096 --blocks 32,256 --variants plain,fast_math,regs=128
+    python benchmarks/fused_tuning.py --populations 32,4096 --blocks 32,256 --variants default,plain,regs=128
 
-A variant joins kernel.build's options with '+': plain, fast_math, regs=N (a register cap). Prints the
-versions and device first, one JSON row per setting as it goes, a table last.
+A variant joins kernel.build's options with '+': default (the backend's: fast_math on a GPU), plain
+(no fast_math), fast_math, regs=N (a register cap). Prints the versions and device first, one JSON
+row per setting as it goes, a table last.
 """
 
 from __future__ import annotations
@@ -23,14 +24,16 @@ from mjx_imagine.world import drop_lift
 def variant_options(text: str) -> dict:
     options = {}
     for part in filter(None, text.split("+")):
-        if part == "plain":
+        if part == "default":
             continue
-        if part == "fast_math":
+        if part == "plain":
+            options["fast_math"] = False
+        elif part == "fast_math":
             options["fast_math"] = True
         elif part.startswith("regs=") and part[5:].isdigit() and int(part[5:]) >= 16:
             options["max_registers"] = int(part[5:])
         else:
-            raise ValueError(f"unknown variant part {part!r} (plain, fast_math, regs=N with N >= 16)")
+            raise ValueError(f"unknown variant part {part!r} (default, plain, fast_math, regs=N with N >= 16)")
     return options
 
 
@@ -39,7 +42,7 @@ def main(argv=None):
     ap.add_argument("--terrain", default="rectangles")
     ap.add_argument("--populations", type=csv(int), default=[32, 4096, 16384])
     ap.add_argument("--blocks", type=csv(int), default=[32, 64, 256])
-    ap.add_argument("--variants", type=csv(str), default=["plain"])
+    ap.add_argument("--variants", type=csv(str), default=["default"])
     ap.add_argument("--efforts", type=csv(str), default=["4/4", "3/1"])
     ap.add_argument("--check", type=int, default=0, help="rank this many candidates against the cpu backend")
     ap.add_argument("--repeats", type=int, default=3)
