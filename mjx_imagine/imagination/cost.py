@@ -30,12 +30,12 @@ host cores, jax 0.11.2, mujoco 4.1.0, mujoco-mjx 4.1.0, 2026-12-21):
 - mjx's compile: the quick start's compile line read 30 s with nothing cached
   (plan_auto_default.log, p = 32), and 22 s then 6 s for two runs one after the other with the
   persistent compilation cache (README.md there, "Also seen").
-- the fused backend, one NVIDIA H200 (16 host cores, jax 0.11.2, mujoco 4.1.0, warp-lang 1.19.0,
-  2026-12-22; benchmarks/fused_tuning.py, results/benchmarks/h200-2026-12-22/variants.log, its
-  default of fast_math, 4/4 solver effort and 32 threads a block): 31.8 ms per one-second imagination
-  at p = 32 and 4,096 alike (a thread's 200 serial steps), 51.0 ms at 16,384 and 212 ms at 65,536
-  (3.2e-6 s a robot once the card is full). Its first compile took 14.5 s (Warp's kernel through
-  NVRTC) and 1.2 to 1.8 s once Warp's kernel cache held it (rollout_throughput.py, the same day).
+- the fused backend, one NVIDIA H200 (16 host cores, Python 3.12.3, jax 0.11.2, mujoco 4.1.0,
+  warp-lang 1.19.0, 2026-12-22; results/benchmarks/h200-2026-12-22/fused.log and fused_large.log,
+  `gpu_queue.sh fused`): 28.3 ms per one-second imagination at p = 32 and 4,096 alike (a thread's
+  200 serial steps), 127 ms at 65,536 and 493 ms at 262,144 (1.9e-6 s a robot once the card is
+  full). Its compile, Warp's kernel through NVRTC and the jitted cycle: 10 to 15 s the first time
+  (quickstart_fused.log; 14.5 s on an H100 the day before), 1.3 s once Warp's kernel cache holds it.
 Between those cards and core counts the rule scales the cpu backend by the cores it has and takes
 the H100's figures for any accelerator: a slower GPU moves the break-even up, not the ranking at the
 small and large ends. With the figures above on 16 cores and g = 4 over 15 moves (the quick start's
@@ -51,10 +51,10 @@ MJX_CALL = 0.11  # s an imagination at small p: 200 steps x 0.55 ms (profile_rec
 MJX_ROBOT = 8.2e-6  # s a robot (cycle_default.json: 0.146 s at p = 4,096, 0.247 s at 16,384)
 MJX_COMPILE = 30.0  # s with nothing cached (plan_auto_default.log, p = 32)
 MJX_COMPILE_CACHED = 6.0  # s with the programs in the persistent cache (the README there)
-FUSED_CALL = 0.032  # s an imagination while the card has room: 200 steps of one thread (H200, p <= 4,096)
-FUSED_ROBOT = 3.2e-6  # s a robot once the card is full (H200: 51 ms at p = 16,384, 212 ms at 65,536)
-FUSED_COMPILE = 15.0  # s: Warp compiles the kernel (14.5 s on the H200)
-FUSED_COMPILE_CACHED = 1.5  # s with the kernel in Warp's cache and the cycle in JAX's (1.2 to 1.8 s)
+FUSED_CALL = 0.028  # s an imagination while the card has room: 200 steps of one thread (H200, p <= 4,096)
+FUSED_ROBOT = 2.0e-6  # s a robot once the card is full (H200: 127 ms at p = 65,536, 493 ms at 262,144)
+FUSED_COMPILE = 15.0  # s: Warp's kernel through NVRTC and the cycle (10 s on the H200, 14.5 s on an H100)
+FUSED_COMPILE_CACHED = 1.5  # s with the kernel in Warp's cache and the cycle in JAX's (1.3 s on the H200)
 RUN_MOVES = 15  # planned moves of a typical run: the quick start's (plan_auto_default.log)
 
 
