@@ -281,7 +281,6 @@ def test_a_seed_out_of_range_is_refused_alike_everywhere(tmp_path, capsys, modul
 def test_the_largest_seed_runs_and_the_trials_after_it_are_refused(tmp_path, capsys):
     from mjx_imagine import terrain
     from mjx_imagine.cli import adapt
-
     from mjx_imagine.config import PlanConfig
 
     assert terrain.generate("spheres", 2**63 - 1).seed == 2**63 - 1

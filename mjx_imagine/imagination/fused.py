@@ -24,7 +24,6 @@ from mjx_imagine.errors import InputError
 from mjx_imagine.physics.fused import kernel as fkernel
 from mjx_imagine.physics.fused import model as fmodel
 
-
 CPU_SLICE_MIN = 16  # robots a CPU thread's launch takes at least: fewer cost more in the launch than they gain
 
 
@@ -117,9 +116,7 @@ class Fused:
         out = [wp.empty((p, nv), dtype=wp.float32, device=d) for _ in range(3)]
         code = wp.empty(p, dtype=wp.int32, device=d)
         frames_out = wp.empty((p, frames, nv) if record else (1, 1, nv), dtype=wp.float32, device=d)
-        n = fkernel.rows()
-        scratch = (wp.empty((p, n, nv), dtype=wp.float32, device=d),
-                   wp.empty((p, fkernel.ROW_VECTORS, n), dtype=wp.float32, device=d))
+        scratch = [wp.empty(shape, dtype=wp.float32, device=d) for shape in fkernel.scratch_shapes(p, nv)]
         start = [wp.array(np.asarray(v, np.float32), device=d) for v in (state.qpos, state.qvel, state.qacc_warmstart)]
         wp.launch(self.kernels.rollout, dim=p, device=d, block_dim=self.block_dim, inputs=[
             *start, wp.array(rates, device=d), self.world, self.pair, self.opt,
@@ -147,12 +144,12 @@ class Fused:
         rates (p, nu) float32 -> (qpos (p, nv), code (p,) int32)."""
         qpos0, qvel0, warm0, world_, pair, opt = args
         p, nv = rates.shape[0], self.planar.nv
-        n = fkernel.rows()
+        j_shape, r_shape = fkernel.scratch_shapes(p, nv)
         qpos, _, _, code, *_ = self._jax_rollout(
             qpos0, qvel0, warm0, rates, world_, pair, opt, steps_per_frame, 50, self.planar.iterations,
             self.planar.ls_iterations, 0, launch_dims=p,
             output_dims={"qpos_out": (p, nv), "qvel_out": (p, nv), "warm_out": (p, nv), "code_out": p,
-                         "frames_out": (1, 1, nv), "J": (p, n, nv), "R": (p, fkernel.ROW_VECTORS, n)})
+                         "frames_out": (1, 1, nv), "J": j_shape, "R": r_shape})
         return qpos, code
 
     def arguments(self, state: world.State):

@@ -24,7 +24,7 @@ import numpy as np
 import warp as wp
 
 from mjx_imagine.physics.fused import geometry as geo
-from mjx_imagine.physics.fused.model import BOX, CAPSULE, HINGE, PLANE, SLIDE, SPHERE, Planar
+from mjx_imagine.physics.fused.model import CAPSULE, PLANE, SLIDE, SPHERE, Planar
 
 # Threads a block. A thread's second is a long serial chain, so at the populations of a planning
 # cycle the card is latency-bound: small blocks spread the robots over every multiprocessor instead
@@ -40,7 +40,7 @@ PENETRATION = -0.05  # guards.PENETRATION_LIMIT
 SATURATION_SECONDS, SATURATION_TOLERANCE = 0.5, 1e-4  # guards'
 OK, NONFINITE, SPEED, PENETRATED, SATURATED = 0, 1, 2, 3, 4  # guards.REASONS
 
-# The row vectors of the scratch array R (kernel.py's solver): slots of (p, ROW_VECTORS, rows).
+# The row vectors of the scratch array R (kernel.py's solver): slots of (ROW_VECTORS, rows, p).
 DIAG, AREF, JAREF, JV, Q0, Q1, Q2, FORCE, ACTIVE = range(9)
 ROW_VECTORS = 9
 
@@ -60,6 +60,13 @@ def rows(contacts: int = CONTACTS) -> int:
     return 4 * contacts
 
 
+def scratch_shapes(p: int, nv: int, contacts: int = CONTACTS) -> tuple:
+    """The shapes of the two scratch arrays a launch over p robots takes: J (rows, nv, p) and R
+    (ROW_VECTORS, rows, p). The robot is the last axis so that the 32 threads of a CUDA warp, which
+    read the same row at the same time, read 32 neighbouring floats: one memory transaction, not 32."""
+    return (rows(contacts), nv, p), (ROW_VECTORS, rows(contacts), p)
+
+
 def options(planar: Planar) -> np.ndarray:
     return np.array([planar.timestep, *planar.gravity, planar.impratio, planar.tolerance,
                      planar.ls_tolerance], np.float32)
@@ -74,7 +81,7 @@ def build(planar: Planar, contacts: int = CONTACTS, fast_math: bool = False, max
     pair (ng, nw, PARAMS); opt (OPTIONS,); the steps per frame, frames, solver iterations and line
     search iterations, and record (1: write every frame's qpos); outputs qpos, qvel, qacc_warmstart
     (p, nv), code (p,) and frames (p, frames, nv) (one row when not recording), then the scratch of
-    the constraint rows, J (p, rows(contacts), nv) and R (p, ROW_VECTORS, rows(contacts))."""
+    the constraint rows, J and R, of scratch_shapes(p, nv, contacts)."""
     key = (planar.structure, contacts, fast_math, max_registers, tuple(planar.body_pos.ravel()), tuple(planar.body_angle),
            tuple(planar.body_mass), tuple(planar.body_com.ravel()), tuple(planar.body_inertia),
            tuple(planar.body_invweight), tuple(planar.armature), tuple(planar.damping),
@@ -90,7 +97,6 @@ def build(planar: Planar, contacts: int = CONTACTS, fast_math: bool = False, max
 def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int | None):
     wp.config.max_unroll = max(wp.config.max_unroll, 64)  # the static loops below must all unroll
     NV, NB, NG, NU = planar.nv, planar.nb, planar.ng, planar.nu
-    NR = 4 * contacts
     vec = wp.types.vector(length=NV, dtype=wp.float32)
     mat = wp.types.matrix(shape=(NV, NV), dtype=wp.float32)
     cmat = wp.types.matrix(shape=(contacts, 8), dtype=wp.float32)
@@ -134,7 +140,6 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
     act = [tuple(map(float, a)) for a in planar.actuator]
     ctrl_limited = [bool(v) for v in planar.actuator_limited[:, 0]]
     force_limited = [bool(v) for v in planar.actuator_limited[:, 1]]
-    chassis = planar.qpos_chassis
 
     @wp.func
     def cholesky_solve(a: mat, b: vec):
@@ -167,7 +172,7 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
         return x
 
     # The constraint rows live in two per-thread scratch arrays, not in the thread's registers: J
-    # (p, NR, NV) and the row vectors R (p, ROW_VECTORS, NR), slots D, AREF, JAREF, JV, Q0..Q2, FORCE,
+    # (NR, NV, p) and the row vectors R (ROW_VECTORS, NR, p), slots D, AREF, JAREF, JV, Q0..Q2, FORCE,
     # ACTIVE. Warp passes values to functions by copy, and a row matrix copied into every call of
     # the line search cost 5x the step's arithmetic (measured on an H100); an array is a reference.
     @wp.func
@@ -178,10 +183,10 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
         t1 = g1
         t2 = g2
         for r in range(nrow):
-            if R[tid, JAREF, r] + alpha * R[tid, JV, r] < 0.0:
-                t0 += R[tid, Q0, r]
-                t1 += R[tid, Q1, r]
-                t2 += R[tid, Q2, r]
+            if R[JAREF, r, tid] + alpha * R[JV, r, tid] < 0.0:
+                t0 += R[Q0, r, tid]
+                t1 += R[Q1, r, tid]
+                t2 += R[Q2, r, tid]
         d1 = 2.0 * t2
         if t2 == 0.0:
             d1 += MINVAL
@@ -199,18 +204,18 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
         cost = float(0.0)
         qfrc = vec()
         for r in range(nrow):
-            jaref = R[tid, JAREF, r]
+            jaref = R[JAREF, r, tid]
             if jaref < 0.0:
-                d = R[tid, DIAG, r]
+                d = R[DIAG, r, tid]
                 f = -d * jaref
-                R[tid, ACTIVE, r] = 1.0
-                R[tid, FORCE, r] = f
+                R[ACTIVE, r, tid] = 1.0
+                R[FORCE, r, tid] = f
                 cost += 0.5 * d * jaref * jaref
                 for j in range(wp.static(NV)):
-                    qfrc[j] += J[tid, r, j] * f
+                    qfrc[j] += J[r, j, tid] * f
             else:
-                R[tid, ACTIVE, r] = 0.0
-                R[tid, FORCE, r] = 0.0
+                R[ACTIVE, r, tid] = 0.0
+                R[FORCE, r, tid] = 0.0
         gauss = 0.5 * wp.dot(ma - qfrc_smooth, qacc - qacc_smooth)
         return qfrc, cost + gauss, gauss
 
@@ -220,12 +225,12 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
         """H^-1 grad with H = M + J' diag(D active) J (MJX's _update_gradient for Newton)."""
         H = M
         for r in range(nrow):
-            if R[tid, ACTIVE, r] > 0.0:
-                d = R[tid, DIAG, r]
+            if R[ACTIVE, r, tid] > 0.0:
+                d = R[DIAG, r, tid]
                 for i in range(wp.static(NV)):
-                    w = d * J[tid, r, i]
+                    w = d * J[r, i, tid]
                     for k in range(wp.static(NV)):
-                        H[i, k] = H[i, k] + w * J[tid, r, k]
+                        H[i, k] = H[i, k] + w * J[r, k, tid]
         return cholesky_solve(H, grad)
 
     @wp.func
@@ -245,8 +250,8 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
         for r in range(nrow):
             s = float(0.0)
             for k in range(wp.static(NV)):
-                s += J[tid, r, k] * v[k]
-            R[tid, slot, r] = s - minus_aref * R[tid, AREF, r]
+                s += J[r, k, tid] * v[k]
+            R[slot, r, tid] = s - minus_aref * R[AREF, r, tid]
 
     @wp.func
     def kbi(tc: float, dr: float, i0: float, i1: float, i2: float, i3: float, i4: float, pos: float,
@@ -494,10 +499,10 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
                         jvel = float(0.0)
                         for j in range(wp.static(NV)):
                             val = sgn * (dirx * jx[j] + dirz * jz[j])
-                            J[tid, ri, j] = val
+                            J[ri, j, tid] = val
                             jvel += val * qvel[j]
-                        Rw[tid, DIAG, ri] = 1.0 / Rreg
-                        Rw[tid, AREF, ri] = -bb * jvel - kk * imp * pos
+                        Rw[DIAG, ri, tid] = 1.0 / Rreg
+                        Rw[AREF, ri, tid] = -bb * jvel - kk * imp * pos
                     cons[ncon, 0] = dist
                     cons[ncon, 1] = A[slot, 1]
                     cons[ncon, 2] = A[slot, 2]
@@ -557,12 +562,12 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
             g1 = wp.dot(search, ma) - wp.dot(search, qfrc_smooth)
             g2 = 0.5 * wp.dot(search, mv)
             for r in range(nrow):
-                row_d = Rw[tid, DIAG, r]
-                row_j = Rw[tid, JAREF, r]
-                row_v = Rw[tid, JV, r]
-                Rw[tid, Q0, r] = 0.5 * row_j * row_j * row_d
-                Rw[tid, Q1, r] = row_v * row_j * row_d
-                Rw[tid, Q2, r] = 0.5 * row_v * row_v * row_d
+                row_d = Rw[DIAG, r, tid]
+                row_j = Rw[JAREF, r, tid]
+                row_v = Rw[JV, r, tid]
+                Rw[Q0, r, tid] = 0.5 * row_j * row_j * row_d
+                Rw[Q1, r, tid] = row_v * row_j * row_d
+                Rw[Q2, r, tid] = 0.5 * row_v * row_v * row_d
             p0c, p0d0, p0d1 = ls_point(0.0, Rw, tid, nrow, g0, g1, g2)
             rows0 = wp.max(p0c - g0, 0.0)
             rows2 = wp.max(0.5 * p0d1 - g2, 0.0)
@@ -677,7 +682,7 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
                 qacc = qacc + search * alpha
                 ma = ma + mv * alpha
                 for r in range(nrow):
-                    Rw[tid, JAREF, r] = Rw[tid, JAREF, r] + Rw[tid, JV, r] * alpha
+                    Rw[JAREF, r, tid] = Rw[JAREF, r, tid] + Rw[JV, r, tid] * alpha
             prev_cost = cost
             qfrc_c, cost, gauss = constraint(J, Rw, tid, nrow, ma, qfrc_smooth, qacc, qacc_smooth)
             grad = ma - qfrc_smooth - qfrc_c
