@@ -240,7 +240,10 @@ for f in sorted(pathlib.Path(sys.argv[1]).glob("*.log")):
             engine += f" {x['solver']} caps {x['caps']}" + (" capsule" if x.get("chassis") == "capsule" else "")
             planar = x.get("planar", [])
             engine += " allplanar" if len(planar) == 3 else " planar" if planar else ""
+        if "variant" in x:  # fused_tuning.py's rows: the fused kernel's variant, block and effort
+            engine = f"fused {x['variant']} b{x['block']} {x['effort']}"
         cyc = x.get("cycle_wall_s")
+        steps = x.get("steps_per_s")
         print(f"{f.stem:28} {x.get('terrain', ''):11} {engine:22} {x['population']:>6} {x['isps']:>9.0f} "
-              f"{x['steps_per_s']:>9.3g} {(x.get('compile_s') or 0):>9.1f} {(f'{cyc:.3f}' if cyc else '-'):>8}")
+              f"{(f'{steps:.3g}' if steps else '-'):>9} {(x.get('compile_s') or 0):>9.1f} {(f'{cyc:.3f}' if cyc else '-'):>8}")
 EOF
