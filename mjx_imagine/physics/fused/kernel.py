@@ -24,7 +24,7 @@ import numpy as np
 import warp as wp
 
 from mjx_imagine.physics.fused import geometry as geo
-from mjx_imagine.physics.fused.model import CAPSULE, PLANE, SLIDE, SPHERE, Planar
+from mjx_imagine.physics.fused.model import BOX, CAPSULE, PLANE, SLIDE, SPHERE, Planar
 
 # Threads a block. A thread's second is a long serial chain, so at the populations of a planning
 # cycle the card is latency-bound: small blocks spread the robots over every multiprocessor instead
@@ -85,7 +85,7 @@ def build(planar: Planar, contacts: int = CONTACTS, fast_math: bool = False, max
     key = (planar.structure, contacts, fast_math, max_registers, tuple(planar.body_pos.ravel()), tuple(planar.body_angle),
            tuple(planar.body_mass), tuple(planar.body_com.ravel()), tuple(planar.body_inertia),
            tuple(planar.body_invweight), tuple(planar.armature), tuple(planar.damping),
-           tuple(planar.geom_pos.ravel()), tuple(planar.geom_angle), tuple(planar.geom_size.ravel()),
+           tuple(planar.geom_pos.ravel()), tuple(planar.geom_angle), tuple(planar.geom_size.ravel()), tuple(planar.geom_rbound),
            tuple(planar.actuator.ravel()), tuple(planar.actuator_limited.ravel()),
            tuple(q for js in planar.joints for *_, q in js),
            tuple(float(v) for js in planar.joints for _, _, a, _, _ in js for v in a))
@@ -136,6 +136,7 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
     gcos = [float(np.cos(a)) for a in planar.geom_angle]
     gsin = [float(np.sin(a)) for a in planar.geom_angle]
     gsize = [tuple(map(float, s)) for s in planar.geom_size]
+    grbound = [float(v) for v in planar.geom_rbound]
     adof = list(planar.actuator_dof)
     act = [tuple(map(float, a)) for a in planar.actuator]
     ctrl_limited = [bool(v) for v in planar.actuator_limited[:, 0]]
@@ -421,6 +422,16 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
                         continue
                 elif wp.length(c3 - wc) > bound:
                     continue
+                if kind == wp.static(BOX):
+                    # The bounding spheres of a long, flat obstacle pass most robot geoms near it;
+                    # the box's own frame, widened by the robot geom's bounding radius and the
+                    # margin, passes only a pair that can touch (the same contacts, fewer narrow
+                    # phases: C MuJoCo's midphase does the same with bounding boxes).
+                    lo = geo.unrot(wcos, wsin, wp.vec2(c3[0] - wc[0], c3[2] - wc[2]))
+                    reach = wp.static(grbound[g]) + pair[g, wi, 9]
+                    if (wp.abs(lo[0]) > ws[0] + reach or wp.abs(lo[1]) > ws[2] + reach
+                            or wp.abs(c3[1] - wc[1]) > ws[1] + reach):
+                        continue
                 A = wp.mat44()
                 B = wp.mat44()
                 ns = int(0)
