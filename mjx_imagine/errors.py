@@ -12,3 +12,11 @@ class TerrainError(InputError):
 
 class MemoryFileError(InputError):
     """A favourite-motions file that cannot be used."""
+
+
+class RobotError(InputError):
+    """A robot name or MJCF file outside the robot contract (docs/robots.md)."""
+
+
+class TaskError(InputError):
+    """A task name that cannot be used."""

@@ -3,7 +3,8 @@ is one.
 
 The fused kernel runs MuJoCo's physics for one family of models only: every moving body turns about
 y and moves in the x-z plane. `read(model)` returns what the kernel needs as plain numpy data, or
-raises NotPlanar naming the first thing outside that subset:
+raises NotPlanar naming the first thing outside that subset (the joints, actuators and moving geoms
+by robot.structure_problem, the robot contract's own check, so that a robot that loads runs here):
 
 - joints: slide joints along an axis in the x-z plane and hinge joints about +-y, nothing else (no
   ball or free joints, no joint limits, springs or friction loss);
@@ -27,6 +28,8 @@ import dataclasses
 
 import mujoco
 import numpy as np
+
+from mjx_imagine.robot import _collides, structure_problem
 
 SLIDE, HINGE = 0, 1  # joint kinds
 PLANE, SPHERE, CAPSULE, BOX = 0, 1, 2, 3  # geom kinds (MuJoCo's order: a pair's first geom has the lower)
@@ -140,11 +143,15 @@ def _mix(model, g1: int, g2: int) -> np.ndarray:
     return np.r_[max(friction, mujoco.mjMINVAL), solref, solimp, margin, margin]
 
 
-def read(model: mujoco.MjModel, chassis: str = "chassis") -> Planar:
+def read(model: mujoco.MjModel, chassis: str | None = None) -> Planar:
     """model as the fused kernel runs it; NotPlanar if it is outside the subset (module docstring).
 
-    chassis: the body whose first dof's displacement is the fitness (the root's x slide)."""
+    chassis: the body whose first dof's displacement is the fitness (the root's x slide); default
+    the robot's root body."""
     m = model
+    if chassis is None:
+        roots = [b for b in range(1, m.nbody) if m.body_parentid[b] == 0]
+        chassis = _name(m, mujoco.mjtObj.mjOBJ_BODY, roots[0]) if roots else "chassis"
     if m.opt.integrator != int(mujoco.mjtIntegrator.mjINT_EULER):
         raise NotPlanar("the fused kernel integrates with Euler only")
     if m.opt.solver != int(mujoco.mjtSolver.mjSOL_NEWTON):
@@ -167,10 +174,11 @@ def read(model: mujoco.MjModel, chassis: str = "chassis") -> Planar:
                         (m.nexclude, "contact excludes")):
         if count:
             raise NotPlanar(f"{what} are outside the fused kernel")
-    if m.nq != m.nv:
-        raise NotPlanar("a ball or free joint is outside the fused kernel (nq != nv)")
-    if m.nu == 0:
-        raise NotPlanar("the model has no actuators")
+    # Joints, actuators and the moving geoms: the robot contract's own check (robot.py), one check
+    # for both.
+    problem = structure_problem(m)
+    if problem is not None:
+        raise NotPlanar(problem)
     nb = m.nbody - 1
     parent, pos, angle, joints, chain = [], np.zeros((nb, 2)), np.zeros(nb), [], []
     for b in range(1, m.nbody):
@@ -183,24 +191,11 @@ def read(model: mujoco.MjModel, chassis: str = "chassis") -> Planar:
             raise NotPlanar(f"{name} has its centre of mass off its plane (ipos y)")
         js = []
         for j in range(m.body_jntadr[b], m.body_jntadr[b] + m.body_jntnum[b]):
-            jname = f"joint {_name(m, mujoco.mjtObj.mjOBJ_JOINT, j)}"
             kind, axis = m.jnt_type[j], m.jnt_axis[j]
-            if kind == int(mujoco.mjtJoint.mjJNT_FREE) or kind == int(mujoco.mjtJoint.mjJNT_BALL):
-                raise NotPlanar(f"{jname} is a ball or free joint")
-            if m.jnt_limited[j]:
-                raise NotPlanar(f"{jname} has a range limit (joint limits are outside the fused kernel)")
-            if m.jnt_stiffness[j] or m.dof_frictionloss[m.jnt_dofadr[j]]:
-                raise NotPlanar(f"{jname} has a spring or friction loss")
             dof, q0 = int(m.jnt_dofadr[j]), float(m.qpos0[m.jnt_qposadr[j]])
-            if m.jnt_qposadr[j] != dof:
-                raise NotPlanar(f"{jname}: qpos and qvel addresses differ")
             if kind == int(mujoco.mjtJoint.mjJNT_SLIDE):
-                if abs(axis[1]) > _TOL:
-                    raise NotPlanar(f"{jname} slides out of the x-z plane")
                 js.append((SLIDE, dof, np.array(axis[[0, 2]]), 1.0, q0))
             else:
-                if abs(axis[0]) > _TOL or abs(axis[2]) > _TOL:
-                    raise NotPlanar(f"{jname} turns out of the x-z plane (its axis is not y)")
                 js.append((HINGE, dof, np.array(m.jnt_pos[j][[0, 2]]), float(np.sign(axis[1])), q0))
         joints.append(tuple(js))
         own = [d for _, d, _, _, _ in js]
@@ -222,22 +217,12 @@ def read(model: mujoco.MjModel, chassis: str = "chassis") -> Planar:
         gname = f"geom {_name(m, mujoco.mjtObj.mjOBJ_GEOM, g)}"
         kind = _KIND.get(int(m.geom_type[g]))
         b = m.geom_bodyid[g]
-        if kind is None or kind not in (ROBOT_KINDS if b else WORLD_KINDS):
-            allowed_kinds = ROBOT_KINDS if b else WORLD_KINDS
+        if not b and kind not in WORLD_KINDS:  # the moving bodies' geoms: structure_problem
             raise NotPlanar(f"{gname} is a {mujoco.mjtGeom(m.geom_type[g]).name[7:].lower()}: the fused kernel "
-                            f"takes {', '.join(KIND_NAMES[k] for k in allowed_kinds)} on "
-                            f"{'moving bodies' if b else 'the world'}")
+                            f"takes {', '.join(KIND_NAMES[k] for k in WORLD_KINDS)} on the world")
         if m.geom_condim[g] != 3:
             raise NotPlanar(f"{gname} has condim {m.geom_condim[g]}: the fused kernel takes condim 3 only")
         (robot if b else world_geoms).append(g)
-    if not robot:
-        raise NotPlanar("no geom of a moving body collides")
-    for i, g1 in enumerate(robot):
-        for g2 in robot[i + 1:]:
-            if _collides(m, g1, g2):
-                raise NotPlanar(f"geoms {_name(m, mujoco.mjtObj.mjOBJ_GEOM, g1)} and "
-                                f"{_name(m, mujoco.mjtObj.mjOBJ_GEOM, g2)} can touch: self-collision is "
-                                "outside the fused kernel")
     gpos, gangle = np.zeros((len(robot), 3)), np.zeros(len(robot))
     for i, g in enumerate(robot):
         gangle[i] = _about_y(m.geom_quat[g], f"geom {_name(m, mujoco.mjtObj.mjOBJ_GEOM, g)}")
@@ -257,12 +242,6 @@ def read(model: mujoco.MjModel, chassis: str = "chassis") -> Planar:
             pair[i, k] = np.r_[mixed, bound]
     acts = []
     for a in range(m.nu):
-        aname = f"actuator {_name(m, mujoco.mjtObj.mjOBJ_ACTUATOR, a)}"
-        if m.actuator_trntype[a] != int(mujoco.mjtTrn.mjTRN_JOINT):
-            raise NotPlanar(f"{aname} does not act on a joint")
-        if m.actuator_dyntype[a] != int(mujoco.mjtDyn.mjDYN_NONE) or m.actuator_gaintype[a] != int(mujoco.mjtGain.mjGAIN_FIXED) \
-                or m.actuator_biastype[a] not in (int(mujoco.mjtBias.mjBIAS_NONE), int(mujoco.mjtBias.mjBIAS_AFFINE)):
-            raise NotPlanar(f"{aname} has dynamics or a gain other than fixed and affine bias")
         acts.append(int(m.jnt_dofadr[m.actuator_trnid[a, 0]]))
     bias = np.where((m.actuator_biastype == int(mujoco.mjtBias.mjBIAS_AFFINE))[:, None], m.actuator_biasprm[:, :3], 0.0)
     actuator = np.c_[m.actuator_gear[:, 0], m.actuator_gainprm[:, 0], bias, m.actuator_ctrlrange,
@@ -288,17 +267,3 @@ def read(model: mujoco.MjModel, chassis: str = "chassis") -> Planar:
         ls_iterations=int(m.opt.ls_iterations),
         qpos_chassis=int(joints[chassis_id - 1][0][1]))
 
-
-def _collides(m, g1: int, g2: int) -> bool:
-    """MuJoCo's contype/conaffinity rule, and no contacts within a body or with its parent."""
-    b1, b2 = m.geom_bodyid[g1], m.geom_bodyid[g2]
-    if b1 == b2:
-        return False
-    if not (m.geom_contype[g1] & m.geom_conaffinity[g2] or m.geom_contype[g2] & m.geom_conaffinity[g1]):
-        return False
-    filterparent = not (m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_FILTERPARENT)
-    weld1, weld2 = m.body_weldid[b1], m.body_weldid[b2]
-    if filterparent and weld1 and weld2 and (m.body_weldid[m.body_parentid[weld1]] == weld2
-                                           or m.body_weldid[m.body_parentid[weld2]] == weld1):
-        return False
-    return weld1 != weld2
