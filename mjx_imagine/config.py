@@ -239,6 +239,8 @@ class PlanConfig:
     memory_file: str | None = None  # favourite motions carried over from an earlier run
     warm_start: bool = False  # seed the previous cycle's winner (and DE/PSO: its population)
     calibrate: bool = False  # estimate the imagination's physics from every real move
+    robot: str = "tumblebot"  # a shipped robot's name or a robot file (robot.py, docs/robots.md)
+    task: str = "forward"  # what a move's fitness is: forward, reach:X or effort[:W] (task.py)
 
     def __post_init__(self):
         if self.algo not in ALGOS:
@@ -247,6 +249,11 @@ class PlanConfig:
             raise ValueError("generations and population must be >= 1")
         if self.backend not in BACKENDS:  # warp without warp-lang is refused by the Imagination
             raise ValueError(f"unknown backend {self.backend!r} (choose from {', '.join(BACKENDS)})")
+        from mjx_imagine import task as tasks  # plain data too: no JAX until a score is computed
+
+        object.__setattr__(self, "task", tasks.parse(self.task).spec)  # TaskError, a ValueError
+        if not isinstance(self.robot, str) or not self.robot:
+            raise ValueError(f"robot must be a shipped robot's name or a robot file, got {self.robot!r:.60}")
         if not (self.max_seconds > 0 and math.isfinite(self.max_seconds)):
             raise ValueError("max_seconds must be a positive number")
         # the range every command takes (cli.seed): jax.random.key's signed 64 bits, numpy's >= 0

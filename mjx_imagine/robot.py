@@ -16,6 +16,7 @@ import functools
 import math
 import os
 import pathlib
+from typing import NamedTuple
 
 import mujoco
 import numpy as np
@@ -166,6 +167,51 @@ def contract_problem(model: mujoco.MjModel) -> str | None:
     return None
 
 
+class Bounds(NamedTuple):
+    """The rates a search may set: `motors` of them, each in [low, high]. low and high are floats
+    when every motor shares them (the same arithmetic as one constant), else tuples, one a motor."""
+
+    motors: int = constants.N_MOTORS
+    low: float | tuple = -constants.RATE_LIMIT
+    high: float | tuple = constants.RATE_LIMIT
+
+    @classmethod
+    def of(cls, low, high) -> Bounds:
+        """Bounds from per-motor lows and highs (sequences of equal length)."""
+        low, high = tuple(float(v) for v in low), tuple(float(v) for v in high)
+        if len(set(low)) == 1 and len(set(high)) == 1:
+            return cls(len(low), low[0], high[0])
+        return cls(len(low), low, high)
+
+    def arrays(self):
+        """(low, high) as jax values that broadcast against (p, motors)."""
+        import jax.numpy as jnp
+
+        return (jnp.asarray(self.low) if isinstance(self.low, tuple) else self.low,
+                jnp.asarray(self.high) if isinstance(self.high, tuple) else self.high)
+
+    @property
+    def half_range(self):
+        """Half of each motor's range (PSO's velocity clamp)."""
+        low, high = self.arrays()
+        return 0.5 * (high - low) if isinstance(self.low, tuple) or self.low != -self.high else self.high
+
+    def clip(self, rates):
+        import jax.numpy as jnp
+
+        low, high = self.arrays()
+        return jnp.clip(rates, low, high)
+
+    def inside(self, rates):
+        """(p,) bool: rows of rates (p, motors) within the bounds."""
+        import jax.numpy as jnp
+
+        low, high = self.arrays()
+        if not isinstance(self.low, tuple) and self.low == -self.high:
+            return jnp.all(jnp.abs(rates) <= high, axis=1)  # the paper's |rate| <= 6, as before
+        return jnp.all((rates >= low) & (rates <= high), axis=1)
+
+
 @dataclasses.dataclass(frozen=True)
 class Robot:
     """A robot that passed the contract: its file and what the planner reads of it."""
@@ -181,6 +227,11 @@ class Robot:
     @property
     def motor_count(self) -> int:
         return len(self.motors)
+
+    @property
+    def bounds(self) -> Bounds:
+        """The rates the searches may set (planning/search.py)."""
+        return Bounds.of(self.low, self.high)
 
     @property
     def shipped(self) -> bool:

@@ -2,7 +2,8 @@
 
 A terrain is a frozen description (kind, seed, course length L_x, static obstacles in the x-z plane).
 The same description builds the MJCF of both worlds (see world.py). Obstacles are boxes (half sizes in
-x and z) and spheres (centred on the plane, so they act as circles).
+x and z), spheres (centred on the plane, so they act as circles) and, in a course of kind `custom`
+(a hand-written file), capsules lying along x (radius and half-length).
 
     python -m mjx_imagine.terrain generate --kind rectangles --seed 3 --out runs/x.json
     python -m mjx_imagine.terrain list
@@ -22,8 +23,11 @@ import numpy as np
 
 from mjx_imagine.errors import TerrainError
 
-KINDS = ("flat", "rectangles", "spheres", "staircase", "alternator")
-SHAPES = {"box": 2, "sphere": 1}  # shape -> number of size values (box: half x, half z; sphere: radius)
+KINDS = ("flat", "rectangles", "spheres", "staircase", "alternator")  # the generators
+CUSTOM = "custom"  # a hand-written course: any mix of shapes, checked by check_custom
+FILE_KINDS = KINDS + (CUSTOM,)
+# shape -> number of size values (box: half x, half z; sphere: radius; capsule: radius, half-length)
+SHAPES = {"box": 2, "sphere": 1, "capsule": 2}
 FORMAT = "mjx_imagine.terrain/1"
 TERRAIN_DIR = pathlib.Path(__file__).resolve().parent.parent / "terrains"
 
@@ -51,7 +55,8 @@ class Obstacle:
 
     @property
     def x_extent(self) -> tuple[float, float]:
-        return self.x - self.size[0], self.x + self.size[0]
+        half = self.size[0] + self.size[1] if self.shape == "capsule" else self.size[0]
+        return self.x - half, self.x + half
 
 
 @dataclasses.dataclass(frozen=True)
@@ -216,21 +221,31 @@ def from_dict(d) -> Terrain:
     missing = [k for k in ("kind", "seed", "length", "obstacles") if k not in d]
     if missing:
         raise TerrainError(f"terrain is missing {', '.join(missing)}")
-    if not isinstance(d["kind"], str) or d["kind"] not in KINDS:
-        raise TerrainError(f"unknown terrain kind {d['kind']!r:.60} (choose from {', '.join(KINDS)})")
+    if not isinstance(d["kind"], str) or d["kind"] not in FILE_KINDS:
+        raise TerrainError(f"unknown terrain kind {d['kind']!r:.60} (choose from {', '.join(FILE_KINDS)})")
     if isinstance(d["seed"], bool) or not isinstance(d["seed"], int):
         raise TerrainError(f"seed must be an integer, got {d['seed']!r:.60}")
     length = _number(d["length"], "length", MIN_LENGTH, MAX_LENGTH)
     obs = d["obstacles"]
-    if not isinstance(obs, list) or len(obs) > MAX_OBSTACLES:
-        raise TerrainError(f"obstacles must be a list of at most {MAX_OBSTACLES}")
+    if not isinstance(obs, list):
+        raise TerrainError("obstacles must be a list")
+    if len(obs) > MAX_OBSTACLES:
+        # resources.py's memory check and the obstacle window are sized for courses up to this
+        raise TerrainError(f"too many obstacles ({len(obs):,}): a course holds at most {MAX_OBSTACLES:,} "
+                           "(the bound the memory check assumes)")
+    custom = d["kind"] == CUSTOM
+    shapes = SHAPES if custom else {k: v for k, v in SHAPES.items() if k != "capsule"}
     obstacles = []
     for i, o in enumerate(obs):
-        if not isinstance(o, dict) or not isinstance(o.get("shape"), str) or o["shape"] not in SHAPES:
-            raise TerrainError(f"obstacle {i}: shape must be one of {', '.join(SHAPES)}")
+        if not isinstance(o, dict) or not isinstance(o.get("shape"), str) or o["shape"] not in shapes:
+            raise TerrainError(f"obstacle {i}: shape must be one of {', '.join(shapes)}"
+                               + ("" if custom else " (capsules: in a course of kind custom)"))
         size = o.get("size")
         if not isinstance(size, list) or len(size) != SHAPES[o["shape"]]:
             raise TerrainError(f"obstacle {i}: a {o['shape']} needs {SHAPES[o['shape']]} size values")
+        for s in size:
+            if isinstance(s, (int, float)) and not isinstance(s, bool) and s < 0:
+                raise TerrainError(f"obstacle {i}: size {s!r:.40} is negative")
         size = tuple(_number(s, f"obstacle {i} size", 1e-3, MAX_SIZE) for s in size)
         x = _number(o.get("x"), f"obstacle {i} x", -MAX_SIZE, length + MAX_SIZE)
         z = _number(o.get("z"), f"obstacle {i} z", -MAX_SIZE, MAX_SIZE)
@@ -238,7 +253,24 @@ def from_dict(d) -> Terrain:
     name = d.get("name", "")
     if not isinstance(name, str):
         raise TerrainError("name must be a string")
+    if custom:
+        check_custom(obstacles, length)
     return Terrain(d["kind"], d["seed"], length, tuple(obstacles), name)
+
+
+def check_custom(obstacles, length: float) -> None:
+    """A hand-written course's rules beyond every file's: the start area clear (the generators keep
+    it so by construction) and every obstacle on the course, before the finish line's x. Raises
+    TerrainError naming the first obstacle that breaks one."""
+    for i, o in enumerate(obstacles):
+        lo, hi = o.x_extent
+        top = o.z + (o.size[1] if o.shape == "box" else o.size[0])
+        if top > 0 and hi > -START_CLEARANCE and lo < START_CLEARANCE:
+            raise TerrainError(f"obstacle {i} ({o.shape} from x = {lo:g} to {hi:g} m) overlaps the start "
+                               f"area: keep it {START_CLEARANCE:g} m or more from the start at x = 0")
+        if hi > length:
+            raise TerrainError(f"obstacle {i} ({o.shape} reaching x = {hi:g} m) lies beyond the course "
+                               f"length {length:g} m")
 
 
 def dumps(terrain: Terrain) -> str:

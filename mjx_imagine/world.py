@@ -1,5 +1,7 @@
 """The two worlds: robot + terrain + physics knobs -> MjSpec -> the real MjModel and the imagination.
 
+The robot is a file that passed the robot contract (robot.py; the tumblebot by default).
+
 One place builds both, so the imagination is a replica of the real world that differs only where the
 knobs ask it to (gravity, viscosity, traction, timestep, solver effort).
 """
@@ -12,10 +14,13 @@ from typing import NamedTuple
 import mujoco
 import numpy as np
 
+from mjx_imagine import robot as robots
 from mjx_imagine.config import IMAGINED, REAL, Physics
 from mjx_imagine.terrain import Terrain
 
 MODEL_PATH = pathlib.Path(__file__).resolve().parent.parent / "models" / "tumblebot.xml"
+# A capsule obstacle lies along x: MuJoCo's capsule axis (local z) turned a quarter about y.
+CAPSULE_QUAT = (np.sqrt(0.5), 0.0, np.sqrt(0.5), 0.0)
 SETTLE_SECONDS = 1.0  # the robot drops onto its legs and comes to rest before the first move
 MOTORS = ("front_hip", "front_knee", "rear_hip", "rear_knee")
 LIMBS = ("front_L1", "front_L2", "rear_L1", "rear_L2")
@@ -47,8 +52,11 @@ def has_sensors(model: mujoco.MjModel) -> bool:
     return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, CONTACT_SENSOR) >= 0
 
 
-def build_spec(terrain: Terrain, physics: Physics) -> mujoco.MjSpec:
-    spec = mujoco.MjSpec.from_file(str(MODEL_PATH))
+def build_spec(terrain: Terrain, physics: Physics, robot=None) -> mujoco.MjSpec:
+    """robot: a robot.Robot, a shipped robot's name or a robot file (default the tumblebot)."""
+    spec = mujoco.MjSpec.from_file(robots.resolve(robot).path)
+    # The planar subset integrates with Euler (robot.py); the tumblebot's file already says so.
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_EULER
     spec.option.gravity = [0.0, 0.0, -physics.gravity]
     spec.option.viscosity = physics.viscosity
     spec.option.timestep = physics.timestep
@@ -64,6 +72,8 @@ def build_spec(terrain: Terrain, physics: Physics) -> mujoco.MjSpec:
 
     if physics.chassis == "capsule":
         box = spec.geom("chassis")
+        if box is None:
+            raise ValueError("a capsule chassis collider needs a box geom named chassis (the tumblebot's)")
         hx, hz = box.size[0], box.size[2]
         # The box keeps the mass and inertia and is drawn; the capsule, massless and unseen, collides.
         spec.body("chassis").add_geom(
@@ -83,6 +93,9 @@ def build_spec(terrain: Terrain, physics: Physics) -> mujoco.MjSpec:
         if o.shape == "box":
             static(f"obstacle{i}", type=mujoco.mjtGeom.mjGEOM_BOX, size=[o.size[0], OBSTACLE_HALF_DEPTH, o.size[1]],
                    pos=[o.x, 0, o.z], rgba=list(OBSTACLE_RGBA))
+        elif o.shape == "capsule":  # size: radius, half-length along x
+            static(f"obstacle{i}", type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[o.size[0], o.size[1], 0],
+                   pos=[o.x, 0, o.z], quat=list(CAPSULE_QUAT), rgba=list(OBSTACLE_RGBA))
         else:
             static(f"obstacle{i}", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[o.size[0], 0, 0],
                    pos=[o.x, 0, o.z], rgba=list(OBSTACLE_RGBA))
@@ -92,8 +105,8 @@ def build_spec(terrain: Terrain, physics: Physics) -> mujoco.MjSpec:
     return spec
 
 
-def compile_world(terrain: Terrain, physics: Physics, guard_sensors: bool = False) -> mujoco.MjModel:
-    spec = build_spec(terrain, physics)
+def compile_world(terrain: Terrain, physics: Physics, guard_sensors: bool = False, robot=None) -> mujoco.MjModel:
+    spec = build_spec(terrain, physics, robot)
     if guard_sensors:
         add_sensors(spec)
     model = spec.compile()
@@ -102,15 +115,16 @@ def compile_world(terrain: Terrain, physics: Physics, guard_sensors: bool = Fals
     return model
 
 
-def real_world(terrain: Terrain, physics: Physics = REAL, guard_sensors: bool = False) -> mujoco.MjModel:
+def real_world(terrain: Terrain, physics: Physics = REAL, guard_sensors: bool = False,
+               robot=None) -> mujoco.MjModel:
     """The real world: float64 C MuJoCo on the CPU. guard_sensors: add the sensors with which
     planner.execute runs a move as one mujoco.rollout (guards.add_sensors)."""
-    return compile_world(terrain, physics, guard_sensors)
+    return compile_world(terrain, physics, guard_sensors, robot)
 
 
-def imagination_model(terrain: Terrain, physics: Physics = IMAGINED) -> mujoco.MjModel:
+def imagination_model(terrain: Terrain, physics: Physics = IMAGINED, robot=None) -> mujoco.MjModel:
     """The imagination's MjModel (for the cpu backend, and the source of its mjx.Model)."""
-    return compile_world(terrain, physics)
+    return compile_world(terrain, physics, robot=robot)
 
 
 class State(NamedTuple):
@@ -152,7 +166,7 @@ def drop_lift(terrain: Terrain, x: float, half_span: float = 0.3, clearance: flo
     for o in terrain.obstacles:
         lo, hi = o.x_extent
         if hi >= x - half_span and lo <= x + half_span:
-            top = max(top, o.z + o.size[-1] if o.shape == "box" else o.z + o.size[0])
+            top = max(top, o.z + o.size[-1] if o.shape == "box" else o.z + o.size[0])  # sphere, capsule: radius
     return max(0.0, top + 0.05 - clearance)
 
 

@@ -2,7 +2,10 @@
 its own motor rates for one second.
 
     imagination = Imagination(terrain, backend="cpu")
-    result = imagination.imagine(world.capture(data), rates)   # rates: (p, 4) -> result.fitness: (p,)
+    result = imagination.imagine(world.capture(data), rates)   # rates: (p, nu) -> result.fitness: (p,)
+
+The robot (robot.py) defaults to the tumblebot (nu = 4 motors) and the task (task.py) to forward:
+fitness is the chassis's dx.
 
 Three backends share that signature:
 - mjx: the rollout kernel (kernel.py: jit(vmap(scan(pairs.step)))) with the mjx.Model passed as an
@@ -30,6 +33,8 @@ import numpy as np
 from mujoco import rollout as mj_rollout
 
 from mjx_imagine import constants, world
+from mjx_imagine import robot as robots
+from mjx_imagine import task as tasks
 from mjx_imagine.config import BACKENDS, IMAGINED, Physics
 from mjx_imagine.errors import InputError
 from mjx_imagine.imagination import cost, cpu, kernel, knobs
@@ -50,7 +55,7 @@ WARP_NJMAX = 160
 class Imagined(NamedTuple):
     """What one imagination call returns (numpy arrays; p = population)."""
 
-    fitness: np.ndarray  # (p,) chassis dx; WORST_FITNESS where flagged
+    fitness: np.ndarray  # (p,) the task's score (forward: chassis dx); WORST_FITNESS where flagged
     dx: np.ndarray  # (p,) raw chassis dx (m), NaN where non-finite
     final: np.ndarray  # (p, 3) final chassis (x, z, pitch) in world coordinates
     flagged: np.ndarray  # (p,) bool: non-finite or exploded
@@ -88,19 +93,32 @@ def backend_for_run(backend: str, population: int, generations: int, max_seconds
     return resolve_backend(backend, population, generations, moves, cached)
 
 
-def check_rates(rates) -> np.ndarray:
-    """(p, 4) rates within [-6, 6]; raises ValueError otherwise."""
+def check_rates(rates, robot: robots.Robot | None = None) -> np.ndarray:
+    """(p, nu) rates within the robot's bounds (the tumblebot's: (p, 4) in [-6, 6]); raises
+    ValueError otherwise."""
     rates = np.asarray(rates, dtype=np.float64)
-    if rates.ndim != 2 or rates.shape[1] != constants.N_MOTORS or rates.shape[0] < 1:
-        raise ValueError(f"rates must have shape (p, {constants.N_MOTORS}) with p >= 1, got {rates.shape}")
-    if not np.all(np.isfinite(rates)) or np.any(np.abs(rates) > constants.RATE_LIMIT):
-        raise ValueError(f"rates must lie in [-{constants.RATE_LIMIT}, {constants.RATE_LIMIT}]")
+    n = constants.N_MOTORS if robot is None else robot.motor_count
+    if rates.ndim != 2 or rates.shape[1] != n or rates.shape[0] < 1:
+        raise ValueError(f"rates must have shape (p, {n}) with p >= 1, got {rates.shape}")
+    if robot is None:
+        if not np.all(np.isfinite(rates)) or np.any(np.abs(rates) > constants.RATE_LIMIT):
+            raise ValueError(f"rates must lie in [-{constants.RATE_LIMIT}, {constants.RATE_LIMIT}]")
+    elif not np.all(np.isfinite(rates)) or np.any(rates < robot.low) or np.any(rates > robot.high):
+        raise ValueError(f"rates must lie within the motors' ctrlrange, low {list(robot.low)}, "
+                         f"high {list(robot.high)}")
     return rates
 
 
+def clip_rates(rates, robot: robots.Robot) -> np.ndarray:
+    """rates (..., nu) clipped to the robot's bounds, in float64 (float32 rates from JAX can round
+    a hair past a bound when widened)."""
+    return np.clip(np.asarray(rates, np.float64), robot.low, robot.high)
+
+
 def chassis_offset(model: mujoco.MjModel) -> np.ndarray:
-    """Adds to qpos[:3] to give the chassis (x, z, pitch) in world coordinates."""
-    b = model.body("chassis").pos
+    """Adds to qpos[:3] to give the chassis (x, z, pitch) in world coordinates: the root body's
+    position (the robot's first body, robot.py)."""
+    b = model.body_pos[1]
     return np.array([b[0], b[2], 0.0])
 
 
@@ -109,13 +127,15 @@ class Imagination:
 
     def __init__(self, terrain: Terrain, physics: Physics = IMAGINED,
                  backend: str = "auto", nthread: int | None = None, devices: int | None = None,
-                 window: float | str | None = "auto", slots: tuple[int, int] | None = None,
-                 warp_contacts: int | None = None, warp_njmax: int | None = None):
-        """devices: how many JAX devices the mjx backend spreads the population over (default
+                 window: float | str | None = "auto", slots: tuple[int, ...] | None = None,
+                 warp_contacts: int | None = None, warp_njmax: int | None = None,
+                 robot: robots.Robot | str | None = None, task: tasks.Task | str | None = None):
+        """robot: a robot.Robot, a shipped robot's name or a robot file (default the tumblebot);
+        task: a task.Task or its spec (default forward); devices: how many JAX devices the mjx backend spreads the population over (default
         all); nthread: the cpu backend's threads (default all cores); window: half-width (m) of
         the obstacle window, None for the full course, "auto" for a window on the mjx backend only
         (C MuJoCo and MuJoCo Warp have a real broadphase and gain nothing from it); slots: (box,
-        sphere) slot counts, to give several terrains one compiled program (default: the kind's);
+        sphere[, capsule]) slot counts, to give several terrains one compiled program (default: the kind's);
         warp_contacts, warp_njmax: the warp backend's buffers, contacts per robot (pooled over the
         population) and constraint rows per robot (default WARP_CONTACTS and WARP_NJMAX)."""
         for name, size in (("warp_contacts", warp_contacts), ("warp_njmax", warp_njmax)):
@@ -123,10 +143,11 @@ class Imagination:
                 raise ValueError(f"{name} must be >= 1, got {size}")
         self.warp_contacts, self.warp_njmax = warp_contacts, warp_njmax
         self.terrain = terrain
+        self.robot = robots.resolve(robot)
         self.physics = physics
         self.backend = resolve_backend(backend)
         if window == "auto":
-            window = windowing.HALF_WIDTH if self.backend == "mjx" else None
+            window = windowing.half_width_for(self.robot.reach) if self.backend == "mjx" else None
         self.window = None
         self.window_centre = None  # where the window's obstacles were last placed (follow)
         if window and self.backend != "mjx":
@@ -138,19 +159,21 @@ class Imagination:
             if devices not in (None, 1):
                 raise ValueError(f"the {self.backend} backend runs on one device")
         if self.backend == "fused":
-            self.model = world.imagination_model(terrain, physics)
+            self.model = world.imagination_model(terrain, physics, self.robot)
         elif self.backend == "warp":
             # With the guards' sensors: the first, a contact sensor, gives each world its deepest
             # contact (guards.penetration).
-            self.model = world.compile_world(terrain, physics, guard_sensors=True)
+            self.model = world.compile_world(terrain, physics, guard_sensors=True, robot=self.robot)
         elif window:
             need = windowing.slots_for(terrain, window)
-            slots = need if slots is None else (max(slots[0], need[0]), max(slots[1], need[1]))
-            self.model = world.imagination_model(windowing.slot_terrain(terrain, slots), physics)
+            slots = need if slots is None else windowing.merge_slots(slots, need)
+            self.model = world.imagination_model(windowing.slot_terrain(terrain, slots), physics, self.robot)
             self.window = windowing.Window(terrain, self.model, window)
         else:
-            self.model = world.imagination_model(terrain, physics)
+            self.model = world.imagination_model(terrain, physics, self.robot)
         self.offset = chassis_offset(self.model)
+        self.task = tasks.parse(tasks.FORWARD if task is None else task).placed(self.offset[0])
+        self.bounds = self.robot.bounds
         self.steps_per_frame = physics.steps_per_frame
         self.options = physics.step_options  # the mjx step's structure: fixed for this imagination
         self.nstep = self.steps_per_frame * kernel.STEPS_PER_SECOND
@@ -230,10 +253,10 @@ class Imagination:
         the terrain must fit the slots."""
         if self.window is None:
             raise ValueError("only a windowed imagination can change terrain without rebuilding")
-        need = windowing.slots_for(terrain, self.window.half_width)
-        if need[0] > len(self.window.box_ids) or need[1] > len(self.window.sphere_ids):
-            raise ValueError(f"terrain needs {need} obstacle slots, the imagination has "
-                             f"{(len(self.window.box_ids), len(self.window.sphere_ids))}")
+        if not self.window.fits(terrain):
+            w = self.window
+            raise ValueError(f"terrain needs {windowing.slots_for(terrain, w.half_width)} obstacle slots, the "
+                             f"imagination has {(len(w.box_ids), len(w.sphere_ids), len(w.capsule_ids))}")
         self.terrain = terrain
         self.window = windowing.Window(terrain, self.model, self.window.half_width)
         self.window_centre = None
@@ -292,12 +315,14 @@ class Imagination:
             self._pool = None
 
     def imagine(self, state: world.State, rates, record: bool = False) -> Imagined:
-        """rates: (p, 4) in [-6, 6], held for one second from `state`."""
-        rates = check_rates(rates)
+        """rates: (p, nu) within the motors' bounds ([-6, 6] for the tumblebot), held for one
+        second from `state`."""
+        rates = check_rates(rates, self.robot)
         if self.backend in ("mjx", "warp"):
             d0 = self.start(state, len(rates))
             out = kernel.imagine_population(self.mx, d0, self.place(jnp.asarray(rates)),
-                                            self.steps_per_frame, self.options, record, self.sharding)
+                                            self.steps_per_frame, self.options, record, self.sharding,
+                                            self.task)
             qpos = np.asarray(out.qpos, np.float64)
             flagged = np.asarray(out.flagged)
             frames = None if out.frames is None else np.asarray(out.frames, np.float64)
@@ -307,7 +332,14 @@ class Imagination:
             qpos, flagged, frames = self._imagine_cpu(state, rates, record)
         dx = qpos[:, 0] - state.qpos[0]
         flagged = flagged | ~np.isfinite(dx)
-        fitness = np.asarray(kernel.fitness_of(jnp.asarray(dx), jnp.asarray(flagged)), np.float64)
+        if self.task.default:
+            score = jnp.asarray(dx)  # the float64 dx rounded once
+        elif self.backend in ("mjx", "warp"):
+            score = out.fitness  # the kernel's own: the task's score
+        else:  # the same score as the kernel's, from the last frame
+            score = jax.vmap(self.task.score, (None, 0, 0))(
+                jnp.asarray(state.qpos), jnp.asarray(qpos - state.qpos), jnp.asarray(rates))
+        fitness = np.asarray(kernel.fitness_of(score, jnp.asarray(flagged)), np.float64)
         final = qpos[:, :3] + self.offset
         return Imagined(fitness, dx, final, flagged, frames)
 
@@ -319,8 +351,8 @@ class Imagination:
         Never C MuJoCo on the mjx backend's windowed model: C MuJoCo's midphase keeps the bounding
         volumes it built for the parked slots at compile time, so it misses contacts with the
         obstacles the window moved in (the reason the cpu backend refuses a window)."""
-        rates = np.clip(np.asarray(rates, np.float64), -constants.RATE_LIMIT, constants.RATE_LIMIT)
-        check_rates(rates[None])
+        rates = clip_rates(rates, self.robot)
+        check_rates(rates[None], self.robot)
         if self.backend == "cpu":
             data = mujoco.MjData(self.model)
             world.restore(self.model, data, state)
@@ -351,3 +383,4 @@ class Imagination:
         flagged = cpu.flagged(self.model, states, rates, state)
         frames = states[:, self.steps_per_frame - 1::self.steps_per_frame, self._qpos] if record else None
         return qpos, flagged, frames
+

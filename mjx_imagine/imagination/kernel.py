@@ -23,6 +23,7 @@ import numpy as np
 from mjx_imagine import constants
 from mjx_imagine.config import StepOptions
 from mjx_imagine.physics import guards, mjx_model
+from mjx_imagine.task import FORWARD, Task
 
 STEPS_PER_SECOND = constants.FRAME_RATE  # frames recorded per imagined second
 # mjx.Data's integration state: all a step reads of the step before (besides its inputs, which a
@@ -35,7 +36,7 @@ class Rollout(NamedTuple):
     """One imagined second (under vmap, every field gains the population axis)."""
 
     qpos: jax.Array  # (nq,) final generalised positions
-    fitness: jax.Array  # () chassis dx; WORST_FITNESS where flagged
+    fitness: jax.Array  # () the task's score (forward: chassis dx); WORST_FITNESS where flagged
     code: jax.Array  # () int32: the first guard tripped (guards.REASONS), 0 = none
     data: Any  # the final mjx.Data (its STATE fields are the last step's)
     frames: jax.Array | None = None  # (50, nq) qpos at each frame, with record=True
@@ -77,11 +78,12 @@ def _limb_contacts(d, limbs):
 
 
 def rollout(mx, d0, rates, steps_per_frame: int, options: StepOptions, record: bool = False,
-            limbs=None) -> Rollout:
-    """One imagined robot holding rates (4,) for one second from d0: (50 frames x steps_per_frame)
+            limbs=None, task: Task = FORWARD) -> Rollout:
+    """One imagined robot holding rates (nu,) for one second from d0: (50 frames x steps_per_frame)
     steps, the guards (physics/guards.py) checked at every step; a robot that trips one is flagged.
 
     options: the mjx backend's step (Physics.step_options; static under jit; MuJoCo Warp ignores it).
+    task: what the fitness scores (task.py; static under jit).
 
     limbs: geom ids whose contacts are counted at every frame (and the deepest contact kept).
     On the mjx backend the scans carry d0 with each step's state written into it, the rest of d0
@@ -119,7 +121,7 @@ def rollout(mx, d0, rates, steps_per_frame: int, options: StepOptions, record: b
         init += (jnp.zeros(limbs.shape, jnp.int32), _zeros_batched_as(d.time, d.qpos.dtype))
     carry, (frames, contacts) = jax.lax.scan(frame, init, None, length=STEPS_PER_SECOND)
     d, code = carry[0], carry[1]
-    fitness = fitness_of(d.qpos[0] - d0.qpos[0], code != guards.OK)
+    fitness = fitness_of(task.score(d0.qpos, d.qpos - d0.qpos, rates), code != guards.OK)
     return Rollout(d.qpos, fitness, code, d, frames, contacts, carry[4] if counting else None)
 
 
@@ -137,8 +139,8 @@ def population_sharding(devices: int | None = None):
 
 
 def population(mx, d0, rates, steps_per_frame: int, options: StepOptions, record: bool = False,
-               sharding=None) -> Rollout:
-    """rollout() vmapped over rates (p, 4), every robot from the shared start d0. With a sharding,
+               sharding=None, task: Task = FORWARD) -> Rollout:
+    """rollout() vmapped over rates (p, nu), every robot from the shared start d0. With a sharding,
     the population is padded to a multiple of the device count (copies of the first robot) and
     split across the devices; the padding is dropped again, so exactly p results come back."""
     p = rates.shape[0]
@@ -150,16 +152,17 @@ def population(mx, d0, rates, steps_per_frame: int, options: StepOptions, record
     # Each robot its own start state (see rollout); the rest of d0 shared.
     n = rates.shape[0]
     starts = {k: jnp.broadcast_to(v, (n, *v.shape)) for k, v in _state(d0).items()}
-    out = jax.vmap(lambda s, r: rollout(mx, d0.replace(**s), r, steps_per_frame, options, record))(starts, rates)
+    out = jax.vmap(lambda s, r: rollout(mx, d0.replace(**s), r, steps_per_frame, options, record,
+                                        task=task))(starts, rates)
     return jax.tree.map(lambda a: a[:p], out._replace(data=None))
 
 
-@functools.partial(jax.jit, static_argnames=("steps_per_frame", "options", "record", "sharding"))
+@functools.partial(jax.jit, static_argnames=("steps_per_frame", "options", "record", "sharding", "task"))
 def imagine_population(mx, d0, rates, steps_per_frame: int, options: StepOptions, record: bool = False,
-                       sharding=None) -> Rollout:
-    """population() as one program: compiled once per model structure, population size, options and
-    record."""
-    return population(mx, d0, rates, steps_per_frame, options, record, sharding)
+                       sharding=None, task: Task = FORWARD) -> Rollout:
+    """population() as one program: compiled once per model structure, population size, options,
+    record and task."""
+    return population(mx, d0, rates, steps_per_frame, options, record, sharding, task)
 
 
 @functools.partial(jax.jit, static_argnames=("steps_per_frame", "options"))

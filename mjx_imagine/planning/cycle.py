@@ -19,18 +19,20 @@ import numpy as np
 from mjx_imagine import constants, world
 from mjx_imagine.config import StepOptions
 from mjx_imagine.imagination import kernel
-from mjx_imagine.imagination.imagine import Imagination
+from mjx_imagine.imagination.imagine import Imagination, clip_rates
 from mjx_imagine.planning import search
+from mjx_imagine.robot import Bounds
+from mjx_imagine.task import FORWARD, Task
 
 
 class Cycle(NamedTuple):
     """One planning cycle's outcome."""
 
-    rates: np.ndarray  # (4,) the fittest rates I_F
-    fitness: float  # their imagined dx
+    rates: np.ndarray  # (nu,) the fittest rates I_F
+    fitness: float  # their imagined fitness (the forward task's: their imagined dx)
     history: np.ndarray  # (g,) best fitness after each generation
-    last_rates: np.ndarray  # (p, 4) the final generation (for drawing the imagined population)
-    first_rates: np.ndarray  # (p, 4) the first generation (seeded candidates included)
+    last_rates: np.ndarray  # (p, nu) the final generation (for drawing the imagined population)
+    first_rates: np.ndarray  # (p, nu) the first generation (seeded candidates included)
     first_fitness: np.ndarray  # (p,) its fitness
 
 
@@ -42,20 +44,21 @@ def cycle_keys(key, generations: int):
 
 
 @functools.partial(jax.jit, static_argnames=("algo", "generations", "population", "steps_per_frame",
-                                             "options", "sharding"))
+                                             "options", "sharding", "bounds", "task"))
 def plan_cycle_mjx(mx, d0, key, seeds, mask, algo: str, generations: int, population: int,
-                   steps_per_frame: int, options: StepOptions, sharding=None):
+                   steps_per_frame: int, options: StepOptions, sharding=None, bounds: Bounds = search.TUMBLEBOT,
+                   task: Task = FORWARD):
     """All g generations of one planning cycle as one jitted function on the mjx backend; with a
     sharding, each generation's rollout is split over the devices (the search's ask/tell run on the
-    same arrays unchanged)."""
-    s = search.make(algo)
+    same arrays unchanged). bounds: the robot's rates; task: what the fitness scores."""
+    s = search.make(algo, bounds)
     k_init, keys = cycle_keys(key, generations)
-    state = search.seed(s.init(k_init, population), seeds, mask)
+    state = search.seed(s.init(k_init, population), seeds, mask, bounds)
 
     def generation(state, k):
         k_ask, k_tell = jax.random.split(k)
         rates, state = s.ask(k_ask, state)
-        fitness = kernel.population(mx, d0, rates, steps_per_frame, options, False, sharding).fitness
+        fitness = kernel.population(mx, d0, rates, steps_per_frame, options, False, sharding, task).fitness
         state = s.tell(k_tell, rates, fitness, state)
         return state, (state.best_fitness, rates, fitness)
 
@@ -64,21 +67,22 @@ def plan_cycle_mjx(mx, d0, key, seeds, mask, algo: str, generations: int, popula
 
 
 @functools.partial(jax.jit, static_argnames=("population_fn", "algo", "generations", "population",
-                                             "steps_per_frame"))
+                                             "steps_per_frame", "bounds", "task"))
 def plan_cycle_fused(population_fn, args, key, seeds, mask, algo: str, generations: int, population: int,
-                     steps_per_frame: int):
+                     steps_per_frame: int, bounds: Bounds = search.TUMBLEBOT, task: Task = FORWARD):
     """All g generations of one planning cycle as one jitted function on the fused backend: each
     generation one launch of the fused kernel (population_fn: Fused.population, args: its arrays)."""
-    s = search.make(algo)
+    s = search.make(algo, bounds)
     k_init, keys = cycle_keys(key, generations)
-    state = search.seed(s.init(k_init, population), seeds, mask)
-    x0 = args[0][0]
+    state = search.seed(s.init(k_init, population), seeds, mask, bounds)
+    q0 = args[0]
 
     def generation(state, k):
         k_ask, k_tell = jax.random.split(k)
         rates, state = s.ask(k_ask, state)
         qpos, code = population_fn(args, rates, steps_per_frame)
-        fitness = kernel.fitness_of(qpos[:, 0] - x0, code != 0)
+        score = jax.vmap(task.score, (None, 0, 0))(q0, qpos - q0, rates)
+        fitness = kernel.fitness_of(score, code != 0)
         state = s.tell(k_tell, rates, fitness, state)
         return state, (state.best_fitness, rates, fitness)
 
@@ -87,14 +91,14 @@ def plan_cycle_fused(population_fn, args, key, seeds, mask, algo: str, generatio
 
 
 @functools.lru_cache(maxsize=None)
-def _jitted(algo: str):
-    s = search.make(algo)
+def _jitted(algo: str, bounds: Bounds = search.TUMBLEBOT):
+    s = search.make(algo, bounds)
     return jax.jit(s.init, static_argnums=1), jax.jit(s.ask), jax.jit(s.tell)
 
 
-def seed_arrays(seeds, population: int):
-    """(p, 4) seeds and (p,) mask from up to p known rate vectors (None or (k, 4))."""
-    padded = np.zeros((population, constants.N_MOTORS), np.float32)
+def seed_arrays(seeds, population: int, motors: int = constants.N_MOTORS):
+    """(p, nu) seeds and (p,) mask from up to p known rate vectors (None or (k, nu))."""
+    padded = np.zeros((population, motors), np.float32)
     mask = np.zeros(population, bool)
     if seeds is not None and len(seeds):
         seeds = np.asarray(seeds, np.float32)[:population]
@@ -106,31 +110,35 @@ def plan_cycle(imagination: Imagination, state: world.State, key, algo: str,
                generations: int, population: int, seeds=None, on_generation=None) -> Cycle:
     """Search g generations of p imagined robots from `state`; returns the fittest.
 
-    seeds: optional (k, 4) rate vectors placed in the first generation (k <= p are used).
+    seeds: optional (k, nu) rate vectors placed in the first generation (k <= p are used). The
+    imagination's robot gives the rates' bounds, its task the fitness.
     on_generation(done, generations): called after each generation on the cpu backend (a progress
     line for long ones); the mjx and warp backends run the cycle as one program and never call it."""
-    padded, mask = seed_arrays(seeds, population)
+    bounds, task = imagination.bounds, imagination.task
+    padded, mask = seed_arrays(seeds, population, bounds.motors)
     if imagination.backend in ("mjx", "warp"):
         d0 = imagination.start(state, population)
         key, padded, mask = imagination.place((key, padded, mask))
         out = plan_cycle_mjx(imagination.mx, d0, key, padded, mask, algo, generations, population,
-                             imagination.steps_per_frame, imagination.options, imagination.sharding)
+                             imagination.steps_per_frame, imagination.options, imagination.sharding,
+                             bounds, task)
         rates, fitness, history, last, first, first_fitness = (np.asarray(a, np.float64) for a in out)
         return Cycle(rates, float(fitness), history, last, first, first_fitness)
     if imagination.backend == "fused" and imagination.fused.on_gpu:  # on Warp's CPU: the host loop's threads
         out = plan_cycle_fused(imagination.fused.population, imagination.fused.arguments(state), key, padded,
-                               mask, algo, generations, population, imagination.steps_per_frame)
+                               mask, algo, generations, population, imagination.steps_per_frame,
+                               bounds, task)
         rates, fitness, history, last, first, first_fitness = (np.asarray(a, np.float64) for a in out)
         return Cycle(rates, float(fitness), history, last, first, first_fitness)
-    init, ask, tell = _jitted(algo)
+    init, ask, tell = _jitted(algo, bounds)
     k_init, keys = cycle_keys(key, generations)
-    s = search.seed(init(k_init, population), padded, mask)
+    s = search.seed(init(k_init, population), padded, mask, bounds)
     history, first = [], None
     for k in keys:
         k_ask, k_tell = jax.random.split(k)
         rates, s = ask(k_ask, s)
         # float32 rates from JAX can round a hair past 6 when widened; clip to the exact bounds.
-        rates_np = np.clip(np.asarray(rates, np.float64), -constants.RATE_LIMIT, constants.RATE_LIMIT)
+        rates_np = clip_rates(rates, imagination.robot)
         fitness = imagination.imagine(state, rates_np).fitness
         s = tell(k_tell, rates, jnp.asarray(fitness, jnp.float32), s)
         history.append(float(s.best_fitness))

@@ -24,8 +24,11 @@ import jax
 import numpy as np
 
 from mjx_imagine import __version__, constants, world
+from mjx_imagine import robot as robots
+from mjx_imagine import task as tasks
 from mjx_imagine.config import PlanConfig, describe
-from mjx_imagine.imagination.imagine import Imagination, backend_for_run, chassis_offset
+from mjx_imagine.errors import InputError
+from mjx_imagine.imagination.imagine import Imagination, backend_for_run, chassis_offset, clip_rates
 from mjx_imagine.planning import search
 from mjx_imagine.planning.cycle import Cycle, plan_cycle
 from mjx_imagine.planning.real import execute, sector
@@ -39,7 +42,7 @@ class Request(NamedTuple):
 
     state: world.State  # the real state the imagined robots start from
     key: jax.Array
-    seeds: np.ndarray | None  # (k, 4) known rates for the first generation
+    seeds: np.ndarray | None  # (k, nu) known rates for the first generation
 
 
 class Episode:
@@ -60,9 +63,21 @@ class Episode:
         self.terrain, self.config = terrain, config
         self.imagination = imagination
         self.progress, self.on_move = progress, on_move
-        self.real_model = world.real_world(terrain, config.real_physics, guard_sensors=True)
+        self.robot = robots.resolve(config.robot)
+        self.real_model = world.real_world(terrain, config.real_physics, guard_sensors=True, robot=self.robot)
         self.data = world.start(self.real_model)
         self.offset = chassis_offset(self.real_model)
+        self.task = tasks.parse(config.task).placed(self.offset[0])
+        tasks.check_course(self.task, terrain.length)
+        self.bounds = self.robot.bounds
+        if (config.memory or config.memory_file or config.calibrate) and self.robot.name != robots.DEFAULT:
+            raise InputError("favourite motions (--memory) and calibration (--calibrate) are the "
+                             "tumblebot's: give them without --robot")
+        if imagination is not None and (imagination.robot.path != self.robot.path
+                                        or imagination.task.spec != self.task.spec):
+            raise ValueError(f"the imagination's robot and task ({imagination.robot.describe()}, "
+                             f"{imagination.task.spec}) are not the run's ({self.robot.describe()}, "
+                             f"{self.task.spec})")
         self.key = jax.random.key(config.seed)
         self.moves: list[dict] = []
         self.stuck = self.stuck_events = self.recovery_left = 0
@@ -98,7 +113,7 @@ class Episode:
         return self._next[2]
 
     def seeds(self, previous: Cycle | None) -> np.ndarray | None:
-        """(k, 4) known rates for a cycle's first generation, or None: the favourite motions and,
+        """(k, nu) known rates for a cycle's first generation, or None: the favourite motions and,
         with warm starts, the previous cycle's winner (DE/PSO: its final generation too)."""
         seeds = [] if self.memory is None else list(self.memory.seeds())
         if self.config.warm_start and previous is not None:
@@ -119,7 +134,10 @@ class Episode:
         return Request(state, key, self.seeds(previous))
 
     def cross(self, frames: np.ndarray, t0: float) -> None:
-        """Marks the finish if the chassis crosses the line in `frames` (50 Hz qpos from time t0)."""
+        """Marks the finish if the chassis crosses the line in `frames` (50 Hz qpos from time t0);
+        a reach task's episode ends at its X instead (reach)."""
+        if self.task.name == "reach":
+            return
         crossed = np.nonzero(frames[:, 0] + self.offset[0] > self.terrain.length)[0]
         if crossed.size:
             self.finished = True
@@ -137,7 +155,7 @@ class Episode:
             return None
         if self.recovery_left > 0:
             self.recovery_left -= 1
-            rates = np.asarray(search.uniform_rates(k_cycle, 1)[0], np.float64)
+            rates = np.asarray(search.uniform_rates(k_cycle, 1, self.bounds)[0], np.float64)
             self._next = ("recovery", before, rates, None)
             return None
         request = planned or Request(before, k_cycle, self.seeds(self.previous))
@@ -156,9 +174,9 @@ class Episode:
             rates, imagined_dx = cycle.rates, cycle.fitness
             if self.on_move is not None and self.imagination is not None:
                 pool = np.vstack([cycle.rates[None], cycle.last_rates])
-                pool = np.clip(pool, -constants.RATE_LIMIT, constants.RATE_LIMIT)
+                pool = clip_rates(pool, self.robot)
                 ghosts, fittest = self.imagination.imagine(before, pool, record=True).frames, 0
-        rates = np.clip(rates, -constants.RATE_LIMIT, constants.RATE_LIMIT)
+        rates = clip_rates(rates, self.robot)
         frames, reason = execute(self.real_model, data, rates)
         retries = 0
         while reason is not None:
@@ -170,16 +188,18 @@ class Episode:
             if retries > GUARD_RETRIES:  # give up on this second: stand still through it
                 data.time = before.time + constants.MOVE_SECONDS
                 frames = np.repeat(data.qpos[None], constants.FRAME_RATE, 0)
-                kind, rates = "guard-hold", np.zeros(constants.N_MOTORS)
+                kind, rates = "guard-hold", np.zeros(self.robot.motor_count)
                 break
             self.key, k_guard = jax.random.split(self.key)
-            rates = np.asarray(search.uniform_rates(k_guard, 1)[0], np.float64)
+            rates = np.asarray(search.uniform_rates(k_guard, 1, self.bounds)[0], np.float64)
             kind = "guard-recovery"
             frames, reason = execute(self.real_model, data, rates)
 
         dx, dz = float(data.qpos[0] - before.qpos[0]), float(data.qpos[1] - before.qpos[1])
         pose = data.qpos[:3] + self.offset
         self.cross(frames, before.time)
+        if self.task.reached(float(pose[0])):
+            self.finished, self.real_seconds = True, float(data.time)
         move = {
             "index": len(self.moves), "t": round(float(data.time), 6), "kind": kind,
             "rates": [float(r) for r in rates],
@@ -188,6 +208,9 @@ class Episode:
             "x": float(pose[0]), "z": float(pose[1]), "pitch": float(pose[2]),
             "sector": sector(dx, dz), "stuck": False,
         }
+        if not self.task.default:
+            # The winner's imagined fitness is the task's score, no dx: fidelity leaves the move out.
+            move["imagined_fitness"], move["imagined_dx"] = move["imagined_dx"], None
         if retries:
             move["guard_retries"] = retries
         if kind == "plan" and (self.memory is not None or config.warm_start):
@@ -229,6 +252,12 @@ class Episode:
         config, terrain = self.config, self.terrain
         real_seconds = self.real_seconds if self.finished else float(self.data.time)
         extra = {} if self.memory is None else {"memory": self.memory.to_dict()}
+        # Named where they are not the paper's tumblebot and forward task, so that the records of
+        # runs made before robots and tasks existed read as they were.
+        if not self.robot.shipped or self.robot.name != robots.DEFAULT:
+            extra["robot"] = self.robot.describe()
+        if not self.task.default:
+            extra["task"] = self.task.spec
         if self.interrupted and not self.done:
             extra["interrupted"] = True
         if self.calibrator is not None:
@@ -284,7 +313,8 @@ def run_episode(terrain: Terrain, config: PlanConfig = PlanConfig(),
     on_generation(done, generations): after each generation of a cycle on the cpu backend.
     """
     imagination = imagination or Imagination(terrain, config.imagined_physics, backend_for_run(
-        config.backend, config.population, config.generations, config.max_seconds))
+        config.backend, config.population, config.generations, config.max_seconds),
+        robot=config.robot, task=config.task)
     episode = Episode(terrain, config, imagination, progress, on_move)
     while not episode.done:
         recorded, state = len(episode.moves), world.capture(episode.data)

@@ -171,7 +171,7 @@ def warm_up(imagination: Imagination, config: PlanConfig, prediction: bool = Tru
     state = world.capture(world.start(imagination.model))
     plan_cycle(imagination, state, jax.random.key(0), config.algo, config.generations, config.population)
     if prediction:
-        predict(imagination, state, np.zeros(constants.N_MOTORS))
+        predict(imagination, state, np.zeros(imagination.robot.motor_count))
 
 
 def run_pipelined(terrain: Terrain, config: PlanConfig = PlanConfig(), clock: Clock = FixedLatency(0.0),
@@ -185,12 +185,13 @@ def run_pipelined(terrain: Terrain, config: PlanConfig = PlanConfig(), clock: Cl
     late moves and seconds, the holds and the discarded plans. stop: as run_episode's (a move
     stopped half-made is dropped with its hold; the plan under way is discarded)."""
     imagination = imagination or Imagination(terrain, config.imagined_physics, backend_for_run(
-        config.backend, config.population, config.generations, config.max_seconds))
+        config.backend, config.population, config.generations, config.max_seconds),
+        robot=config.robot, task=config.task)
     if isinstance(clock, WallClock):
         warm_up(imagination, config)
     episode = Episode(terrain, config, imagination, progress, on_move)
     holds, discarded, discarded_wall = [], 0, 0.0
-    last_rates = np.zeros(constants.N_MOTORS)  # standing still on the start line
+    last_rates = np.zeros(episode.robot.motor_count)  # standing still on the start line
     pending = None
     while not episode.done:
         recorded, state, held = len(episode.moves), world.capture(episode.data), len(holds)

@@ -4,12 +4,15 @@ PSO (Algorithm 3), behind one protocol.
 Each factory returns a `Search` of pure, jit-able functions over a small pytree state, key first:
 
     state = search.init(key, population)          # once per planning cycle
-    rates, state = search.ask(key, state)         # (p, 4) rates for the next generation
+    rates, state = search.ask(key, state)         # (p, nu) rates for the next generation
     state = search.tell(key, rates, fitness, state)
 
 `state.best_rates` / `state.best_fitness` hold the fittest candidate seen in this planning cycle: the
 winner the real robot executes. Fitness is never carried from one planning cycle to the next (it
 would be stale once the real robot has moved), so `init` starts each cycle afresh.
+
+Rates lie within the robot's Bounds (its actuators' ctrlrange, robot.py): the tumblebot's four
+motors in [-6, 6] rad/s by default.
 """
 
 from __future__ import annotations
@@ -19,9 +22,12 @@ from typing import Any, Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from mjx_imagine.constants import N_MOTORS, RATE_LIMIT
+from mjx_imagine.robot import Bounds
 
 RR = 0.1  # probability that a robot is re-initialised with fresh random rates (DE and PSO)
+
+
+TUMBLEBOT = Bounds()  # the tumblebot's four motors in [-6, 6] rad/s
 
 
 class Search(NamedTuple):
@@ -30,9 +36,10 @@ class Search(NamedTuple):
     tell: Callable[..., Any]
 
 
-def uniform_rates(key, population: int):
-    """(p, 4) rates uniform in [-6, 6]."""
-    return jax.random.uniform(key, (population, N_MOTORS), minval=-RATE_LIMIT, maxval=RATE_LIMIT)
+def uniform_rates(key, population: int, bounds: Bounds = TUMBLEBOT):
+    """(p, motors) rates uniform within the bounds ([-6, 6] for the tumblebot)."""
+    low, high = bounds.arrays()
+    return jax.random.uniform(key, (population, bounds.motors), minval=low, maxval=high)
 
 
 def _best(rates, fitness, best_rates, best_fitness):
@@ -52,20 +59,20 @@ class RandomState(NamedTuple):
     generation: jax.Array  # () generations told so far
 
 
-def _init_state(key, population: int):
-    return uniform_rates(key, population), jnp.zeros(N_MOTORS), jnp.array(-jnp.inf), jnp.array(0)
+def _init_state(key, population: int, bounds: Bounds):
+    return uniform_rates(key, population, bounds), jnp.zeros(bounds.motors), jnp.array(-jnp.inf), jnp.array(0)
 
 
-def random_search() -> Search:
+def random_search(bounds: Bounds = TUMBLEBOT) -> Search:
     """Every generation draws p fresh uniform rate vectors; the best over all generations wins."""
 
     def init(key, population: int) -> RandomState:
-        return RandomState(*_init_state(key, population))
+        return RandomState(*_init_state(key, population, bounds))
 
     def ask(key, state: RandomState):
         # The first generation is init's draw (so seeded candidates are imagined), later ones fresh.
         rates = jnp.where(state.generation == 0, state.population,
-                          uniform_rates(key, state.population.shape[0]))
+                          uniform_rates(key, state.population.shape[0], bounds))
         return rates, state._replace(population=rates)
 
     def tell(key, rates, fitness, state: RandomState) -> RandomState:
@@ -102,12 +109,12 @@ def _partners(key, population: int):
     return (jnp.arange(p)[:, None] + offsets) % p
 
 
-def differential_evolution(rr: float = RR, cr: float = 0.3, beta: float = 2.0,
+def differential_evolution(bounds: Bounds = TUMBLEBOT, rr: float = RR, cr: float = 0.3, beta: float = 2.0,
                            r_beta: float = 1.0 / 40.0) -> Search:
     """The paper's modified DE, one synchronous step per generation, vectorised over the robots."""
 
     def init(key, population: int) -> DEState:
-        rates, best_rates, best_fitness, gen = _init_state(key, population)
+        rates, best_rates, best_fitness, gen = _init_state(key, population, bounds)
         return DEState(rates, jnp.full(population, -jnp.inf), best_rates, best_fitness, gen)
 
     def ask(key, state: DEState):
@@ -128,13 +135,13 @@ def differential_evolution(rr: float = RR, cr: float = 0.3, beta: float = 2.0,
         r1, r2, r3 = pop[r[:, 0]], pop[r[:, 1]], pop[r[:, 2]]
         trial = r1 + jnp.round(beta_v[:, None] * (r2 - r3))
         crossed = jax.random.uniform(k_cross, (p,)) <= cr
-        in_bounds = jnp.all(jnp.abs(trial) <= RATE_LIMIT, axis=1)
-        # Step 9: a trial that leaves [-6, 6] is dropped and r_p kept.
+        in_bounds = bounds.inside(trial)
+        # Step 9: a trial that leaves [-6, 6] (the robot's bounds) is dropped and r_p kept.
         evolved = jnp.where((crossed & in_bounds)[:, None], trial, pop)
         # Step 7 as printed ("random(0,1) > rr") would randomise 90% of robots; the text says 10%,
         # so a robot is re-initialised when random(0,1) < rr.
         reset = jax.random.uniform(k_reset, (p,)) < rr
-        new = jnp.where(reset[:, None], uniform_rates(k_rand, p), evolved)
+        new = jnp.where(reset[:, None], uniform_rates(k_rand, p, bounds), evolved)
         # Elitism: the fittest robot I_F keeps its rates unchanged.
         new = new.at[fittest].set(pop[fittest])
         return new, state._replace(population=new)
@@ -161,13 +168,16 @@ class PSOState(NamedTuple):
     generation: jax.Array
 
 
-def particle_swarm(rr: float = RR, c1: float = 1.0, c2: float = 2.0,
-                   max_velocity: float = RATE_LIMIT) -> Search:
+def particle_swarm(bounds: Bounds = TUMBLEBOT, rr: float = RR, c1: float = 1.0, c2: float = 2.0,
+                   max_velocity: float | None = None) -> Search:
     """The paper's modified PSO. Velocities are clamped to [-max_velocity, max_velocity] (the paper
-    clamps without a value; half the rate range lets a particle cross it in two generations)."""
+    clamps without a value; half the rate range, the default, lets a particle cross it in two
+    generations)."""
+    if max_velocity is None:
+        max_velocity = bounds.half_range
 
     def init(key, population: int) -> PSOState:
-        rates, best_rates, best_fitness, gen = _init_state(key, population)
+        rates, best_rates, best_fitness, gen = _init_state(key, population, bounds)
         zeros = jnp.zeros_like(rates)
         # Personal best fitness starts at -inf, so the first evaluation always becomes b_p.
         return PSOState(rates, jnp.full(population, -jnp.inf), zeros, zeros,
@@ -185,11 +195,11 @@ def particle_swarm(rr: float = RR, c1: float = 1.0, c2: float = 2.0,
         C = c1 * jax.random.uniform(k1, (p, 1)) * (s.personal_best - s.population)
         S = c2 * jax.random.uniform(k2, (p, 1)) * (r_F - s.population)
         v = jnp.clip(s.velocity + C + S, -max_velocity, max_velocity)
-        moved = jnp.clip(s.population + v, -RATE_LIMIT, RATE_LIMIT)
+        moved = bounds.clip(s.population + v)
         # As in DE, the text's 10% (not the printed "> rr", 90%) of robots are re-initialised.
         reset = jax.random.uniform(k_reset, (p,)) < rr
         keep = reset[:, None]
-        rates = jnp.where(keep, uniform_rates(k_rand, p), moved)
+        rates = jnp.where(keep, uniform_rates(k_rand, p, bounds), moved)
         velocity = jnp.where(keep, s.velocity, v)
         # I_F is skipped by Step 4: its rates and velocity stay as they are.
         rates = rates.at[fittest].set(s.population[fittest])
@@ -208,10 +218,10 @@ def particle_swarm(rr: float = RR, c1: float = 1.0, c2: float = 2.0,
     return Search(init, ask, tell)
 
 
-def seed(state, seeds, mask):
+def seed(state, seeds, mask, bounds: Bounds = TUMBLEBOT):
     """Puts known rate vectors into the first generation: rows where mask (p,) is true take seeds
-    (p, 4). Fixed shapes, so seeding never recompiles a jitted planning cycle."""
-    seeded = jnp.where(mask[:, None], jnp.clip(seeds, -RATE_LIMIT, RATE_LIMIT), state.population)
+    (p, motors). Fixed shapes, so seeding never recompiles a jitted planning cycle."""
+    seeded = jnp.where(mask[:, None], bounds.clip(seeds), state.population)
     return state._replace(population=seeded.astype(state.population.dtype))
 
 
@@ -222,7 +232,8 @@ SEARCHES: dict[str, Callable[[], Search]] = {
 }
 
 
-def make(name: str) -> Search:
+def make(name: str, bounds: Bounds = TUMBLEBOT) -> Search:
+    """The search `name` over rates within `bounds`."""
     if name not in SEARCHES:
         raise ValueError(f"unknown algo {name!r} (choose from {', '.join(SEARCHES)})")
-    return SEARCHES[name]()
+    return SEARCHES[name](bounds)
