@@ -223,6 +223,9 @@ class Robot:
     low: tuple[float, ...]  # each motor's lowest rate (its ctrlrange, else -RATE_LIMIT)
     high: tuple[float, ...]  # its highest
     reach: float  # m: how far from the chassis origin the robot's geoms can reach, rounded up
+    # The mjx backend's contact caps for this robot (caps_for): (max_geom_pairs, max_contact_points,
+    # pair_caps).
+    caps: tuple = ()
 
     @property
     def motor_count(self) -> int:
@@ -240,6 +243,42 @@ class Robot:
     def describe(self) -> str:
         """The robot as run.json and sweep.json name it: a shipped robot's name, else its path."""
         return self.name if self.shipped else self.path
+
+
+# The tumblebot's caps (config.IMAGINED, results/tuning/cpu-pair-caps) per robot geom, so that
+# another robot's come from its own geoms: 4 obstacle boxes each for a root geom (the chassis lying
+# across a step), 2 for every other geom (a limb between two boxes), 4 nearest pairs per group and
+# 2 contacts for each geom off the root, and never fewer than the tumblebot's 16 and 8.
+ROOT_BOXES, LIMB_BOXES, PAIRS_PER_LIMB, CONTACTS_PER_LIMB = 4, 2, 4, 2
+MIN_GEOM_PAIRS, MIN_CONTACTS = 16, 8
+
+
+def caps_for(m: mujoco.MjModel, root: int) -> tuple:
+    """(max_geom_pairs, max_contact_points, pair_caps) for the robot's colliding geoms (the
+    tumblebot's: 16, 8, (("box-box", 4), ("capsule-box", 8)), config.IMAGINED's)."""
+    per_type, limbs = {}, 0
+    for g in range(m.ngeom):
+        b = m.geom_bodyid[g]
+        if not b or not (m.geom_contype[g] or m.geom_conaffinity[g]):
+            continue
+        kind = ROBOT_GEOMS[int(m.geom_type[g])]
+        per_type[kind] = per_type.get(kind, 0) + (ROOT_BOXES if b == root else LIMB_BOXES)
+        limbs += int(b != root)
+    pair_caps = tuple(sorted((f"{kind}-box" if kind != "box" else "box-box", n) for kind, n in per_type.items()))
+    return (max(MIN_GEOM_PAIRS, PAIRS_PER_LIMB * limbs), max(MIN_CONTACTS, CONTACTS_PER_LIMB * limbs), pair_caps)
+
+
+def fit_caps(physics, robot: Robot):
+    """physics (config.Physics) with the mjx backend's contact caps made the robot's own, where they
+    are the defaults (config.IMAGINED's, the tumblebot's); caps set by hand are kept. The tumblebot
+    gets back physics unchanged."""
+    from mjx_imagine.config import IMAGINED
+
+    mine = (physics.max_geom_pairs, physics.max_contact_points, physics.pair_caps)
+    if mine != (IMAGINED.max_geom_pairs, IMAGINED.max_contact_points, IMAGINED.pair_caps) or mine == robot.caps:
+        return physics
+    pairs, contacts, pair_caps = robot.caps
+    return dataclasses.replace(physics, max_geom_pairs=pairs, max_contact_points=contacts, pair_caps=pair_caps)
 
 
 def _reach(m: mujoco.MjModel, root: int) -> float:
@@ -309,4 +348,4 @@ def _load(path: str, name: str | None) -> Robot:
         high.append(float(hi))
     return Robot(name or pathlib.Path(path).stem, path, _name(model, mujoco.mjtObj.mjOBJ_BODY, root),
                  tuple(_name(model, mujoco.mjtObj.mjOBJ_ACTUATOR, a) for a in range(model.nu)),
-                 tuple(low), tuple(high), _reach(model, root))
+                 tuple(low), tuple(high), _reach(model, root), caps_for(model, root))

@@ -3,6 +3,7 @@
     python -m mjx_imagine.plan --terrain spheres
     python -m mjx_imagine.plan --terrain terrains/rectangles.json --algo de -g 30 -p 5 --out runs/x
     python -m mjx_imagine.plan --terrain spheres --realtime [--time-scale S | --latency L]
+    python -m mjx_imagine.plan --terrain spheres --robot crawler --task reach:5
 
 With --realtime the world does not wait while the robot plans (planning/realtime.py). Writes
 DIR/run.json and, with --video, an animation of the real robot with its imagined population. With
@@ -27,6 +28,7 @@ import threading
 import time
 
 from mjx_imagine import cli, constants, resources
+from mjx_imagine import task as tasks
 from mjx_imagine import terrain as terrains
 from mjx_imagine.cli import cache, interrupt
 from mjx_imagine.cli.run_folder import RunFolder, safe_name
@@ -125,6 +127,32 @@ def clock_from(args):
     return realtime.WallClock(1.0 if args.time_scale is None else args.time_scale)
 
 
+def robot_arguments(parser) -> None:
+    """--robot and --task, for every command that plans (docs/robots.md)."""
+    from mjx_imagine import robot as robots  # MuJoCo, but not JAX: --help stays quick
+
+    parser.add_argument("--robot", default=robots.DEFAULT, metavar="NAME|FILE",
+                        help=f"the robot: a shipped one ({', '.join(robots.available())}) or a planar "
+                             f"MJCF file within the robot contract, docs/robots.md (default {robots.DEFAULT})")
+    parser.add_argument("--task", default="forward", metavar="TASK",
+                        help="what a move's fitness is: forward (progress in +x), reach:X (get to "
+                             "x = X m and stay: the run ends there) or effort[:W] (progress less W "
+                             f"times the sum of squared rates, default W {tasks.EFFORT_WEIGHT:g}) "
+                             "(default forward)")
+
+
+def check_robot(args, length: float | None = None):
+    """(robot, task) from --robot and --task; raises InputError naming the first problem (a
+    reach task's X beyond a course of `length` m among them)."""
+    from mjx_imagine import robot as robots
+
+    robot = robots.resolve(args.robot)
+    task = tasks.parse(args.task)
+    if length is not None:
+        tasks.check_course(task, length)
+    return robot, task
+
+
 def build_parser():
     shipped = terrains.available()
     epilog = "\n".join([
@@ -178,6 +206,7 @@ def build_parser():
     m.add_argument("--warm-start", action="store_true",
                    help="seed each planning cycle with the previous winner (DE/PSO: its population; "
                         "default off)")
+    robot_arguments(p)
     physics_arguments(p)
     realtime_arguments(p)
     return p
@@ -232,6 +261,9 @@ def plan(args, stop: interrupt.Interrupt) -> int:
         from mjx_imagine.imagination import imagine
 
         t = terrains.resolve(args.terrain)
+        robot, task = check_robot(args, t.length)
+        if robot.name != "tumblebot" and (args.memory or args.memory_file or args.calibrate):
+            raise InputError("--memory, --memory-file and --calibrate are the tumblebot's: give them without --robot")
         real, imagined = physics_from(args)
         check_memory(args)  # a malformed memory file exits 2 here, before anything is written
         cli.check_jax_platforms()
@@ -239,13 +271,19 @@ def plan(args, stop: interrupt.Interrupt) -> int:
         # fused without warp-lang exit 2 here.
         backend = imagine.backend_for_run(args.backend, args.population, args.generations,
                                           args.max_seconds, cached=cache.holds_programs())
+        if backend == "fused":  # a course or robot outside its planar subset: refused here, in one line
+            from mjx_imagine import world
+            from mjx_imagine.imagination import fused
+
+            fused.check(world.imagination_model(t, imagined, robot))
         clock = clock_from(args)
         config = PlanConfig(
             algo=args.algo, generations=args.generations, population=args.population,
             seed=args.seed, backend=args.backend, max_seconds=args.max_seconds,
             real_physics=real, imagined_physics=imagined,
             reverse_and_repeat=args.reverse_and_repeat, memory=args.memory or 0,
-            memory_file=args.memory_file, warm_start=args.warm_start, calibrate=args.calibrate)
+            memory_file=args.memory_file, warm_start=args.warm_start, calibrate=args.calibrate,
+            robot=args.robot, task=task.spec)
         need = resources.check_request(
             backend, config.population, config.generations, max_seconds=config.max_seconds,
             steps=imagined.steps_per_frame * constants.FRAME_RATE)
@@ -317,8 +355,10 @@ def run(args, stop: interrupt.Interrupt, say, t, config, backend: str, clock, ne
     from mjx_imagine.physics import guards
     from mjx_imagine.planning.episode import stderr_progress
 
-    im = imagine.Imagination(t, config.imagined_physics, backend)
-    say(f"planning on {t.name or t.kind} (L_x = {t.length} m) with {config.algo}, "
+    im = imagine.Imagination(t, config.imagined_physics, backend, robot=config.robot, task=config.task)
+    who = "" if config.robot == "tumblebot" and config.task == "forward" else \
+        f"the {im.robot.name} ({im.robot.motor_count} motors, task {im.task.spec}) "
+    say(f"planning {who}on {t.name or t.kind} (L_x = {t.length} m) with {config.algo}, "
         f"g = {config.generations}, p = {config.population}, backend {im.backend} on {im.device}")
     if need.seconds_min > LONG_FIRST_MOVE:
         say(f"{need.work} is a large request: {need.describe()}")
@@ -334,8 +374,8 @@ def run(args, stop: interrupt.Interrupt, say, t, config, backend: str, clock, ne
 
         # A windowed imagination moves its obstacle slots every cycle, while the recorder draws at
         # the end: draw the imagination from the whole course's replica instead.
-        drawn = im.model if im.window is None else world.imagination_model(t, config.imagined_physics)
-        recorder = VideoRecorder(world.real_world(t, config.real_physics), drawn, folder.work,
+        drawn = im.model if im.window is None else world.imagination_model(t, config.imagined_physics, im.robot)
+        recorder = VideoRecorder(world.real_world(t, config.real_physics, robot=im.robot), drawn, folder.work,
                                  every=args.video_every, progress=not args.quiet)
         on_move = lambda move, frames, ghosts, fittest: recorder.add_move(  # noqa: E731
             frames, ghosts, fittest, t0=move["t"] - 1.0)

@@ -45,6 +45,15 @@ def warp_device():
     return wp.get_device("cuda:0" if wp.is_cuda_available() else "cpu")
 
 
+
+def check(model: mujoco.MjModel) -> None:
+    """Raises InputError when the fused backend cannot run `model` (one line naming why), before
+    any Warp work: what a command checks before it writes anything."""
+    try:
+        fmodel.read(model)
+    except fmodel.NotPlanar as e:
+        raise InputError(f"the fused backend cannot run this model: {e}") from None
+
 class Fused:
     """One imagination's fused kernel and its run-time data (world geoms, pair parameters, options)."""
 

@@ -144,7 +144,8 @@ class Imagination:
         self.warp_contacts, self.warp_njmax = warp_contacts, warp_njmax
         self.terrain = terrain
         self.robot = robots.resolve(robot)
-        self.physics = physics
+        physics = robots.fit_caps(physics, self.robot)  # the mjx backend's caps: the robot's own
+        self.physics = robots.fit_caps(physics, self.robot)
         self.backend = resolve_backend(backend)
         if window == "auto":
             window = windowing.half_width_for(self.robot.reach) if self.backend == "mjx" else None
@@ -296,7 +297,7 @@ class Imagination:
                 self.reput()
             elif self.backend == "fused":
                 self.fused.refresh(self.model)
-        self.physics = physics
+        self.physics = robots.fit_caps(physics, self.robot)
 
     def ensure_fluid(self) -> None:
         """An mjx imagination that can be given a viscosity later without recompiling again."""

@@ -291,7 +291,7 @@ class Episode:
             "reverse_and_repeat": config.reverse_and_repeat,
             "max_seconds": config.max_seconds,
             "physics": {"real": describe(config.real_physics),
-                        "imagined": describe(config.imagined_physics)},
+                        "imagined": describe(robots.fit_caps(config.imagined_physics, self.robot))},
             "pixels_per_metre": constants.PIXELS_PER_METRE,
             "fidelity": fidelity(self.moves),
             "moves": self.moves,
