@@ -4,13 +4,17 @@
     python -m mjx_imagine.trials --configs 30x5,2x30 --terrains flat,spheres --algos random,de \\
         --trials 3 --out runs/small
     python -m mjx_imagine.trials report runs/small                  # tables, tests, figures again
+    python -m mjx_imagine.trials --robot crawler --terrains flat,runs/my-course.json --out runs/c
 
 A run is one (config g x p, terrain, trial, search). The grid is configs x terrains x trials x algos;
 the default is the paper's: 4x5, 30x5, 2x30, 30x30 on flat, rectangles, spheres, alternator with
 random, de and pso, 10 trials. Trial i has seed `--seed + i`: its terrain of each kind is generated
 once from that seed, saved as OUT/terrains/<kind>-<seed>.json, and every search and config of the
 trial loads that same file (the paper's save-and-reload). The planner's seed is the trial's seed too,
-so the searches of a trial start from the same PRNG key.
+so the searches of a trial start from the same PRNG key. A course file among --terrains is copied
+once into OUT/terrains/ under its label (its file's stem) and is the same course for every trial:
+only the planner's seed changes. --robot and --task (as plan's) hold for every run; sweep.json
+names them where they are not the tumblebot and forward, and a resumed sweep refuses others.
 
 OUT holds:
   sweep.json      the grid definition; resuming with different grid flags is refused (exit 2),
@@ -127,10 +131,10 @@ def build_parser():
     default_configs = ",".join(f"{g}x{q}" for g, q in grid.PAPER_CONFIGS)
     p.add_argument("--configs", type=_flag(grid.parse_configs), default=grid.PAPER_CONFIGS,
                    help=f"generations x population pairs GxP (default {default_configs})")
-    p.add_argument("--terrains", type=_names(terrain.KINDS, "terrain kind"),
-                   default=grid.PAPER_TERRAINS,
-                   help=f"terrain kinds (default {','.join(grid.PAPER_TERRAINS)}; "
-                        f"choose from {','.join(terrain.KINDS)})")
+    p.add_argument("--terrains", type=_terrain_names, default=grid.PAPER_TERRAINS,
+                   help=f"terrain kinds and course files, comma-separated (default "
+                        f"{','.join(grid.PAPER_TERRAINS)}; kinds: {','.join(terrain.KINDS)}; a file "
+                        f"is the same course in every trial)")
     p.add_argument("--algos", type=_names(ALGOS, "algo"), default=grid.PAPER_ALGOS,
                    help=f"searches (default {','.join(grid.PAPER_ALGOS)})")
     p.add_argument("--trials", type=cli.positive_int, default=grid.PAPER_TRIALS,
@@ -167,8 +171,19 @@ def build_parser():
                        help="where each run's full per-move record goes (default OUT/runs)")
     moves.add_argument("--no-moves", action="store_true", help="keep no per-move records")
     p.add_argument("--no-report", action="store_true", help="skip the report at the end")
+    plan.robot_arguments(p)
     plan.physics_arguments(p)
     return p
+
+
+def _terrain_names(text):
+    """--terrains: names without repeats (kinds or course files, checked in sweep_from)."""
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    if not names:
+        raise argparse.ArgumentTypeError(f"{text!r} names no terrain")
+    if len(set(names)) != len(names):
+        raise argparse.ArgumentTypeError(f"{text!r} repeats a terrain")
+    return names
 
 
 def build_report_parser():
@@ -184,9 +199,11 @@ def sweep_from(args) -> grid.Sweep:
 
     real, imagined = plan.physics_from(args)
     cli.check_seeds(args.seed, args.trials)
-    return grid.Sweep(args.configs, args.terrains, args.algos, args.trials, args.seed, args.length,
+    labels, courses = grid.course_labels(args.terrains)
+    robot, task = plan.check_robot(args)
+    return grid.Sweep(args.configs, labels, args.algos, args.trials, args.seed, args.length,
                       args.backend, args.max_seconds, args.memory, args.warm_start, real,
-                      imagined).check()
+                      imagined, args.robot, task.spec, courses).check()
 
 
 LONG_SECONDS = 600  # a sweep that may take longer says how long at its start

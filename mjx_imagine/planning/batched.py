@@ -38,6 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjx_imagine import constants
+from mjx_imagine import robot as robots
 from mjx_imagine.config import PlanConfig, StepOptions
 from mjx_imagine.imagination import kernel
 from mjx_imagine.imagination import window as windowing
@@ -45,6 +46,8 @@ from mjx_imagine.imagination.imagine import Imagination
 from mjx_imagine.planning import search
 from mjx_imagine.planning.cycle import Cycle, cycle_keys, seed_arrays
 from mjx_imagine.planning.episode import Episode, Request
+from mjx_imagine.robot import Bounds
+from mjx_imagine.task import FORWARD, Task
 from mjx_imagine.terrain import Terrain
 
 WINDOW_FIELDS = ("geom_pos", "geom_size", "geom_rbound", "geom_aabb")
@@ -75,7 +78,7 @@ class Cycles(NamedTuple):
     keys: jax.Array  # (E, g, ...) key data of each generation's key
     generation: jax.Array  # (E,) generations done in this cycle; g between cycles
     history: jax.Array  # (E, g) best fitness after each generation
-    first_rates: jax.Array  # (E, p, 4) the first generation (seeded candidates included)
+    first_rates: jax.Array  # (E, p, nu) the first generation (seeded candidates included)
     first_fitness: jax.Array  # (E, p)
 
 
@@ -84,7 +87,7 @@ class Begin(NamedTuple):
 
     starting: jax.Array  # (E,) bool
     key: jax.Array  # (E, ...) key data of the episode's planning key
-    seeds: jax.Array  # (E, p, 4)
+    seeds: jax.Array  # (E, p, nu)
     mask: jax.Array  # (E, p)
 
 
@@ -101,28 +104,28 @@ def _key_shape():
     return jax.random.key_data(jax.random.key(0)).shape
 
 
-@functools.partial(jax.jit, static_argnames="spec")
-def idle(spec: tuple[Cohort, ...]) -> tuple[Cycles, ...]:
+@functools.partial(jax.jit, static_argnames=("spec", "bounds"))
+def idle(spec: tuple[Cohort, ...], bounds: Bounds = search.TUMBLEBOT) -> tuple[Cycles, ...]:
     """Every cohort between cycles (generation = g), with the dtypes `generation` keeps."""
     out = []
     for c in spec:
-        s = search.make(c.algo)
+        s = search.make(c.algo, bounds)
         keys = jax.random.split(jax.random.key(0), c.episodes)
         state = jax.vmap(lambda k: s.init(k, c.population))(keys)
         E, g, p = c.episodes, c.generations, c.population
         cycles = Cycles(state, jnp.zeros((E, g) + _key_shape(), jnp.uint32),
                         jnp.full(E, g, jnp.int32), jnp.zeros((E, g), jnp.float32),
-                        jnp.zeros((E, p, constants.N_MOTORS), jnp.float32), jnp.zeros((E, p), jnp.float32))
+                        jnp.zeros((E, p, bounds.motors), jnp.float32), jnp.zeros((E, p), jnp.float32))
         out.append(jax.tree.map(lambda x: jnp.asarray(x, x.dtype), cycles))  # strong dtypes
     return tuple(out)
 
 
-def _begin(s: search.Search, c: Cohort, cycles: Cycles, b: Begin) -> Cycles:
+def _begin(s: search.Search, c: Cohort, cycles: Cycles, b: Begin, bounds: Bounds) -> Cycles:
     """Starts the cycles flagged in b as plan_cycle_mjx does: the same keys, draws and seeds."""
 
     def fresh(key_data, seeds, mask):
         k_init, keys = cycle_keys(jax.random.wrap_key_data(key_data), c.generations)
-        state = search.seed(s.init(k_init, c.population), seeds, mask)
+        state = search.seed(s.init(k_init, c.population), seeds, mask, bounds)
         return state, jax.random.key_data(keys)
 
     state, keys = jax.vmap(fresh)(b.key, b.seeds, b.mask)
@@ -130,51 +133,55 @@ def _begin(s: search.Search, c: Cohort, cycles: Cycles, b: Begin) -> Cycles:
     return _where(b.starting, started, cycles)
 
 
-def _rollout_robots(mx, template, starts, fields, owners, rates, steps_per_frame: int, options):
-    """rates (N, 4) of robots owned by episodes owners (N,): each starts from its episode's state in
+def _rollout_robots(mx, template, starts, fields, owners, rates, steps_per_frame: int, options,
+                    task: Task = FORWARD):
+    """rates (N, nu) of robots owned by episodes owners (N,): each starts from its episode's state in
     its episode's obstacle window. Returns their fitness (N,)."""
 
     def one(owner, rate):
         d0 = template.replace(**{k: v[owner] for k, v in starts.items()})
         m = mx.replace(**{k: v[owner] for k, v in fields.items()})
-        return kernel.rollout(m, d0, rate, steps_per_frame, options).fitness
+        return kernel.rollout(m, d0, rate, steps_per_frame, options, task=task).fitness
 
     return jax.vmap(one)(owners, rates)
 
 
-@functools.partial(jax.jit, static_argnames=("spec", "steps_per_frame", "options", "sharding"))
+@functools.partial(jax.jit, static_argnames=("spec", "steps_per_frame", "options", "sharding", "bounds",
+                                             "task"))
 def generation(mx, template, cycles, begins, starts, fields, robots, owners,
-               spec: tuple[Cohort, ...], steps_per_frame: int, options: StepOptions, sharding=None):
+               spec: tuple[Cohort, ...], steps_per_frame: int, options: StepOptions, sharding=None,
+               bounds: Bounds = search.TUMBLEBOT, task: Task = FORWARD):
     """One generation of every cycle in progress (after starting those flagged in begins).
 
     cycles, begins: one per cohort; starts, fields: each episode's start state and obstacle window
     (leading axis: every episode, cohort after cohort); robots (N,): indices into the axis of every
     robot (cohort after cohort, episode after episode), padded with that axis's length; owners (N,):
-    their episodes. Returns the cycles after this generation."""
-    searches = [search.make(c.algo) for c in spec]
+    their episodes; bounds, task: the robot's rates and the fitness. Returns the cycles after this
+    generation."""
+    searches = [search.make(c.algo, bounds) for c in spec]
     asked, rates = [], []
     for s, c, cyc, b in zip(searches, spec, cycles, begins):
-        cyc = _begin(s, c, cyc, b)
+        cyc = _begin(s, c, cyc, b, bounds)
         g = jnp.minimum(cyc.generation, c.generations - 1)
         key = jax.random.wrap_key_data(cyc.keys[jnp.arange(c.episodes), g])
         split = jax.vmap(jax.random.split)(key)
         k_ask, k_tell = split[:, 0], split[:, 1]
         r, state = jax.vmap(s.ask)(k_ask, cyc.search)
         asked.append((cyc, state, k_tell, g))
-        rates.append(r.reshape(-1, constants.N_MOTORS))
+        rates.append(r.reshape(-1, bounds.motors))
     rates = jnp.concatenate(rates)
     total = rates.shape[0]
     mine = rates.at[robots].get(mode="fill", fill_value=0.0)
     if sharding is not None:
         mine, owners = (jax.lax.with_sharding_constraint(a, sharding) for a in (mine, owners))
-    fitness = _rollout_robots(mx, template, starts, fields, owners, mine, steps_per_frame, options)
+    fitness = _rollout_robots(mx, template, starts, fields, owners, mine, steps_per_frame, options, task)
     fitness = jnp.full(total, constants.WORST_FITNESS, fitness.dtype).at[robots].set(fitness, mode="drop")
 
     out, offset = [], 0
     for s, c, (cyc, state, k_tell, g) in zip(searches, spec, asked):
         n = c.episodes * c.population
         f = fitness[offset:offset + n].reshape(c.episodes, c.population)
-        r = rates[offset:offset + n].reshape(c.episodes, c.population, constants.N_MOTORS)
+        r = rates[offset:offset + n].reshape(c.episodes, c.population, bounds.motors)
         offset += n
         active = cyc.generation < c.generations
         told = jax.vmap(s.tell)(k_tell, r, f, state)
@@ -289,7 +296,7 @@ def _ahead() -> bool:
 
 
 def _group_key(config: PlanConfig):
-    return config.imagined_physics  # one model, so one robot axis
+    return config.imagined_physics, config.robot, config.task  # one model and fitness: one robot axis
 
 
 def run_batched(jobs: list[tuple[Terrain, PlanConfig]],
@@ -343,12 +350,14 @@ def _run_group(jobs, progress, devices, floor, ahead, on_compile, admit_robots):
 
 
 def _run_stacked(jobs, progress, devices, floor, movers, ahead, on_compile, admit_robots):
-    slots = [windowing.slots_for(t) for t, _ in jobs]
-    slots = (max(s[0] for s in slots), max(s[1] for s in slots))
+    config = jobs[0][1]
+    robot = robots.resolve(config.robot)
+    half_width = windowing.half_width_for(robot.reach)
+    slots = windowing.merge_slots(*(windowing.slots_for(t, half_width) for t, _ in jobs))
     # One imagination (model, template, sharding) for the whole group; each episode its window.
-    im = Imagination(jobs[0][0], jobs[0][1].imagined_physics, "mjx", devices=devices,
-                             window=windowing.HALF_WIDTH, slots=slots)
-    windows = [windowing.Window(t, im.model, windowing.HALF_WIDTH) for t, _ in jobs]
+    im = Imagination(jobs[0][0], config.imagined_physics, "mjx", devices=devices,
+                     window=half_width, slots=slots, robot=robot, task=config.task)
+    windows = [windowing.Window(t, im.model, half_width) for t, _ in jobs]
     episodes = [Episode(t, c) for t, c in jobs]
     stack = _Stack(jobs, im, floor, ahead, on_compile)
     budget = None if admit_robots is None else admit_robots * im.devices
@@ -446,7 +455,7 @@ class _Stack:
         self.fields = {k: np.repeat(np.asarray(getattr(im.model, k), np.float32)[None], n, 0)
                        for k in WINDOW_FIELDS}
         # Placed where the model is, as generation's results are: the same signature every call.
-        self.cycles = jax.device_put(idle(self.spec), im.mx.geom_pos.sharding)
+        self.cycles = jax.device_put(idle(self.spec, im.bounds), im.mx.geom_pos.sharding)
         self._clear()
         self.live = self.axis = 0
         self._inputs = None
@@ -466,12 +475,12 @@ class _Stack:
         axis = im.place((np.zeros(size, np.int32), np.zeros(size, np.int32)))
         return generation.lower(im.mx, im.template, *self._inputs, *axis, spec=self.spec,
                                 steps_per_frame=im.steps_per_frame, options=im.options,
-                                sharding=im.sharding).compile()
+                                sharding=im.sharding, bounds=im.bounds, task=im.task).compile()
 
     def _clear(self):
         self.begins = [Begin(np.zeros(c.episodes, bool),
                              np.zeros((c.episodes,) + _key_shape(), np.uint32),
-                             np.zeros((c.episodes, c.population, constants.N_MOTORS), np.float32),
+                             np.zeros((c.episodes, c.population, self.im.bounds.motors), np.float32),
                              np.zeros((c.episodes, c.population), bool)) for c in self.spec]
 
     def start(self, i: int, request: Request, window: dict) -> None:
@@ -482,7 +491,7 @@ class _Stack:
             self.starts[name][k] = getattr(request.state, name)
         for name, value in window.items():
             self.fields[name][k] = value
-        seeds, mask = seed_arrays(request.seeds, cohort.population)
+        seeds, mask = seed_arrays(request.seeds, cohort.population, self.im.bounds.motors)
         b.starting[e] = True
         b.key[e] = np.asarray(jax.random.key_data(request.key))
         b.seeds[e], b.mask[e] = np.asarray(seeds), np.asarray(mask)

@@ -14,7 +14,7 @@ import time
 import traceback
 
 from mjx_imagine.io import write_json
-from mjx_imagine.studies.trials.grid import FORMAT, Run, Sweep, terrain_path
+from mjx_imagine.studies.trials.grid import FORMAT, Run, Sweep
 
 
 def threads_per_run(workers: int, runs: int) -> int:
@@ -28,7 +28,7 @@ def make_tasks(out: pathlib.Path, sweep: Sweep, todo: list[Run], moves_dir: path
     with the part of its trials.jsonl row known before it runs."""
     tasks = []
     for r in todo:
-        tpath = terrain_path(out, r.terrain, sweep.terrain_seed(r.trial))
+        tpath = sweep.course_path(out, r.terrain, r.trial)
         moves_path = None if moves_dir is None else moves_dir / f"{r.stem}.json"
         moves_ref = None
         if moves_path is not None:
@@ -59,7 +59,8 @@ def episode(task: dict, terrain_file: bytes) -> tuple[dict, dict]:
     row["terrain_sha256"] = hashlib.sha256(terrain_file).hexdigest()  # the file this run loads
     t = terrain.loads(terrain_file, task["terrain_path"])
     config = task["config"]
-    im = imagine.Imagination(t, config.imagined_physics, config.backend, nthread=task["threads"])
+    im = imagine.Imagination(t, config.imagined_physics, config.backend, nthread=task["threads"],
+                             robot=config.robot, task=config.task)
     try:
         rec = run_episode(t, config, imagination=im)
     finally:

@@ -1,9 +1,14 @@
 """The grid of trials: the paper's constants, one run (Run), the sweep's definition (Sweep), and the
-trials' terrain files, each generated once and loaded by every run of its trial."""
+trials' terrain files, each generated once and loaded by every run of its trial.
+
+A course file among the terrains (--terrains flat,my-course.json) is copied once into the sweep's
+terrains/ under its label (the file's stem) and is the same course for every trial: only the
+planner's seed changes from trial to trial."""
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import pathlib
 
 from mjx_imagine.config import describe
@@ -108,14 +113,32 @@ class Sweep:
     warm_start: bool
     real_physics: object
     imagined_physics: object
+    robot: str = "tumblebot"  # a shipped robot's name or a robot file
+    task: str = "forward"  # task.py's spec
+    courses: tuple[tuple[str, str], ...] = ()  # (label among terrains, course file) of each file given
+
+    @property
+    def course_files(self) -> dict[str, str]:
+        return dict(self.courses)
 
     def check(self) -> Sweep:
         """Raises InputError naming the first setting no run could use; returns the sweep."""
+        from mjx_imagine import robot as robots
+        from mjx_imagine import task as tasks
         from mjx_imagine import terrain
 
-        if self.length is not None:
-            for kind in self.terrains:
+        files = self.course_files
+        robot = robots.resolve(self.robot)
+        task = tasks.parse(self.task)
+        if self.memory and robot.name != robots.DEFAULT:
+            raise InputError("--memory is the tumblebot's: give it without --robot")
+        for kind in self.terrains:
+            if kind in files:
+                tasks.check_course(task, terrain.load(files[kind]).length)
+                continue
+            if self.length is not None:
                 terrain.check_length(kind, self.length, what="--length: ")
+            tasks.check_course(task, 8.0 if self.length is None else self.length)
         for g, p in self.configs:
             for algo in self.algos:
                 try:
@@ -125,9 +148,21 @@ class Sweep:
         return self
 
     def definition(self) -> dict:
-        """What sweep.json stores: the grid and everything that changes a run's outcome."""
+        """What sweep.json stores: the grid and everything that changes a run's outcome. The robot,
+        task and course files only where given, so that earlier sweeps resume as they were."""
+        from mjx_imagine import robot as robots
+        from mjx_imagine import terrain
 
-        return {
+        extra = {}
+        robot = robots.resolve(self.robot)
+        if robot.describe() != robots.DEFAULT:
+            extra["robot"] = robot.describe()
+        if self.task != "forward":
+            extra["task"] = self.task
+        if self.courses:  # each by its content: a changed file is another sweep
+            extra["courses"] = {label: hashlib.sha256(terrain.dumps(terrain.load(path)).encode()).hexdigest()
+                                for label, path in self.courses}
+        return extra | {
             "format": FORMAT,
             "configs": [f"{g}x{p}" for g, p in self.configs],
             "terrains": list(self.terrains),
@@ -158,19 +193,61 @@ class Sweep:
             algo=run.algo, generations=run.generations, population=run.population,
             seed=self.terrain_seed(run.trial), backend=self.backend, max_seconds=self.max_seconds,
             real_physics=self.real_physics, imagined_physics=self.imagined_physics,
-            memory=self.memory, warm_start=self.warm_start)
+            memory=self.memory, warm_start=self.warm_start, robot=self.robot, task=self.task)
+
+    def course_path(self, out: pathlib.Path, label: str, trial: int) -> pathlib.Path:
+        """The terrain file a run of `trial` on `label` loads: the trial's own generated course of
+        a kind, or the one copy of a course file."""
+        if label in self.course_files:
+            return out / "terrains" / f"{label}.json"
+        return terrain_path(out, label, self.terrain_seed(trial))
 
 
 def terrain_path(out: pathlib.Path, kind: str, seed: int) -> pathlib.Path:
     return out / "terrains" / f"{kind}-{seed}.json"
 
 
+def course_labels(names) -> tuple[tuple[str, ...], tuple[tuple[str, str], ...]]:
+    """--terrains' items (kind names and course files) -> (labels, (label, file) of each file). A
+    file's label is its stem, cleaned to letters, digits and ._+-, with "-file" added after a kind's
+    name and a number after a label already taken. Raises InputError for an unknown name or a file
+    that does not load."""
+    import re
+
+    from mjx_imagine import terrain
+
+    labels, courses = [], []
+    for name in names:
+        if name in terrain.KINDS:
+            labels.append(name)
+            continue
+        if not (name.endswith(".json") or "/" in name or pathlib.Path(name).is_file()):
+            raise InputError(f"unknown terrain {name!r} (a kind, {', '.join(terrain.KINDS)}, or a course file)")
+        terrain.load(name)  # one line naming the file and its first problem
+        label = re.sub(r"[^A-Za-z0-9._+-]", "_", pathlib.Path(name).stem).strip("._") or "course"
+        if label in terrain.KINDS:
+            label += "-file"
+        base, n = label, 2
+        while label in labels or label in names:
+            label, n = f"{base}-{n}", n + 1
+        labels.append(label)
+        courses.append((label, str(pathlib.Path(name).resolve())))
+    return tuple(labels), tuple(courses)
+
+
 def check_terrains(out: pathlib.Path, sweep: Sweep) -> None:
     """Existing terrain files must load (a resumed trial keeps the terrain its runs saw)."""
     from mjx_imagine import terrain
 
+    files = sweep.course_files
+    for label, source in files.items():
+        path = sweep.course_path(out, label, 0)
+        if path.exists() and terrain.load(path) != terrain.load(source):
+            raise InputError(f"{path} holds another course than {source}")
     for trial in range(sweep.trials):
         for kind in sweep.terrains:
+            if kind in files:
+                continue
             path = terrain_path(out, kind, sweep.terrain_seed(trial))
             if path.exists():
                 t = terrain.load(path)
@@ -184,8 +261,14 @@ def make_terrains(out: pathlib.Path, sweep: Sweep) -> None:
 
     (out / "terrains").mkdir(parents=True, exist_ok=True)
     params = {} if sweep.length is None else {"length": sweep.length}
+    for label, source in sweep.courses:  # one copy, the same course for every trial
+        path = sweep.course_path(out, label, 0)
+        if not path.exists():
+            terrain.save(terrain.load(source), path)
     for trial in range(sweep.trials):
         for kind in sweep.terrains:
+            if kind in sweep.course_files:
+                continue
             seed = sweep.terrain_seed(trial)
             path = terrain_path(out, kind, seed)
             if not path.exists():

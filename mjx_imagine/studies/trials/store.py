@@ -47,6 +47,13 @@ def check_resume(out: pathlib.Path, definition: dict) -> bool:
         raise InputError(f"cannot read {spec}: {e}") from None
     if not isinstance(stored, dict) or stored.get("format") != FORMAT:
         raise InputError(f"{spec} is not a {FORMAT} sweep definition")
+    # The robot, the task and the course files are stored only where given (grid.Sweep.definition):
+    # absent is the tumblebot, forward and none, whichever side lacks them.
+    for name, absent in (("robot", "tumblebot"), ("task", "forward"), ("courses", None)):
+        if stored.get(name, absent) != definition.get(name, absent):
+            raise InputError(f"{out} holds a different sweep ({name} {stored.get(name, absent)!r:.80}, "
+                             f"not {definition.get(name, absent)!r:.80}); rerun it with its own flags to "
+                             f"resume, or give another --out")
     stored = {k: v for k, v in stored.items() if k in definition}
     wanted = json.loads(json.dumps(definition))
     if wanted.get("backend") in ("cpu", "warp"):  # MJX's contact caps change nothing C MuJoCo or Warp computes
@@ -58,6 +65,14 @@ def check_resume(out: pathlib.Path, definition: dict) -> bool:
             f"{out} holds a different sweep ({_describe_difference(stored, wanted)}); rerun it with "
             f"its own flags to resume, or give another --out")
     return True
+
+
+_LABEL = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]{0,119}")
+
+
+def _label(name) -> bool:
+    """A terrain kind, or a course file's label (grid.course_labels): a folder-safe name."""
+    return isinstance(name, str) and _LABEL.fullmatch(name) is not None
 
 
 def _keyed(row) -> bool:
@@ -98,14 +113,13 @@ def _finite(v, positive: bool = False) -> bool:
 
 def report_row_ok(row) -> bool:
     """Whether a trials.jsonl line holds what `report` reads, each field of its kind: a "GxP"
-    config, a terrain kind and a search the package knows, a trial number, finished, and real,
+    config, a terrain (a kind, or a course file's label) and a search the package knows, a trial number, finished, and real,
     capped and wall seconds and a stuck count in [0, MAX_SECONDS]."""
     from mjx_imagine.config import ALGOS
-    from mjx_imagine.terrain import KINDS
 
     return (_keyed(row) and REPORT_FIELDS <= set(row)
             and isinstance(row["config"], str) and _CONFIG.fullmatch(row["config"]) is not None
-            and row["terrain"] in KINDS and row["algo"] in ALGOS
+            and _label(row["terrain"]) and row["algo"] in ALGOS
             and isinstance(row["trial"], int) and not isinstance(row["trial"], bool)
             and isinstance(row["finished"], bool)
             and _finite(row["real_seconds"]) and _finite(row["max_seconds"], positive=True)
@@ -172,7 +186,6 @@ def read_spec(out: pathlib.Path) -> dict:
     """sweep.json's fields that `report` reads, each kept only if of its kind ({} for a missing or
     damaged file): the report then orders the grid by the runs alone."""
     from mjx_imagine.config import ALGOS
-    from mjx_imagine.terrain import KINDS
 
     try:
         spec = json.loads((out / "sweep.json").read_text())
@@ -187,7 +200,7 @@ def read_spec(out: pathlib.Path) -> dict:
 
     checks = {
         "configs": lambda v: names(v, lambda n: _CONFIG.fullmatch(n) is not None),
-        "terrains": lambda v: names(v, lambda n: n in KINDS),
+        "terrains": lambda v: names(v, _label),
         "algos": lambda v: names(v, lambda n: n in ALGOS),
         "trials": lambda v: isinstance(v, int) and not isinstance(v, bool) and 0 <= v <= 10**9,
         "seed": lambda v: isinstance(v, int) and not isinstance(v, bool),
