@@ -58,6 +58,8 @@ def build_parser():
                    help="trials per population and loop in the population part (default 3)")
     p.add_argument("--backend", default="cpu", choices=BACKENDS,
                    help="where the imagination runs, as plan's --backend (default cpu)")
+    p.add_argument("--robot", default="tumblebot", metavar="NAME|FILE",
+                   help="the robot of every run, as plan's --robot (default tumblebot)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     return p
 
@@ -78,6 +80,9 @@ def _main(args, stop: interrupt.Interrupt) -> int:
         budget_pops = populations(args.budget_populations, "--budget-populations")
         PlanConfig(generations=args.generations, population=args.population, backend=args.backend,
                    max_seconds=args.max_seconds)  # validates
+        from mjx_imagine import robot as robots
+
+        robots.resolve(args.robot)  # a file outside the robot contract: exit 2 here
         for kind in kinds:
             check_length(kind, args.length, what="--length: ")
         from mjx_imagine.imagination import imagine  # JAX: loaded only for a run
@@ -96,7 +101,7 @@ def _main(args, stop: interrupt.Interrupt) -> int:
             generations=args.generations, length=args.length, max_seconds=args.max_seconds,
             populations=pops, budget_populations=budget_pops, budget_cycles=args.budget_cycles,
             figure_terrain=args.figure_terrain, figure_algo=args.figure_algo,
-            figure_trials=args.figure_trials, parts=parts, backend=backend, say=say),
+            figure_trials=args.figure_trials, parts=parts, backend=backend, say=say, robot=args.robot),
             f"interrupted: {out} keeps the runs finished so far; the same command goes on from them")
     if done is None:
         return stop.status

@@ -124,14 +124,15 @@ class Store:
 
 
 def episode(imagination: Imagination, kind: str, trial: int, loop: str, algo: str, generations: int,
-            population: int, length: float, max_seconds: float, backend: str, warmed: set) -> dict:
+            population: int, length: float, max_seconds: float, backend: str, warmed: set,
+            robot: str = "tumblebot") -> dict:
     """One run of one loop, to the finish line or the cap; returns its summary. warmed: the
     (algo, g, p) whose search programs are compiled already."""
     from mjx_imagine.planning.episode import run_episode
     from mjx_imagine.planning.realtime import FixedLatency, WallClock, run_pipelined, warm_up
 
     config = PlanConfig(algo=algo, generations=generations, population=population, seed=trial,
-                        backend=backend, max_seconds=max_seconds)
+                        backend=backend, max_seconds=max_seconds, robot=robot)
     t = course(kind, trial, length)
     if (algo, generations, population) not in warmed:  # compiled before any timing
         warm_up(imagination, config)
@@ -145,9 +146,10 @@ def episode(imagination: Imagination, kind: str, trial: int, loop: str, algo: st
 
 
 def budget(imagination_for, populations, generations: int, algo: str, cycles: int, say,
-           store: Store, backend: str, starts) -> list[dict]:
+           store: Store, backend: str, starts, extra: dict | None = None) -> list[dict]:
     """Planning wall seconds per cycle against p; stops once a median exceeds 3 budgets, then halves
-    the interval around the budget twice."""
+    the interval around the budget twice. extra: more of each run's key (the robot, if not the
+    tumblebot)."""
     import jax
 
     from mjx_imagine.planning.cycle import plan_cycle
@@ -157,7 +159,7 @@ def budget(imagination_for, populations, generations: int, algo: str, cycles: in
 
     def measure(p):
         key = {"part": "budget", "population": p, "generations": generations, "algo": algo,
-               "cycles": cycles, "backend": backend}
+               "cycles": cycles, "backend": backend} | (extra or {})
         row = store.get(key)
         if row is None:
             walls = []
@@ -397,9 +399,10 @@ def study(out: pathlib.Path, *, terrains_=TERRAINS, algos=ALGOS, trials: int = 6
           generations: int = 4, length: float = 4.0, max_seconds: float = 30.0,
           populations=(8, 16, 32, 64, 128, 256), budget_populations=(8, 16, 32, 64, 128, 256, 512),
           budget_cycles: int = 3, figure_terrain: str = "spheres", figure_algo: str = "pso",
-          figure_trials: int = 3, parts=PARTS, backend: str = "cpu", say=None) -> dict:
+          figure_trials: int = 3, parts=PARTS, backend: str = "cpu", say=None,
+          robot: str = "tumblebot") -> dict:
     """Runs the study's parts into `out` (resumable) and writes table.md, summary.json and the figures.
-    Returns the summary."""
+    Returns the summary. robot: a shipped robot's name or a robot file, for every run."""
     from mjx_imagine import world
     from mjx_imagine.imagination.imagine import Imagination
 
@@ -413,25 +416,28 @@ def study(out: pathlib.Path, *, terrains_=TERRAINS, algos=ALGOS, trials: int = 6
                 "budget_populations": list(budget_populations), "budget_cycles": budget_cycles,
                 "figure_terrain": figure_terrain, "figure_algo": figure_algo,
                 "figure_trials": figure_trials, "parts": list(parts), "backend": backend}
+    # Named where it is not the tumblebot, so that the runs stored before robots existed are reused.
+    mine = {} if robot == "tumblebot" else {"robot": robot}
+    settings |= mine
     imaginations: dict = {}
     warmed: set = set()
 
     def imagination_for(kind, trial=0):
         # One imagination per course: its model is the course's.
         if (kind, trial) not in imaginations:
-            imaginations[(kind, trial)] = Imagination(course(kind, trial, length), backend=backend)
+            imaginations[(kind, trial)] = Imagination(course(kind, trial, length), backend=backend, robot=robot)
         return imaginations[(kind, trial)]
 
     def run(kind, trial, loop, algo, p):
         key = {"part": "episode", "terrain": kind, "trial": trial, "loop": loop, "algo": algo,
                "population": p, "generations": generations, "length": length,
-               "max_seconds": max_seconds, "backend": backend}
+               "max_seconds": max_seconds, "backend": backend} | mine
         row = store.get(key)
         how = "reused"
         if row is None:
             t0 = time.perf_counter()
             row = store.add(key, episode(imagination_for(kind, trial), kind, trial, loop, algo,
-                                         generations, p, length, max_seconds, backend, warmed))
+                                         generations, p, length, max_seconds, backend, warmed, robot))
             how = f"{time.perf_counter() - t0:.1f} wall s"
         say(f"{kind:10s} {algo:6s} p={p:3d} trial {trial} {LABELS[loop]:22s}: "
             f"{'finished' if row['finished'] else 'time cap'} in {row['real_seconds']:6.2f} real s, "
@@ -453,7 +459,7 @@ def study(out: pathlib.Path, *, terrains_=TERRAINS, algos=ALGOS, trials: int = 6
             t = course(kind, 0, length)
             starts.append((kind, world.capture(world.start(model, x, world.drop_lift(t, x)))))
         budget_rows = budget(imagination_for, budget_populations, generations, figure_algo,
-                             budget_cycles, say, store, backend, starts)
+                             budget_cycles, say, store, backend, starts, mine)
         within = [r["key"]["population"] for r in budget_rows if r["median"] <= BUDGET_SECONDS]
         largest = max(within) if within else None
     if "population" in parts:
