@@ -7,11 +7,12 @@
     state = mi.capture(mi.start(imagination.model))
     fitness = imagination.imagine(state, rates).fitness        # rates: (p, 4) -> (p,)
     record = mi.run_episode(terrain, mi.PlanConfig(algo="pso", generations=30, population=5))
+    record = mi.run_episode(terrain, mi.PlanConfig(robot="crawler", task="reach:5"))   # docs/robots.md
 
 The public names below load their module on first use, so importing the package starts neither
 JAX nor MuJoCo. Layers, each importing only those below it: cli -> studies -> planning ->
-imagination (render beside it) -> physics -> world, terrain, config -> errors, io, constants,
-resources.
+imagination (render beside it) -> physics -> world, robot, task, terrain, config -> errors, io,
+constants, resources.
 """
 
 import importlib
@@ -24,6 +25,8 @@ _API = {
     "InputError": ("mjx_imagine.errors", "InputError"),
     "TerrainError": ("mjx_imagine.errors", "TerrainError"),
     "MemoryFileError": ("mjx_imagine.errors", "MemoryFileError"),
+    "RobotError": ("mjx_imagine.errors", "RobotError"),
+    "TaskError": ("mjx_imagine.errors", "TaskError"),
     "Physics": ("mjx_imagine.config", "Physics"),
     "REAL": ("mjx_imagine.config", "REAL"),
     "IMAGINED": ("mjx_imagine.config", "IMAGINED"),
@@ -42,6 +45,11 @@ _API = {
     "start": ("mjx_imagine.world", "start"),
     "real_world": ("mjx_imagine.world", "real_world"),
     "imagination_model": ("mjx_imagine.world", "imagination_model"),
+    # robots and tasks
+    "Robot": ("mjx_imagine.robot", "Robot"),
+    "resolve_robot": ("mjx_imagine.robot", "resolve"),
+    "Task": ("mjx_imagine.task", "Task"),
+    "parse_task": ("mjx_imagine.task", "parse"),
     # the imagination
     "Imagination": ("mjx_imagine.imagination.imagine", "Imagination"),
     "Imagined": ("mjx_imagine.imagination.imagine", "Imagined"),

@@ -12,7 +12,7 @@ PACKAGE = pathlib.Path(mjx_imagine.__file__).parent
 # Lower layers first; a module may import its own layer and those before it.
 LAYERS = [
     {"errors", "io", "constants", "resources"},
-    {"config", "terrain", "world"},
+    {"config", "terrain", "world", "robot", "task"},
     {"physics"},
     {"imagination", "render"},
     {"planning"},
