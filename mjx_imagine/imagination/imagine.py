@@ -131,11 +131,12 @@ class Imagination:
                  warp_contacts: int | None = None, warp_njmax: int | None = None,
                  robot: robots.Robot | str | None = None, task: tasks.Task | str | None = None):
         """robot: a robot.Robot, a shipped robot's name or a robot file (default the tumblebot);
-        task: a task.Task or its spec (default forward); devices: how many JAX devices the mjx backend spreads the population over (default
-        all); nthread: the cpu backend's threads (default all cores); window: half-width (m) of
+        task: a task.Task or its spec (default forward); devices: how many JAX devices the mjx
+        backend spreads the population over (default all); nthread: the cpu backend's threads (default all cores); window: half-width (m) of
         the obstacle window, None for the full course, "auto" for a window on the mjx backend only
         (C MuJoCo and MuJoCo Warp have a real broadphase and gain nothing from it); slots: (box,
-        sphere[, capsule]) slot counts, to give several terrains one compiled program (default: the kind's);
+        sphere[, capsule]) slot counts, to give several terrains one compiled program (default:
+        the kind's);
         warp_contacts, warp_njmax: the warp backend's buffers, contacts per robot (pooled over the
         population) and constraint rows per robot (default WARP_CONTACTS and WARP_NJMAX)."""
         for name, size in (("warp_contacts", warp_contacts), ("warp_njmax", warp_njmax)):
@@ -145,7 +146,7 @@ class Imagination:
         self.terrain = terrain
         self.robot = robots.resolve(robot)
         physics = robots.fit_caps(physics, self.robot)  # the mjx backend's caps: the robot's own
-        self.physics = robots.fit_caps(physics, self.robot)
+        self.physics = physics
         self.backend = resolve_backend(backend)
         if window == "auto":
             window = windowing.half_width_for(self.robot.reach) if self.backend == "mjx" else None
