@@ -245,7 +245,7 @@ def from_dict(d) -> Terrain:
             raise TerrainError(f"obstacle {i}: a {o['shape']} needs {SHAPES[o['shape']]} size values")
         for s in size:
             if isinstance(s, (int, float)) and not isinstance(s, bool) and s < 0:
-                raise TerrainError(f"obstacle {i}: size {s!r:.40} is negative")
+                raise TerrainError(f"obstacle {i}: size {s!r:.40} is negative (out of range [1e-3, {MAX_SIZE}])")
         size = tuple(_number(s, f"obstacle {i} size", 1e-3, MAX_SIZE) for s in size)
         x = _number(o.get("x"), f"obstacle {i} x", -MAX_SIZE, length + MAX_SIZE)
         z = _number(o.get("z"), f"obstacle {i} z", -MAX_SIZE, MAX_SIZE)

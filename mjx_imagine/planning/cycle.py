@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjx_imagine import constants, world
+from mjx_imagine import robot as robots
 from mjx_imagine.config import StepOptions
 from mjx_imagine.imagination import kernel
 from mjx_imagine.imagination.imagine import Imagination, clip_rates
@@ -114,7 +115,10 @@ def plan_cycle(imagination: Imagination, state: world.State, key, algo: str,
     imagination's robot gives the rates' bounds, its task the fitness.
     on_generation(done, generations): called after each generation on the cpu backend (a progress
     line for long ones); the mjx and warp backends run the cycle as one program and never call it."""
-    bounds, task = imagination.bounds, imagination.task
+    # An imagination of the library's own carries its robot and task; one without them (a stand-in
+    # written against the older protocol) imagines the tumblebot's forward task.
+    robot = getattr(imagination, "robot", None) or robots.resolve()
+    bounds, task = robot.bounds, getattr(imagination, "task", FORWARD)
     padded, mask = seed_arrays(seeds, population, bounds.motors)
     if imagination.backend in ("mjx", "warp"):
         d0 = imagination.start(state, population)
@@ -138,7 +142,7 @@ def plan_cycle(imagination: Imagination, state: world.State, key, algo: str,
         k_ask, k_tell = jax.random.split(k)
         rates, s = ask(k_ask, s)
         # float32 rates from JAX can round a hair past 6 when widened; clip to the exact bounds.
-        rates_np = clip_rates(rates, imagination.robot)
+        rates_np = clip_rates(rates, robot)
         fitness = imagination.imagine(state, rates_np).fitness
         s = tell(k_tell, rates, jnp.asarray(fitness, jnp.float32), s)
         history.append(float(s.best_fitness))

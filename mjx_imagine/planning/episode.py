@@ -73,11 +73,10 @@ class Episode:
         if (config.memory or config.memory_file or config.calibrate) and self.robot.name != robots.DEFAULT:
             raise InputError("favourite motions (--memory) and calibration (--calibrate) are the "
                              "tumblebot's: give them without --robot")
-        if imagination is not None and (imagination.robot.path != self.robot.path
-                                        or imagination.task.spec != self.task.spec):
-            raise ValueError(f"the imagination's robot and task ({imagination.robot.describe()}, "
-                             f"{imagination.task.spec}) are not the run's ({self.robot.describe()}, "
-                             f"{self.task.spec})")
+        theirs = (getattr(imagination, "robot", None) or self.robot, getattr(imagination, "task", self.task))
+        if imagination is not None and (theirs[0].path != self.robot.path or theirs[1].spec != self.task.spec):
+            raise ValueError(f"the imagination's robot and task ({theirs[0].describe()}, {theirs[1].spec}) "
+                             f"are not the run's ({self.robot.describe()}, {self.task.spec})")
         self.key = jax.random.key(config.seed)
         self.moves: list[dict] = []
         self.stuck = self.stuck_events = self.recovery_left = 0
