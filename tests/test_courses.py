@@ -83,9 +83,11 @@ def test_a_course_file_that_breaks_a_rule_is_refused_in_one_line(tmp_path, cours
     assert words in str(e.value) and "\n" not in str(e.value)
 
 
+@pytest.mark.parametrize("course, words", BAD, ids=[w[:24] for _, w in BAD])
 @pytest.mark.parametrize("command", ["plan", "show", "trials"])
-def test_each_command_refuses_a_bad_course_file_with_status_2_and_writes_nothing(tmp_path, capsys, command):
-    path = course_file(tmp_path, BAD[0][0], "bad.json")
+def test_each_command_refuses_a_bad_course_file_with_status_2_and_writes_nothing(tmp_path, capsys, command,
+                                                                                  course, words):
+    path = course_file(tmp_path, course, "bad.json")
     out = tmp_path / "out"
     with pytest.raises(SystemExit) as e:
         if command == "plan":
@@ -97,7 +99,7 @@ def test_each_command_refuses_a_bad_course_file_with_status_2_and_writes_nothing
             trials_cli.main(["--terrains", f"flat,{path}", "--configs", "1x4", "--trials", "1", "--backend", "cpu",
                              "--out", str(out)])
     err = capsys.readouterr().err.strip().splitlines()
-    assert e.value.code == 2 and len(err) == 1 and "overlaps the start area" in err[0] and not out.exists()
+    assert e.value.code == 2 and len(err) == 1 and words in err[0] and not out.exists()
 
 
 def test_terrain_show_draws_a_custom_course(tmp_path):

@@ -74,14 +74,18 @@ def test_the_contract_and_the_fused_model_check_are_one_check():
     assert robots.structure_problem(world.imagination_model(terrain.resolve("flat"), robot="crawler")) is None
 
 
-@pytest.mark.parametrize("given, words", [
-    ("nosuch", "unknown robot 'nosuch'"), ("{tmp}/missing.xml", "no such file"),
-    ("{tmp}/bad.xml", "no actuators")])
-def test_plan_refuses_a_bad_robot_in_one_line_and_writes_nothing(tmp_path, capsys, given, words):
-    (tmp_path / "bad.xml").write_text(BAD[4][0])
+@pytest.mark.parametrize("given, words", [("nosuch", "unknown robot 'nosuch'"), ("{tmp}/missing.xml", "no such file")]
+                         + [(f"{{tmp}}/bad{i}.xml", words) for i, (_, words) in enumerate(BAD)])
+@pytest.mark.parametrize("command", ["plan", "trials"])
+def test_a_bad_robot_exits_2_in_one_line_and_writes_nothing(tmp_path, capsys, given, words, command):
+    from mjx_imagine.cli import trials as trials_cli
+
+    for i, (text, _) in enumerate(BAD):
+        (tmp_path / f"bad{i}.xml").write_text(text)
     out = tmp_path / "run"
+    argv = ["--robot", given.format(tmp=tmp_path), "--backend", "cpu", "--out", str(out)]
     with pytest.raises(SystemExit) as e:
-        plan_cli.main(["--robot", given.format(tmp=tmp_path), "--backend", "cpu", "--out", str(out)])
+        plan_cli.main(argv) if command == "plan" else trials_cli.main(argv + ["--trials", "1", "--configs", "1x4"])
     err = capsys.readouterr().err.strip().splitlines()
     assert e.value.code == 2 and len(err) == 1 and words in err[0] and not out.exists()
 

@@ -78,12 +78,24 @@ def test_the_effort_task_lowers_the_squared_rates_against_forward_on_the_same_se
         assert runs["effort"]["task"] == f"effort:{tasks.EFFORT_WEIGHT:g}" and "task" not in runs["forward"]
 
 
-def test_plan_refuses_a_reach_beyond_the_course_in_one_line_and_writes_nothing(tmp_path, capsys):
+BAD_TASKS = [("reach:9", "beyond the course's length 8 m"), ("fly", "unknown task"), ("reach", "needs its x"),
+             ("effort:-1", "(0, 10]")]
+
+
+@pytest.mark.parametrize("spec, words", BAD_TASKS)
+@pytest.mark.parametrize("command", ["plan", "trials"])
+def test_a_bad_task_exits_2_in_one_line_and_writes_nothing(tmp_path, capsys, spec, words, command):
+    from mjx_imagine.cli import trials as trials_cli
+
     out = tmp_path / "run"
+    argv = ["--task", spec, "--backend", "cpu", "--out", str(out)]
     with pytest.raises(SystemExit) as e:
-        plan_cli.main(["--terrain", "flat", "--task", "reach:9", "--backend", "cpu", "--out", str(out)])
+        if command == "plan":
+            plan_cli.main(["--terrain", "flat", *argv])
+        else:
+            trials_cli.main(["--terrains", "flat", "--trials", "1", "--configs", "1x4", *argv])
     err = capsys.readouterr().err.strip().splitlines()
-    assert e.value.code == 2 and len(err) == 1 and "beyond the course's length 8 m" in err[0] and not out.exists()
+    assert e.value.code == 2 and len(err) == 1 and words in err[0] and not out.exists()
 
 
 def test_plan_runs_a_reach_task_and_run_json_holds_it(tmp_path):
