@@ -97,9 +97,10 @@ def main(argv=None) -> int:
     log = out / "runs.jsonl"
     rows = [json.loads(line) for line in log.read_text().splitlines()] if log.exists() else []
     done = {(r["robot"], r["kind"], r["algo"], r["seed"]) for r in rows}
+    # Kind-major, every robot on a kind before the next kind: a study stopped early compares robots.
     jobs = [dict(robot=robot, kind=kind, algo=algo, seed=seed, max_seconds=args.max_seconds,
                  generations=args.generations, population=args.population)
-            for robot in args.robots for kind in args.kinds for algo in args.algos for seed in range(args.seeds)
+            for kind in args.kinds for seed in range(args.seeds) for robot in args.robots for algo in args.algos
             if (robot, kind, algo, seed) not in done]
     if args.workers > 1 and jobs:
         import multiprocessing

@@ -142,7 +142,8 @@ def build_parser():
     p.add_argument("--seed", type=cli.seed, default=0,
                    help="trial i uses seed SEED + i for its terrains and its planner (default 0)")
     p.add_argument("--length", type=cli.positive_float, default=None,
-                   help="course length L_x in m for every terrain (default: each generator's, 8 m)")
+                   help="course length L_x in m for every generated terrain; a course file keeps its own "
+                        "(default: each generator's, 8 m)")
     p.add_argument("--backend", default="auto", choices=BACKENDS,
                    help="imagination backend (default auto: mjx on an accelerator, else cpu)")
     p.add_argument("--max-seconds", type=cli.time_cap, default=300.0,
