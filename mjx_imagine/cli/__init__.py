@@ -87,6 +87,9 @@ def _number(kind, check, what):
 positive_int = _number(int, lambda v: v >= 1, "an integer >= 1")
 
 
+port = _number(int, lambda v: 0 <= v <= 65535, "a port number in [0, 65535]")
+
+
 positive_float = _number(float, lambda v: 0 < v < float("inf"), "a positive number")
 
 

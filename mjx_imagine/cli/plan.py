@@ -109,6 +109,38 @@ def realtime_arguments(parser) -> None:
                         "clock, --time-scale)")
 
 
+def live_arguments(parser) -> None:
+    v = parser.add_argument_group("the live view in a browser (mjx_imagine/live/; the live extra)")
+    v.add_argument("--live", action="store_true",
+                   help="serve a page that draws the run as it plans: the robot, its imagined "
+                        "robots, the fitness and the moves, with pause (default off)")
+    v.add_argument("--port", type=cli.port, default=None, metavar="N",
+                   help="with --live: the page's port (default 8080; 0: any free port)")
+    v.add_argument("--host", default=None, metavar="ADDRESS",
+                   help="with --live: the address to serve on (default 127.0.0.1: this machine "
+                        "alone; 0.0.0.0 lets every machine that reaches this one watch and pause)")
+    v.add_argument("--paused", action="store_true",
+                   help="with --live: wait for the page's resume (or one move) before the first move")
+
+
+def live_from(args, t, physics, title: str):
+    """The live view's watch, its port bound (None without --live); raises InputError for a port
+    in use, a host not of this machine, or the live extra missing."""
+    if not args.live:
+        for flag, value in (("--port", args.port), ("--host", args.host), ("--paused", args.paused)):
+            if value not in (None, False):
+                raise InputError(f"{flag} needs --live")
+        return None
+    import importlib.util
+
+    if importlib.util.find_spec("websockets") is None:
+        raise InputError("--live needs the websockets package: pip install -e '.[live]' in the project")
+    from mjx_imagine.live.watcher import DEFAULT_HOST, DEFAULT_PORT, Live
+
+    return Live(t, physics, DEFAULT_HOST if args.host is None else args.host,
+                DEFAULT_PORT if args.port is None else args.port, paused=args.paused, title=title)
+
+
 def clock_from(args):
     """The real world's clock of --realtime (None: stop and think); raises InputError."""
     if not args.realtime:
@@ -180,6 +212,7 @@ def build_parser():
                         "default off)")
     physics_arguments(p)
     realtime_arguments(p)
+    live_arguments(p)
     return p
 
 
@@ -250,21 +283,29 @@ def plan(args, stop: interrupt.Interrupt) -> int:
             backend, config.population, config.generations, max_seconds=config.max_seconds,
             steps=imagined.steps_per_frame * constants.FRAME_RATE)
         course, notice = course_name(args.terrain, t)
+        # the port is bound here, so that one in use ends the command before any planning
+        live = live_from(args, t, real, f"{t.name or t.kind}, {args.algo}, g = {args.generations}, "
+                                        f"p = {args.population}, seed {args.seed}")
         folder = RunFolder(DEFAULT_OUT.format(  # last: it makes the folder
             terrain=course, algo=args.algo, seed=args.seed) if args.out is None else args.out)
     cache.configure(PROG)
     if notice and args.out is None:
         say(f"{notice} ({folder.path})")
+    if live is not None:  # even with --quiet: the page is what was asked for
+        print(f"live view on {live.address}", file=sys.stderr, flush=True)
     # A Ctrl-C before the first move leaves the disk as it was.
     stop.cleanups.append(folder.abandon)
     stop.message = "interrupted before the first move; nothing written" + (
         f", the earlier run in {folder.path} kept" if folder.replaces else "")
     try:
-        return run(args, stop, say, t, config, backend, clock, need, folder)
+        return run(args, stop, say, t, config, backend, clock, need, folder, live)
     except BaseException:
         stop.mode = "hold"
         folder.abandon()
         raise
+    finally:
+        if live is not None:
+            live.close()
 
 
 def compile_first(imagination, config, stop: interrupt.Interrupt, say, quiet: bool,
@@ -297,21 +338,21 @@ def compile_first(imagination, config, stop: interrupt.Interrupt, say, quiet: bo
         raise failed[0]
 
 
-def _episode(t, config, clock, progress, on_move, im, stop, on_generation):
+def _episode(t, config, clock, progress, on_move, im, stop, on_generation, watch=None):
     """The run itself: stop-and-think (clock None) or pipelined on `clock`; returns its record."""
     if clock is None:
         from mjx_imagine.planning.episode import run_episode
 
         return run_episode(t, config, progress=progress, on_move=on_move, imagination=im,
-                           stop=stop, on_generation=on_generation)
+                           stop=stop, on_generation=on_generation, watch=watch)
     from mjx_imagine.planning.realtime import run_pipelined
 
     return run_pipelined(t, config, clock, progress=progress, on_move=on_move, imagination=im,
-                         stop=stop)
+                         stop=stop, watch=watch)
 
 
 def run(args, stop: interrupt.Interrupt, say, t, config, backend: str, clock, need,
-        folder: RunFolder) -> int:
+        folder: RunFolder, live=None) -> int:
     """Plans into folder.work, then makes it the run at folder.path; returns the exit status."""
     from mjx_imagine.imagination import imagine
     from mjx_imagine.physics import guards
@@ -353,7 +394,8 @@ def run(args, stop: interrupt.Interrupt, say, t, config, backend: str, clock, ne
     stop.mode = "raise"  # from here Ctrl-C stops the run cleanly, between or during moves
     try:
         with guards.counted() as warned:
-            record = _episode(t, config, clock, progress, on_move, im, stop, on_generation)
+            record = _episode(t, config, clock, progress, on_move, im, stop, on_generation,
+                              None if live is None else live.attach(im))
         stop.mode = "hold"
     except KeyboardInterrupt:  # before the first move began
         stop.mode = "hold"

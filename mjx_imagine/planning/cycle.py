@@ -103,12 +103,15 @@ def seed_arrays(seeds, population: int):
 
 
 def plan_cycle(imagination: Imagination, state: world.State, key, algo: str,
-               generations: int, population: int, seeds=None, on_generation=None) -> Cycle:
+               generations: int, population: int, seeds=None, on_generation=None,
+               on_imagined=None) -> Cycle:
     """Search g generations of p imagined robots from `state`; returns the fittest.
 
     seeds: optional (k, 4) rate vectors placed in the first generation (k <= p are used).
     on_generation(done, generations): called after each generation on the cpu backend (a progress
-    line for long ones); the mjx and warp backends run the cycle as one program and never call it."""
+    line for long ones); the mjx and warp backends run the cycle as one program and never call it.
+    on_imagined(rates (p, 4), Imagined with frames): after each generation where on_generation is
+    called (a watch, planning/watch.py); the search is the same with it or without."""
     padded, mask = seed_arrays(seeds, population)
     if imagination.backend in ("mjx", "warp"):
         d0 = imagination.start(state, population)
@@ -131,10 +134,13 @@ def plan_cycle(imagination: Imagination, state: world.State, key, algo: str,
         rates, s = ask(k_ask, s)
         # float32 rates from JAX can round a hair past 6 when widened; clip to the exact bounds.
         rates_np = np.clip(np.asarray(rates, np.float64), -constants.RATE_LIMIT, constants.RATE_LIMIT)
-        fitness = imagination.imagine(state, rates_np).fitness
+        imagined = imagination.imagine(state, rates_np, record=on_imagined is not None)
+        fitness = imagined.fitness
         s = tell(k_tell, rates, jnp.asarray(fitness, jnp.float32), s)
         history.append(float(s.best_fitness))
         first = first or (rates_np, fitness)
+        if on_imagined is not None:
+            on_imagined(rates_np, imagined)
         if on_generation is not None:
             on_generation(len(history), generations)
     return Cycle(np.asarray(s.best_rates, np.float64), float(s.best_fitness), np.array(history),

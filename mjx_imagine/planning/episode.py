@@ -55,8 +55,9 @@ class Episode:
     def __init__(self, terrain: Terrain, config: PlanConfig = PlanConfig(),
                  imagination: Imagination | None = None,
                  progress: Callable[[str], None] | None = None,
-                 on_move: Callable[..., None] | None = None):
+                 on_move: Callable[..., None] | None = None, watch=None):
         self.wall0 = time.perf_counter()
+        self.watch = watch  # planning/watch.py; None: nothing more is recorded
         self.terrain, self.config = terrain, config
         self.imagination = imagination
         self.progress, self.on_move = progress, on_move
@@ -206,6 +207,8 @@ class Episode:
         if self.memory is not None and kind == "plan":  # beside the append: one move, one memory
             self.memory.remember(rates, dx)
         self.moves.append(move)
+        if self.watch is not None:
+            self.watch.moved(move, frames, cycle if kind == "plan" else None)
         if self.on_move is not None:
             self.on_move(move, frames, ghosts, fittest)
         if self.progress is not None:
@@ -274,7 +277,7 @@ def run_episode(terrain: Terrain, config: PlanConfig = PlanConfig(),
                 on_move: Callable[..., None] | None = None,
                 imagination: Imagination | None = None,
                 stop: Callable[[], bool] | None = None,
-                on_generation: Callable[[int, int], None] | None = None) -> dict:
+                on_generation: Callable[[int, int], None] | None = None, watch=None) -> dict:
     """Algorithm 1 from the start line to the finish line (or the time cap); returns the run record.
 
     on_move(move, real_frames (50, nq), ghost_frames (p, 50, nq) | None, fittest_index | None) is
@@ -282,22 +285,25 @@ def run_episode(terrain: Terrain, config: PlanConfig = PlanConfig(),
     stop: asked before every move; when it is true, or a KeyboardInterrupt arrives during a move,
     the run ends with the moves so far and "interrupted": true (the module docstring).
     on_generation(done, generations): after each generation of a cycle on the cpu backend.
+    watch: told of every generation, cycle and move, and may pause between moves (watch.py).
     """
     imagination = imagination or Imagination(terrain, config.imagined_physics, backend_for_run(
         config.backend, config.population, config.generations, config.max_seconds))
-    episode = Episode(terrain, config, imagination, progress, on_move)
+    episode = Episode(terrain, config, imagination, progress, on_move, watch)
     while not episode.done:
         recorded, state = len(episode.moves), world.capture(episode.data)
         try:
             if stop is not None and stop():
                 raise KeyboardInterrupt
+            if watch is not None:
+                watch.between(recorded)
+                if stop is not None and stop():  # Ctrl-C while paused, under "hold"
+                    raise KeyboardInterrupt
             request = episode.begin()
             cycle, wall = None, 0.0
             if request is not None:
                 t0 = time.perf_counter()
-                cycle = plan_cycle(imagination, request.state, request.key, config.algo,
-                                   config.generations, config.population, seeds=request.seeds,
-                                   on_generation=on_generation)
+                cycle = watched_cycle(imagination, request, config, watch, on_generation)
                 wall = time.perf_counter() - t0
             episode.finish(cycle, wall)
         except KeyboardInterrupt:
@@ -305,7 +311,21 @@ def run_episode(terrain: Terrain, config: PlanConfig = PlanConfig(),
                 raise
             episode.interrupt(recorded, state)
             break
-    return episode.record(imagination.backend, imagination.device, imagination.devices)
+    record = episode.record(imagination.backend, imagination.device, imagination.devices)
+    if watch is not None:
+        watch.ended(record)
+    return record
+
+
+def watched_cycle(imagination: Imagination, request: Request, config: PlanConfig, watch=None,
+                  on_generation=None) -> Cycle:
+    """plan_cycle for `request`, its generations and outcome told to `watch` (if any)."""
+    cycle = plan_cycle(imagination, request.state, request.key, config.algo, config.generations,
+                       config.population, seeds=request.seeds, on_generation=on_generation,
+                       on_imagined=None if watch is None else watch.imagined)
+    if watch is not None:
+        watch.cycled(cycle, request.state)
+    return cycle
 
 
 WALL_CLOCK_FIELDS = ("wall_seconds", "planning_wall_seconds", "mission_wall_seconds")

@@ -38,7 +38,7 @@ from mjx_imagine.config import PlanConfig
 from mjx_imagine.errors import InputError
 from mjx_imagine.imagination.imagine import Imagination, backend_for_run
 from mjx_imagine.planning.cycle import Cycle, plan_cycle
-from mjx_imagine.planning.episode import Episode, Request
+from mjx_imagine.planning.episode import Episode, Request, watched_cycle
 from mjx_imagine.planning.real import execute
 from mjx_imagine.terrain import Terrain
 
@@ -108,14 +108,13 @@ class Pending(NamedTuple):
 
 
 def plan_ahead(episode: Episode, imagination: Imagination, clock: Clock, state: world.State,
-               previous: Cycle | None, elapsed: float, wall0: float = 0.0) -> Pending:
+               previous: Cycle | None, elapsed: float, wall0: float = 0.0, watch=None) -> Pending:
     """Plans the next move from `state`; elapsed: the real seconds until that move should start
     (one move, or 0 on the start line); wall0: wall seconds already spent on the prediction."""
     config = episode.config
     t0 = time.perf_counter()
     request = episode.ahead(state, previous)
-    cycle = plan_cycle(imagination, request.state, request.key, config.algo, config.generations,
-                       config.population, seeds=request.seeds)
+    cycle = watched_cycle(imagination, request, config, watch)
     wall = wall0 + time.perf_counter() - t0
     return Pending(request, cycle, wall, max(0.0, clock.latency(wall) - elapsed))
 
@@ -178,17 +177,18 @@ def run_pipelined(terrain: Terrain, config: PlanConfig = PlanConfig(), clock: Cl
                   progress: Callable[[str], None] | None = None,
                   on_move: Callable[..., None] | None = None,
                   imagination: Imagination | None = None,
-                  stop: Callable[[], bool] | None = None) -> dict:
+                  stop: Callable[[], bool] | None = None, watch=None) -> dict:
     """The pipelined loop from the start line to the finish line (or the time cap); returns the run
     record (run.json): run_episode's, with per planned move its predicted and real start, their
     difference, its planning wall time and whether it was late, and for the run the mode, the
     late moves and seconds, the holds and the discarded plans. stop: as run_episode's (a move
-    stopped half-made is dropped with its hold; the plan under way is discarded)."""
+    stopped half-made is dropped with its hold; the plan under way is discarded). watch: as
+    run_episode's (watch.py); a pause holds the world too, between moves."""
     imagination = imagination or Imagination(terrain, config.imagined_physics, backend_for_run(
         config.backend, config.population, config.generations, config.max_seconds))
     if isinstance(clock, WallClock):
         warm_up(imagination, config)
-    episode = Episode(terrain, config, imagination, progress, on_move)
+    episode = Episode(terrain, config, imagination, progress, on_move, watch)
     holds, discarded, discarded_wall = [], 0, 0.0
     last_rates = np.zeros(constants.N_MOTORS)  # standing still on the start line
     pending = None
@@ -197,6 +197,10 @@ def run_pipelined(terrain: Terrain, config: PlanConfig = PlanConfig(), clock: Cl
         try:
             if stop is not None and stop():
                 raise KeyboardInterrupt
+            if watch is not None:
+                watch.between(recorded)
+                if stop is not None and stop():
+                    raise KeyboardInterrupt
             if pending is not None and not episode.will_plan:
                 discarded, discarded_wall = discarded + 1, discarded_wall + pending.wall
                 pending = None
@@ -204,7 +208,7 @@ def run_pipelined(terrain: Terrain, config: PlanConfig = PlanConfig(), clock: Cl
                 # The first plan (from the start line), late by all its latency: nothing executes
                 # meanwhile, the robot stands still.
                 pending = plan_ahead(episode, imagination, clock, world.capture(episode.data),
-                                     episode.previous, 0.0)
+                                     episode.previous, 0.0, watch=watch)
             if pending is not None and pending.late > 0:
                 # Late: the world does not wait; the robot keeps its last rates until the plan arrives.
                 holds.append(hold(episode, last_rates, pending.late))
@@ -220,7 +224,7 @@ def run_pipelined(terrain: Terrain, config: PlanConfig = PlanConfig(), clock: Cl
                 predicted = predict(imagination, start, rates)
                 following = plan_ahead(episode, imagination, clock, predicted,
                                        cycle if cycle is not None else episode.previous,
-                                       constants.MOVE_SECONDS, time.perf_counter() - t0)
+                                       constants.MOVE_SECONDS, time.perf_counter() - t0, watch=watch)
             move = episode.finish(cycle, 0.0 if cycle is None else pending.wall)
             if cycle is not None:
                 move.update({
@@ -240,7 +244,7 @@ def run_pipelined(terrain: Terrain, config: PlanConfig = PlanConfig(), clock: Cl
     record = episode.record(imagination.backend, imagination.device, imagination.devices)
     real_seconds = record["real_seconds"]
     errors = [m["start_error"] for m in record["moves"] if "start_error" in m][1:]  # after the first
-    return record | {
+    record = record | {
         "mode": clock.mode,
         "clock": clock.describe(),
         "mission_wall_seconds": clock.mission_wall(real_seconds),
@@ -255,3 +259,6 @@ def run_pipelined(terrain: Terrain, config: PlanConfig = PlanConfig(), clock: Cl
             "mean_qpos_max_abs": float(np.mean([e["qpos_max_abs"] for e in errors])) if errors else None,
         },
     }
+    if watch is not None:
+        watch.ended(record)
+    return record
