@@ -21,8 +21,9 @@ import threading
 
 import numpy as np
 
-from mjx_imagine import world
+from mjx_imagine import constants, world
 from mjx_imagine.config import REAL
+from mjx_imagine.errors import InputError
 from mjx_imagine.live import scene
 from mjx_imagine.live.server import Server
 from mjx_imagine.planning.watch import Watch
@@ -102,7 +103,7 @@ class Live(Watch):
             # one program per cycle: its winner and some of its last generation, imagined again
             pool = np.vstack([cycle.rates[None], cycle.last_rates])[:GHOSTS]
             pool = np.vstack([pool, np.repeat(pool[:1], GHOSTS - len(pool), 0)])  # one size, one compile
-            pool = np.clip(pool, -6.0, 6.0)
+            pool = np.clip(pool, -constants.RATE_LIMIT, constants.RATE_LIMIT)
             seen = self.imagination.imagine(state, pool, record=True)
             ghosts.add(pool, seen.fitness, seen.frames)
             generations = [(round(float(b), scene.DIGITS), None) for b in cycle.history]
@@ -158,3 +159,23 @@ class Live(Watch):
             if n == 0 and self.paused:  # nobody can press resume any more
                 self.paused, self.steps = False, 0
                 self._cv.notify_all()
+
+
+def replay(record: dict, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, title: str = "") -> Server:
+    """Serves a finished run (a run.json recorded with a live watch) to the same page, every move
+    at once, the page's slider over them; raises InputError for a run without its live record."""
+    live = record.get("live")
+    if not isinstance(live, dict) or live.get("format") != FORMAT or any(
+            not isinstance(m, dict) or "live" not in m for m in record.get("moves", [])):
+        raise InputError("the run holds no live record to draw: plan it with --live "
+                         "(python -m mjx_imagine.plan ... --live) to view it")
+    server = Server(host, port, page())
+    server.publish(dumps({"type": "course", "course": live["course"], "start": live["start"],
+                          "title": title, "replay": True}))
+    for move in record["moves"]:
+        server.publish(dumps({"type": "move", "move": move}))
+    server.publish(dumps({"type": "end", "finished": record.get("finished", False),
+                          "real_seconds": record.get("real_seconds", 0.0),
+                          "interrupted": bool(record.get("interrupted")),
+                          "moves": len(record["moves"])}))
+    return server
