@@ -65,12 +65,15 @@ def status(driver) -> str:
 
 
 def pixels(driver) -> np.ndarray:
-    """The world canvas as (h, w, 4) uint8, read back from the page."""
-    data = driver.execute_script(
-        "const c = document.getElementById('world');"
-        "return [c.width, c.height, Array.from(c.getContext('2d').getImageData(0, 0, c.width, c.height).data)]")
-    w, h, flat = data
-    return np.asarray(flat, np.uint8).reshape(h, w, 4)
+    """The world canvas as (h, w, 4) uint8, read back from the page as a PNG."""
+    import base64
+    import io
+
+    from PIL import Image
+
+    url = driver.execute_script("return document.getElementById('world').toDataURL('image/png')")
+    png = base64.b64decode(url.split(",", 1)[1])
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGBA"))
 
 
 def count(image: np.ndarray, colour, tolerance: int = 6) -> int:
