@@ -9,9 +9,12 @@ on one cpu-backend Imagination and one seed (so every way makes the same moves, 
 - live: the live watch serving its page on a free port, no browser connected;
 - live + N: the same with N page readers connected (each a process of its own, as a browser is,
   reading every message the page would be sent).
-Reported: the run's wall seconds (the episode, start line to finish or cap: planning, real moves
-and the watch) and its planning wall seconds, medians over the repeats, and each live way's
-overhead against off. The rows go to --json.
+Reported, medians over the repeats, and each live way's overhead against off:
+- wall_s: the episode's wall seconds, start line to finish or cap (planning, real moves, the watch);
+- cpu_s: the process's CPU seconds over the episode (every thread: the rollout's, the planner's, the
+  server's), which other programs on a shared machine disturb far less than wall seconds;
+- watch_s: the wall seconds the planner's thread spent inside the watch's calls (what it waited).
+The rows go to --json.
 """
 
 from __future__ import annotations
@@ -48,21 +51,41 @@ def readers(port: int, n: int) -> list[subprocess.Popen]:
     return procs
 
 
+class Timed:
+    """A watch's calls, timed on the caller's thread."""
+
+    def __init__(self, watch):
+        self.watch, self.seconds = watch, 0.0
+
+    def __getattr__(self, name):
+        method = getattr(self.watch, name)
+
+        def timed(*args):
+            t0 = time.perf_counter()
+            try:
+                return method(*args)
+            finally:
+                self.seconds += time.perf_counter() - t0
+
+        return timed
+
+
 def once(t, config, im, way: str, clients: int) -> dict:
     from mjx_imagine.live.watcher import Live
 
-    live, procs = None, []
+    live, procs, watch = None, [], None
     if way != "off":
         live = Live(t, config.real_physics, port=0).attach(im)
         procs = readers(live.server.port, clients)
-    t0 = time.perf_counter()
-    record = mi.run_episode(t, config, imagination=im, watch=live)
-    wall = time.perf_counter() - t0
+        watch = Timed(live)
+    t0, c0 = time.perf_counter(), time.process_time()
+    record = mi.run_episode(t, config, imagination=im, watch=watch)
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     if live is not None:
         live.close()
         for p in procs:
             p.wait(timeout=30)
-    return {"way": way, "wall_s": wall, "planning_wall_s": record["planning_wall_seconds"],
+    return {"way": way, "wall_s": wall, "cpu_s": cpu, "watch_s": 0.0 if watch is None else watch.seconds,
             "moves": [m["rates"] for m in record["moves"]]}
 
 
@@ -88,8 +111,7 @@ def main(argv=None):
     im = mi.Imagination(t, config.imagined_physics, "cpu")
     mi.run_episode(t, dataclasses.replace(config, max_seconds=2), imagination=im)  # warm: jit, caches
     ways = ["off", "live", f"live + {args.clients}"]
-    walls = {w: [] for w in ways}
-    planning = {w: [] for w in ways}
+    walls, cpus, watched = ({w: [] for w in ways} for _ in range(3))
     reference = None
     for r in range(args.repeats):
         for way in ways:
@@ -98,15 +120,17 @@ def main(argv=None):
                 reference = row["moves"]
             assert row["moves"] == reference, f"{way} made other moves"
             walls[way].append(row["wall_s"])
-            planning[way].append(row["planning_wall_s"])
-            print(f"repeat {r + 1} {way:>10}: {row['wall_s']:.3f} s ({len(row['moves'])} moves)", flush=True)
+            cpus[way].append(row["cpu_s"])
+            watched[way].append(row["watch_s"])
+            print(f"repeat {r + 1} {way:>10}: {row['wall_s']:.3f} wall s, {row['cpu_s']:.3f} cpu s, "
+                  f"{row['watch_s']:.3f} s in the watch ({len(row['moves'])} moves)", flush=True)
     rows = []
-    base = statistics.median(walls["off"])
+    med = statistics.median
     for way in ways:
-        wall = statistics.median(walls[way])
-        emit(rows, {"way": way, "median_wall_s": wall, "min_wall_s": min(walls[way]),
-                    "median_planning_wall_s": statistics.median(planning[way]),
-                    "overhead": wall / base - 1.0, "overhead_of_min": min(walls[way]) / min(walls["off"]) - 1.0,
+        emit(rows, {"way": way, "wall_s": med(walls[way]), "cpu_s": med(cpus[way]), "watch_s": med(watched[way]),
+                    "wall_overhead": med(walls[way]) / med(walls["off"]) - 1.0,
+                    "cpu_overhead": med(cpus[way]) / med(cpus["off"]) - 1.0,
+                    "watch_share": med(watched[way]) / med(walls["off"]),
                     "moves": len(reference), "repeats": args.repeats})
     write_json(args.json, {"device": device, "args": vars(args), "rows": rows})
     return 0

@@ -267,3 +267,52 @@ def test_a_watch_sees_every_generation_and_move_and_changes_nothing_of_the_run()
     strip = ("wall_seconds", "planning_wall_seconds", "mission_wall_seconds")
     assert {k: v for k, v in plain.items() if k not in strip} == \
         {k: v for k, v in watched.items() if k not in strip}
+
+
+def test_planning_while_moving_is_watched_alike_and_unchanged_by_it():
+    from mjx_imagine.planning.realtime import FixedLatency, run_pipelined
+
+    t = terrain.resolve("spheres")
+    config = PlanConfig(algo="de", generations=2, population=6, backend="cpu", max_seconds=4, seed=1)
+    plain = run_pipelined(t, config, FixedLatency(0.0))
+    watch = Counting()
+    watched = run_pipelined(t, config, FixedLatency(0.0), watch=watch)
+    # every plan made is watched, the one discarded or left unexecuted at the cap included
+    cycles = sum(m["kind"] == "plan" for m in plain["moves"]) + plain["discarded_plans"]
+    assert watch.calls["moved"] == len(plain["moves"]) and watch.calls["ended"] == 1
+    assert cycles <= watch.calls["cycled"] <= cycles + 1 and watch.calls["imagined"] == 2 * watch.calls["cycled"]
+    strip = ("wall_seconds", "planning_wall_seconds", "mission_wall_seconds", "discarded_planning_wall_seconds",
+             "moves")
+    assert {k: v for k, v in plain.items() if k not in strip} == \
+        {k: v for k, v in watched.items() if k not in strip}
+    assert [{k: v for k, v in m.items() if k != "planning_wall"} for m in plain["moves"]] == \
+        [{k: v for k, v in m.items() if k != "planning_wall"} for m in watched["moves"]]
+
+
+def test_ctrl_c_while_paused_ends_the_run_with_run_json_whole(tmp_path):
+    from websockets.sync.client import connect
+
+    out = tmp_path / "run"
+    proc, lines = spawn("mjx_imagine.plan", "--terrain", "flat", *TINY, "--live", "--port", "0",
+                        "--paused", "--out", out)
+    url = address(lines, "live view on ").replace("http://", "ws://") + "/ws"
+
+    def until_message(ws, want):
+        while True:
+            message = json.loads(ws.recv(timeout=WAIT))
+            if want(message):
+                return message
+
+    with connect(url, max_size=None) as ws:
+        until_message(ws, lambda m: m["type"] == "status" and m["paused"] and m["moves"] == 0)
+        ws.send(json.dumps({"type": "step"}))
+        move = until_message(ws, lambda m: m["type"] == "move")["move"]
+        until_message(ws, lambda m: m["type"] == "status" and m["paused"] and m["moves"] == 1)
+        proc.send_signal(signal.SIGINT)
+        end = until_message(ws, lambda m: m["type"] == "end")
+    assert proc.wait(timeout=WAIT) == 130
+    assert end["interrupted"] and end["moves"] == 1
+    record = json.loads((out / "run.json").read_text())
+    assert record["interrupted"] and [m["rates"] for m in record["moves"]] == [move["rates"]]
+    rest = [lines.get(timeout=WAIT) for _ in range(lines.qsize())]
+    assert "interrupted after 1 move" in "".join(rest)

@@ -51,24 +51,34 @@ class Poser:
 
     def pose(self, qpos) -> list:
         """The robot's geoms at `qpos` (nq,)."""
+        return self.poses(np.asarray(qpos)[None])[0]
+
+    def poses(self, qpos) -> list:
+        """The robot's geoms at each row of `qpos` (n, nq): the kinematics a row at a time, the
+        shapes for all rows at once (the planner's thread waits for this)."""
         m, d = self.model, self.data
-        d.qpos[:] = qpos
-        mujoco.mj_kinematics(m, d)
-        out = []
-        for g in self.geoms:
-            x, z = d.geom_xpos[g, 0], d.geom_xpos[g, 2]
-            mat = d.geom_xmat[g].reshape(3, 3)
-            size = m.geom_size[g]
+        qpos = np.asarray(qpos, np.float64)
+        xpos = np.empty((len(qpos), len(self.geoms), 3))
+        xmat = np.empty((len(qpos), len(self.geoms), 9))
+        for i, q in enumerate(qpos):
+            d.qpos[:] = q
+            mujoco.mj_kinematics(m, d)
+            xpos[i], xmat[i] = d.geom_xpos[self.geoms], d.geom_xmat[self.geoms]
+        columns = []  # per geom: (name, (n, k) values)
+        for j, g in enumerate(self.geoms):
+            x, z, mat, size = xpos[:, j, 0], xpos[:, j, 2], xmat[:, j], m.geom_size[g]
             kind = int(m.geom_type[g])
             if kind == _G.mjGEOM_BOX:
-                shape = ["box", x, z, math.atan2(mat[2, 0], mat[0, 0]), size[0], size[2]]
+                one = np.ones_like(x)
+                values = [x, z, np.arctan2(mat[:, 6], mat[:, 0]), size[0] * one, size[2] * one]
+                name = "box"
             elif kind == _G.mjGEOM_CAPSULE:  # its axis is the geom's local z
-                ax, az = mat[0, 2] * size[1], mat[2, 2] * size[1]
-                shape = ["capsule", x - ax, z - az, x + ax, z + az, size[0]]
+                ax, az = mat[:, 2] * size[1], mat[:, 8] * size[1]
+                values, name = [x - ax, z - az, x + ax, z + az, size[0] * np.ones_like(x)], "capsule"
             else:
-                shape = ["sphere", x, z, size[0]]
-            out.append([shape[0], *(round(float(v), DIGITS) for v in shape[1:])])
-        return out
+                values, name = [x, z, size[0] * np.ones_like(x)], "sphere"
+            columns.append((name, np.round(np.stack(values, axis=1), DIGITS).tolist()))
+        return [[[name, *rows[i]] for name, rows in columns] for i in range(len(qpos))]
 
     def path(self, frames) -> list:
         """A chassis path [[x, z], ...] from (n, nq) qpos."""
@@ -137,5 +147,7 @@ class Ghosts:
             frames = self.frames[gen][row]
             out.append({"role": role, "dx": round(dx, DIGITS),
                         "path": poser.path(np.vstack([np.asarray(start_qpos)[None], frames])),
-                        "end": poser.pose(frames[-1])})
+                        "end": frames[-1]})
+        for ghost, end in zip(out, poser.poses([g["end"] for g in out]) if out else []):
+            ghost["end"] = end
         return out

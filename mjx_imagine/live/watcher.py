@@ -118,7 +118,7 @@ class Live(Watch):
         self._flush()
         drawn = self.drawn.pop(id(cycle), None) if cycle is not None else None
         move["live"] = {
-            "robot": [self.poser.pose(q) for q in frames[scene.ROBOT_EVERY - 1::scene.ROBOT_EVERY]],
+            "robot": self.poser.poses(frames[scene.ROBOT_EVERY - 1::scene.ROBOT_EVERY]),
             "ghosts": [] if drawn is None else drawn["ghosts"],
             "generations": [] if drawn is None else drawn["generations"]}
         self.pending = move
