@@ -9,9 +9,9 @@
     record = mi.run_episode(terrain, mi.PlanConfig(algo="pso", generations=30, population=5))
 
 The public names below load their module on first use, so importing the package starts neither
-JAX nor MuJoCo. Layers, each importing only those below it: cli -> studies -> planning ->
-imagination (render beside it) -> physics -> world, terrain, config -> errors, io, constants,
-resources.
+JAX nor MuJoCo. Layers, each importing only those below it: cli -> studies (live beside it) ->
+planning -> imagination (render beside it) -> physics -> world, terrain, config -> errors, io,
+constants, resources.
 """
 
 import importlib
@@ -65,6 +65,9 @@ _API = {
     "FixedLatency": ("mjx_imagine.planning.realtime", "FixedLatency"),
     "Memory": ("mjx_imagine.planning.memory", "Memory"),
     "Calibrator": ("mjx_imagine.planning.calibrate", "Calibrator"),
+    "Watch": ("mjx_imagine.planning.watch", "Watch"),
+    # the live view (the live extra)
+    "Live": ("mjx_imagine.live.watcher", "Live"),
 }
 
 __all__ = sorted(_API)

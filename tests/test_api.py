@@ -16,8 +16,8 @@ LAYERS = [
     {"physics"},
     {"imagination", "render"},
     {"planning"},
-    {"studies"},
-    {"cli", "plan", "trials", "consistency", "adapt", "realtime"},
+    {"studies", "live"},
+    {"cli", "plan", "trials", "consistency", "adapt", "realtime", "view"},
 ]
 
 
