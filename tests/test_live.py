@@ -106,7 +106,7 @@ def address(lines: queue.Queue, prefix: str) -> str:
 def test_live_run_draws_the_robot_and_ghosts_and_outlives_its_browsers(tmp_path):
     driver = browser()
     out = tmp_path / "run"
-    proc, lines = spawn("mjx_imagine.plan", "--terrain", "flat", *TINY, "--max-seconds", "10",
+    proc, lines = spawn("mjx_imagine.plan", "--terrain", "flat", *TINY, "--max-seconds", "5",
                         "--live", "--port", "0", "--paused", "--out", out)
     try:
         url = address(lines, "live view on http://127.0.0.1:")
@@ -316,3 +316,31 @@ def test_ctrl_c_while_paused_ends_the_run_with_run_json_whole(tmp_path):
     assert record["interrupted"] and [m["rates"] for m in record["moves"]] == [move["rates"]]
     rest = [lines.get(timeout=WAIT) for _ in range(lines.qsize())]
     assert "interrupted after 1 move" in "".join(rest)
+
+
+def test_a_cycle_run_as_one_program_gets_its_ghosts_imagined_again():
+    # The mjx, warp and fused-on-GPU cycles tell the watch no generation: the watch imagines the
+    # winner and some of the last generation again. Shown here on the cpu imagination, which
+    # repeats a motion bitwise, so the winner's ghost must score the cycle's own fitness.
+    import jax
+
+    from mjx_imagine import world
+    from mjx_imagine.imagination.imagine import Imagination
+    from mjx_imagine.live.watcher import GHOSTS, Live
+    from mjx_imagine.planning.cycle import plan_cycle
+
+    t = terrain.resolve("spheres")
+    im = Imagination(t, backend="cpu")
+    state = world.capture(world.start(im.model))
+    cycle = plan_cycle(im, state, jax.random.key(3), "pso", 3, 10)
+    live = Live(t, port=0).attach(im)
+    try:
+        live.cycled(cycle, state)
+        drawn = live.drawn[id(cycle)]
+    finally:
+        live.close()
+    winner = [g for g in drawn["ghosts"] if g["role"] == "winner"]
+    assert len(winner) == 1 and abs(winner[0]["dx"] - cycle.fitness) < 1e-4
+    assert 1 < len(drawn["ghosts"]) <= GHOSTS
+    assert [b for b, _ in drawn["generations"]] == [round(float(h), 4) for h in cycle.history]
+    assert all(m is None for _, m in drawn["generations"])  # no median known there

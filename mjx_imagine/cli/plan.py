@@ -4,7 +4,9 @@
     python -m mjx_imagine.plan --terrain terrains/rectangles.json --algo de -g 30 -p 5 --out runs/x
     python -m mjx_imagine.plan --terrain spheres --realtime [--time-scale S | --latency L]
 
-With --realtime the world does not wait while the robot plans (planning/realtime.py). Writes
+With --realtime the world does not wait while the robot plans (planning/realtime.py). With --live
+it serves a page that draws the run as it plans, with pause (mjx_imagine/live/, docs/live.md); its
+port is bound before any work, so one in use exits 2 with nothing written. Writes
 DIR/run.json and, with --video, an animation of the real robot with its imagined population. With
 --memory K or --memory-file PATH the run's favourite motions are saved as DIR/memory.json, which a
 later run can load with --memory-file. Progress goes to stderr, one line per move.

@@ -10,8 +10,6 @@ its geoms as they stand in the world, so another robot draws without touching th
 
 from __future__ import annotations
 
-import math
-
 import mujoco
 import numpy as np
 
