@@ -344,3 +344,38 @@ def test_a_cycle_run_as_one_program_gets_its_ghosts_imagined_again():
     assert 1 < len(drawn["ghosts"]) <= GHOSTS
     assert [b for b, _ in drawn["generations"]] == [round(float(h), 4) for h in cycle.history]
     assert all(m is None for _, m in drawn["generations"])  # no median known there
+
+
+def test_the_server_sends_every_message_to_each_page_and_refuses_other_sites():
+    import urllib.error
+    import urllib.request
+
+    from websockets.exceptions import InvalidStatus
+    from websockets.sync.client import connect
+
+    from mjx_imagine.live.server import Server
+
+    heard = []
+    server = Server("127.0.0.1", 0, b"<html>the page</html>", on_message=heard.append)
+    try:
+        server.publish('{"n": 1}')
+        with urllib.request.urlopen(server.address + "/") as r:
+            assert r.read() == b"<html>the page</html>" and r.headers["Content-Type"].startswith("text/html")
+        with pytest.raises(urllib.error.HTTPError, match="404"):
+            urllib.request.urlopen(server.address + "/../etc/passwd")
+        ws_url = server.address.replace("http://", "ws://") + "/ws"
+        with pytest.raises(InvalidStatus, match="403"):
+            connect(ws_url, origin="http://elsewhere.example")
+        host = server.address.removeprefix("http://")
+        with connect(ws_url, origin=f"http://{host}") as a, connect(ws_url) as b:
+            server.publish('{"n": 2}')
+            # each page gets everything from the first message, whenever it connected
+            assert [a.recv(timeout=WAIT), a.recv(timeout=WAIT)] == ['{"n": 1}', '{"n": 2}']
+            assert [b.recv(timeout=WAIT), b.recv(timeout=WAIT)] == ['{"n": 1}', '{"n": 2}']
+            a.send('{"type": "pause", "paused": true}')
+            a.send("not json")
+            b.send('{"type": "step"}')
+        server.publish('{"n": 3}')  # nobody listens: it is kept, nothing waits
+    finally:
+        server.close()
+    assert {m["type"] for m in heard} == {"pause", "step"}

@@ -117,8 +117,13 @@ class Server:
         self._loop.create_task(drained())
 
     def _http(self, connection, request):
-        """The page for any path but /ws (the websocket)."""
+        """The page at / and the websocket at /ws, to this page alone: a browser sends the Origin
+        of the page that opens a websocket, and one from another site (which could pause the
+        planner from any tab) is refused; programs that send none are let in."""
         if request.path == "/ws":
+            origin = request.headers.get("Origin")
+            if origin is not None and origin != f"http://{request.headers.get('Host')}":
+                return connection.respond(403, "another site's page may not connect\n")
             return None
         if request.path.split("?")[0] not in ("/", "/index.html"):
             return connection.respond(404, "not found\n")
