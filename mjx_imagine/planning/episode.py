@@ -297,7 +297,7 @@ def run_episode(terrain: Terrain, config: PlanConfig = PlanConfig(),
                 raise KeyboardInterrupt
             if watch is not None:
                 watch.between(recorded)
-                if stop is not None and stop():  # Ctrl-C while paused, under "hold"
+                if stop is not None and stop():  # asked for while the watch held the planner
                     raise KeyboardInterrupt
             request = episode.begin()
             cycle, wall = None, 0.0
