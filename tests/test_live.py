@@ -169,16 +169,17 @@ def test_view_draws_a_finished_run_and_its_slider_moves_the_drawing(tmp_path):
         at_end = pixels(driver)
         from selenium.webdriver.common.keys import Keys
 
+        shown = lambda d: d.find_element("id", "at").text  # noqa: E731
         slider.send_keys(Keys.HOME)  # back to the start line: the robot there, no ghosts
-        until(driver, lambda d: d.find_element("id", "slider").get_attribute("value") == "0", "the slider at 0")
+        until(driver, lambda d: shown(d) == "start", "the slider at the start")
         at_start = pixels(driver)
         slider.send_keys(Keys.ARROW_RIGHT)  # the first move: its ghosts
+        until(driver, lambda d: shown(d).startswith("move 1 of"), "the slider at move 1")
         after_one = pixels(driver)
         assert count(at_end, ROBOT) > 300 and count(at_start, ROBOT) > 300
         assert count(at_start, WINNER) == 0 and count(after_one, WINNER) > 20
         changed = np.any(at_start != after_one, axis=-1).mean()
         assert changed > 0.001, changed
-        assert "move 1 of" in driver.find_element("id", "at").text
     finally:
         driver.quit()
         proc.send_signal(signal.SIGINT)
