@@ -122,7 +122,8 @@ def live_arguments(parser) -> None:
                    help="with --live: the address to serve on (default 127.0.0.1: this machine "
                         "alone; 0.0.0.0 lets every machine that reaches this one watch and pause)")
     v.add_argument("--paused", action="store_true",
-                   help="with --live: wait for the page's resume (or one move) before the first move")
+                   help="with --live: wait for the page's resume (or one move) before the first "
+                        "move (default off)")
 
 
 def live_from(args, t, physics, title: str):
