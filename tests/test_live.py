@@ -380,3 +380,35 @@ def test_the_server_sends_every_message_to_each_page_and_refuses_other_sites():
     finally:
         server.close()
     assert {m["type"] for m in heard} == {"pause", "step"}
+
+
+def test_the_realtime_study_shows_each_run_in_turn(tmp_path, capsys):
+    from websockets.sync.client import connect
+
+    from mjx_imagine.cli import realtime as realtime_cli
+    from mjx_imagine.live.watcher import Live
+    from mjx_imagine.studies import realtime
+
+    sock, port = taken_port()
+    try:
+        line = exit_line(capsys, realtime_cli.main, ["--out", str(tmp_path / "s"), "--live", "--port", str(port)])
+        assert "is in use" in line and not (tmp_path / "s").exists()
+    finally:
+        sock.close()
+    live = Live(port=0)
+    heard = []
+    with connect(live.address.replace("http://", "ws://") + "/ws", max_size=None) as ws:
+        reader = threading.Thread(target=lambda: [heard.append(json.loads(m)) for m in ws], daemon=True)
+        reader.start()
+        realtime.study(tmp_path / "s", terrains_=("flat",), algos=("random",), trials=1, population=4,
+                       generations=1, length=2.0, max_seconds=2.0, parts=("loops",), live=live)
+        live.close()
+        reader.join(WAIT)
+    rows = [json.loads(r) for r in (tmp_path / "s" / "runs.jsonl").read_text().splitlines()]
+    courses = [m for m in heard if m["type"] == "course"]
+    assert len(courses) == len(rows) == 3  # one a loop, each with its own title
+    assert len({c["title"] for c in courses}) == 3 and all("flat trial 0" in c["title"] for c in courses)
+    ends = [m for m in heard if m["type"] == "end"]
+    assert [e["real_seconds"] for e in ends] == [r["real_seconds"] for r in rows]
+    # what a page that connects now is sent: the last run alone, from its course
+    assert json.loads(live.server.history[0]) == courses[-1]

@@ -30,7 +30,7 @@ import time
 
 from mjx_imagine import cli, constants, resources
 from mjx_imagine import terrain as terrains
-from mjx_imagine.cli import cache, interrupt
+from mjx_imagine.cli import cache, interrupt, live_view
 from mjx_imagine.cli.run_folder import RunFolder, safe_name
 from mjx_imagine.config import ALGOS, BACKENDS, IMAGINED, REAL
 from mjx_imagine.errors import InputError
@@ -111,39 +111,6 @@ def realtime_arguments(parser) -> None:
                         "clock, --time-scale)")
 
 
-def live_arguments(parser) -> None:
-    v = parser.add_argument_group("the live view in a browser (mjx_imagine/live/; the live extra)")
-    v.add_argument("--live", action="store_true",
-                   help="serve a page that draws the run as it plans: the robot, its imagined "
-                        "robots, the fitness and the moves, with pause (default off)")
-    v.add_argument("--port", type=cli.port, default=None, metavar="N",
-                   help="with --live: the page's port (default 8080; 0: any free port)")
-    v.add_argument("--host", default=None, metavar="ADDRESS",
-                   help="with --live: the address to serve on (default 127.0.0.1: this machine "
-                        "alone; 0.0.0.0 lets every machine that reaches this one watch and pause)")
-    v.add_argument("--paused", action="store_true",
-                   help="with --live: wait for the page's resume (or one move) before the first "
-                        "move (default off)")
-
-
-def live_from(args, t, physics, title: str):
-    """The live view's watch, its port bound (None without --live); raises InputError for a port
-    in use, a host not of this machine, or the live extra missing."""
-    if not args.live:
-        for flag, value in (("--port", args.port), ("--host", args.host), ("--paused", args.paused)):
-            if value not in (None, False):
-                raise InputError(f"{flag} needs --live")
-        return None
-    import importlib.util
-
-    if importlib.util.find_spec("websockets") is None:
-        raise InputError("--live needs the websockets package: pip install -e '.[live]' in the project")
-    from mjx_imagine.live.watcher import DEFAULT_HOST, DEFAULT_PORT, Live
-
-    return Live(t, physics, DEFAULT_HOST if args.host is None else args.host,
-                DEFAULT_PORT if args.port is None else args.port, paused=args.paused, title=title)
-
-
 def clock_from(args):
     """The real world's clock of --realtime (None: stop and think); raises InputError."""
     if not args.realtime:
@@ -215,7 +182,7 @@ def build_parser():
                         "default off)")
     physics_arguments(p)
     realtime_arguments(p)
-    live_arguments(p)
+    live_view.arguments(p, paused=True)
     return p
 
 
@@ -287,15 +254,14 @@ def plan(args, stop: interrupt.Interrupt) -> int:
             steps=imagined.steps_per_frame * constants.FRAME_RATE)
         course, notice = course_name(args.terrain, t)
         # the port is bound here, so that one in use ends the command before any planning
-        live = live_from(args, t, real, f"{t.name or t.kind}, {args.algo}, g = {args.generations}, "
-                                        f"p = {args.population}, seed {args.seed}")
+        live = live_view.from_args(args, t, real, f"{t.name or t.kind}, {args.algo}, g = "
+                                                  f"{args.generations}, p = {args.population}, seed {args.seed}")
         folder = RunFolder(DEFAULT_OUT.format(  # last: it makes the folder
             terrain=course, algo=args.algo, seed=args.seed) if args.out is None else args.out)
     cache.configure(PROG)
     if notice and args.out is None:
         say(f"{notice} ({folder.path})")
-    if live is not None:  # even with --quiet: the page is what was asked for
-        print(f"live view on {live.address}", file=sys.stderr, flush=True)
+    live_view.announce(live)
     # A Ctrl-C before the first move leaves the disk as it was.
     stop.cleanups.append(folder.abandon)
     stop.message = "interrupted before the first move; nothing written" + (

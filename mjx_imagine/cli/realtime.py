@@ -6,7 +6,7 @@ from __future__ import annotations
 import sys
 
 from mjx_imagine import cli
-from mjx_imagine.cli import cache, interrupt
+from mjx_imagine.cli import cache, interrupt, live_view
 from mjx_imagine.config import ALGOS, BACKENDS, PlanConfig
 from mjx_imagine.errors import InputError
 from mjx_imagine.io import check_out_dir
@@ -59,6 +59,7 @@ def build_parser():
     p.add_argument("--backend", default="cpu", choices=BACKENDS,
                    help="where the imagination runs, as plan's --backend (default cpu)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    live_view.arguments(p)
     return p
 
 
@@ -85,7 +86,9 @@ def _main(args, stop: interrupt.Interrupt) -> int:
         cli.check_jax_platforms()
         backend = imagine.resolve_backend(args.backend, args.population, args.generations,
                                           cached=cache.holds_programs())
+        live = live_view.from_args(args)  # each run is shown in turn; a port in use exits 2 here
     cache.configure(PROG)
+    live_view.announce(live)
     from mjx_imagine.physics import guards
     from mjx_imagine.planning.episode import stderr_progress
 
@@ -96,8 +99,10 @@ def _main(args, stop: interrupt.Interrupt) -> int:
             generations=args.generations, length=args.length, max_seconds=args.max_seconds,
             populations=pops, budget_populations=budget_pops, budget_cycles=args.budget_cycles,
             figure_terrain=args.figure_terrain, figure_algo=args.figure_algo,
-            figure_trials=args.figure_trials, parts=parts, backend=backend, say=say),
+            figure_trials=args.figure_trials, parts=parts, backend=backend, say=say, live=live),
             f"interrupted: {out} keeps the runs finished so far; the same command goes on from them")
+    if live is not None:
+        live.close()
     if done is None:
         return stop.status
     if say and warned.total:

@@ -57,6 +57,7 @@ class Server:
         self.page = page
         self.on_message, self.on_clients = on_message, on_clients
         self.history: list[str] = []
+        self._generation = 0  # reset() bumps it: each browser then starts from the new first message
         self.clients = 0
         self._lock = threading.Lock()
         self._loop = asyncio.new_event_loop()
@@ -77,6 +78,15 @@ class Server:
         with self._lock:
             self.history.append(text)
         with contextlib.suppress(RuntimeError):  # the loop has ended: nobody is listening
+            self._loop.call_soon_threadsafe(self._wake)
+
+    def reset(self, text: str) -> None:
+        """Forgets every message kept and starts again from `text` (a study's next run): every
+        browser is sent it next, and what follows."""
+        with self._lock:
+            self.history = [text]
+            self._generation += 1
+        with contextlib.suppress(RuntimeError):
             self._loop.call_soon_threadsafe(self._wake)
 
     def close(self, wait: float = CLOSE_SECONDS) -> None:
@@ -138,13 +148,15 @@ class Server:
             self.on_clients(self.clients)
 
     async def _client(self, ws) -> None:
-        self._sent[ws] = 0
+        self._sent[ws], generation = 0, self._generation
         self._count(+1)
         listener = asyncio.create_task(self._listen(ws))
         try:
             while not self._stop.is_set():
                 new = self._new
                 with self._lock:
+                    if generation != self._generation:
+                        self._sent[ws], generation = 0, self._generation
                     todo = self.history[self._sent[ws]:]
                 for text in todo:
                     await ws.send(text)

@@ -46,25 +46,34 @@ def dumps(message: dict) -> str:
 class Live(Watch):
     """Serves the page on host:port and tells it the run as it happens (the module docstring).
     paused: the planner waits before its first move until a browser says go (or the last browser
-    closes: a planner is never left waiting for a page nobody is looking at)."""
+    closes: a planner is never left waiting for a page nobody is looking at). terrain None: no run
+    yet; next_run names each run of a study in turn."""
 
-    def __init__(self, terrain, physics=REAL, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
+    def __init__(self, terrain=None, physics=REAL, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
                  paused: bool = False, title: str = ""):
+        self.imagination = self.pending = None
+        self._cv = threading.Condition()
+        self.paused, self.steps, self.moves, self.clients = paused, 0, 0, 0
+        self.server = Server(host, port, page(), self._command, self._clients)
+        if terrain is not None:
+            self.next_run(terrain, physics, title)
+
+    def next_run(self, terrain, physics=REAL, title: str = "") -> Live:
+        """The page starts again with a new run on `terrain` (what it kept of the last is dropped,
+        in the browsers and here); returns the watch."""
+        self._flush()
         self.model = world.real_world(terrain, physics)
         self.poser = scene.Poser(self.model)
         self.course = scene.course(terrain)
         self.start = self.poser.pose(world.start(self.model).qpos)
-        self.imagination = None
         self.ghosts = scene.Ghosts()
         self.drawn: dict[int, dict] = {}  # id(cycle) -> its ghosts and generations
-        self.cycles = 0
+        self.cycles, self.moves = 0, 0
         self.pending = None  # the last move, told once its record is complete (between, ended)
-        self._cv = threading.Condition()
-        self.paused, self.steps, self.moves, self.clients = paused, 0, 0, 0
-        self.server = Server(host, port, page(), self._command, self._clients)
-        self.server.publish(dumps({"type": "course", "course": self.course, "start": self.start,
-                                   "title": title, "replay": False}))
+        self.server.reset(dumps({"type": "course", "course": self.course, "start": self.start,
+                                 "title": title, "replay": False}))
         self._status()
+        return self
 
     @property
     def address(self) -> str:

@@ -124,9 +124,11 @@ class Store:
 
 
 def episode(imagination: Imagination, kind: str, trial: int, loop: str, algo: str, generations: int,
-            population: int, length: float, max_seconds: float, backend: str, warmed: set) -> dict:
+            population: int, length: float, max_seconds: float, backend: str, warmed: set,
+            live=None) -> dict:
     """One run of one loop, to the finish line or the cap; returns its summary. warmed: the
-    (algo, g, p) whose search programs are compiled already."""
+    (algo, g, p) whose search programs are compiled already. live: the live view's watch
+    (live/watcher.py), told of this run as the next (its cost is then in the run's timings)."""
     from mjx_imagine.planning.episode import run_episode
     from mjx_imagine.planning.realtime import FixedLatency, WallClock, run_pipelined, warm_up
 
@@ -136,11 +138,14 @@ def episode(imagination: Imagination, kind: str, trial: int, loop: str, algo: st
     if (algo, generations, population) not in warmed:  # compiled before any timing
         warm_up(imagination, config)
         warmed.add((algo, generations, population))
+    watch = None if live is None else live.next_run(
+        t, config.real_physics, f"{kind} trial {trial}, {LABELS[loop]}, {algo}, g = {generations}, "
+                                f"p = {population}").attach(imagination)
     if loop == "stop-and-think":
-        record = run_episode(t, config, imagination=imagination)
+        record = run_episode(t, config, imagination=imagination, watch=watch)
     else:
         clock = FixedLatency(0.0) if loop == "latency" else WallClock(1.0)
-        record = run_pipelined(t, config, clock, imagination=imagination)
+        record = run_pipelined(t, config, clock, imagination=imagination, watch=watch)
     return run_summary(record)
 
 
@@ -397,9 +402,9 @@ def study(out: pathlib.Path, *, terrains_=TERRAINS, algos=ALGOS, trials: int = 6
           generations: int = 4, length: float = 4.0, max_seconds: float = 30.0,
           populations=(8, 16, 32, 64, 128, 256), budget_populations=(8, 16, 32, 64, 128, 256, 512),
           budget_cycles: int = 3, figure_terrain: str = "spheres", figure_algo: str = "pso",
-          figure_trials: int = 3, parts=PARTS, backend: str = "cpu", say=None) -> dict:
+          figure_trials: int = 3, parts=PARTS, backend: str = "cpu", say=None, live=None) -> dict:
     """Runs the study's parts into `out` (resumable) and writes table.md, summary.json and the figures.
-    Returns the summary."""
+    Returns the summary. live: the live view's watch, shown each run in turn (not the budget's cycles)."""
     from mjx_imagine import world
     from mjx_imagine.imagination.imagine import Imagination
 
@@ -431,7 +436,7 @@ def study(out: pathlib.Path, *, terrains_=TERRAINS, algos=ALGOS, trials: int = 6
         if row is None:
             t0 = time.perf_counter()
             row = store.add(key, episode(imagination_for(kind, trial), kind, trial, loop, algo,
-                                         generations, p, length, max_seconds, backend, warmed))
+                                         generations, p, length, max_seconds, backend, warmed, live))
             how = f"{time.perf_counter() - t0:.1f} wall s"
         say(f"{kind:10s} {algo:6s} p={p:3d} trial {trial} {LABELS[loop]:22s}: "
             f"{'finished' if row['finished'] else 'time cap'} in {row['real_seconds']:6.2f} real s, "
