@@ -1,5 +1,6 @@
 """python -m mjx_imagine.realtime: planning while moving against stopping to think; the study is
-mjx_imagine/studies/realtime.py. Bad input exits 2 with one line."""
+mjx_imagine/studies/realtime.py. Bad input exits 2 with one line. With --live the live page shows
+each run in turn (cli/live_view.py)."""
 
 from __future__ import annotations
 
