@@ -317,7 +317,7 @@ def test_a_jax_platform_that_is_not_there_is_one_line(tmp_path, module, argv):
 # words about the product alone
 
 
-@pytest.mark.parametrize("module", ["plan", "trials", "adapt", "realtime", "consistency"])
+@pytest.mark.parametrize("module", ["plan", "trials", "adapt", "realtime", "consistency", "view"])
 def test_help_explains_every_option_with_its_default(module):
     import argparse
     import importlib
@@ -346,7 +346,7 @@ def test_a_time_cap_below_one_move_is_refused(tmp_path, capsys, module):
     assert files(tmp_path) == []
 
 
-@pytest.mark.parametrize("module", ["plan", "trials", "adapt", "realtime"])
+@pytest.mark.parametrize("module", ["plan", "trials", "adapt", "realtime", "view"])
 def test_help_is_answered_without_loading_jax(module):
     # JAX and MuJoCo take seconds to load: --help and bad flags are answered before them.
     r = subprocess.run([sys.executable, "-c", f"import sys; from mjx_imagine.cli import {module}; "
