@@ -5,7 +5,9 @@
     python -m mjx_imagine.plan --terrain spheres --realtime [--time-scale S | --latency L]
     python -m mjx_imagine.plan --terrain spheres --robot crawler --task reach:5
 
-With --realtime the world does not wait while the robot plans (planning/realtime.py). Writes
+With --realtime the world does not wait while the robot plans (planning/realtime.py). With --live
+it serves a page that draws the run as it plans, with pause (mjx_imagine/live/, docs/live.md); its
+port is bound before any work, so one in use exits 2 with nothing written. Writes
 DIR/run.json and, with --video, an animation of the real robot with its imagined population. With
 --memory K or --memory-file PATH the run's favourite motions are saved as DIR/memory.json, which a
 later run can load with --memory-file. Progress goes to stderr, one line per move.
@@ -30,7 +32,7 @@ import time
 from mjx_imagine import cli, constants, resources
 from mjx_imagine import task as tasks
 from mjx_imagine import terrain as terrains
-from mjx_imagine.cli import cache, interrupt
+from mjx_imagine.cli import cache, interrupt, live_view
 from mjx_imagine.cli.run_folder import RunFolder, safe_name
 from mjx_imagine.config import ALGOS, BACKENDS, IMAGINED, REAL
 from mjx_imagine.errors import InputError
@@ -209,6 +211,7 @@ def build_parser():
     robot_arguments(p)
     physics_arguments(p)
     realtime_arguments(p)
+    live_view.arguments(p, paused=True)
     return p
 
 
@@ -288,21 +291,29 @@ def plan(args, stop: interrupt.Interrupt) -> int:
             backend, config.population, config.generations, max_seconds=config.max_seconds,
             steps=imagined.steps_per_frame * constants.FRAME_RATE)
         course, notice = course_name(args.terrain, t)
+        # the port is bound here, so that one in use ends the command before any planning
+        live = live_view.from_args(args, t, real, f"{t.name or t.kind}, {args.algo}, g = "
+                                                  f"{args.generations}, p = {args.population}, seed {args.seed}",
+                                     robot=args.robot)
         folder = RunFolder(DEFAULT_OUT.format(  # last: it makes the folder
             terrain=course, algo=args.algo, seed=args.seed) if args.out is None else args.out)
     cache.configure(PROG)
     if notice and args.out is None:
         say(f"{notice} ({folder.path})")
+    live_view.announce(live)
     # A Ctrl-C before the first move leaves the disk as it was.
     stop.cleanups.append(folder.abandon)
     stop.message = "interrupted before the first move; nothing written" + (
         f", the earlier run in {folder.path} kept" if folder.replaces else "")
     try:
-        return run(args, stop, say, t, config, backend, clock, need, folder)
+        return run(args, stop, say, t, config, backend, clock, need, folder, live)
     except BaseException:
         stop.mode = "hold"
         folder.abandon()
         raise
+    finally:
+        if live is not None:
+            live.close()
 
 
 def compile_first(imagination, config, stop: interrupt.Interrupt, say, quiet: bool,
@@ -335,21 +346,21 @@ def compile_first(imagination, config, stop: interrupt.Interrupt, say, quiet: bo
         raise failed[0]
 
 
-def _episode(t, config, clock, progress, on_move, im, stop, on_generation):
+def _episode(t, config, clock, progress, on_move, im, stop, on_generation, watch=None):
     """The run itself: stop-and-think (clock None) or pipelined on `clock`; returns its record."""
     if clock is None:
         from mjx_imagine.planning.episode import run_episode
 
         return run_episode(t, config, progress=progress, on_move=on_move, imagination=im,
-                           stop=stop, on_generation=on_generation)
+                           stop=stop, on_generation=on_generation, watch=watch)
     from mjx_imagine.planning.realtime import run_pipelined
 
     return run_pipelined(t, config, clock, progress=progress, on_move=on_move, imagination=im,
-                         stop=stop)
+                         stop=stop, watch=watch)
 
 
 def run(args, stop: interrupt.Interrupt, say, t, config, backend: str, clock, need,
-        folder: RunFolder) -> int:
+        folder: RunFolder, live=None) -> int:
     """Plans into folder.work, then makes it the run at folder.path; returns the exit status."""
     from mjx_imagine.imagination import imagine
     from mjx_imagine.physics import guards
@@ -393,7 +404,8 @@ def run(args, stop: interrupt.Interrupt, say, t, config, backend: str, clock, ne
     stop.mode = "raise"  # from here Ctrl-C stops the run cleanly, between or during moves
     try:
         with guards.counted() as warned:
-            record = _episode(t, config, clock, progress, on_move, im, stop, on_generation)
+            record = _episode(t, config, clock, progress, on_move, im, stop, on_generation,
+                              None if live is None else live.attach(im))
         stop.mode = "hold"
     except KeyboardInterrupt:  # before the first move began
         stop.mode = "hold"

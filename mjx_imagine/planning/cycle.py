@@ -108,13 +108,16 @@ def seed_arrays(seeds, population: int, motors: int = constants.N_MOTORS):
 
 
 def plan_cycle(imagination: Imagination, state: world.State, key, algo: str,
-               generations: int, population: int, seeds=None, on_generation=None) -> Cycle:
+               generations: int, population: int, seeds=None, on_generation=None,
+               on_imagined=None) -> Cycle:
     """Search g generations of p imagined robots from `state`; returns the fittest.
 
     seeds: optional (k, nu) rate vectors placed in the first generation (k <= p are used). The
     imagination's robot gives the rates' bounds, its task the fitness.
     on_generation(done, generations): called after each generation on the cpu backend (a progress
-    line for long ones); the mjx and warp backends run the cycle as one program and never call it."""
+    line for long ones); the mjx and warp backends run the cycle as one program and never call it.
+    on_imagined(rates (p, nu), Imagined with frames): after each generation where on_generation is
+    called (a watch, planning/watch.py); the search is the same with it or without."""
     # An imagination of the library's own carries its robot and task; one without them (a stand-in
     # written against the older protocol) imagines the tumblebot's forward task.
     robot = getattr(imagination, "robot", None) or robots.resolve()
@@ -143,10 +146,13 @@ def plan_cycle(imagination: Imagination, state: world.State, key, algo: str,
         rates, s = ask(k_ask, s)
         # float32 rates from JAX can round a hair past 6 when widened; clip to the exact bounds.
         rates_np = clip_rates(rates, robot)
-        fitness = imagination.imagine(state, rates_np).fitness
+        imagined = imagination.imagine(state, rates_np, record=on_imagined is not None)
+        fitness = imagined.fitness
         s = tell(k_tell, rates, jnp.asarray(fitness, jnp.float32), s)
         history.append(float(s.best_fitness))
         first = first or (rates_np, fitness)
+        if on_imagined is not None:
+            on_imagined(rates_np, imagined)
         if on_generation is not None:
             on_generation(len(history), generations)
     return Cycle(np.asarray(s.best_rates, np.float64), float(s.best_fitness), np.array(history),
