@@ -347,9 +347,10 @@ def test_a_time_cap_below_one_move_is_refused(tmp_path, capsys, module):
 
 @pytest.mark.parametrize("module", ["plan", "trials", "adapt", "realtime", "view"])
 def test_help_is_answered_without_loading_jax(module):
-    # JAX and MuJoCo take seconds to load: --help and bad flags are answered before them.
+    # JAX takes seconds to load: --help and bad flags are answered before it. (MuJoCo, a fifth of
+    # a second, may load: --robot's help lists the shipped robots, read by robot.py.)
     r = subprocess.run([sys.executable, "-c", f"import sys; from mjx_imagine.cli import {module}; "
-                        f"{module}.build_parser().format_help(); print(sorted({{'jax', 'mujoco'}} & "
+                        f"{module}.build_parser().format_help(); print(sorted({{'jax', 'jaxlib'}} & "
                         f"set(sys.modules)))"], capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert r.stdout.strip() == "[]", r.stderr
 

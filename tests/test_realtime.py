@@ -24,7 +24,11 @@ from mjx_imagine.planning.realtime import FixedLatency, WallClock, predict, run_
 CONFIG = PlanConfig(algo="pso", generations=2, population=8, backend="cpu", max_seconds=6)
 # Every backend this machine has (warp-lang is in the test extra; on a CPU Warp runs its CPU kernels,
 # the warp backend's and the fused backend's).
-BACKENDS = ("cpu", "mjx") + (("warp", "fused") if mjx_model.import_mjx().warp.WARP_INSTALLED else ())
+# The warp backend's run is left to `-m slow`: Warp's CPU kernels take about 7 wall s per imagined
+# second (its run cost 166 s of the suite), and its prediction takes the same path as mjx's
+# (the winner's imagined end state, imagination/imagine.py).
+BACKENDS = ("cpu", "mjx") + ((pytest.param("warp", marks=pytest.mark.slow), "fused")
+                             if mjx_model.import_mjx().warp.WARP_INSTALLED else ())
 # A predicted start against the real one, at latency 0: the imagination's physics is not the real
 # world's (timestep, solver effort), so a start is a few cm off (the cpu backend's pipelined runs on
 # SPHERES: at most 1.1 cm in x). A prediction that misses the spheres is decimetres to metres off

@@ -270,4 +270,5 @@ def test_a_short_planned_run_with_video(tmp_path):
     video = tmp_path / record["video"]
     assert video.name in ("run.mp4", "run.gif") and video.exists()
     kept = len(record["moves"][::2])
-    assert iio.improps(video, index=None).shape[0] == 50 * kept
+    # counted frame by frame: an mp4's properties give no frame count (inf) with imageio's ffmpeg plugin
+    assert sum(1 for _ in iio.imiter(video)) == 50 * kept
