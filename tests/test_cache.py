@@ -85,35 +85,34 @@ def test_a_cache_that_cant_be_written_costs_one_warning_line(tmp_path):
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    """Three mjx runs of one small command on one cache folder: cold, warm, and warm again after
-    every entry was damaged -> (folder, stderr of each, the entries after the damaged run)."""
+    """Two mjx runs of one small command on one cache folder, cold and warm -> (folder, stderr of
+    each)."""
     tmp = tmp_path_factory.mktemp("cache")
     folder = tmp / "xla"
-    cold = plan(tmp / "1", MJX_IMAGINE_CACHE_DIR=folder)
-    warm = plan(tmp / "2", MJX_IMAGINE_CACHE_DIR=folder)
-    damaged = entries(folder)
-    for entry in damaged:
-        entry.write_bytes(b"not a compiled program")
-    again = plan(tmp / "3", MJX_IMAGINE_CACHE_DIR=folder)
-    return folder, (cold, warm, again), damaged
+    return folder, (plan(tmp / "1", MJX_IMAGINE_CACHE_DIR=folder), plan(tmp / "2", MJX_IMAGINE_CACHE_DIR=folder))
 
 
 def test_a_second_run_reads_its_programs_back(runs):
-    folder, (cold, warm, _), _ = runs
+    folder, (cold, warm) = runs
     (first, said_first), (second, said_second) = compile_line(cold), compile_line(warm)
     assert said_first == "" and said_second == " (from the cache)"
     assert second <= first / 2, (first, second)
     assert "warning" not in cold + warm
 
 
-def test_a_damaged_cache_costs_a_compile_and_one_warning_line_and_is_mended(runs):
+def test_a_damaged_cache_costs_a_compile_and_one_warning_line_and_is_mended(tmp_path):
     from jax._src.compilation_cache import decompress_executable
 
-    folder, (_, _, again), damaged = runs
+    # The cpu backend's search programs: the same handling as mjx's, in seconds, not a minute.
+    folder = tmp_path / "xla"
+    plan(tmp_path / "1", "cpu", MJX_IMAGINE_CACHE_DIR=folder)
+    damaged = entries(folder)
     assert damaged
+    for entry in damaged:
+        entry.write_bytes(b"not a compiled program")
+    again = plan(tmp_path / "2", "cpu", MJX_IMAGINE_CACHE_DIR=folder)
     warnings = [line for line in again.splitlines() if "warning" in line]
     assert len(warnings) == 1 and "damaged entries, removed" in warnings[0], again
-    assert compile_line(again)[1] == ""  # compiled, not read back
-    # The damaged entries were written anew by the compile that followed.
+    # Compiled, not read back: the damaged entries were written anew by the compile that followed.
     for entry in damaged:
         decompress_executable(entry.read_bytes())

@@ -61,6 +61,7 @@ def batch(mx, qpos, qvel):
         jnp.asarray(qpos, d.qpos.dtype), jnp.asarray(qvel, d.qvel.dtype))
 
 
+@pytest.mark.slow  # 45 s of compiles on 2 cores; the rewrite's equality with caps is the test below
 def test_without_pair_caps_it_is_mjx_step(course, states):
     mjx = mjx_model.import_mjx()
     mx = mjx.put_model(slotted(course, PLAIN, 4.0))

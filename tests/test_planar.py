@@ -131,6 +131,7 @@ def test_contact_frames_are_mjxs_for_normals_in_the_x_z_plane():
     np.testing.assert_allclose(np.linalg.det(frame), 1.0, atol=1e-6)
 
 
+@pytest.mark.slow  # MJX's behaviour, not ours (15-25 s of compiles): why planar.py exists
 def test_mjx_box_box_repeats_a_corner(ledge):
     # Why planar exists: MJX fills its 4 slots from a corner's 2 points, so the corner counts twice.
     mjx_model.import_mjx()

@@ -9,6 +9,10 @@ import textwrap
 
 import pytest
 
+# The whole module is left to `-m slow`: its one subprocess compiles every program for 1 and for 4
+# devices (97 s of the suite on 2 cores), for a feature of multi-GPU hosts.
+pytestmark = pytest.mark.slow
+
 SCRIPT = textwrap.dedent("""
     import json
     import jax, jax.numpy as jnp

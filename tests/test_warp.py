@@ -80,6 +80,7 @@ def test_a_full_contact_buffer_is_flagged(obstacle, monkeypatch):
 
 
 @needs_warp
+@pytest.mark.slow  # 48 s on 2 cores: the warp backend (not the default) is ranked against cpu above
 def test_plan_cycle_on_warp(warp_obstacle, obstacle):
     s = start_state(obstacle)
     cycle = plan_cycle(warp_obstacle, s, jax.random.PRNGKey(0), "de", 2, 8)

@@ -12,8 +12,9 @@ garbage-collection callback (JAX's _xla_gc_callback: "Exception ignored", and th
 prints a traceback from the middle of an import. The handler here acts by phase instead (`mode`):
 - "exit" (the start, until the work begins): nothing is written yet, so it prints its line, runs
   the cleanups (e.g. removing the folder made for the run) and ends the process (os._exit) at once.
-- "raise": KeyboardInterrupt where the main thread is, except where Python would swallow it (a gc
-  callback or __del__): there the signal is sent again 20 ms later.
+- "raise": KeyboardInterrupt where the main thread is, except where Python would swallow it (in a
+  garbage collection: a gc callback, a weakref callback or a finalizer it runs; or a __del__): there
+  the signal is sent again 20 ms later.
 - "hold": only the flag; whoever holds it looks at `requested` when done.
 Standard library only, so that the entry points install it before JAX and MuJoCo load.
 """
@@ -31,6 +32,13 @@ EXIT_STATUS = 130  # 128 + SIGINT, what a shell reports for a command stopped by
 SIGNALS = (signal.SIGINT, signal.SIGTERM)  # SIGTERM (kill, timeout) is met alike, with status 143
 MODES = ("exit", "raise", "hold")
 RETRY_SECONDS = 0.02
+# Whether a garbage collection is under way (its own gc callback, while a handler is installed):
+# Python code run inside one, whatever calls it, prints and ignores what it raises.
+_collecting = [False]
+
+
+def _track_collection(phase, info) -> None:
+    _collecting[0] = phase == "start"
 
 
 class Interrupt:
@@ -84,8 +92,11 @@ class Interrupt:
 
 
 def _swallowed_at(frame) -> bool:
-    """Whether an exception raised in `frame` would be printed and ignored: inside a gc callback
-    (JAX registers one) or a __del__."""
+    """Whether an exception raised in `frame` would be printed and ignored: inside a garbage
+    collection (JAX registers a gc callback; weakref callbacks run there too), a gc callback or a
+    __del__."""
+    if _collecting[0]:
+        return True
     callbacks = {getattr(cb, "__code__", None) for cb in gc.callbacks}
     while frame is not None:
         if frame.f_code in callbacks or frame.f_code.co_name == "__del__":
@@ -132,8 +143,11 @@ def handled(prog: str):
     except ValueError:  # not the main thread: Ctrl-C is not ours to handle
         yield stop
         return
+    gc.callbacks.insert(0, _track_collection)  # first, so that it knows before the others run
     try:
         yield stop
     finally:
+        gc.callbacks.remove(_track_collection)
+        _collecting[0] = False
         for s, handler in previous.items():
             signal.signal(s, handler)
