@@ -35,6 +35,7 @@ import numpy as np
 from _common import csv
 
 import mjx_imagine as mi
+from mjx_imagine.io import write_text
 
 TERRAINS = ("flat", "rectangles", "spheres", "alternator")
 ALGOS = ("random", "de", "pso")
@@ -253,9 +254,7 @@ def table(rows: list[dict], variants, meta: dict) -> str:
 
 def write_table(out: pathlib.Path, variants, meta: dict) -> None:
     text = table(load_rows(out / "runs.jsonl"), variants, meta)
-    tmp = out / ".table.md.tmp"
-    tmp.write_text(text)
-    os.replace(tmp, out / "table.md")
+    write_text(out / "table.md", text)
 
 
 # ------------------------------------------------------------------------------------------------

@@ -183,13 +183,18 @@ def write_json(path, obj, compact: bool = False) -> None:
     write_text(path, text + "\n")
 
 
-def save_figure(fig, path, dpi: int = 120) -> None:
-    """A matplotlib figure saved atomically as PNG (the temporary name keeps the .png suffix, from
-    which matplotlib picks the format)."""
+def save_figure(fig, path, dpi: int = 120, **savefig) -> None:
+    """A matplotlib figure saved atomically, in the format of path's suffix (PNG without one): the
+    temporary name keeps that suffix, from which matplotlib picks the format. `savefig` goes to
+    fig.savefig (bbox_inches, say)."""
     path = pathlib.Path(path)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
-    fig.savefig(tmp, dpi=dpi)
-    os.replace(tmp, path)
+    tmp = _tmp(path.with_name(path.stem), f".tmp{path.suffix or '.png'}")
+    try:
+        fig.savefig(tmp, dpi=dpi, **savefig)
+        os.replace(tmp, path)
+    except BaseException:  # as write_text: no half-written temporary left beside the file
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def append_jsonl(path, row: dict) -> None:

@@ -22,6 +22,7 @@ from typing import Callable
 import numpy as np
 
 from mjx_imagine.errors import TerrainError
+from mjx_imagine.io import read_json, write_text
 
 KINDS = ("flat", "rectangles", "spheres", "staircase", "alternator")  # the generators
 CUSTOM = "custom"  # a hand-written course: any mix of shapes, checked by check_custom
@@ -280,15 +281,11 @@ def dumps(terrain: Terrain) -> str:
 def save(terrain: Terrain, path) -> pathlib.Path:
     """Writes atomically, so an interrupted save never leaves a truncated terrain behind."""
     path = pathlib.Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(dumps(terrain))
-    os.replace(tmp, path)
+    write_text(path, dumps(terrain))
     return path
 
 
 def load(path) -> Terrain:
-    from mjx_imagine.io import read_json
-
     path = pathlib.Path(path)
     d = read_json(path, "terrain", TerrainError)
     try:

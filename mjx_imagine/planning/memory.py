@@ -20,16 +20,14 @@ A memory file is small JSON:
 
 from __future__ import annotations
 
-import json
 import math
-import os
 import pathlib
 
 import numpy as np
 
 from mjx_imagine.constants import N_MOTORS, RATE_LIMIT
 from mjx_imagine.errors import MemoryFileError
-from mjx_imagine.io import read_json
+from mjx_imagine.io import read_json, write_json
 
 FORMAT = "mjx_imagine.memory/1"
 MAX_CAPACITY = 1024  # far above any population the planner uses; keeps a memory file small
@@ -171,9 +169,7 @@ class Memory:
     def save(self, path) -> pathlib.Path:
         """Writes the memory as small JSON, atomically (a reader never sees half a file)."""
         path = pathlib.Path(path)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        tmp.write_text(json.dumps(self.to_dict(), indent=1) + "\n")
-        os.replace(tmp, path)
+        write_json(path, self.to_dict())
         return path
 
     @classmethod

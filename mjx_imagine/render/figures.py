@@ -5,14 +5,13 @@ and they are written atomically."""
 from __future__ import annotations
 
 import math
-import os
 import pathlib
 
 import numpy as np
 
 from mjx_imagine import constants, world
 from mjx_imagine.errors import InputError
-from mjx_imagine.io import check_out_file, parse_json
+from mjx_imagine.io import check_out_file, parse_json, save_figure
 from mjx_imagine.render.raster import Renderer, to_uint8
 
 
@@ -81,16 +80,6 @@ def load_run(path) -> dict:
     return check_run(record, f"run record {str(path)!r}")
 
 
-def _save(fig, out: pathlib.Path, dpi: int) -> None:
-    """Atomic: write beside the target, then rename."""
-    tmp = out.with_name(f".{out.stem}.{os.getpid()}.tmp{out.suffix or '.png'}")
-    try:
-        fig.savefig(tmp, dpi=dpi, format=(out.suffix[1:] or "png") if out.suffix else "png")
-        os.replace(tmp, out)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
 def terrain_image(terrain, scale: float = 100.0) -> tuple[np.ndarray, tuple[float, float, float, float]]:
     """The whole course with the robot settled at its start: (H, W, 3) uint8 and its world extent
     (x0, x1, z0, z1) in metres, for imshow."""
@@ -138,7 +127,7 @@ def terrain_figure(terrains, out_path, *, columns: int = 1, scale: float = 100.0
         ax.set_xlabel("x (m)", fontsize=9)
         ax.set_ylabel("z (m)", fontsize=9)
         ax.tick_params(labelsize=8)
-    _save(fig, out, dpi)
+    save_figure(fig, out, dpi)
     w, h = fig.canvas.get_width_height()
     return {"path": out, "panels": len(terrains), "layout": (rows, columns), "size": (w, h)}
 
@@ -249,6 +238,6 @@ def run_plot(run_record: dict, out_path, *, dpi: int = 110) -> dict:
     ax_m.grid(alpha=0.3, axis="y")
     ax_m.legend(loc="upper right", fontsize=8)
 
-    _save(fig, out, dpi)
+    save_figure(fig, out, dpi)
     return {"path": out, "moves": len(moves), "planned": int(planned.sum()),
             "flagged": int(flagged.sum()), "mean_abs_error": mae}

@@ -183,6 +183,8 @@ class VideoRecorder:
         stacked = Stacked(self.real_model, self.imagined_model, self.size, width=self.width)
         total = self.frames
         progress = _Progress(f"video {target.name}", total) if self.progress else None
+        # Not io.write_text: the writer (ffmpeg, or the GIF encoder) streams frames into the file
+        # through the whole render, so it is handed the temporary path itself.
         tmp = target.with_name(f".{target.stem}.{os.getpid()}.tmp{target.suffix}")
         writer = _Mp4Writer(tmp, constants.FRAME_RATE) if fmt == "mp4" else \
             _GifWriter(tmp, constants.FRAME_RATE)

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import os
 import pathlib
 
 import numpy as np
 
 from mjx_imagine import world
+from mjx_imagine.io import save_figure
 from mjx_imagine.studies.consistency.runs import FRAMES, MODES, engine_of, mode_of, runs_in_order
 from mjx_imagine.studies.consistency.scene import PX
 
@@ -15,9 +15,7 @@ from mjx_imagine.studies.consistency.scene import PX
 def _save(fig, path: pathlib.Path) -> None:
     """Atomic: written beside the target, then renamed."""
     fig.tight_layout(rect=(0, 0, 1, 0.97))
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight")
-    os.replace(tmp, path)
+    save_figure(fig, path, dpi=110, bbox_inches="tight")
 
 
 def figures(out: pathlib.Path, recordings: dict, summary: dict) -> None:

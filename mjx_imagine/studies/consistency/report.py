@@ -3,10 +3,10 @@ and summary.md."""
 
 from __future__ import annotations
 
-import os
 import pathlib
 
 from mjx_imagine import constants
+from mjx_imagine.io import write_text
 from mjx_imagine.studies.consistency.runs import PERTURBATION, engine_of, mode_of, runs_in_order
 from mjx_imagine.studies.consistency.scene import PX
 
@@ -288,11 +288,4 @@ def forcerange_table(rows: list[dict]) -> str:
 
 def write_summary_md(out: pathlib.Path, summary: dict) -> None:
     """out/summary.md from the summary, written atomically."""
-    _write_text(out / "summary.md", summary_md(summary))
-
-
-def _write_text(path: pathlib.Path, text: str) -> None:
-    # Atomic, as io.write_json: a reader never sees half a file, and a crash keeps the old one.
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    write_text(out / "summary.md", summary_md(summary))
