@@ -10,7 +10,6 @@ Nothing here imports JAX or MuJoCo at import time: a script refuses bad flags be
 from __future__ import annotations
 
 import json
-import os
 import platform
 import statistics
 import time
@@ -18,7 +17,7 @@ import time
 import numpy as np
 
 import mjx_imagine as mi
-from mjx_imagine import constants
+from mjx_imagine import constants, resources
 from mjx_imagine.config import PLANAR_PAIRS, parse_pair_caps
 
 # ------------------------------------------------------------------------------------------------
@@ -34,9 +33,7 @@ def csv(kind):
 # The versions line
 
 
-def cpus() -> int:
-    """The cores this process may run on."""
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+cpus = resources.cores  # the cores this process may run on
 
 
 def device() -> str:

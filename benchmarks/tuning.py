@@ -64,6 +64,7 @@ import numpy as np
 from _common import cpus, csv, header, planar_pairs, random_rates, throughput, timed, versions
 
 import mjx_imagine as mi
+from mjx_imagine import resources
 from mjx_imagine.config import CONES, IMAGINED, PLANAR_PAIRS, REAL, parse_pair_caps
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -585,13 +586,7 @@ def main(argv=None):
         ap.exit(2, f"tuning: {e}\n")
     ncpu = cpus()
     nthread = args.threads or ncpu
-    cpu_name = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu_name = next(ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
-    cpu = f"{ncpu} cores ({cpu_name})"
+    cpu = f"{ncpu} cores ({resources.cpu_model() or platform.machine()})"
     device = header()
 
     out_dir = pathlib.Path(args.out)

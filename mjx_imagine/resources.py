@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 import os
 import pathlib
+import platform as platform_module
 from typing import NamedTuple
 
 from mjx_imagine.errors import InputError
@@ -89,6 +90,28 @@ MAX_SECONDS = 30 * 86400  # a request that may not end within 30 days is refused
 def cores() -> int:
     """The cores this process may run on."""
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
+def cpu_model() -> str:
+    """The processor's name ("Intel(R) Xeon(R) ..."): /proc/cpuinfo's model name, else what the
+    platform module says (often "" on Linux, hence /proc)."""
+    try:
+        for line in pathlib.Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform_module.processor()
+
+
+def machine() -> dict:
+    """The machine and the versions, for a study's or a session's record; imports jax and mujoco."""
+    import jax
+    import mujoco
+
+    return {"cpu": cpu_model(), "cpu_count": os.cpu_count(), "platform": platform_module.platform(),
+            "python": platform_module.python_version(), "jax": jax.__version__,
+            "mujoco": mujoco.__version__}
 
 
 def free_memory() -> int | None:

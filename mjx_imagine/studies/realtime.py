@@ -28,11 +28,11 @@ import json
 import math
 import os
 import pathlib
-import platform
 import statistics
 import time
 from typing import TYPE_CHECKING
 
+from mjx_imagine import resources
 from mjx_imagine import terrain as terrains
 from mjx_imagine.config import PlanConfig
 from mjx_imagine.io import append_jsonl, repair_jsonl_tail, write_json
@@ -50,21 +50,6 @@ LABELS = {"stop-and-think": "stop-and-think", "latency": "pipelined, latency 0",
           "realtime": "pipelined, wall clock"}
 PARTS = ("loops", "budget", "population")
 BUDGET_SECONDS = 1.0  # one move: the wall time a plan may take at time scale 1
-
-
-def machine() -> dict:
-    """The machine the study ran on, and the versions."""
-    import jax
-    import mujoco
-
-    model = platform.processor()
-    with contextlib.suppress(OSError):
-        for line in pathlib.Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    return {"cpu": model, "cpu_count": os.cpu_count(), "platform": platform.platform(),
-            "python": platform.python_version(), "jax": jax.__version__, "mujoco": mujoco.__version__}
 
 
 def course(kind: str, trial: int, length: float):
@@ -475,7 +460,7 @@ def study(out: pathlib.Path, *, terrains_=TERRAINS, algos=ALGOS, trials: int = 6
                     pop_rows.append(run(figure_terrain, trial, loop, figure_algo, p))
     loop_cells = aggregate(loop_rows, ("terrain", "algo", "loop"))
     pop_cells = aggregate(pop_rows, ("population", "loop"))
-    where = machine()
+    where = resources.machine()
     where_text = f"{backend} backend on {where['cpu']}, {where['cpu_count']} cores"
     lines = [f"# Planning while moving ({where_text})", "",
              f"python {where['python']}, jax {where['jax']}, mujoco {where['mujoco']}; "

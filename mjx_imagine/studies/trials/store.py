@@ -9,10 +9,10 @@ import hashlib
 import json
 import os
 import pathlib
-import platform
 import re
 import time
 
+from mjx_imagine import resources
 from mjx_imagine.config import MJX_ONLY
 from mjx_imagine.errors import InputError
 from mjx_imagine.io import append_jsonl, line_numbers, read_jsonl
@@ -245,22 +245,8 @@ def sweep_lock(out: pathlib.Path):
 
 def machine() -> dict:
     """What a session ran on, for sessions.jsonl."""
-    import jax
-    import mujoco
-
-    model = ""
-    with contextlib.suppress(OSError):
-        for line in pathlib.Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    return {
-        "platform": platform.platform(), "cpu": model or platform.processor(),
-        "cpu_count": os.cpu_count(), "python": platform.python_version(),
-        "mujoco": mujoco.__version__, "jax": jax.__version__,
-        "jax_backend": jax.default_backend(),
-        "git": _git_head(), "source_sha256": source_digest(),
-    }
+    return resources.machine() | {"jax_backend": resources.platform(), "git": _git_head(),
+                                  "source_sha256": source_digest()}
 
 
 def _package() -> pathlib.Path:
