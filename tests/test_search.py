@@ -1,4 +1,5 @@
-"""The searches through one protocol, in a Python loop and inside lax.scan."""
+"""The searches through one protocol, on a toy landscape, in a Python loop (jitted, as plan_cycle
+drives them on the cpu backend) and inside lax.scan."""
 
 import functools
 
@@ -19,21 +20,16 @@ def toy_fitness(rates):
     return -jnp.sum((rates - TARGET) ** 2, axis=1)
 
 
-@functools.lru_cache(maxsize=None)
-def jitted(s):
-    return jax.jit(s.init, static_argnums=1), jax.jit(s.ask), jax.jit(s.tell)
-
-
 def run_loop(s, key, generations=G, population=P):
-    init, ask, tell = jitted(s)
-    state = init(key, population)
+    """A jitted search (search.jitted) in a Python loop, as plan_cycle drives it on the cpu backend."""
+    state = s.init(key, population)
     trace = []
     for k in jax.random.split(key, generations):
         ka, kt = jax.random.split(k)
-        rates, state = ask(ka, state)
+        rates, state = s.ask(ka, state)
         fitness = toy_fitness(rates)
         trace.append((rates, fitness, state))
-        state = tell(kt, rates, fitness, state)
+        state = s.tell(kt, rates, fitness, state)
     return state, trace
 
 
@@ -54,7 +50,8 @@ def _scan(s, generations, population):
                                             jax.random.split(key, generations)))
 
 
-SEARCHES = {name: search.make(name) for name in search.SEARCHES}  # one instance: jit caches hit
+# One jitted instance each, made once: jax's compile caches hit across the tests.
+SEARCHES = {name: search.jitted(search.make(name)) for name in search.SEARCHES}
 
 
 @pytest.fixture(params=sorted(search.SEARCHES))
@@ -84,13 +81,26 @@ def test_best_so_far_never_decreases_and_improves_on_first_generation(algo):
     s = SEARCHES[algo]
     improved, first, last = 0, [], []
     for seed in range(10):
-        _, (_, fitness, best) = run_scan(s, jax.random.key(seed), generations=2 * G)
-        assert np.all(np.diff(np.asarray(best)) >= 0)
+        state, (_, fitness, best) = run_scan(s, jax.random.key(seed), generations=2 * G)
+        assert np.all(np.diff(np.asarray(best)) >= 0)  # elitism: the best so far never gets worse
+        # and the best fitness is the best rates' own
+        assert float(best[-1]) == pytest.approx(float(toy_fitness(state.best_rates[None])[0]), rel=1e-5)
         first.append(float(jnp.max(fitness[0])))
         last.append(float(best[-1]))
         improved += last[-1] > first[-1]
     assert improved >= 6, improved
     assert np.mean(last) > np.mean(first) + 5.0
+
+
+def test_pso_beats_uniform_random_on_a_smooth_problem():
+    """Over five seeds PSO ends nearer the optimum than uniform random search. (The paper's DE does
+    not: its trial r1 + round(beta (r2 - r3)) moves in whole rad/s, too coarse near an optimum, and
+    in the paper's Table I neither search beats random significantly.)"""
+    def mean_best(algo):
+        return np.mean([float(run_loop(SEARCHES[algo], jax.random.key(seed), 20, 16)[0].best_fitness)
+                        for seed in range(5)])
+
+    assert mean_best("pso") > mean_best("random")
 
 
 def test_de_never_changes_the_fittest():
@@ -119,7 +129,7 @@ def test_de_trial_is_r1_plus_rounded_difference_or_kept_or_random():
 
 
 def test_pso_velocities_stay_clamped():
-    s = search.particle_swarm(max_velocity=2.0)
+    s = search.jitted(search.particle_swarm(max_velocity=2.0))
     _, trace = run_loop(s, jax.random.key(3), generations=20)
     for _, _, state in trace:
         assert float(jnp.max(jnp.abs(state.velocity))) <= 2.0

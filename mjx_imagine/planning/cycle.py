@@ -92,9 +92,9 @@ def plan_cycle_fused(population_fn, args, key, seeds, mask, algo: str, generatio
 
 
 @functools.lru_cache(maxsize=None)
-def _jitted(algo: str, bounds: Bounds = search.TUMBLEBOT):
-    s = search.make(algo, bounds)
-    return jax.jit(s.init, static_argnums=1), jax.jit(s.ask), jax.jit(s.tell)
+def _jitted(algo: str, bounds: Bounds = search.TUMBLEBOT) -> search.Search:
+    # Once per (algo, bounds), so that every planning cycle hits jax's compile cache.
+    return search.jitted(search.make(algo, bounds))
 
 
 def seed_arrays(seeds, population: int, motors: int = constants.N_MOTORS):

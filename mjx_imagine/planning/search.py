@@ -237,3 +237,9 @@ def make(name: str, bounds: Bounds = TUMBLEBOT) -> Search:
     if name not in SEARCHES:
         raise ValueError(f"unknown algo {name!r} (choose from {', '.join(SEARCHES)})")
     return SEARCHES[name](bounds)
+
+
+def jitted(s: Search) -> Search:
+    """`s` with init, ask and tell each jitted (init's population static), for a search driven from
+    a Python loop. Make it once per search and keep it: each call wraps afresh, and compiles again."""
+    return Search(jax.jit(s.init, static_argnums=1), jax.jit(s.ask), jax.jit(s.tell))
