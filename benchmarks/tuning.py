@@ -64,7 +64,7 @@ import numpy as np
 from _common import cpus, csv, header, planar_pairs, random_rates, throughput, timed, versions
 
 import mjx_imagine as mi
-from mjx_imagine import resources
+from mjx_imagine import resources, terrain
 from mjx_imagine.config import CONES, IMAGINED, PLANAR_PAIRS, REAL, parse_pair_caps
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -561,9 +561,7 @@ def main(argv=None):
         path = pathlib.Path(args.out) / "tuning.json"
         doc = json.loads(path.read_text())
         if "start_states" not in doc:
-            from mjx_imagine import terrain as terrain_mod
-
-            t = terrain_mod.resolve(doc["terrain"])
+            t = terrain.resolve(doc["terrain"])
             doc["start_states"] = {s: describe_start(start_state(t, s, doc["seed"])) for s in doc["starts"]}
             path.write_text(json.dumps(doc, indent=1) + "\n")
         write_table(path.parent / "table.md", doc)
@@ -574,8 +572,6 @@ def main(argv=None):
         ap.error(f"--backend must be cpu, mjx or cpu,mjx, got {args.backend!r}")
 
     import jax
-
-    from mjx_imagine import terrain as terrain_mod
 
     named = [args.reference, *(args.settings or [])]
     named += [] if args.mjx_settings in ("auto", "all") else args.mjx_settings.split(",")
@@ -592,7 +588,7 @@ def main(argv=None):
     out_dir = pathlib.Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     json_path = out_dir / "tuning.json"
-    t = terrain_mod.resolve(args.terrain)
+    t = terrain.resolve(args.terrain)
     candidates = random_rates(args.candidates, seed=args.seed)
     starts = {s: start_state(t, s, args.seed) for s in args.starts}
     described = {name: describe_start(s) for name, s in starts.items()}

@@ -8,8 +8,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjx_imagine import constants, world
-from mjx_imagine import terrain as T
+from mjx_imagine import constants, terrain, world
 from mjx_imagine.cli import consistency as command
 from mjx_imagine.config import REAL
 from mjx_imagine.physics import guards, mjx_model
@@ -175,7 +174,7 @@ def test_guard_trips_on_unstable_configuration_cpu(setup, name):
 
 
 def test_guard_trips_on_nonfinite_and_on_a_diverged_reset():
-    m = world.real_world(T.flat())
+    m = world.real_world(terrain.flat())
     d = world.start(m)
     ok, why, _ = guards.check(m, d, guards.fresh(m))
     assert ok and why is None
@@ -192,7 +191,7 @@ def test_guard_trips_on_nonfinite_and_on_a_diverged_reset():
 
 
 def test_saturation_needs_a_continuous_half_second():
-    m = world.real_world(T.flat())
+    m = world.real_world(terrain.flat())
     d = world.start(m)
     d.actuator_force[:] = m.actuator_forcerange[:, 1]
     steps = guards.fresh(m)

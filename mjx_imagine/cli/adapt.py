@@ -5,8 +5,7 @@ from __future__ import annotations
 
 import sys
 
-from mjx_imagine import cli
-from mjx_imagine import terrain as terrain_mod
+from mjx_imagine import cli, terrain
 from mjx_imagine.cli import cache, interrupt
 from mjx_imagine.config import ALGOS, BACKENDS, PlanConfig
 from mjx_imagine.io import check_out_dir
@@ -18,7 +17,7 @@ PROG = "python -m mjx_imagine.adapt"  # the command as typed, for its error line
 
 def resolve_terrain(name):
     """The --terrain flag's terrain (a seam: tests put a small one here)."""
-    return terrain_mod.resolve(name)
+    return terrain.resolve(name)
 
 
 def build_parser():

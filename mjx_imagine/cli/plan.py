@@ -29,9 +29,8 @@ import textwrap
 import threading
 import time
 
-from mjx_imagine import cli, constants, resources
+from mjx_imagine import cli, constants, resources, terrain
 from mjx_imagine import task as tasks
-from mjx_imagine import terrain as terrains
 from mjx_imagine.cli import cache, interrupt, live_view
 from mjx_imagine.cli.run_folder import RunFolder, safe_name
 from mjx_imagine.config import ALGOS, BACKENDS, IMAGINED, REAL
@@ -156,7 +155,7 @@ def check_robot(args, length: float | None = None):
 
 
 def build_parser():
-    shipped = terrains.available()
+    shipped = terrain.available()
     epilog = "\n".join([
         textwrap.fill(f"terrains shipped (--terrain NAME): {', '.join(shipped)}; or a terrain file "
                       f"(python -m mjx_imagine.terrain generate --kind KIND --seed N --out FILE)",
@@ -231,9 +230,9 @@ def course_name(given: str, t) -> tuple[str, str | None]:
     it is not the course's own name. A shipped terrain gives its name; a terrain file its file's
     stem, never the "name" inside it: that is the user's text, which may climb out of runs/
     ("../x") or be a shipped terrain's name, whose folder the quick start's runs use."""
-    if terrains.is_shipped(given):
+    if terrain.is_shipped(given):
         return safe_name(t.name or t.kind), None
-    shipped = terrains.available()
+    shipped = terrain.available()
     stem = safe_name(pathlib.Path(given).stem)
     if stem in shipped:
         stem += "-file"
@@ -263,7 +262,7 @@ def plan(args, stop: interrupt.Interrupt) -> int:
         from mjx_imagine.config import PlanConfig
         from mjx_imagine.imagination import imagine
 
-        t = terrains.resolve(args.terrain)
+        t = terrain.resolve(args.terrain)
         robot, task = check_robot(args, t.length)
         if robot.name != "tumblebot" and (args.memory or args.memory_file or args.calibrate):
             raise InputError("--memory, --memory-file and --calibrate are the tumblebot's: give them without --robot")

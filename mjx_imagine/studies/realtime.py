@@ -32,8 +32,7 @@ import statistics
 import time
 from typing import TYPE_CHECKING
 
-from mjx_imagine import resources
-from mjx_imagine import terrain as terrains
+from mjx_imagine import resources, terrain
 from mjx_imagine.config import PlanConfig
 from mjx_imagine.io import append_jsonl, repair_jsonl_tail, write_json
 
@@ -53,7 +52,7 @@ BUDGET_SECONDS = 1.0  # one move: the wall time a plan may take at time scale 1
 
 
 def course(kind: str, trial: int, length: float):
-    return terrains.generate(kind, trial, length=length)
+    return terrain.generate(kind, trial, length=length)
 
 
 def run_summary(record: dict) -> dict:

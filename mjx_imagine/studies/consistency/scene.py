@@ -10,8 +10,7 @@ from typing import NamedTuple
 import mujoco
 import numpy as np
 
-from mjx_imagine import constants, world
-from mjx_imagine import terrain as terrain_mod
+from mjx_imagine import constants, terrain, world
 from mjx_imagine.config import Physics
 from mjx_imagine.terrain import Terrain, TerrainError
 
@@ -30,10 +29,10 @@ def progress(message: str) -> None:
 def study_terrain(name: str) -> Terrain:
     """A shipped terrain or file, or else a terrain kind generated with seed 0."""
     try:
-        return terrain_mod.resolve(name)
+        return terrain.resolve(name)
     except TerrainError:
-        if name in terrain_mod.KINDS:
-            return terrain_mod.generate(name, 0)
+        if name in terrain.KINDS:
+            return terrain.generate(name, 0)
         raise
 
 
