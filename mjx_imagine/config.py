@@ -25,14 +25,6 @@ PLANAR_PAIRS = ("box-box", "capsule-box", "plane-box")
 PAIR_TYPES = ("sphere", "capsule", "box")  # in MJX's geom type order, which names a pair's group
 
 
-
-
-
-
-
-
-
-
 UNROLLED_KINDS = ("cholesky", "dot")  # linalg.KINDS (linalg.py imports jax: world.py does not)
 
 

@@ -45,8 +45,6 @@ MIN_GENERATED = {"flat": MIN_LENGTH, "rectangles": 2.0, "spheres": 2.0, "stairca
                  "alternator": 3.0}
 
 
-
-
 @dataclasses.dataclass(frozen=True)
 class Obstacle:
     shape: str  # "box" or "sphere"

@@ -44,7 +44,6 @@ def warp_device():
     return wp.get_device("cuda:0" if wp.is_cuda_available() else "cpu")
 
 
-
 def check(model: mujoco.MjModel) -> None:
     """Raises InputError when the fused backend cannot run `model` (one line naming why), before
     any Warp work: what a command checks before it writes anything."""

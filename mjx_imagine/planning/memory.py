@@ -33,8 +33,6 @@ FORMAT = "mjx_imagine.memory/1"
 MAX_CAPACITY = 1024  # far above any population the planner uses; keeps a memory file small
 
 
-
-
 def _capacity(value) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or \
             not 1 <= value <= MAX_CAPACITY:
