@@ -2,6 +2,7 @@
 the modules import downwards only (the layer rule of mjx_imagine/__init__.py)."""
 
 import ast
+import importlib
 import pathlib
 import subprocess
 import sys
@@ -43,8 +44,10 @@ def imports(path: pathlib.Path):
 
 
 def test_every_public_name_resolves():
+    # to the very object its module holds under the name the table gives
     for name in mjx_imagine.__all__:
-        assert getattr(mjx_imagine, name) is not None, name
+        module, attribute = mjx_imagine._API[name]
+        assert getattr(mjx_imagine, name) is getattr(importlib.import_module(module), attribute), name
 
 
 def test_import_starts_neither_jax_nor_mujoco():

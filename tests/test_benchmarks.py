@@ -143,7 +143,8 @@ def test_interleaved_smoke_run_times_settings_round_by_round(tmp_path):
     base, other = doc["rows"]
     assert base["ratio_median"] == 1.0 and other["ratio_min"] <= other["ratio_median"] <= other["ratio_max"]
     assert base["spearman_vs_first"] == pytest.approx(1.0) and base["max_dfitness_vs_first"] == 0.0
-    assert -1.0 <= other["spearman_vs_first"] <= 1.0 and other["max_dfitness_vs_first"] >= 0.0
+    # more solver iterations on flat ground, where 4 already converge: the same ranking, within a mm
+    assert other["spearman_vs_first"] == pytest.approx(1.0) and other["max_dfitness_vs_first"] < 1e-3
     assert all(r["isps"] > 0 and r["steps_per_s"] == pytest.approx(r["isps"] * 200) and r["compile_s"] >= 0
                for r in doc["rows"])
 
@@ -287,7 +288,7 @@ def test_real_moves_smoke(tmp_path, capsys):
     rows = json.loads(out.read_text())["rows"]
     assert [(r["way"], r["threads"]) for r in rows] == [
         ("stepwise", 1), ("rollout", 1), ("rollout, many episodes", 1), ("rollout, many episodes", 2)]
-    assert all(r["ms_per_move"] > 0 for r in rows)
+    assert all(r["moves_per_s"] == pytest.approx(1000 / r["ms_per_move"]) for r in rows)  # one unit
     assert real_moves.main(["--moves", "0"]) == 2
     assert "must be >= 1" in capsys.readouterr().err
 

@@ -109,7 +109,8 @@ def test_partial_reset_spread_comes_from_real_repeats(setup, monkeypatch, solver
     # repeat 0 is the full reset's simulation in every mode
     full = runs.run_cpu(m, start, rates[0], 1, "full")
     assert np.array_equal(full.pose[0], recs[0].pose[0])
-    assert stats["max_dx_std_px"] >= 0.0
+    # the run's largest spread is that of the trials' repeats, not a figure of its own
+    assert stats["max_dx_std_px"] == max(t["dx_std_px"] for t in stats["trials"])
 
 
 def test_perturbed_repeats_differ(setup):

@@ -4,6 +4,7 @@ InputError, never another exception."""
 
 import copy
 import json
+import re
 
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -91,7 +92,10 @@ def test_a_terrain_file_loads_or_is_a_terrain_error(scratch, data):
 def test_a_terrain_description_is_a_terrain_or_a_terrain_error(d):
     try:
         t = terrain.from_dict(d)
-    except TerrainError:
+    except TerrainError as e:
+        # names the field at fault (a description read from no file: load names the file)
+        assert re.search(r"\b(format|kind|seed|length|name|obstacles?)\b", str(e)) or \
+            (not isinstance(d, dict) and "JSON object" in str(e)), str(e)
         return
     assert t.kind in terrain.KINDS and 1.0 <= t.length <= terrain.MAX_LENGTH
 
@@ -144,7 +148,10 @@ def test_a_run_record_loads_or_is_an_input_error(scratch, data):
 def test_a_run_record_that_loads_is_drawn(scratch, record):
     try:
         info = figures.run_plot(record, scratch / "plot.png")
-    except InputError:
+    except InputError as e:
+        # names the record, and the move and field at fault or the moves it lacks
+        assert re.fullmatch(r"run record( is not a run record \(a 'moves' list.*\)"
+                            r"|: move \d+: (t|x|real_dx|imagined_dx|kind) must .*)", str(e)), str(e)
         return
     assert info["moves"] == len(record["moves"])
 
@@ -205,7 +212,8 @@ def test_a_trials_log_reads_and_its_report_loads_or_is_an_input_error(scratch, t
     table = stats.table_rows(grid)
     summary = stats.statistics(grid) | {"read": info}
     json.dumps(summary)  # stats.json can be written
-    assert report.report_markdown(out, grid, spec, table, summary)
+    md = report.report_markdown(out, grid, spec, table, summary)
+    assert f"- Runs recorded: {len(grid.rows)}" in md and report.table_markdown(table) in md
 
 
 @FEW
@@ -214,6 +222,9 @@ def test_a_trials_log_that_loads_is_reported_with_its_figures(scratch, trials, s
     out = _folder(scratch, trials, sweep)
     try:
         written = report.report(out)
-    except InputError:
+    except InputError as e:
+        # names the log, and its damaged lines or that it is empty
+        assert re.fullmatch(f"{re.escape(str(out / 'trials.jsonl'))} holds no run to report: "
+                            r"(every line is damaged \(line .*\)|it is empty)", str(e)), str(e)
         return
     assert all(p.exists() for p in written)
