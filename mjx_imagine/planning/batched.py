@@ -21,7 +21,7 @@ another, so those start first and run at the small-axis cost while the short epi
 beside them, instead of every episode starting together and the long ones paying the large-axis cost
 of the first calls, then walking alone at the end. Which call an episode starts at changes none of
 its keys or draws (each carries its own), so its record does not depend on the schedule beyond what
-the axis's size and layout change in XLA's float32 (tests/test_episodes.py bounds that).
+the axis's size and layout change in XLA's float32 (tests/test_batched.py bounds that).
 """
 
 from __future__ import annotations

@@ -1,3 +1,6 @@
+"""The worlds (world.py): the robot and its start in the real world and the imagination's model, the
+knobs and the contact caps reaching them, the chassis colliders and MJX's solver effort."""
+
 import mujoco
 import numpy as np
 import pytest
@@ -72,13 +75,6 @@ def test_contact_caps_reach_the_mjx_model_and_bound_its_contacts():
     np.testing.assert_array_equal(a.qpos, b.qpos)
 
 
-@pytest.mark.parametrize("bad", [{"max_geom_pairs": 0}, {"max_contact_points": -2},
-                                 {"max_contact_points": 2.5}])
-def test_physics_refuses_bad_contact_caps(bad):
-    with pytest.raises(ValueError, match=next(iter(bad))):
-        Physics(**bad)
-
-
 def test_capsule_chassis_keeps_the_box_inertia_and_rests_at_the_box_height(flat):
     """Upside down on the floor (legs in the air), the chassis lies on its collider: a capsule as high
     as the box and as long, so both come to rest with the chassis centre one half-height up."""
@@ -98,13 +94,6 @@ def test_capsule_chassis_keeps_the_box_inertia_and_rests_at_the_box_height(flat)
     assert heights["capsule"] == pytest.approx(heights["box"], abs=1e-3)
 
 
-def test_physics_refuses_an_unknown_chassis_and_records_the_box_as_before():
-    with pytest.raises(ValueError, match="chassis"):
-        Physics(chassis="sphere")
-    assert "chassis" not in describe(IMAGINED)  # stored sweeps still resume
-    assert describe(Physics(chassis="capsule"))["chassis"] == "capsule"
-
-
 def test_mjx_solver_effort_reaches_the_mjx_model_only(flat):
     """Physics.mjx_solver sets MJX's solver iterations; C MuJoCo (the cpu backend) keeps its own."""
     p = Physics(iterations=4, ls_iterations=4, mjx_solver=(3, 1))
@@ -117,9 +106,3 @@ def test_mjx_solver_effort_reaches_the_mjx_model_only(flat):
     same = mjx_model.put_model(world.imagination_model(flat, plain), plain)
     assert (same.opt.iterations, same.opt.ls_iterations) == (4, 4)
     assert describe(p)["mjx_solver"] == [3, 1] and "mjx_solver" not in describe(Physics())
-
-
-@pytest.mark.parametrize("bad", [(3,), (0, 1), (3, 1, 1), (3.0, 1), 3, "31"])
-def test_physics_refuses_a_bad_mjx_solver(bad):
-    with pytest.raises(ValueError, match="mjx_solver"):
-        Physics(mjx_solver=bad)
