@@ -174,7 +174,7 @@ def settled(im, state, rates, seconds, jax, jnp, mujoco):
 
 
 def profile(im, p, settle_s, inner, repeats, jax, jnp, mujoco, guards):
-    from mjx_imagine.physics import pairs
+    from mjx_imagine.physics import mjx_model, pairs
 
     state = mi.capture(mi.start(im.model))
     rates = random_rates(p)
@@ -196,7 +196,7 @@ def profile(im, p, settle_s, inner, repeats, jax, jnp, mujoco, guards):
         rows.append({"stage": name, "ms": ms, "compile_s": compile_s, "kernels": kernels,
                      "bytes_per_world": nbytes, "flops_per_world": flops})
         if name == "collision":
-            after_collision = out._impl  # MJX keeps contacts and constraint rows in its Data's _impl
+            after_collision = mjx_model.impl(out)  # where MJX keeps contacts and constraint rows
         if not whole_step:
             d = out
 

@@ -92,14 +92,16 @@ def buffer_use(mjx, im, state, rates) -> dict:
     import jax.numpy as jnp
     import numpy as np
 
+    from mjx_imagine.physics.mjx_model import impl
+
     d0 = im.start(state, len(rates))
-    size = d0._impl  # MuJoCo Warp's buffer sizes and counts live in MJX's Data._impl
+    size = impl(d0)  # MuJoCo Warp's buffer sizes and counts
 
     def one(rates):
         def body(carry, _):
             d, nacon, nefc = carry
             d = mjx.step(im.mx, d)
-            return (d, jnp.maximum(nacon, d._impl.nacon[0]), jnp.maximum(nefc, d._impl.nefc)), None
+            return (d, jnp.maximum(nacon, impl(d).nacon[0]), jnp.maximum(nefc, impl(d).nefc)), None
 
         zero = jnp.zeros((), jnp.int32)
         (_, nacon, nefc), _ = jax.lax.scan(body, (d0.replace(ctrl=rates), zero, zero), None,

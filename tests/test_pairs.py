@@ -125,7 +125,7 @@ def touching(course, physics, qpos, qvel):
     mx = mjx_model.import_mjx().put_model(slotted(course, physics, 4.0))
     options = physics.step_options
     d = jax.jit(jax.vmap(lambda d: pairs._fwd_position(mx, d, options)))(batch(mx, qpos, qvel))
-    c = d._impl.contact
+    c = mjx_model.contact(d)
     dist, geom = np.asarray(c.dist), np.asarray(c.geom)
     return [sorted((round(float(dist[i, j]), 5), *map(int, geom[i, j]))
                    for j in range(dist.shape[1]) if dist[i, j] < TOUCHING) for i in range(len(dist))]

@@ -67,8 +67,8 @@ def test_contact_caps_reach_the_mjx_model_and_bound_its_contacts():
     assert capped.numeric("max_contact_points").data[0] == IMAGINED.max_contact_points
     assert capped.numeric("max_geom_pairs").data[0] == IMAGINED.max_geom_pairs
     # The solver sees at most max_contact_points contacts instead of every potential one.
-    n_plain = mjx.make_data(mjx.put_model(plain))._impl.contact.dist.shape[0]
-    n_capped = mjx.make_data(mjx.put_model(capped))._impl.contact.dist.shape[0]
+    n_plain = mjx_model.contact(mjx.make_data(mjx.put_model(plain))).dist.shape[0]
+    n_capped = mjx_model.contact(mjx.make_data(mjx.put_model(capped))).dist.shape[0]
     assert n_capped == IMAGINED.max_contact_points < n_plain
     # C MuJoCo ignores the caps: the real engine steps the capped model exactly as the plain one.
     a, b = world.start(plain), world.start(capped)

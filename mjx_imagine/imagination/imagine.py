@@ -225,7 +225,7 @@ class Imagination:
         mx = mjx_model.import_mjx().put_model(self.model, impl="warp")
         # Warp prints from its kernels when the 4 solver iterations end short of tolerance (the
         # imagination's chosen effort) or a buffer fills (flagged instead: _warp_overflow).
-        self.mx = mx.replace(opt=mx.opt.replace(_impl=mx.opt._impl.replace(warn_overflow=0)))
+        self.mx = mx.replace(opt=mjx_model.with_impl(mx.opt, warn_overflow=0))
 
     def template_for(self, population: int):
         """The mjx.Data a population starts from (the warp backend's depends on its size)."""

@@ -66,13 +66,13 @@ def _zeros_batched_as(x, dtype):
 
 def _warp_overflow(d):
     """bool: this step filled MuJoCo Warp's pooled contact buffer or the robot's constraint rows."""
-    impl = d._impl
+    impl = mjx_model.impl(d)
     return jnp.any(impl.nacon >= impl.naconmax) | jnp.any(impl.nefc >= impl.njmax)
 
 
 def _limb_contacts(d, limbs):
     """(len(limbs),) how many active contacts each limb geom has in d."""
-    c = guards._contact(d)
+    c = mjx_model.contact(d)
     hit = (c.dist < 0)[None, :] & jnp.any(c.geom[None, :, :] == limbs[:, None, None], axis=-1)
     return jnp.sum(hit, axis=1)
 

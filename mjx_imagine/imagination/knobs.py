@@ -1,7 +1,7 @@
 """The three physics knobs (gravity, friction, viscosity) written into an imagination's models without
 rebuilding them: the MjModel in place, the mjx.Model as new traced leaves (no recompilation).
 
-MJX decides at put_model time whether fluid forces exist at all (Option._impl.has_fluid_params is
+MJX decides at put_model time whether fluid forces exist at all (its option's has_fluid_params is
 static: density > 0 or viscosity > 0); an mjx model that must take a viscosity later keeps at least
 VISCOSITY_FLOOR so that its fluid code stays compiled in."""
 
@@ -10,6 +10,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import mujoco
+
+from mjx_imagine.physics import mjx_model
 
 VISCOSITY_FLOOR = 1e-6  # Pa s kept in an mjx imagination so that its fluid code stays compiled in
 
@@ -47,5 +49,4 @@ def replace_knobs(mx, knobs):
 
 def has_fluid(mx) -> bool:
     """Whether an mjx.Model was compiled with fluid forces (static: see the module docstring)."""
-    impl = getattr(mx.opt, "_impl", None)
-    return bool(getattr(impl, "has_fluid_params", True))
+    return bool(getattr(mjx_model.impl(mx.opt), "has_fluid_params", True))

@@ -1,3 +1,3 @@
 """The imagination's step: MJX with capped pairs (pairs.py), planar contacts (planar.py), written-out
-linear algebra (linalg.py), and the guards of every step in both worlds (guards.py). The only
-importer of MJX internals."""
+linear algebra (linalg.py), the guards of every step in both worlds (guards.py), the fused backend's
+kernel (fused/), and MJX itself (mjx_model.py), the package's one door to MJX's internals."""

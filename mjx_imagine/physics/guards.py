@@ -236,11 +236,6 @@ def first_trip(model: mujoco.MjModel, states, sensordata, time0: float, reset: b
 # JAX: mjx.Model / mjx.Data, inside jit, vmap and scan
 
 
-def _contact(d):
-    impl = getattr(d, "_impl", None)
-    return impl.contact if impl is not None and hasattr(impl, "contact") else d.contact
-
-
 def nonfinite(d):
     """bool: NaN or inf anywhere in qpos or qvel."""
     return ~(jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel)))
@@ -258,7 +253,7 @@ def penetration(d):
     if mjx_model.is_warp(d):
         found, dist = d.sensordata[0], d.sensordata[1]
         return jnp.where(found > 0, jnp.minimum(dist, 0.0), 0.0)
-    dist = _contact(d).dist
+    dist = mjx_model.contact(d).dist
     return jnp.min(jnp.where(dist < 0, dist, 0.0), initial=0.0)
 
 

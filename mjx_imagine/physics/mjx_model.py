@@ -1,4 +1,8 @@
-"""MJX itself: imported quietly, and the imagination's MjModel put on the accelerator."""
+"""MJX itself: imported quietly, the imagination's MjModel put on the accelerator, and the one door to
+MJX's internals: which implementation a model or data is on (is_warp), the implementation's own
+fields (impl, with_impl, contact: MJX keeps them in a private `_impl`) and the private collision
+driver that pairs.py rebuilds the collision stage from (collision_driver). Nothing else in the
+package reads them, so a change in MJX's internals is met here."""
 
 from __future__ import annotations
 
@@ -20,6 +24,32 @@ def import_mjx():
 def is_warp(x) -> bool:
     """Whether an mjx.Model or mjx.Data is on MJX's Warp implementation (MuJoCo Warp)."""
     return getattr(getattr(x, "impl", None), "value", None) == "warp"
+
+
+def impl(x):
+    """The implementation's own fields of an mjx.Model's opt or an mjx.Data (contacts, constraint
+    rows, MuJoCo Warp's buffer sizes and counts; MJX's private `_impl`), None where x has none."""
+    return getattr(x, "_impl", None)
+
+
+def with_impl(x, **fields):
+    """x with those of its implementation's fields replaced (an mjx.Model's opt, an mjx.Data)."""
+    return x.replace(_impl=x._impl.replace(**fields))
+
+
+def contact(d):
+    """d's contacts: the implementation's on MJX's JAX implementation, d.contact where it has none."""
+    own = impl(d)
+    return own.contact if own is not None and hasattr(own, "contact") else d.contact
+
+
+def collision_driver():
+    """mujoco.mjx._src.collision_driver: MJX's collision stage, whose groups and functions are not
+    exported (pairs.py caps its groups); imported on first use, as MJX itself."""
+    import_mjx()
+    from mujoco.mjx._src import collision_driver as driver
+
+    return driver
 
 
 def put_model(model: mujoco.MjModel, physics: Physics | None = None):

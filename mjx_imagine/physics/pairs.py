@@ -30,7 +30,7 @@ from mjx_imagine.physics import linalg, mjx_model, planar
 
 mjx = mjx_model.import_mjx()  # mujoco.mjx, its warp notice swallowed
 # The collision driver's groups and functions are not exported: the one private module used.
-from mujoco.mjx._src import collision_driver  # noqa: E402
+collision_driver = mjx_model.collision_driver()
 
 GeomType, IntegratorType = mjx.GeomType, mjx.IntegratorType
 
@@ -57,7 +57,7 @@ def _box_gap(m, d, box, other):
 
 def collision(m, d, options: StepOptions):
     """MJX's collision stage (collision_driver.collision) with a cap per type pair and the box cull."""
-    if d._impl.ncon == 0:
+    if mjx_model.impl(d).ncon == 0:
         return d
     default = collision_driver._numeric(m, "max_geom_pairs")
     max_points = collision_driver._numeric(m, "max_contact_points")
@@ -97,11 +97,11 @@ def collision(m, d, options: StepOptions):
         merged.append(contact)
     contact = jax.tree_util.tree_map(lambda *x: jnp.concatenate(x), *merged)
     # mjx.make_data sized the contacts by the one cap; the type caps must leave at least as many.
-    expected = d._impl.contact.geom.shape[0]
+    expected = mjx_model.contact(d).geom.shape[0]
     if contact.geom.shape[0] != expected:
         raise ValueError(f"the pair caps leave {contact.geom.shape[0]} contacts where MJX's data holds "
                          f"{expected}: set max_contact_points to at most the capped pairs' contacts")
-    return d.tree_replace({"_impl.contact": contact})
+    return mjx_model.with_impl(d, contact=contact)
 
 
 def unrolled(m, fn, options: StepOptions):
@@ -139,7 +139,7 @@ def _step(m, d, options: StepOptions):
     d = mjx.sensor_vel(m, d)
     d = mjx.fwd_actuation(m, d)
     d = mjx.fwd_acceleration(m, d)
-    if d._impl.efc_J.size == 0:
+    if mjx_model.impl(d).efc_J.size == 0:
         d = d.replace(qacc=d.qacc_smooth)
     else:
         d = mjx.solve(m, d)

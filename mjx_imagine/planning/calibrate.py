@@ -35,7 +35,7 @@ The method is a search over batches of hypotheses that follows the estimate:
    cycle is not recompiled); imagination.physics is replaced to match.
 
 MJX viscosity: mjx decides at put_model time whether fluid forces exist at all
-(Option._impl.has_fluid_params is static: density > 0 or viscosity > 0). An imagination built with
+(its option's has_fluid_params is static: density > 0 or viscosity > 0). An imagination built with
 viscosity 0 would ignore every later viscosity leaf. So when viscosity is calibrated on the mjx
 backend and the imagination has no fluid, the first update re-puts the model with a negligible
 VISCOSITY_FLOOR (1e-6 Pa s) once (one recompilation of the planner's cycle), and from then on the
