@@ -43,6 +43,52 @@ def imports(path: pathlib.Path):
                 yield node.module
 
 
+# The subpackages: each names its face, the modules other packages may import, in its __all__.
+PACKAGES = sorted(".".join(p.parent.relative_to(PACKAGE.parent).parts) for p in PACKAGE.rglob("__init__.py")
+                  if p.parent != PACKAGE)
+
+
+def face(package: str) -> list[str]:
+    """A subpackage's __all__, read from its __init__.py without importing it."""
+    tree = ast.parse((PACKAGE.parent / package.replace(".", "/") / "__init__.py").read_text())
+    return next(ast.literal_eval(n.value) for n in tree.body if isinstance(n, ast.Assign)
+                and any(isinstance(t, ast.Name) and t.id == "__all__" for t in n.targets))
+
+
+def imported_names(path: pathlib.Path):
+    """Every mjx_imagine name a file imports, at any depth, as a dotted path: `from a.b import c`
+    gives a.b.c (a module or a name in one), `import a.b` gives a.b."""
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("mjx_imagine"):
+            yield from (f"{node.module}.{alias.name}" for alias in node.names)
+        elif isinstance(node, ast.Import):
+            yield from (alias.name for alias in node.names if alias.name.startswith("mjx_imagine."))
+
+
+def test_every_package_names_its_face():
+    for package in PACKAGES:
+        names, folder = face(package), PACKAGE.parent / package.replace(".", "/")
+        assert names == sorted(names), package
+        for name in names:
+            assert (folder / f"{name}.py").is_file() or (folder / name / "__init__.py").is_file(), \
+                f"{package}.__all__ names {name}, which it does not hold"
+
+
+def test_packages_and_benchmarks_import_only_a_packages_face():
+    # A module's own tests may reach into it; the library and the benchmarks may not.
+    faces = {package: face(package) for package in PACKAGES}
+    files = [*PACKAGE.rglob("*.py"), *(PACKAGE.parent / "benchmarks").glob("*.py")]
+    strays = []
+    for path in files:
+        me = ".".join(path.relative_to(PACKAGE.parent).with_suffix("").parts).removesuffix(".__init__")
+        for target in imported_names(path):
+            for package in PACKAGES:
+                if target.startswith(package + ".") and not (me + ".").startswith(package + "."):
+                    if target[len(package) + 1:].split(".")[0] not in faces[package]:
+                        strays.append(f"{me} -> {target}")
+    assert not strays, strays
+
+
 def test_every_public_name_resolves():
     # to the very object its module holds under the name the table gives
     for name in mjx_imagine.__all__:
@@ -51,7 +97,8 @@ def test_every_public_name_resolves():
 
 
 def test_import_starts_neither_jax_nor_mujoco():
-    code = ("import sys, mjx_imagine, mjx_imagine.config; "
+    # the package, and every subpackage's face
+    code = (f"import sys, mjx_imagine, mjx_imagine.config, {', '.join(PACKAGES)}; "
             "print(sorted(m for m in ('jax', 'mujoco', 'ray') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"

@@ -151,7 +151,7 @@ def test_video_recorder_in_a_directory_picks_mp4_or_gif(flat_world, tmp_path):
     real_frames, ghosts = fake_move(real, data, 0)
     recorder.add_move(real_frames[:10], ghosts[:, :10], 0)
     path = recorder.close()
-    assert path.name == ("run.mp4" if video._has_ffmpeg() else "run.gif")
+    assert path.name == ("run.mp4" if video.has_ffmpeg() else "run.gif")
     assert iio.imread(path, index=None).shape[0] == 10
     with pytest.raises(ValueError):
         recorder.add_move(real_frames, ghosts[:, :10], 0)  # ghosts must match the real frames

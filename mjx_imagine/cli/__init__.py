@@ -1,4 +1,5 @@
-"""Shared command-line plumbing: bad input exits 2 with one line on stderr, never a traceback."""
+"""The commands, a module each, and their shared plumbing: bad input exits 2 with one line on stderr,
+never a traceback."""
 
 from __future__ import annotations
 
@@ -8,6 +9,11 @@ import os
 import sys
 
 from mjx_imagine.errors import InputError
+
+# The modules other packages and the benchmarks may import (tests/test_api.py checks that they
+# import no others); naming them here imports nothing.
+__all__ = ["adapt", "consistency", "interrupt", "plan", "realtime", "render", "terrain", "trials",
+           "view"]
 
 
 def description(doc: str) -> str:

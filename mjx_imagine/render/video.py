@@ -20,7 +20,8 @@ from mjx_imagine import constants
 from mjx_imagine.render.raster import WINDOW_WIDTH, Stacked
 
 
-def _has_ffmpeg() -> bool:
+def has_ffmpeg() -> bool:
+    """Whether ffmpeg is at hand (imageio-ffmpeg): videos are MP4 with it, GIF without."""
     return importlib.util.find_spec("imageio_ffmpeg") is not None
 
 
@@ -169,9 +170,9 @@ class VideoRecorder:
     def _target(self) -> tuple[pathlib.Path, str]:
         p = self.requested
         if p.suffix.lower() in (".mp4", ".gif"):
-            fmt = "gif" if p.suffix.lower() == ".gif" or not _has_ffmpeg() else "mp4"
+            fmt = "gif" if p.suffix.lower() == ".gif" or not has_ffmpeg() else "mp4"
             return p.with_suffix("." + fmt), fmt
-        fmt = "mp4" if _has_ffmpeg() else "gif"
+        fmt = "mp4" if has_ffmpeg() else "gif"
         return p / f"run.{fmt}", fmt
 
     def close(self) -> pathlib.Path | None:

@@ -38,3 +38,7 @@ runs and the gap between backends; the force range sweep), figures.py, report.py
 answers and summary.md) and study.py (StudyConfig and study(): every run, the summary, the files).
 The command line is mjx_imagine/cli/consistency.py.
 """
+
+# The modules other packages and the benchmarks may import (tests/test_api.py checks that they
+# import no others); naming them here imports nothing.
+__all__ = ["runs", "scene", "study"]

@@ -9,3 +9,7 @@
     figures.py   the Fig. 5 analogue and the boxplots
     report.py    table.md, table.csv, report.md and report(), which writes them all
 """
+
+# The modules other packages and the benchmarks may import (tests/test_api.py checks that they
+# import no others); naming them here imports nothing.
+__all__ = ["execute", "grid", "ray_executor", "report", "stats", "store"]
