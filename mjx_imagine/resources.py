@@ -17,7 +17,8 @@ A request that passes starts; the Need it returns says what it may take, for a p
     need = resources.check(resources.estimate("cpu", [(30, 5), (2, 30)], runs=40, workers=2))
 
 Pure Python: nothing is imported at import time but the standard library; jax is imported only to
-find the platform and the device memory of the mjx and warp backends when they are not given.
+find the platform and the device memory of the mjx and warp backends when they are not given, and
+with mujoco for their versions in machine(), the description a study or a session records.
 """
 
 from __future__ import annotations
