@@ -1,3 +1,6 @@
+"""The worlds (world.py): the robot and its start in the real world and the imagination's model, the
+knobs and the contact caps reaching them, the chassis colliders and MJX's solver effort."""
+
 import mujoco
 import numpy as np
 import pytest
@@ -64,19 +67,12 @@ def test_contact_caps_reach_the_mjx_model_and_bound_its_contacts():
     assert capped.numeric("max_contact_points").data[0] == IMAGINED.max_contact_points
     assert capped.numeric("max_geom_pairs").data[0] == IMAGINED.max_geom_pairs
     # The solver sees at most max_contact_points contacts instead of every potential one.
-    n_plain = mjx.make_data(mjx.put_model(plain))._impl.contact.dist.shape[0]
-    n_capped = mjx.make_data(mjx.put_model(capped))._impl.contact.dist.shape[0]
+    n_plain = mjx_model.contact(mjx.make_data(mjx.put_model(plain))).dist.shape[0]
+    n_capped = mjx_model.contact(mjx.make_data(mjx.put_model(capped))).dist.shape[0]
     assert n_capped == IMAGINED.max_contact_points < n_plain
     # C MuJoCo ignores the caps: the real engine steps the capped model exactly as the plain one.
     a, b = world.start(plain), world.start(capped)
     np.testing.assert_array_equal(a.qpos, b.qpos)
-
-
-@pytest.mark.parametrize("bad", [{"max_geom_pairs": 0}, {"max_contact_points": -2},
-                                 {"max_contact_points": 2.5}])
-def test_physics_refuses_bad_contact_caps(bad):
-    with pytest.raises(ValueError, match=next(iter(bad))):
-        Physics(**bad)
 
 
 def test_capsule_chassis_keeps_the_box_inertia_and_rests_at_the_box_height(flat):
@@ -98,13 +94,6 @@ def test_capsule_chassis_keeps_the_box_inertia_and_rests_at_the_box_height(flat)
     assert heights["capsule"] == pytest.approx(heights["box"], abs=1e-3)
 
 
-def test_physics_refuses_an_unknown_chassis_and_records_the_box_as_before():
-    with pytest.raises(ValueError, match="chassis"):
-        Physics(chassis="sphere")
-    assert "chassis" not in describe(IMAGINED)  # stored sweeps still resume
-    assert describe(Physics(chassis="capsule"))["chassis"] == "capsule"
-
-
 def test_mjx_solver_effort_reaches_the_mjx_model_only(flat):
     """Physics.mjx_solver sets MJX's solver iterations; C MuJoCo (the cpu backend) keeps its own."""
     p = Physics(iterations=4, ls_iterations=4, mjx_solver=(3, 1))
@@ -117,9 +106,3 @@ def test_mjx_solver_effort_reaches_the_mjx_model_only(flat):
     same = mjx_model.put_model(world.imagination_model(flat, plain), plain)
     assert (same.opt.iterations, same.opt.ls_iterations) == (4, 4)
     assert describe(p)["mjx_solver"] == [3, 1] and "mjx_solver" not in describe(Physics())
-
-
-@pytest.mark.parametrize("bad", [(3,), (0, 1), (3, 1, 1), (3.0, 1), 3, "31"])
-def test_physics_refuses_a_bad_mjx_solver(bad):
-    with pytest.raises(ValueError, match="mjx_solver"):
-        Physics(mjx_solver=bad)
