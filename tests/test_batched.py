@@ -52,6 +52,7 @@ def runs(jobs):
     return single, stacked, seen, (lowered, used)
 
 
+@pytest.mark.slow  # with the next: their runs compile 4 programs (2 minutes on 2 cores); trials' mjx test stacks episodes in the suite
 def test_stacked_equals_one_by_one(runs):
     single, stacked, seen, _ = runs
     assert sorted(seen) == [0, 1, 2]
@@ -68,6 +69,7 @@ def test_stacked_equals_one_by_one(runs):
     assert "stacked: 3 episodes" in stacked[0]["device"]
 
 
+@pytest.mark.slow  # the runs above
 def test_one_program_per_axis_size(runs):
     # Both sizes of 11 robots at floor 4, each compiled once: starting, ending and moving cycles
     # change no compiled shape (a compiled program refuses other shapes rather than recompiling).

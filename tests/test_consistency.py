@@ -230,6 +230,7 @@ def test_mjx_full_reset_repeats_identical_and_close_to_cpu(setup, mjx_study):
     assert len(gap["trials"]) == 2 and gap["max_abs_dx_diff_px"] < 2.0
 
 
+@pytest.mark.slow  # a compile per variant (35 s on 2 cores); the guards on the cpu backend above
 @pytest.mark.parametrize("name", list(UNSTABLE))
 def test_guard_trips_on_unstable_configuration_mjx(setup, mjx_study, name):
     model, start = setup

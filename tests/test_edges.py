@@ -345,7 +345,7 @@ def test_a_time_cap_below_one_move_is_refused(tmp_path, capsys, module):
     assert files(tmp_path) == []
 
 
-@pytest.mark.parametrize("module", ["plan", "trials", "adapt", "realtime", "view"])
+@pytest.mark.parametrize("module", ["plan", "trials", "adapt", "realtime", "view", "consistency"])
 def test_help_is_answered_without_loading_jax(module):
     # JAX takes seconds to load: --help and bad flags are answered before it. (MuJoCo, a fifth of
     # a second, may load: --robot's help lists the shipped robots, read by robot.py.)

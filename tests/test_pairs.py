@@ -61,7 +61,7 @@ def batch(mx, qpos, qvel):
         jnp.asarray(qpos, d.qpos.dtype), jnp.asarray(qvel, d.qvel.dtype))
 
 
-@pytest.mark.slow  # 45 s of compiles on 2 cores; the rewrite's equality with caps is the test below
+@pytest.mark.slow  # 45 s of compiles on 2 cores
 def test_without_pair_caps_it_is_mjx_step(course, states):
     mjx = mjx_model.import_mjx()
     mx = mjx.put_model(slotted(course, PLAIN, 4.0))
@@ -78,6 +78,7 @@ def test_without_pair_caps_it_is_mjx_step(course, states):
     np.testing.assert_array_equal(np.asarray(ours.qvel), np.asarray(theirs.qvel))
 
 
+@pytest.mark.slow  # 3 compiles of a step (100 s on 2 cores); the traced tests below check the rewrite's kinds
 def test_unrolled_is_mjx_step_rewritten(course, states):
     """The knob changes only the linear algebra: with the imagination's kinds written out, pairs.step
     is mjx.step rewritten by linalg.unrolled, bit for bit, and within float32 rounding of MJX's own

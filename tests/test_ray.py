@@ -56,6 +56,7 @@ def test_ray_records_what_the_local_pool_records(tmp_path, address):
     assert session["threads_per_run"] == 1  # 2 CPUs shared by 2 runs in flight
 
 
+@pytest.mark.slow  # 34 s on 2 cores; test_trials stops a local sweep part way and resumes it
 def test_sigterm_to_the_driver_then_a_rerun_records_every_run_once(tmp_path, address):
     out = tmp_path / "sweep"
     argv = GRID + ["--trials", "2", "--workers", "2", "--out", str(out), "--executor", "ray",

@@ -10,9 +10,7 @@ from mjx_imagine.cli import cache, interrupt
 from mjx_imagine.errors import InputError
 from mjx_imagine.io import check_out_dir
 from mjx_imagine.studies import consistency
-from mjx_imagine.studies.consistency.runs import BACKENDS, MODES, SOLVERS
-from mjx_imagine.studies.consistency.scene import study_terrain
-from mjx_imagine.studies.consistency.study import PHYSICS, StudyConfig, merge_gpu_runs, study
+from mjx_imagine.studies.consistency.options import BACKENDS, MODES, PHYSICS_NAMES, SOLVER_NAMES
 
 PROG = "python -m mjx_imagine.consistency"  # the command as typed, for its error lines
 
@@ -32,7 +30,7 @@ def build_parser():
     p.add_argument("--cpu-solvers", default="newton,pgs",
                    help="constraint solvers run on the cpu backend: newton (the model's), cg, pgs "
                         "(an iterative impulse solver like PyMunk's); default newton,pgs")
-    p.add_argument("--physics", default="real", choices=tuple(PHYSICS),
+    p.add_argument("--physics", default="real", choices=PHYSICS_NAMES,
                    help="the real world's or the imagination's settings (default real)")
     p.add_argument("--seed", type=cli.seed, default=0, help="seeds the rates and the start state, an integer in [0, 2**63) (default 0)")
     p.add_argument("--terrain", default="rectangles", help="shipped terrain, terrain file or kind (default rectangles)")
@@ -61,7 +59,7 @@ def _main(argv, args, stop: interrupt.Interrupt) -> int:
         backends = tuple(cli.choices(args.backends, BACKENDS, "backend"))
         modes = tuple(cli.choices(args.modes, MODES, "mode"))
         mjx_modes = modes if args.mjx_modes is None else tuple(cli.choices(args.mjx_modes, MODES, "mode"))
-        solvers = tuple(cli.choices(args.cpu_solvers, tuple(SOLVERS), "solver"))
+        solvers = tuple(cli.choices(args.cpu_solvers, SOLVER_NAMES, "solver"))
         if "newton" not in solvers:
             raise InputError("--cpu-solvers must include newton (the model's own solver)")
         if args.repeats < 2 or (args.mjx_repeats is not None and args.mjx_repeats < 2):
@@ -70,6 +68,10 @@ def _main(argv, args, stop: interrupt.Interrupt) -> int:
             raise InputError("--trials must be <= 1000 and --repeats <= 100000")
         if not 0 <= args.sweep_moves <= 100_000:
             raise InputError("--sweep-moves must lie in [0, 100000]")
+        # The study's modules load JAX and MuJoCo: only once the flags are known to be good.
+        from mjx_imagine.studies.consistency.scene import study_terrain
+        from mjx_imagine.studies.consistency.study import StudyConfig, merge_gpu_runs, study
+
         if args.gpu_runs is not None:
             summary = merge_gpu_runs(out, [d for d in args.gpu_runs.split(",") if d])
             print(out / "summary.md")

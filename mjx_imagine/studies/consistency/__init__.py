@@ -35,10 +35,11 @@ fig4_spread_vs_rates.png, fig4_limb_angles.png, fig4_contacts.png, fig_gap.png.
 The modules, each of one concern: scene.py (the cropped terrain, the model, the start state, the
 rates), runs.py (the repeats on each backend and reset mode), analysis.py (the statistics of trials,
 runs and the gap between backends; the force range sweep), figures.py, report.py (the plain-words
-answers and summary.md) and study.py (StudyConfig and study(): every run, the summary, the files).
+answers and summary.md), study.py (StudyConfig and study(): every run, the summary, the files)
+and options.py (the choices by name, for the command line).
 The command line is mjx_imagine/cli/consistency.py.
 """
 
 # The modules other packages and the benchmarks may import (tests/test_api.py checks that they
 # import no others); naming them here imports nothing.
-__all__ = ["runs", "scene", "study"]
+__all__ = ["options", "runs", "scene", "study"]

@@ -17,14 +17,12 @@ from mjx_imagine import constants
 from mjx_imagine.config import Physics, StepOptions
 from mjx_imagine.imagination import kernel
 from mjx_imagine.physics import guards, mjx_model
+from mjx_imagine.studies.consistency.options import BACKENDS, MODES, SOLVER_NAMES  # noqa: F401 (re-exported)
 from mjx_imagine.studies.consistency.scene import Start, limb_contacts, limb_ids, limb_qpos, progress
 
-BACKENDS = ("cpu", "mjx")
-MODES = ("full", "partial", "perturbed")
 FRAMES = constants.FRAME_RATE  # frames per one-second repeat (frame 0 is the start, so 51 points)
 PERTURBATION = 1e-7  # m or rad: the perturbed mode's nudge of each qpos
-SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG,
-           "pgs": mujoco.mjtSolver.mjSOL_PGS}  # the cpu backend's constraint solvers
+SOLVERS = {name: getattr(mujoco.mjtSolver, f"mjSOL_{name.upper()}") for name in SOLVER_NAMES}
 
 
 def engine_of(name: str) -> str:

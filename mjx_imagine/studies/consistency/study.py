@@ -17,6 +17,7 @@ from mjx_imagine.errors import InputError
 from mjx_imagine.io import read_json, write_json
 from mjx_imagine.studies.consistency.analysis import forcerange_sweep, gap_stats, run_stats, run_to_run
 from mjx_imagine.studies.consistency.figures import figures
+from mjx_imagine.studies.consistency.options import PHYSICS_NAMES
 from mjx_imagine.studies.consistency.report import answers, write_summary_md
 from mjx_imagine.studies.consistency.runs import (
     BACKENDS,
@@ -32,7 +33,7 @@ from mjx_imagine.studies.consistency.scene import PX, REACH, limb_contacts, prog
 from mjx_imagine.terrain import Terrain
 
 FORMAT = "mjx_imagine.consistency/1"
-PHYSICS = {"real": REAL, "imagined": IMAGINED}
+PHYSICS = dict(zip(PHYSICS_NAMES, (REAL, IMAGINED)))
 OUTPUTS = ("summary.json", "summary.md", "fig4_boxplots.png", "fig4_spread_vs_rates.png",
            "fig4_limb_angles.png", "fig4_contacts.png", "fig_gap.png")
 
