@@ -4,7 +4,7 @@
 # one that fails or overruns costs only itself. Logs and JSON rows go to $OUT/r/, packed as
 # $OUT/PART.tgz after each part (the device tool returns few files). A short table is printed last.
 #
-#   bash benchmarks/gpu_queue.sh PART [PART ...]   PART: smoke | solver | profile | cycle | caps | baseline | latency | grid | warp | fused
+#   bash benchmarks/gpu_queue.sh PART [PART ...]   PART: smoke | solver | profile | cycle | caps | baseline | latency | grid | warp | fused | episodes
 #
 #   smoke     does the imagination compile? (An H200 call of 2026-12-17, jax 0.11.2 and
 #             mujoco-mjx 4.1.0, aborted in XLA's GEMM-fusion pass compiling the default of that
@@ -41,6 +41,9 @@
 #             and 262,144, beside mjx at p = 30 and 4,096 in the same call, the other four courses at
 #             4,096, and on each course the ranking of 1,024 candidates against the cpu backend
 #             (fused_tuning.py --check) at 4/4 and 3/1 solver effort (needs warp-lang, as warp)
+#   episodes  whole episodes on the fused backend against mjx: one trials grid on each (backend_grid.py:
+#             4x5 and 2x30, four courses, random and PSO, 4 trials), finished counts and a two-sided
+#             U test on the completion times (needs warp-lang, as warp)
 #
 # CALL_S=N: the call's whole time; the grid then stops in time for the tables and the tarball.
 # Sizes can be shrunk for a dry run on a CPU: P_SMOKE, P_CYCLE, P_LARGE, P_BASE, P_MJX, P_SMALL, P_FUSED, P_FUSED_LARGE, P_PROFILE, REPEATS.
@@ -57,11 +60,11 @@
 # stay between calls; it is given back after 30 s idle), and unpack with:
 #   cat .warp/a/* .warp/b/* | xz -d | tar x -C /tmp/site
 set -uo pipefail
-[ $# -ge 1 ] || { echo "usage: gpu_queue.sh smoke|solver|profile|cycle|caps|baseline|latency|grid|warp|fused ..." >&2; exit 2; }
+[ $# -ge 1 ] || { echo "usage: gpu_queue.sh smoke|solver|profile|cycle|caps|baseline|latency|grid|warp|fused|episodes ..." >&2; exit 2; }
 for part in "$@"; do
   case "$part" in
-    smoke|solver|profile|cycle|caps|baseline|latency|grid|warp|fused) ;;
-    *) echo "unknown part $part (choose smoke, solver, profile, cycle, caps, baseline, latency, grid, warp or fused)" >&2; exit 2 ;;
+    smoke|solver|profile|cycle|caps|baseline|latency|grid|warp|fused|episodes) ;;
+    *) echo "unknown part $part (choose smoke, solver, profile, cycle, caps, baseline, latency, grid, warp, fused or episodes)" >&2; exit 2 ;;
   esac
 done
 out=${OUT:-/tmp/gpu_queue}
@@ -186,6 +189,12 @@ case "$part" in
         --populations "${p_cycle%%,*}" --blocks 32 --efforts 4/4,3/1 --check 1024 --repeats "$repeats"
     done
     ;;
+  episodes)
+    echo "== episodes (limit 540s)"
+    ( cd "$here" && XLA_FLAGS="$xla" timeout 540 python3 backend_grid.py --backends fused,mjx --trials 4 \
+        --out "$r/episodes" ) > "$r/episodes.log" 2>&1
+    echo "   exit $? (episodes.log)"
+    ;;
   grid)
     [ -n "$call_s" ] && [ $((call_s - SECONDS - 30)) -lt "$grid_s" ] && grid_s=$((call_s - SECONDS - 30))
     [ "$grid_s" -gt 0 ] || { echo "== grid: no time left in the call"; continue; }
@@ -216,6 +225,9 @@ if [ -e "$r/grid.log" ]; then
   grep -E "^\[" "$r/grid.log" | tail -2
   tail -1 "$r/grid.log"
 fi
+
+# The episodes' comparison table and the sweeps' wall seconds.
+[ -e "$r/episodes.log" ] && grep -E "^\||^sweep wall" "$r/episodes.log"
 
 # The profile prints its own tables (stage by stage); show them whole.
 for f in "$r"/profile_*.log; do
