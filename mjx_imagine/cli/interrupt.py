@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import contextlib
 import gc
+import importlib
 import os
 import signal
 import sys
@@ -110,6 +111,20 @@ def _send_again(signum) -> None:
     timer = threading.Timer(RETRY_SECONDS, signal.pthread_kill, (main, signum))
     timer.daemon = True
     timer.start()
+
+
+def entry(prog: str, module: str, argv=None) -> int:
+    """An entry point's main (python -m mjx_imagine.X): the handler installed first, then the
+    command's module imported (it loads JAX and MuJoCo) and its main(argv) run."""
+    with handled(prog):
+        return importlib.import_module(module).main(argv)
+
+
+def exit_with(status: int) -> None:
+    """Ends an entry point's process with `status`: a Ctrl-C while Python shuts down changes nothing."""
+    for s in SIGNALS:
+        signal.signal(s, signal.SIG_IGN)
+    sys.exit(status)
 
 
 def study(stop: Interrupt, work, line: str):
