@@ -217,6 +217,7 @@ def mjx_study(setup):
     return runs.MjxStudy(model, start)
 
 
+@pytest.mark.slow  # its study compiles (36 s on 2 cores); the cpu backend's repeats run, and mjx's flags below
 def test_mjx_full_reset_repeats_identical_and_close_to_cpu(setup, mjx_study):
     model, start = setup
     rates = scene.trial_rates(0, 2)
