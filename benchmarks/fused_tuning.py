@@ -5,9 +5,10 @@ backend's (Spearman, the largest |dx| difference, the regret of its pick).
 
     python benchmarks/fused_tuning.py --populations 32,4096 --blocks 32,256 --variants default,plain,regs=128
 
-A variant joins kernel.build's options with '+': default (the backend's: fast_math on a GPU), plain
-(no fast_math), fast_math, regs=N (a register cap). Prints the versions and device first, one JSON
-row per setting as it goes, a table last.
+A variant joins kernel.build's options with '+': default (the backend's: fast_math on a GPU, and
+its threads a robot by population), plain (no fast_math), fast_math, regs=N (a register cap),
+lanes=N (N threads a robot at every population; the block is then the robot's lanes). Prints the
+versions and device first, one JSON row per setting as it goes, a table last.
 """
 
 from __future__ import annotations
@@ -32,8 +33,11 @@ def variant_options(text: str) -> dict:
             options["fast_math"] = True
         elif part.startswith("regs=") and part[5:].isdigit() and int(part[5:]) >= 16:
             options["max_registers"] = int(part[5:])
+        elif part.startswith("lanes=") and part[6:] in ("1", "2", "4", "8", "16", "32"):
+            options["lanes"] = int(part[6:])
         else:
-            raise ValueError(f"unknown variant part {part!r} (default, plain, fast_math, regs=N with N >= 16)")
+            raise ValueError(f"unknown variant part {part!r} (default, plain, fast_math, regs=N with N >= 16, "
+                             "lanes=N with N a power of two up to 32)")
     return options
 
 
@@ -84,12 +88,12 @@ def main(argv=None):
                     first, wall, _ = timed(lambda: fused.imagine(state, rates, False, im.steps_per_frame, it, ls),
                                            args.repeats)
                     emit(rows, {"terrain": args.terrain, "device": im.device, "variant": name, "population": p,
-                                "block": block, "effort": f"{it}/{ls}", "wall_s": wall, "isps": p / wall,
+                                "block": block, "lanes": fused.lanes_for(p), "effort": f"{it}/{ls}", "wall_s": wall, "isps": p / wall,
                                 "us_per_step": 1e6 * wall / im.nstep, "first_s": first, **quality})
-    print(f"\n{'variant':24} {'p':>6} {'block':>5} {'effort':>6} {'wall ms':>8} {'ISPS':>10} {'us/step':>8} "
+    print(f"\n{'variant':24} {'p':>6} {'block':>5} {'lanes':>5} {'effort':>6} {'wall ms':>8} {'ISPS':>10} {'us/step':>8} "
           f"{'spearman':>9} {'max|ddx|':>9}")
     for r in rows:
-        print(f"{r['variant']:24} {r['population']:6d} {r['block']:5d} {r['effort']:>6} {1e3 * r['wall_s']:8.2f} "
+        print(f"{r['variant']:24} {r['population']:6d} {r['block']:5d} {r['lanes']:5d} {r['effort']:>6} {1e3 * r['wall_s']:8.2f} "
               f"{r['isps']:10.0f} {r['us_per_step']:8.1f} {r.get('spearman', float('nan')):9.6f} "
               f"{r.get('max_abs_dx_err', float('nan')):9.4f}")
     write_json(args.json, {"device": device, "rows": rows})

@@ -41,6 +41,10 @@
 #             and 262,144, beside mjx at p = 30 and 4,096 in the same call, the other four courses at
 #             4,096, and on each course the ranking of 1,024 candidates against the cpu backend
 #             (fused_tuning.py --check) at 4/4 and 3/1 solver effort (needs warp-lang, as warp)
+#   lanes     the fused kernel with 1 to 32 threads a robot (its pair tests and constraint rows dealt
+#             round them) on rectangles and flat at p = 32 to 65,536, the ranking of 1,024 candidates
+#             at 1, 4 and 8 lanes against the cpu backend, and the g = 4 cycle with the default lanes
+#             (needs warp-lang, as warp)
 #   episodes  whole episodes on the fused backend against mjx: one trials grid on each (backend_grid.py:
 #             4x5 and 2x30, four courses, random and PSO, 4 trials), finished counts and a two-sided
 #             U test on the completion times (needs warp-lang, as warp)
@@ -60,11 +64,11 @@
 # stay between calls; it is given back after 30 s idle), and unpack with:
 #   cat .warp/a/* .warp/b/* | xz -d | tar x -C /tmp/site
 set -uo pipefail
-[ $# -ge 1 ] || { echo "usage: gpu_queue.sh smoke|solver|profile|cycle|caps|baseline|latency|grid|warp|fused|episodes ..." >&2; exit 2; }
+[ $# -ge 1 ] || { echo "usage: gpu_queue.sh smoke|solver|profile|cycle|caps|baseline|latency|grid|warp|fused|lanes|episodes ..." >&2; exit 2; }
 for part in "$@"; do
   case "$part" in
-    smoke|solver|profile|cycle|caps|baseline|latency|grid|warp|fused|episodes) ;;
-    *) echo "unknown part $part (choose smoke, solver, profile, cycle, caps, baseline, latency, grid, warp, fused or episodes)" >&2; exit 2 ;;
+    smoke|solver|profile|cycle|caps|baseline|latency|grid|warp|fused|lanes|episodes) ;;
+    *) echo "unknown part $part (choose smoke, solver, profile, cycle, caps, baseline, latency, grid, warp, fused, lanes or episodes)" >&2; exit 2 ;;
   esac
 done
 out=${OUT:-/tmp/gpu_queue}
@@ -188,6 +192,19 @@ case "$part" in
       run "fused_check_$t" 60 "XLA_FLAGS=$xla" -- "$here/fused_tuning.py" --terrain "$t" \
         --populations "${p_cycle%%,*}" --blocks 32 --efforts 4/4,3/1 --check 1024 --repeats "$repeats"
     done
+    ;;
+  lanes)
+    run lanes_rectangles 200 "XLA_FLAGS=$xla" -- "$here/fused_tuning.py" --terrain rectangles \
+      --populations "32,4096,16384,65536" --blocks 32 --variants lanes=1,lanes=2,lanes=4,lanes=8,lanes=16,lanes=32 \
+      --efforts 4/4 --repeats "$repeats"
+    run lanes_flat 90 "XLA_FLAGS=$xla" -- "$here/fused_tuning.py" --terrain flat \
+      --populations "32,4096,16384" --blocks 32 --variants lanes=1,lanes=4,lanes=8 --efforts 4/4 --repeats "$repeats"
+    for t in rectangles spheres; do
+      run "lanes_check_$t" 90 "XLA_FLAGS=$xla" -- "$here/fused_tuning.py" --terrain "$t" \
+        --populations 4096 --blocks 32 --variants lanes=1,lanes=4,lanes=8 --efforts 4/4 --check 1024 --repeats 1
+    done
+    run lanes_cycle 120 "XLA_FLAGS=$xla" -- "$here/rollout_throughput.py" --backends fused \
+      --terrains rectangles --populations "$p_small,4096,16384" --cycle 4 --repeats "$repeats"
     ;;
   episodes)
     echo "== episodes (limit 540s)"

@@ -57,7 +57,7 @@ def _probe(planar, kernels, states, iterations=50):
     outs = [wp.zeros((n, nv, nv) if k == "m" else (n, nv), dtype=wp.float32, device="cpu") for k in names]
     outs += [wp.zeros(n, dtype=wp.int32, device="cpu"), wp.zeros((n, fkernel.CONTACTS, 8), dtype=wp.float32, device="cpu"),
              *(wp.zeros(shape, dtype=wp.float32, device="cpu") for shape in fkernel.scratch_shapes(n, nv))]
-    wp.launch(kernels.probe, dim=n, device="cpu", inputs=[
+    wp.launch(kernels.probe, dim=(n, 1), device="cpu", inputs=[
         *(arr([s[i] for s in states]) for i in range(4)), arr(planar.world), arr(planar.pair),
         arr(fkernel.options(planar)), iterations, iterations], outputs=outs)
     return dict(zip(names + ("ncon", "contacts"), (o.numpy() for o in outs[:-2])))

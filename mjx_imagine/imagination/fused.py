@@ -13,7 +13,6 @@ kernel cache (~/.cache/warp), so a course, gravity or friction costs no compile.
 from __future__ import annotations
 
 import concurrent.futures
-import functools
 import os
 
 import mujoco
@@ -25,6 +24,10 @@ from mjx_imagine.physics.fused import kernel as fkernel
 from mjx_imagine.physics.fused import model as fmodel
 
 CPU_SLICE_MIN = 16  # robots a CPU thread's launch takes at least: fewer cost more in the launch than they gain
+# Threads a robot on a GPU, up to a population: below the card's fill a robot's serial step is the
+# bound, and lanes sharing its pair tests and rows cut it; past it they cost the card's throughput.
+# (Warp's CPU device runs a block's lanes one after another: one lane a robot there.)
+GPU_LANES, GPU_LANES_UP_TO = 8, 8192
 
 
 def warp_device():
@@ -55,10 +58,11 @@ def check(model: mujoco.MjModel) -> None:
 class Fused:
     """One imagination's fused kernel and its run-time data (world geoms, pair parameters, options)."""
 
-    def __init__(self, model: mujoco.MjModel, **kernel_options):
-        """kernel_options: kernel.build's fast_math and max_registers (default: fast_math on a GPU,
-        where it cut a second's wall by a quarter and ranked as well: an H200, 2026-12-22,
-        benchmarks/RESULTS.md; on Warp's CPU device it gains nothing)."""
+    def __init__(self, model: mujoco.MjModel, lanes: int | None = None, **kernel_options):
+        """lanes: threads a robot (default: lanes_for's rule); kernel_options: kernel.build's
+        fast_math and max_registers (default: fast_math on a GPU, where it cut a second's wall by a
+        quarter and ranked as well: an H200, 2026-12-22, benchmarks/RESULTS.md; on Warp's CPU device
+        it gains nothing)."""
         import warp as wp
 
         wp.config.log_level = wp.LOG_ERROR  # no banner when Warp starts, nor its "no CUDA driver" on a CPU
@@ -70,7 +74,8 @@ class Fused:
         self.block_dim = fkernel.BLOCK_DIM
         self.threads = os.cpu_count() or 1  # Warp's CPU device: launches in parallel, a slice each
         self.kernel_options = {"fast_math": self.device.is_cuda} | kernel_options
-        self.kernels = fkernel.build(self.planar, **self.kernel_options)
+        self.lanes = lanes
+        self._jax: dict = {}
         self._put()
 
     def _put(self) -> None:
@@ -85,12 +90,21 @@ class Fused:
         """The run-time data again after the model's gravity, friction or geoms changed (no compile
         unless its structure changed)."""
         self.planar = fmodel.read(model)
-        self.kernels = fkernel.build(self.planar, **self.kernel_options)
         self._put()
 
     @property
     def on_gpu(self) -> bool:
         return self.device.is_cuda
+
+    def lanes_for(self, p: int) -> int:
+        """Threads a robot for a launch over p robots."""
+        if self.lanes is not None:
+            return self.lanes
+        return GPU_LANES if self.device.is_cuda and p <= GPU_LANES_UP_TO else 1
+
+    def kernels(self, p: int) -> fkernel.Kernels:
+        """The kernels a launch over p robots runs (built once per structure and lanes)."""
+        return fkernel.build(self.planar, lanes=self.lanes_for(p), cuda=self.device.is_cuda, **self.kernel_options)
 
     def imagine(self, state: world.State, rates: np.ndarray, record: bool = False,
                 steps_per_frame: int = 1, iterations: int | None = None, ls_iterations: int | None = None):
@@ -105,7 +119,8 @@ class Fused:
         None), float64 numpy. On Warp's CPU device the population is cut into one slice a core, each
         launched from its own thread (a CPU launch runs on the calling thread, outside the GIL)."""
         rates = np.asarray(rates, np.float32)
-        if self.device.is_cuda or len(rates) < 2 * CPU_SLICE_MIN:
+        # (Warp's CPU device keeps one shared-memory arena for the blocks of lanes: one launch at a time.)
+        if self.device.is_cuda or len(rates) < 2 * CPU_SLICE_MIN or self.lanes_for(len(rates)) > 1:
             return self._launch(state, rates, record, steps_per_frame, iterations, ls_iterations)
         n = min(self.threads, len(rates) // CPU_SLICE_MIN)
         parts = np.array_split(rates, n)
@@ -126,7 +141,8 @@ class Fused:
         frames_out = wp.empty((p, frames, nv) if record else (1, 1, nv), dtype=wp.float32, device=d)
         scratch = [wp.empty(shape, dtype=wp.float32, device=d) for shape in fkernel.scratch_shapes(p, nv)]
         start = [wp.array(np.asarray(v, np.float32), device=d) for v in (state.qpos, state.qvel, state.qacc_warmstart)]
-        wp.launch(self.kernels.rollout, dim=p, device=d, block_dim=self.block_dim, inputs=[
+        kernels = self.kernels(p)
+        fkernel.launch(kernels.rollout, kernels.lanes, p, d, block_dim=self.block_dim, inputs=[
             *start, wp.array(rates, device=d), self.world, self.pair, self.opt,
             steps_per_frame, frames, iterations or self.planar.iterations,
             ls_iterations or self.planar.ls_iterations, int(record)],
@@ -141,11 +157,14 @@ class Fused:
                                               None, None)
         return qpos[0], qvel[0], warm[0]
 
-    @functools.cached_property
-    def _jax_rollout(self):
+    def _jax_rollout(self, lanes: int):
+        """The rollout kernel of `lanes` as a JAX function (one per kernel)."""
         import warp as wp
 
-        return wp.jax_kernel(self.kernels.rollout, num_outputs=7, block_dim=self.block_dim)
+        kernels = fkernel.build(self.planar, lanes=lanes, cuda=self.device.is_cuda, **self.kernel_options)
+        if kernels.rollout not in self._jax:
+            self._jax[kernels.rollout] = wp.jax_kernel(kernels.rollout, num_outputs=7, block_dim=self.block_dim)
+        return self._jax[kernels.rollout]
 
     def population(self, args, rates, steps_per_frame: int):
         """The launch as a JAX function, for jitted programs: args = self.arguments(state);
@@ -153,9 +172,10 @@ class Fused:
         qpos0, qvel0, warm0, world_, pair, opt = args
         p, nv = rates.shape[0], self.planar.nv
         j_shape, r_shape = fkernel.scratch_shapes(p, nv)
-        qpos, _, _, code, *_ = self._jax_rollout(
+        lanes = self.lanes_for(p)
+        qpos, _, _, code, *_ = self._jax_rollout(lanes)(
             qpos0, qvel0, warm0, rates, world_, pair, opt, steps_per_frame, 50, self.planar.iterations,
-            self.planar.ls_iterations, 0, launch_dims=p,
+            self.planar.ls_iterations, 0, launch_dims=(p, lanes),
             output_dims={"qpos_out": (p, nv), "qvel_out": (p, nv), "warm_out": (p, nv), "code_out": p,
                          "frames_out": (1, 1, nv), "J": j_shape, "R": r_shape})
         return qpos, code

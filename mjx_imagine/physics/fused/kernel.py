@@ -18,7 +18,7 @@ once per structure (and caches the binary on disk): any course, gravity or frict
 """
 
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import warp as wp
@@ -49,10 +49,68 @@ OPTIONS = 6
 
 _kernels: dict = {}
 
+# The collectives of a robot's lanes on a GPU, through the shuffles of the CUDA warp that holds
+# them: `width` neighbouring threads, a segment of the warp aligned to it (Warp's CPU compiler
+# sees the one-lane fallbacks). A butterfly of shuffles leaves every lane the same sum, bit for
+# bit (each lane adds the same pairs, in an order that addition's commutativity makes equal), so
+# that the robot's lanes branch alike.
+_SEGMENT = """
+    const unsigned lane_ = threadIdx.x & 31u;
+    const unsigned first_ = lane_ & ~((unsigned)width - 1u);
+    const unsigned mask_ = width == 32 ? 0xffffffffu : ((1u << width) - 1u) << first_;
+"""
+LANE_SUM = """
+#if defined(__CUDA_ARCH__)
+""" + _SEGMENT + """
+    auto s_ = x;
+    float* f_ = reinterpret_cast<float*>(&s_);
+    for (int o = width / 2; o > 0; o /= 2) {
+        #pragma unroll
+        for (int i = 0; i < (int)(sizeof(s_) / sizeof(float)); ++i)
+            f_[i] += __shfl_xor_sync(mask_, f_[i], o, width);
+    }
+    return s_;
+#else
+    return x;
+#endif
+"""
+LANE_LOWEST = """
+#if defined(__CUDA_ARCH__)
+""" + _SEGMENT + """
+    float s_ = x;
+    for (int o = width / 2; o > 0; o /= 2)
+        s_ = fminf(s_, __shfl_xor_sync(mask_, s_, o, width));
+    __syncwarp(mask_);  // and the lanes' writes to the scratch rows seen by all of them
+    return s_;
+#else
+    return x;
+#endif
+"""
+LANE_DEAL = """
+#if defined(__CUDA_ARCH__)
+""" + _SEGMENT + """
+    int s_ = n;
+    for (int o = 1; o < width; o *= 2) {
+        int t_ = __shfl_up_sync(mask_, s_, o, width);
+        if ((int)(lane_ - first_) >= o) s_ += t_;
+    }
+    return wp::vec_t<2, wp::int32>(s_ - n, __shfl_sync(mask_, s_, width - 1, width));
+#else
+    return wp::vec_t<2, wp::int32>(0, n);
+#endif
+"""
+
+
+@wp.func_native("WP_TILE_SYNC();")
+def block_sync():
+    """A barrier of the block's threads (the fibers' barrier on Warp's CPU device)."""
+    ...
+
 
 class Kernels(NamedTuple):
-    rollout: object  # one imagined second of each robot (a thread each)
-    probe: object  # one step of each of n states, every stage written out (tests)
+    rollout: object  # one imagined second of each robot (lanes threads each)
+    probe: object  # one step of each of n states, every stage written out (tests; one lane)
+    lanes: int
 
 
 def rows(contacts: int = CONTACTS) -> int:
@@ -72,17 +130,23 @@ def options(planar: Planar) -> np.ndarray:
                      planar.ls_tolerance], np.float32)
 
 
-def build(planar: Planar, contacts: int = CONTACTS, fast_math: bool = False, max_registers: int | None = None):
+def build(planar: Planar, contacts: int = CONTACTS, fast_math: bool = False, max_registers: int | None = None,
+          lanes: int = 1, cuda: bool = False):
     """The rollout kernel of planar's structure (cached per structure, slot count and options).
     fast_math: CUDA's fast division, square root and trigonometry; max_registers: a cap on the
     registers a thread may hold (CUDA spills the rest), both for benchmarks/fused_tuning.py.
+    lanes: threads a robot (a power of two up to 32; see LANES below), talking through a CUDA warp's
+    shuffles where cuda, else through Warp's tiles (a robot a block, as Warp's CPU device runs it);
+    launch it with launch() below.
 
     Launch over p threads with: qpos0, qvel0, warm0 (nv,) the start; rates (p, nu); world (nw, 9);
     pair (ng, nw, PARAMS); opt (OPTIONS,); the steps per frame, frames, solver iterations and line
     search iterations, and record (1: write every frame's qpos); outputs qpos, qvel, qacc_warmstart
     (p, nv), code (p,) and frames (p, frames, nv) (one row when not recording), then the scratch of
     the constraint rows, J and R, of scratch_shapes(p, nv, contacts)."""
-    key = (planar.structure, contacts, fast_math, max_registers, tuple(planar.body_pos.ravel()), tuple(planar.body_angle),
+    if lanes not in (1, 2, 4, 8, 16, 32):
+        raise ValueError(f"lanes = {lanes} must be a power of two from 1 to 32")
+    key = (planar.structure, contacts, fast_math, max_registers, lanes, cuda and lanes > 1, tuple(planar.body_pos.ravel()), tuple(planar.body_angle),
            tuple(planar.body_mass), tuple(planar.body_com.ravel()), tuple(planar.body_inertia),
            tuple(planar.body_invweight), tuple(planar.armature), tuple(planar.damping),
            tuple(planar.geom_pos.ravel()), tuple(planar.geom_angle), tuple(planar.geom_size.ravel()), tuple(planar.geom_rbound),
@@ -90,14 +154,28 @@ def build(planar: Planar, contacts: int = CONTACTS, fast_math: bool = False, max
            tuple(q for js in planar.joints for *_, q in js),
            tuple(float(v) for js in planar.joints for _, _, a, _, _ in js for v in a))
     if key not in _kernels:
-        _kernels[key] = _generate(planar, contacts, fast_math, max_registers)
+        _kernels[key] = _generate(planar, contacts, fast_math, max_registers, lanes, cuda and lanes > 1)
     return _kernels[key]
 
 
-def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int | None):
+def launch(kernel, lanes: int, p: int, device, inputs: list, outputs: list, block_dim: int = BLOCK_DIM):
+    """One launch over p robots of a rollout kernel built with `lanes` for `device`: robot-major
+    threads (a robot's lanes neighbours) in blocks of block_dim on a GPU, a robot a block of lanes on
+    Warp's CPU device."""
+    import warp as wp
+
+    if device.is_cpu and lanes > 1:  # Warp's CPU device runs a block's lanes as cooperating fibers only when asked
+        wp.config.enable_cpu_blocks = True
+        wp.launch_tiled(kernel, dim=[p], device=device, block_dim=lanes, inputs=inputs, outputs=outputs)
+    else:
+        wp.launch(kernel, dim=(p, lanes), device=device, block_dim=block_dim, inputs=inputs, outputs=outputs)
+
+
+def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int | None, lanes: int, cuda: bool):
     wp.config.max_unroll = max(wp.config.max_unroll, 64)  # the static loops below must all unroll
     NV, NB, NG, NU = planar.nv, planar.nb, planar.ng, planar.nu
     vec = wp.types.vector(length=NV, dtype=wp.float32)
+    vec1 = wp.types.vector(length=NV + 1, dtype=wp.float32)
     mat = wp.types.matrix(shape=(NV, NV), dtype=wp.float32)
     cmat = wp.types.matrix(shape=(contacts, 8), dtype=wp.float32)
     bvec = wp.types.vector(length=NB, dtype=wp.float32)
@@ -142,6 +220,86 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
     ctrl_limited = [bool(v) for v in planar.actuator_limited[:, 0]]
     force_limited = [bool(v) for v in planar.actuator_limited[:, 1]]
 
+    # LANES threads share a robot (a block each). The serial parts of a step (kinematics, the mass
+    # matrix, the factors, the line search's scalars) run alike on every lane; the robot geoms' pair
+    # tests against the world's geoms are dealt round the lanes, and so are the contacts (contact c
+    # to lane c mod LANES) whose rows the solver's loops visit, their sums gathered by the block's
+    # collective reductions below (each one also a barrier, which orders the scratch rows one lane
+    # writes before another reads them). With one lane these are the plain serial loops.
+    LANES = lanes
+
+    # On a GPU a robot's lanes are LANES neighbouring threads of a CUDA warp (32 / LANES robots a
+    # warp), and they talk through the warp's shuffles, within their own segment of it (a robot's
+    # branches are its own). Warp's CPU device has no warps: there a robot is a block of LANES
+    # cooperating fibers, and they talk through Warp's tiles (so that the lanes' logic is tested on
+    # a CPU); each such collective reads its result out of the block's shared memory, which the
+    # next collective of a fiber that runs ahead reuses, hence the barrier after each.
+    @wp.func
+    def tile_sum(x: Any):
+        """The sum of x over the robot's lanes, on every lane."""
+        if wp.static(LANES == 1):
+            return x
+        else:
+            s = wp.tile_sum(wp.tile(x, preserve_type=True))[0]
+            block_sync()
+            return s
+
+    @wp.func
+    def tile_lowest(x: float):
+        """The least x of the robot's lanes, on every lane."""
+        if wp.static(LANES == 1):
+            return x
+        else:
+            s = wp.tile_min(wp.tile(x))[0]
+            block_sync()
+            return s
+
+    @wp.func
+    def tile_deal(n: int, lane: int):
+        """(the contacts of the lanes before this one, the contacts of all lanes) for n of this lane."""
+        if wp.static(LANES == 1):
+            return wp.vec2i(0, n)
+        else:
+            upto = wp.tile_scan_inclusive(wp.tile(n))
+            before = upto[lane] - n
+            total = upto[wp.static(LANES - 1)]
+            block_sync()
+            return wp.vec2i(before, total)
+
+    # The collectives a step calls: sum3, sum1 and summ (of a vec3, a vec1, a mat), lowest (also
+    # the barrier that orders the scratch rows each lane wrote before any lane reads them) and
+    # deal (a lane's first contact slot and the robot's contact count, in the lanes' order).
+    @wp.func_native(LANE_SUM)
+    def lane_sum(x: wp.vec3, width: int) -> wp.vec3: ...
+
+    @wp.func_native(LANE_SUM)
+    def lane_sum(x: vec1, width: int) -> vec1: ...  # noqa: F811 (an overload: Warp picks by type)
+
+    @wp.func_native(LANE_SUM)
+    def lane_sum(x: mat, width: int) -> mat: ...  # noqa: F811
+
+    @wp.func_native(LANE_LOWEST)
+    def lane_lowest(x: float, width: int) -> float: ...
+
+    @wp.func_native(LANE_DEAL)
+    def lane_deal(n: int, width: int) -> wp.vec2i: ...
+
+    @wp.func
+    def shuffle_sum(x: Any):
+        return lane_sum(x, wp.static(LANES))
+
+    @wp.func
+    def shuffle_lowest(x: float):
+        return lane_lowest(x, wp.static(LANES))
+
+    @wp.func
+    def shuffle_deal(n: int, lane: int):
+        return lane_deal(n, wp.static(LANES))
+
+    sum3 = sum1 = summ = shuffle_sum if cuda else tile_sum
+    lowest = shuffle_lowest if cuda else tile_lowest
+    deal = shuffle_deal if cuda else tile_deal
+
     @wp.func
     def cholesky_solve(a: mat, b: vec):
         """x with a x = b, a symmetric positive definite (a Cholesky factor, written out)."""
@@ -177,17 +335,21 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
     # ACTIVE. Warp passes values to functions by copy, and a row matrix copied into every call of
     # the line search cost 5x the step's arithmetic (measured on an H100); an array is a reference.
     @wp.func
-    def ls_point(alpha: float, R: wp.array3d(dtype=wp.float32), tid: int, nrow: int, g0: float, g1: float,
-                 g2: float):
+    def ls_point(alpha: float, R: wp.array3d(dtype=wp.float32), tid: int, lane: int, ncon: int, g0: float,
+                 g1: float, g2: float):
         """MJX's _LSPoint.create for the pyramidal cone: (cost, first and second derivative) at alpha."""
-        t0 = g0
-        t1 = g1
-        t2 = g2
-        for r in range(nrow):
-            if R[JAREF, r, tid] + alpha * R[JV, r, tid] < 0.0:
-                t0 += R[Q0, r, tid]
-                t1 += R[Q1, r, tid]
-                t2 += R[Q2, r, tid]
+        t = wp.vec3(0.0, 0.0, 0.0)
+        if lane == 0:  # the smooth part first, as the serial sum adds it (one lane: MJX's order)
+            t = wp.vec3(g0, g1, g2)
+        for c in range(lane, ncon, wp.static(LANES)):
+            for e in range(4):
+                r = 4 * c + e
+                if R[JAREF, r, tid] + alpha * R[JV, r, tid] < 0.0:
+                    t = t + wp.vec3(R[Q0, r, tid], R[Q1, r, tid], R[Q2, r, tid])
+        t = sum3(t)
+        t0 = t[0]
+        t1 = t[1]
+        t2 = t[2]
         d1 = 2.0 * t2
         if t2 == 0.0:
             d1 += MINVAL
@@ -198,41 +360,50 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
         return (x < y and y < 0.0) or (x > y and y > 0.0)
 
     @wp.func
-    def constraint(J: wp.array3d(dtype=wp.float32), R: wp.array3d(dtype=wp.float32), tid: int, nrow: int,
-                   ma: vec, qfrc_smooth: vec, qacc: vec, qacc_smooth: vec):
+    def constraint(J: wp.array3d(dtype=wp.float32), R: wp.array3d(dtype=wp.float32), tid: int, lane: int,
+                   ncon: int, ma: vec, qfrc_smooth: vec, qacc: vec, qacc_smooth: vec):
         """MJX's _update_constraint, pyramidal, from R's JAREF: FORCE and ACTIVE written, and
         (qfrc_constraint, cost, gauss) returned."""
-        cost = float(0.0)
+        qc = vec1()  # qfrc_constraint, then the rows' cost
+        for c in range(lane, ncon, wp.static(LANES)):
+            for e in range(4):
+                r = 4 * c + e
+                jaref = R[JAREF, r, tid]
+                if jaref < 0.0:
+                    d = R[DIAG, r, tid]
+                    f = -d * jaref
+                    R[ACTIVE, r, tid] = 1.0
+                    R[FORCE, r, tid] = f
+                    qc[NV] += 0.5 * d * jaref * jaref
+                    for j in range(wp.static(NV)):
+                        qc[j] += J[r, j, tid] * f
+                else:
+                    R[ACTIVE, r, tid] = 0.0
+                    R[FORCE, r, tid] = 0.0
+        qc = sum1(qc)
         qfrc = vec()
-        for r in range(nrow):
-            jaref = R[JAREF, r, tid]
-            if jaref < 0.0:
-                d = R[DIAG, r, tid]
-                f = -d * jaref
-                R[ACTIVE, r, tid] = 1.0
-                R[FORCE, r, tid] = f
-                cost += 0.5 * d * jaref * jaref
-                for j in range(wp.static(NV)):
-                    qfrc[j] += J[r, j, tid] * f
-            else:
-                R[ACTIVE, r, tid] = 0.0
-                R[FORCE, r, tid] = 0.0
+        for j in range(wp.static(NV)):
+            qfrc[j] = qc[j]
         gauss = 0.5 * wp.dot(ma - qfrc_smooth, qacc - qacc_smooth)
-        return qfrc, cost + gauss, gauss
+        return qfrc, qc[NV] + gauss, gauss
 
     @wp.func
     def newton_dir(M: mat, J: wp.array3d(dtype=wp.float32), R: wp.array3d(dtype=wp.float32), tid: int,
-                   nrow: int, grad: vec):
+                   lane: int, ncon: int, grad: vec):
         """H^-1 grad with H = M + J' diag(D active) J (MJX's _update_gradient for Newton)."""
-        H = M
-        for r in range(nrow):
-            if R[ACTIVE, r, tid] > 0.0:
-                d = R[DIAG, r, tid]
-                for i in range(wp.static(NV)):
-                    w = d * J[r, i, tid]
-                    for k in range(wp.static(NV)):
-                        H[i, k] = H[i, k] + w * J[r, k, tid]
-        return cholesky_solve(H, grad)
+        H = mat()
+        if lane == 0:
+            H = M
+        for c in range(lane, ncon, wp.static(LANES)):
+            for e in range(4):
+                r = 4 * c + e
+                if R[ACTIVE, r, tid] > 0.0:
+                    d = R[DIAG, r, tid]
+                    for i in range(wp.static(NV)):
+                        w = d * J[r, i, tid]
+                        for k in range(wp.static(NV)):
+                            H[i, k] = H[i, k] + w * J[r, k, tid]
+        return cholesky_solve(summ(H), grad)
 
     @wp.func
     def mul(M: mat, v: vec):
@@ -245,14 +416,16 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
         return out
 
     @wp.func
-    def jmul(J: wp.array3d(dtype=wp.float32), R: wp.array3d(dtype=wp.float32), tid: int, nrow: int, v: vec,
-             slot: int, minus_aref: float):
-        """R[slot] = J v (- aref where minus_aref is 1)."""
-        for r in range(nrow):
-            s = float(0.0)
-            for k in range(wp.static(NV)):
-                s += J[r, k, tid] * v[k]
-            R[slot, r, tid] = s - minus_aref * R[AREF, r, tid]
+    def jmul(J: wp.array3d(dtype=wp.float32), R: wp.array3d(dtype=wp.float32), tid: int, lane: int, ncon: int,
+             v: vec, slot: int, minus_aref: float):
+        """R[slot] = J v (- aref where minus_aref is 1), on this lane's rows."""
+        for c in range(lane, ncon, wp.static(LANES)):
+            for e in range(4):
+                r = 4 * c + e
+                s = float(0.0)
+                for k in range(wp.static(NV)):
+                    s += J[r, k, tid] * v[k]
+                R[slot, r, tid] = s - minus_aref * R[AREF, r, tid]
 
     @wp.func
     def kbi(tc: float, dr: float, i0: float, i1: float, i2: float, i3: float, i4: float, pos: float,
@@ -290,7 +463,7 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
     def step(qpos: vec, qvel: vec, warm: vec, ctrl: uvec, world: wp.array2d(dtype=wp.float32),
              pair: wp.array3d(dtype=wp.float32), dt: float, grav: wp.vec2, impratio: float, tolerance: float,
              ls_tolerance: float, iterations: int, ls_iterations: int, J: wp.array3d(dtype=wp.float32),
-             Rw: wp.array3d(dtype=wp.float32), tid: int):
+             Rw: wp.array3d(dtype=wp.float32), tid: int, lane: int):
         """One mj_step: (qpos, qvel, warm start, actuator forces, deepest contact, contact overflow,
         qacc past MuJoCo's limit, then the stages: M, bias, qfrc_smooth, qfrc_constraint, qacc, the
         contact count and the contacts (dist, x, y, z, normal x, y, z, 0 per row))."""
@@ -397,7 +570,6 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
         # ---- contacts and their pyramidal rows
         ncon = int(0)
         deepest = float(0.0)
-        overflow = bool(False)
         for g in range(wp.static(NG)):
             b = wp.static(gbody[g])
             gc = wp.vec2(ox[b], oz[b]) + geo.rot(bc[b], bs[b], wp.vec2(wp.static(gpos[g][0]),
@@ -407,69 +579,75 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
             c3 = wp.vec3(gc[0], wp.static(gpos[g][1]), gc[1])
             s3 = wp.vec3(wp.static(gsize[g][0]), wp.static(gsize[g][1]), wp.static(gsize[g][2]))
             axis = wp.vec3(gsn, 0.0, gcs)  # the geom's local z in the world
-            for wi in range(nw):
-                bound = pair[g, wi, 10]
-                if bound < 0.0:
-                    continue
-                kind = int(world[wi, 0])
-                wc = wp.vec3(world[wi, 1], world[wi, 2], world[wi, 3])
-                wcos = world[wi, 4]
-                wsin = world[wi, 5]
-                ws = wp.vec3(world[wi, 6], world[wi, 7], world[wi, 8])
-                pn = wp.vec3(wsin, 0.0, wcos)  # a plane's normal, its local z
-                if kind == wp.static(PLANE):
-                    if wp.dot(c3 - wc, pn) > bound:
-                        continue
-                elif wp.length(c3 - wc) > bound:
-                    continue
-                if kind == wp.static(BOX):
-                    # The bounding spheres of a long, flat obstacle pass most robot geoms near it;
-                    # the box's own frame, widened by the robot geom's bounding radius and the
-                    # margin, passes only a pair that can touch (the same contacts, fewer narrow
-                    # phases: C MuJoCo's midphase does the same with bounding boxes).
-                    lo = geo.unrot(wcos, wsin, wp.vec2(c3[0] - wc[0], c3[2] - wc[2]))
-                    reach = wp.static(grbound[g]) + pair[g, wi, 9]
-                    if (wp.abs(lo[0]) > ws[0] + reach or wp.abs(lo[1]) > ws[2] + reach
-                            or wp.abs(c3[1] - wc[1]) > ws[1] + reach):
-                        continue
+            for base in range(0, nw, wp.static(LANES)):
+                wi = base + lane  # this lane's world geom in this round
                 A = wp.mat44()
                 B = wp.mat44()
                 ns = int(0)
                 robot_first = bool(False)  # the robot's geom is MuJoCo's geom 1 of the pair
-                if wp.static(gkind[g] == SPHERE):
+                margin = float(0.0)
+                if wi < nw:
+                    bound = pair[g, wi, 10]
+                    kind = int(world[wi, 0])
+                    wc = wp.vec3(world[wi, 1], world[wi, 2], world[wi, 3])
+                    wcos = world[wi, 4]
+                    wsin = world[wi, 5]
+                    ws = wp.vec3(world[wi, 6], world[wi, 7], world[wi, 8])
+                    pn = wp.vec3(wsin, 0.0, wcos)  # a plane's normal, its local z
+                    margin = pair[g, wi, 9]
+                    near = bound >= 0.0
                     if kind == wp.static(PLANE):
-                        A, B, ns = geo.plane_sphere(wc, pn, c3, s3[0])
-                    elif kind == wp.static(SPHERE):
-                        A, B, ns = geo.sphere_sphere4(wc, ws[0], c3, s3[0])
-                    else:
-                        A, B, ns = geo.sphere_box(c3, s3[0], wc, wcos, wsin, ws)
-                        robot_first = bool(True)
-                elif wp.static(gkind[g] == CAPSULE):
-                    if kind == wp.static(PLANE):
-                        A, B, ns = geo.plane_capsule(wc, pn, c3, axis, s3[0], s3[1])
-                    elif kind == wp.static(SPHERE):
-                        A, B, ns = geo.sphere_capsule(wc, ws[0], c3, axis, s3[0], s3[1])
-                    else:
-                        A, B, ns = geo.capsule_box(c3, gcs, gsn, s3[0], s3[1], wc, wcos, wsin, ws)
-                        robot_first = bool(True)
-                else:
-                    if kind == wp.static(PLANE):
-                        A, B, ns = geo.plane_box(wc, pn, c3, gcs, gsn, s3)
-                    elif kind == wp.static(SPHERE):
-                        A, B, ns = geo.sphere_box(wc, ws[0], c3, gcs, gsn, s3)
-                    else:
-                        A, B, ns = geo.box_box(wc, wcos, wsin, ws, c3, gcs, gsn, s3)
+                        if wp.dot(c3 - wc, pn) > bound:
+                            near = bool(False)
+                    elif wp.length(c3 - wc) > bound:
+                        near = bool(False)
+                    if near and kind == wp.static(BOX):
+                        # The bounding spheres of a long, flat obstacle pass most robot geoms near it;
+                        # the box's own frame, widened by the robot geom's bounding radius and the
+                        # margin, passes only a pair that can touch (the same contacts, fewer narrow
+                        # phases: C MuJoCo's midphase does the same with bounding boxes).
+                        lo = geo.unrot(wcos, wsin, wp.vec2(c3[0] - wc[0], c3[2] - wc[2]))
+                        reach = wp.static(grbound[g]) + margin
+                        if (wp.abs(lo[0]) > ws[0] + reach or wp.abs(lo[1]) > ws[2] + reach
+                                or wp.abs(c3[1] - wc[1]) > ws[1] + reach):
+                            near = bool(False)
+                    if near:
+                        if wp.static(gkind[g] == SPHERE):
+                            if kind == wp.static(PLANE):
+                                A, B, ns = geo.plane_sphere(wc, pn, c3, s3[0])
+                            elif kind == wp.static(SPHERE):
+                                A, B, ns = geo.sphere_sphere4(wc, ws[0], c3, s3[0])
+                            else:
+                                A, B, ns = geo.sphere_box(c3, s3[0], wc, wcos, wsin, ws)
+                                robot_first = bool(True)
+                        elif wp.static(gkind[g] == CAPSULE):
+                            if kind == wp.static(PLANE):
+                                A, B, ns = geo.plane_capsule(wc, pn, c3, axis, s3[0], s3[1])
+                            elif kind == wp.static(SPHERE):
+                                A, B, ns = geo.sphere_capsule(wc, ws[0], c3, axis, s3[0], s3[1])
+                            else:
+                                A, B, ns = geo.capsule_box(c3, gcs, gsn, s3[0], s3[1], wc, wcos, wsin, ws)
+                                robot_first = bool(True)
+                        else:
+                            if kind == wp.static(PLANE):
+                                A, B, ns = geo.plane_box(wc, pn, c3, gcs, gsn, s3)
+                            elif kind == wp.static(SPHERE):
+                                A, B, ns = geo.sphere_box(wc, ws[0], c3, gcs, gsn, s3)
+                            else:
+                                A, B, ns = geo.box_box(wc, wcos, wsin, ws, c3, gcs, gsn, s3)
                 sgn = float(1.0)
                 if robot_first:
                     sgn = -1.0
-                margin = pair[g, wi, 9]
+                count = int(0)
+                for slot in range(ns):
+                    if A[slot, 0] <= margin:
+                        count += 1
+                        deepest = wp.min(deepest, A[slot, 0])
+                dealt = deal(count, lane)
+                k = ncon + dealt[0]  # this lane's first contact slot: the contacts in pair order
                 for slot in range(ns):
                     dist = A[slot, 0]
-                    if dist > margin:
-                        continue
-                    deepest = wp.min(deepest, dist)
-                    if ncon >= wp.static(contacts):
-                        overflow = bool(True)
+                    if dist > margin or k >= wp.static(contacts):
                         continue
                     n = wp.vec3(B[slot, 0], B[slot, 1], B[slot, 2])
                     # The contact frame as MJX's math.make_frame builds it.
@@ -506,7 +684,7 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
                             f = -mu
                         dirx = n[0] + f * tv[0]
                         dirz = n[2] + f * tv[2]
-                        ri = 4 * ncon + e
+                        ri = 4 * k + e
                         jvel = float(0.0)
                         for j in range(wp.static(NV)):
                             val = sgn * (dirx * jx[j] + dirz * jz[j])
@@ -514,15 +692,18 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
                             jvel += val * qvel[j]
                         Rw[DIAG, ri, tid] = 1.0 / Rreg
                         Rw[AREF, ri, tid] = -bb * jvel - kk * imp * pos
-                    cons[ncon, 0] = dist
-                    cons[ncon, 1] = A[slot, 1]
-                    cons[ncon, 2] = A[slot, 2]
-                    cons[ncon, 3] = A[slot, 3]
-                    cons[ncon, 4] = n[0]
-                    cons[ncon, 5] = n[1]
-                    cons[ncon, 6] = n[2]
-                    ncon += 1
-        nrow = 4 * ncon
+                    cons[k, 0] = dist
+                    cons[k, 1] = A[slot, 1]
+                    cons[k, 2] = A[slot, 2]
+                    cons[k, 3] = A[slot, 3]
+                    cons[k, 4] = n[0]
+                    cons[k, 5] = n[1]
+                    cons[k, 6] = n[2]
+                    k += 1
+                ncon += dealt[1]
+        overflow = ncon > wp.static(contacts)  # a contact set fuller than the slots flags the robot
+        ncon = wp.min(ncon, wp.static(contacts))
+        deepest = lowest(deepest)  # (also the barrier before the lanes read each other's rows)
         # ---- actuators, passive damping: the smooth force
         qfrc_smooth = vec()
         force = uvec()
@@ -544,19 +725,19 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
             trace += M[j, j]
         trace = wp.max(trace, MINVAL)
         qacc = qacc_smooth
-        if nrow > 0:
-            jmul(J, Rw, tid, nrow, warm, JAREF, 1.0)
-            qw, cw, gw = constraint(J, Rw, tid, nrow, mul(M, warm), qfrc_smooth, warm, qacc_smooth)
-            jmul(J, Rw, tid, nrow, qacc_smooth, JAREF, 1.0)
-            qs, cs, gs = constraint(J, Rw, tid, nrow, mul(M, qacc_smooth), qfrc_smooth, qacc_smooth, qacc_smooth)
+        if ncon > 0:
+            jmul(J, Rw, tid, lane, ncon, warm, JAREF, 1.0)
+            qw, cw, gw = constraint(J, Rw, tid, lane, ncon, mul(M, warm), qfrc_smooth, warm, qacc_smooth)
+            jmul(J, Rw, tid, lane, ncon, qacc_smooth, JAREF, 1.0)
+            qs, cs, gs = constraint(J, Rw, tid, lane, ncon, mul(M, qacc_smooth), qfrc_smooth, qacc_smooth, qacc_smooth)
             if cw < cs:
                 qacc = warm
-        jmul(J, Rw, tid, nrow, qacc, JAREF, 1.0)
+        jmul(J, Rw, tid, lane, ncon, qacc, JAREF, 1.0)
         ma = mul(M, qacc)
-        qfrc_c, cost, gauss = constraint(J, Rw, tid, nrow, ma, qfrc_smooth, qacc, qacc_smooth)
+        qfrc_c, cost, gauss = constraint(J, Rw, tid, lane, ncon, ma, qfrc_smooth, qacc, qacc_smooth)
         prev_cost = float(1e30)
         grad = ma - qfrc_smooth - qfrc_c
-        search = -newton_dir(M, J, Rw, tid, nrow, grad)
+        search = -newton_dir(M, J, Rw, tid, lane, ncon, grad)
         it = int(0)
         while it < iterations:
             if iterations > 1:
@@ -568,24 +749,26 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
             smag = wp.length(search) * trace
             gtol = tolerance * ls_tolerance * smag
             mv = mul(M, search)
-            jmul(J, Rw, tid, nrow, search, JV, 0.0)
+            jmul(J, Rw, tid, lane, ncon, search, JV, 0.0)
             g0 = gauss
             g1 = wp.dot(search, ma) - wp.dot(search, qfrc_smooth)
             g2 = 0.5 * wp.dot(search, mv)
-            for r in range(nrow):
-                row_d = Rw[DIAG, r, tid]
-                row_j = Rw[JAREF, r, tid]
-                row_v = Rw[JV, r, tid]
-                Rw[Q0, r, tid] = 0.5 * row_j * row_j * row_d
-                Rw[Q1, r, tid] = row_v * row_j * row_d
-                Rw[Q2, r, tid] = 0.5 * row_v * row_v * row_d
-            p0c, p0d0, p0d1 = ls_point(0.0, Rw, tid, nrow, g0, g1, g2)
+            for c in range(lane, ncon, wp.static(LANES)):
+                for e in range(4):
+                    r = 4 * c + e
+                    row_d = Rw[DIAG, r, tid]
+                    row_j = Rw[JAREF, r, tid]
+                    row_v = Rw[JV, r, tid]
+                    Rw[Q0, r, tid] = 0.5 * row_j * row_j * row_d
+                    Rw[Q1, r, tid] = row_v * row_j * row_d
+                    Rw[Q2, r, tid] = 0.5 * row_v * row_v * row_d
+            p0c, p0d0, p0d1 = ls_point(0.0, Rw, tid, lane, ncon, g0, g1, g2)
             rows0 = wp.max(p0c - g0, 0.0)
             rows2 = wp.max(0.5 * p0d1 - g2, 0.0)
             dmag = 2.0 * wp.sqrt(rows0 * rows2) + wp.abs(g1)
             gacc = wp.max(gtol, 8.0 * EPS * dmag)
             la = 0.0 - p0d0 / p0d1
-            lc, ld0, ld1 = ls_point(la, Rw, tid, nrow, g0, g1, g2)
+            lc, ld0, ld1 = ls_point(la, Rw, tid, lane, ncon, g0, g1, g2)
             ha = float(0.0)
             hc = p0c
             hd0 = p0d0
@@ -605,11 +788,11 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
                 if (wp.abs(ld0) < gacc and lc < p0c) or (wp.abs(hd0) < gacc and hc < p0c):
                     break
                 a1 = la - ld0 / ld1
-                c1, e1, f1 = ls_point(a1, Rw, tid, nrow, g0, g1, g2)
+                c1, e1, f1 = ls_point(a1, Rw, tid, lane, ncon, g0, g1, g2)
                 a2 = ha - hd0 / hd1
-                c2, e2, f2 = ls_point(a2, Rw, tid, nrow, g0, g1, g2)
+                c2, e2, f2 = ls_point(a2, Rw, tid, lane, ncon, g0, g1, g2)
                 a3 = 0.5 * (la + ha)
-                c3_, e3, f3 = ls_point(a3, Rw, tid, nrow, g0, g1, g2)
+                c3_, e3, f3 = ls_point(a3, Rw, tid, lane, ncon, g0, g1, g2)
                 sw1 = in_bracket(ld0, e1)
                 if sw1:
                     la = a1
@@ -692,13 +875,15 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
                     alpha = la
                 qacc = qacc + search * alpha
                 ma = ma + mv * alpha
-                for r in range(nrow):
-                    Rw[JAREF, r, tid] = Rw[JAREF, r, tid] + Rw[JV, r, tid] * alpha
+                for c in range(lane, ncon, wp.static(LANES)):
+                    for e in range(4):
+                        r = 4 * c + e
+                        Rw[JAREF, r, tid] = Rw[JAREF, r, tid] + Rw[JV, r, tid] * alpha
             prev_cost = cost
-            qfrc_c, cost, gauss = constraint(J, Rw, tid, nrow, ma, qfrc_smooth, qacc, qacc_smooth)
+            qfrc_c, cost, gauss = constraint(J, Rw, tid, lane, ncon, ma, qfrc_smooth, qacc, qacc_smooth)
             grad = ma - qfrc_smooth - qfrc_c
             if it + 1 < iterations:  # the last direction would go unused: MJX's result without it
-                search = -newton_dir(M, J, Rw, tid, nrow, grad)
+                search = -newton_dir(M, J, Rw, tid, lane, ncon, grad)
             it += 1
         # ---- Euler, damping implicit: (M + h B) qacc' = qfrc_smooth + qfrc_constraint
         Mh = M
@@ -725,7 +910,7 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
                 warm_out: wp.array2d(dtype=wp.float32), code_out: wp.array(dtype=wp.int32),
                 frames_out: wp.array3d(dtype=wp.float32), J: wp.array3d(dtype=wp.float32),
                 R: wp.array3d(dtype=wp.float32)):
-        tid = wp.tid()
+        tid, lane = wp.tid()
         dt = opt[0]
         grav = wp.vec2(opt[1], opt[2])
         impratio = opt[3]
@@ -750,7 +935,7 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
             for sub in range(steps_per_frame):
                 qpos, qvel, warm, force, deepest, overflow, bad, M, bias, qfrc_smooth, qfrc_c, qacc, ncon, cons = step(
                     qpos, qvel, warm, ctrl, world, pair, dt, grav, impratio, tolerance, ls_tolerance, iterations,
-                    ls_iterations, J, R, tid)
+                    ls_iterations, J, R, tid, lane)
                 # ---- the guards, in their order
                 if code == OK:
                     speed = float(0.0)
@@ -779,14 +964,15 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
                         code = PENETRATED
                     elif steps_too_long:
                         code = SATURATED
-            if record != 0:
+            if record != 0 and lane == 0:
                 for j in range(wp.static(NV)):
                     frames_out[tid, frame, j] = qpos[j]
-        for j in range(wp.static(NV)):
-            qpos_out[tid, j] = qpos[j]
-            qvel_out[tid, j] = qvel[j]
-            warm_out[tid, j] = warm[j]
-        code_out[tid] = code
+        if lane == 0:  # every lane holds the same state
+            for j in range(wp.static(NV)):
+                qpos_out[tid, j] = qpos[j]
+                qvel_out[tid, j] = qvel[j]
+                warm_out[tid, j] = warm[j]
+            code_out[tid] = code
 
     @wp.kernel(module="unique", enable_backward=False)
     def probe(qpos0: wp.array2d(dtype=wp.float32), qvel0: wp.array2d(dtype=wp.float32),
@@ -800,7 +986,7 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
               contact_out: wp.array3d(dtype=wp.float32), J: wp.array3d(dtype=wp.float32),
               R: wp.array3d(dtype=wp.float32)):
         """One step of each of n states (one a thread), every stage written out, for the tests."""
-        tid = wp.tid()
+        tid, lane = wp.tid()
         qpos = vec()
         qvel = vec()
         warm = vec()
@@ -813,7 +999,7 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
             ctrl[a] = ctrl0[tid, a]
         qpos, qvel, warm, force, deepest, overflow, bad, M, bias, qfrc_smooth, qfrc_c, qacc, ncon, cons = step(
             qpos, qvel, warm, ctrl, world, pair, opt[0], wp.vec2(opt[1], opt[2]), opt[3], opt[4], opt[5],
-            iterations, ls_iterations, J, R, tid)
+            iterations, ls_iterations, J, R, tid, lane)
         for i in range(wp.static(NV)):
             for k in range(wp.static(NV)):
                 m_out[tid, i, k] = M[i, k]
@@ -828,4 +1014,4 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
             for k in range(8):
                 contact_out[tid, c, k] = cons[c, k]
 
-    return Kernels(rollout, probe)
+    return Kernels(rollout, probe, lanes)
