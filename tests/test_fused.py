@@ -57,7 +57,7 @@ def _probe(planar, kernels, states, iterations=50):
     outs = [wp.zeros((n, nv, nv) if k == "m" else (n, nv), dtype=wp.float32, device="cpu") for k in names]
     outs += [wp.zeros(n, dtype=wp.int32, device="cpu"), wp.zeros((n, fkernel.CONTACTS, 8), dtype=wp.float32, device="cpu"),
              *(wp.zeros(shape, dtype=wp.float32, device="cpu") for shape in fkernel.scratch_shapes(n, nv))]
-    wp.launch(kernels.probe, dim=(n, 1), device="cpu", inputs=[
+    fkernel.launch(kernels.probe, kernels.lanes, n, wp.get_device("cpu"), inputs=[
         *(arr([s[i] for s in states]) for i in range(4)), arr(planar.world), arr(planar.pair),
         arr(fkernel.options(planar)), iterations, iterations], outputs=outs)
     return dict(zip(names + ("ncon", "contacts"), (o.numpy() for o in outs[:-2])))
@@ -119,6 +119,22 @@ def test_constraint_forces_and_one_step_are_c_mujocos(stages):
         mujoco.mj_step(model, d)
         assert _rel(out["qpos"][i], d.qpos) < QPOS_RTOL
         assert _rel(out["qvel"][i], d.qvel) < QVEL_RTOL
+
+
+def test_lanes_sharing_a_robot_take_one_lanes_step(stages):
+    """Four threads a robot (its pair tests and constraint rows dealt round them; on Warp's CPU
+    device they talk through tiles, on a GPU through the same dealing with warp shuffles) find the
+    same contacts in the same order, the same smooth stages bit for bit, and one lane's forces and
+    step up to float32 rounding (their sums add the rows in another order; measured 5e-6)."""
+    model, states, one = stages
+    planar = fmodel.read(model)
+    four = _probe(planar, fkernel.build(planar, lanes=4), states)
+    np.testing.assert_array_equal(four["ncon"], one["ncon"])
+    for key in ("m", "bias", "smooth", "contacts"):
+        np.testing.assert_array_equal(four[key], one[key])
+    for i in range(len(states)):
+        for key in ("constraint", "qacc", "qpos", "qvel"):
+            assert _rel(four[key][i], one[key][i]) < 1e-4, (i, key)
 
 
 @pytest.mark.parametrize("kind", KINDS)

@@ -24,10 +24,13 @@ from mjx_imagine.physics.fused import kernel as fkernel
 from mjx_imagine.physics.fused import model as fmodel
 
 CPU_SLICE_MIN = 16  # robots a CPU thread's launch takes at least: fewer cost more in the launch than they gain
-# Threads a robot on a GPU, up to a population: below the card's fill a robot's serial step is the
-# bound, and lanes sharing its pair tests and rows cut it; past it they cost the card's throughput.
-# (Warp's CPU device runs a block's lanes one after another: one lane a robot there.)
-GPU_LANES, GPU_LANES_UP_TO = 8, 8192
+# Threads a robot on a GPU, by population: (up to p, lanes). Below the card's fill a robot's serial
+# chain of steps bounds a launch, and lanes sharing its pair tests and constraint rows shorten it;
+# past the fill every lane repeats the serial part and costs throughput. From an H100, 2026-12-22
+# (docs/fused.md): a second at p = 32 in 29 ms with one lane, 12 ms with 8; 102k ISPS at most with 4
+# lanes, 158k with 2, 345k with 1. (Warp's CPU device runs a block's lanes one after another: one
+# lane a robot there.)
+GPU_LANES = ((1024, 8), (2048, 4), (4096, 2))
 
 
 def warp_device():
@@ -76,6 +79,7 @@ class Fused:
         self.kernel_options = {"fast_math": self.device.is_cuda} | kernel_options
         self.lanes = lanes
         self._jax: dict = {}
+        self._scratch: dict = {}
         self._put()
 
     def _put(self) -> None:
@@ -100,7 +104,9 @@ class Fused:
         """Threads a robot for a launch over p robots."""
         if self.lanes is not None:
             return self.lanes
-        return GPU_LANES if self.device.is_cuda and p <= GPU_LANES_UP_TO else 1
+        if not self.device.is_cuda:
+            return 1
+        return next((lanes for up_to, lanes in GPU_LANES if p <= up_to), 1)
 
     def kernels(self, p: int) -> fkernel.Kernels:
         """The kernels a launch over p robots runs (built once per structure and lanes)."""
@@ -139,7 +145,13 @@ class Fused:
         out = [wp.empty((p, nv), dtype=wp.float32, device=d) for _ in range(3)]
         code = wp.empty(p, dtype=wp.int32, device=d)
         frames_out = wp.empty((p, frames, nv) if record else (1, 1, nv), dtype=wp.float32, device=d)
-        scratch = [wp.empty(shape, dtype=wp.float32, device=d) for shape in fkernel.scratch_shapes(p, nv)]
+        # The rows' scratch (67 MB at p = 16,384) kept between a GPU's launches; on Warp's CPU device
+        # the slices of a population launch at once from their threads, each its own.
+        scratch = self._scratch.get((p, nv)) if d.is_cuda else None
+        if scratch is None:
+            scratch = [wp.empty(shape, dtype=wp.float32, device=d) for shape in fkernel.scratch_shapes(p, nv)]
+            if d.is_cuda:
+                self._scratch = {(p, nv): scratch}
         start = [wp.array(np.asarray(v, np.float32), device=d) for v in (state.qpos, state.qvel, state.qacc_warmstart)]
         kernels = self.kernels(p)
         fkernel.launch(kernels.rollout, kernels.lanes, p, d, block_dim=self.block_dim, inputs=[

@@ -109,7 +109,7 @@ def block_sync():
 
 class Kernels(NamedTuple):
     rollout: object  # one imagined second of each robot (lanes threads each)
-    probe: object  # one step of each of n states, every stage written out (tests; one lane)
+    probe: object  # one step of each of n states, every stage written out (tests)
     lanes: int
 
 
@@ -699,6 +699,7 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
                     cons[k, 4] = n[0]
                     cons[k, 5] = n[1]
                     cons[k, 6] = n[2]
+                    cons[k, 7] = 1.0  # this lane's (the probe writes each contact from its lane)
                     k += 1
                 ncon += dealt[1]
         overflow = ncon > wp.static(contacts)  # a contact set fuller than the slots flags the robot
@@ -1011,7 +1012,9 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
             qvel_out[tid, i] = qvel[i]
         ncon_out[tid] = ncon
         for c in range(ncon):
-            for k in range(8):
-                contact_out[tid, c, k] = cons[c, k]
+            if cons[c, 7] != 0.0:
+                for k in range(7):
+                    contact_out[tid, c, k] = cons[c, k]
+                contact_out[tid, c, 7] = 0.0
 
     return Kernels(rollout, probe, lanes)
