@@ -7,8 +7,9 @@ backend's (Spearman, the largest |dx| difference, the regret of its pick).
 
 A variant joins kernel.build's options with '+': default (the backend's: fast_math on a GPU, and
 its threads a robot by population), plain (no fast_math), fast_math, regs=N (a register cap),
-lanes=N (N threads a robot at every population; the block is then the robot's lanes). Prints the
-versions and device first, one JSON row per setting as it goes, a table last.
+lanes=N (N threads a robot at every population), tol=X (the Newton solver's tolerance, the
+model's 1e-8 otherwise: float32 rarely reaches it). Prints the versions and device first, one JSON
+row per setting as it goes, a table last.
 """
 
 from __future__ import annotations
@@ -35,9 +36,11 @@ def variant_options(text: str) -> dict:
             options["max_registers"] = int(part[5:])
         elif part.startswith("lanes=") and part[6:] in ("1", "2", "4", "8", "16", "32"):
             options["lanes"] = int(part[6:])
+        elif part.startswith("tol="):
+            options["tolerance"] = float(part[4:])  # ValueError for a bad number
         else:
             raise ValueError(f"unknown variant part {part!r} (default, plain, fast_math, regs=N with N >= 16, "
-                             "lanes=N with N a power of two up to 32)")
+                             "lanes=N with N a power of two up to 32, tol=X)")
     return options
 
 
@@ -72,9 +75,18 @@ def main(argv=None):
     rows = []
     from mjx_imagine.imagination.fused import Fused
     from mjx_imagine.imagination.imagine import Imagined
+    from mjx_imagine.physics.fused import kernel as fkernel
 
     for name, options in variants.items():
+        options = dict(options)
+        tolerance = options.pop("tolerance", None)
         fused = Fused(im.model, **options)
+        if tolerance is not None:  # the solver's tolerance is run-time data: no compile
+            import warp as wp
+
+            opt = fkernel.options(fused.planar)
+            opt[4] = tolerance
+            fused.opt = wp.array(opt, device=fused.device)
         for it, ls in efforts:
             quality = {}
             if ref is not None:

@@ -40,9 +40,11 @@ PENETRATION = -0.05  # guards.PENETRATION_LIMIT
 SATURATION_SECONDS, SATURATION_TOLERANCE = 0.5, 1e-4  # guards'
 OK, NONFINITE, SPEED, PENETRATED, SATURATED = 0, 1, 2, 3, 4  # guards.REASONS
 
-# The row vectors of the scratch array R (kernel.py's solver): slots of (ROW_VECTORS, rows, p).
-DIAG, AREF, JAREF, JV, Q0, Q1, Q2, FORCE, ACTIVE = range(9)
-ROW_VECTORS = 9
+# The row vectors of the scratch array R (kernel.py's solver): slots of (ROW_VECTORS, rows, p). The
+# rest of a row (its force, whether it is active, the line search's quadratic) follows from these
+# where it is needed: a few multiplications cost less than a store and a load.
+DIAG, AREF, JAREF, JV = range(4)
+ROW_VECTORS = 4
 
 # The run-time options (opt array): timestep, gravity x and z, impratio, tolerance, ls_tolerance.
 OPTIONS = 6
@@ -331,8 +333,7 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
         return x
 
     # The constraint rows live in two per-thread scratch arrays, not in the thread's registers: J
-    # (NR, NV, p) and the row vectors R (ROW_VECTORS, NR, p), slots D, AREF, JAREF, JV, Q0..Q2, FORCE,
-    # ACTIVE. Warp passes values to functions by copy, and a row matrix copied into every call of
+    # (NR, NV, p) and the row vectors R (ROW_VECTORS, NR, p), slots D, AREF, JAREF, JV. Warp passes values to functions by copy, and a row matrix copied into every call of
     # the line search cost 5x the step's arithmetic (measured on an H100); an array is a reference.
     @wp.func
     def ls_point(alpha: float, R: wp.array3d(dtype=wp.float32), tid: int, lane: int, ncon: int, g0: float,
@@ -344,8 +345,11 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
         for c in range(lane, ncon, wp.static(LANES)):
             for e in range(4):
                 r = 4 * c + e
-                if R[JAREF, r, tid] + alpha * R[JV, r, tid] < 0.0:
-                    t = t + wp.vec3(R[Q0, r, tid], R[Q1, r, tid], R[Q2, r, tid])
+                row_j = R[JAREF, r, tid]
+                row_v = R[JV, r, tid]
+                if row_j + alpha * row_v < 0.0:
+                    row_d = R[DIAG, r, tid]
+                    t = t + wp.vec3(0.5 * row_j * row_j * row_d, row_v * row_j * row_d, 0.5 * row_v * row_v * row_d)
         t = sum3(t)
         t0 = t[0]
         t1 = t[1]
@@ -362,8 +366,8 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
     @wp.func
     def constraint(J: wp.array3d(dtype=wp.float32), R: wp.array3d(dtype=wp.float32), tid: int, lane: int,
                    ncon: int, ma: vec, qfrc_smooth: vec, qacc: vec, qacc_smooth: vec):
-        """MJX's _update_constraint, pyramidal, from R's JAREF: FORCE and ACTIVE written, and
-        (qfrc_constraint, cost, gauss) returned."""
+        """MJX's _update_constraint, pyramidal, from R's JAREF: (qfrc_constraint, cost, gauss). A row
+        is active where its JAREF < 0 (newton_dir reads it so)."""
         qc = vec1()  # qfrc_constraint, then the rows' cost
         for c in range(lane, ncon, wp.static(LANES)):
             for e in range(4):
@@ -372,14 +376,9 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
                 if jaref < 0.0:
                     d = R[DIAG, r, tid]
                     f = -d * jaref
-                    R[ACTIVE, r, tid] = 1.0
-                    R[FORCE, r, tid] = f
                     qc[NV] += 0.5 * d * jaref * jaref
                     for j in range(wp.static(NV)):
                         qc[j] += J[r, j, tid] * f
-                else:
-                    R[ACTIVE, r, tid] = 0.0
-                    R[FORCE, r, tid] = 0.0
         qc = sum1(qc)
         qfrc = vec()
         for j in range(wp.static(NV)):
@@ -397,7 +396,7 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
         for c in range(lane, ncon, wp.static(LANES)):
             for e in range(4):
                 r = 4 * c + e
-                if R[ACTIVE, r, tid] > 0.0:
+                if R[JAREF, r, tid] < 0.0:  # active, as the constraint() before left the rows
                     d = R[DIAG, r, tid]
                     for i in range(wp.static(NV)):
                         w = d * J[r, i, tid]
@@ -754,15 +753,6 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
             g0 = gauss
             g1 = wp.dot(search, ma) - wp.dot(search, qfrc_smooth)
             g2 = 0.5 * wp.dot(search, mv)
-            for c in range(lane, ncon, wp.static(LANES)):
-                for e in range(4):
-                    r = 4 * c + e
-                    row_d = Rw[DIAG, r, tid]
-                    row_j = Rw[JAREF, r, tid]
-                    row_v = Rw[JV, r, tid]
-                    Rw[Q0, r, tid] = 0.5 * row_j * row_j * row_d
-                    Rw[Q1, r, tid] = row_v * row_j * row_d
-                    Rw[Q2, r, tid] = 0.5 * row_v * row_v * row_d
             p0c, p0d0, p0d1 = ls_point(0.0, Rw, tid, lane, ncon, g0, g1, g2)
             rows0 = wp.max(p0c - g0, 0.0)
             rows2 = wp.max(0.5 * p0d1 - g2, 0.0)
