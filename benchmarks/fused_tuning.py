@@ -7,9 +7,9 @@ backend's (Spearman, the largest |dx| difference, the regret of its pick).
 
 A variant joins kernel.build's options with '+': default (the backend's: fast_math on a GPU, and
 its threads a robot by population), plain (no fast_math), fast_math, regs=N (a register cap),
-lanes=N (N threads a robot at every population), tol=X (the Newton solver's tolerance, the
-model's 1e-8 otherwise: float32 rarely reaches it). Prints the versions and device first, one JSON
-row per setting as it goes, a table last.
+lanes=N (N threads a robot at every population), tol=X (the Newton solver's tolerance; the
+backend floors the model's 1e-8 to imagination/fused.py's FLOAT32_TOLERANCE). Prints the versions
+and device first, one JSON row per setting as it goes, a table last.
 """
 
 from __future__ import annotations
@@ -85,7 +85,7 @@ def main(argv=None):
             import warp as wp
 
             opt = fkernel.options(fused.planar)
-            opt[4] = tolerance
+            opt[fkernel.TOLERANCE] = tolerance
             fused.opt = wp.array(opt, device=fused.device)
         for it, ls in efforts:
             quality = {}

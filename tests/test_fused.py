@@ -125,10 +125,12 @@ def test_lanes_sharing_a_robot_take_one_lanes_step(stages):
     """Four threads a robot (its pair tests and constraint rows dealt round them; on Warp's CPU
     device they talk through tiles, on a GPU through the same dealing with warp shuffles) find the
     same contacts in the same order, the same smooth stages bit for bit, and one lane's forces and
-    step up to float32 rounding (their sums add the rows in another order; measured 5e-6)."""
+    step up to float32 rounding (their sums add the rows in another order; measured 5e-6). The same
+    kernel lists one world geom near the robot at most (the floor), so that a pose near an obstacle
+    takes the pair tests' other path, over every world geom: the contacts agree either way."""
     model, states, one = stages
     planar = fmodel.read(model)
-    four = _probe(planar, fkernel.build(planar, lanes=4), states)
+    four = _probe(planar, fkernel.build(planar, lanes=4, near=1), states)
     np.testing.assert_array_equal(four["ncon"], one["ncon"])
     for key in ("m", "bias", "smooth", "contacts"):
         np.testing.assert_array_equal(four[key], one[key])

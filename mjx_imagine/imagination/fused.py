@@ -31,6 +31,11 @@ CPU_SLICE_MIN = 16  # robots a CPU thread's launch takes at least: fewer cost mo
 # lanes, 158k with 2, 345k with 1. (Warp's CPU device runs a block's lanes one after another: one
 # lane a robot there.)
 GPU_LANES = ((1024, 8), (2048, 4), (4096, 2))
+# The Newton solver's tolerance at least this: float32 resolves no smaller improvement (MuJoCo's 1e-8
+# is a float64 figure), and the iterations past it cost a fifth of a second's time on an H100 and
+# ranked the same (Spearman 0.999999 against the cpu backend on 1,024 rectangles candidates either
+# way, 2026-12-22, docs/fused.md).
+FLOAT32_TOLERANCE = 1e-5
 
 
 def warp_device():
@@ -88,7 +93,13 @@ class Fused:
         p = self.planar
         self.world = wp.array(p.world.astype(np.float32), device=self.device)
         self.pair = wp.array(p.pair.astype(np.float32), device=self.device)
-        self.opt = wp.array(fkernel.options(p), device=self.device)
+        self.opt = wp.array(self.options(), device=self.device)
+
+    def options(self) -> np.ndarray:
+        """The kernel's run-time options for this model, the solver's tolerance floored for float32."""
+        opt = fkernel.options(self.planar)
+        opt[fkernel.TOLERANCE] = max(opt[fkernel.TOLERANCE], FLOAT32_TOLERANCE)
+        return opt
 
     def refresh(self, model: mujoco.MjModel) -> None:
         """The run-time data again after the model's gravity, friction or geoms changed (no compile
@@ -198,4 +209,4 @@ class Fused:
 
         return (jnp.asarray(state.qpos, jnp.float32), jnp.asarray(state.qvel, jnp.float32),
                 jnp.asarray(state.qacc_warmstart, jnp.float32), jnp.asarray(self.planar.world, jnp.float32),
-                jnp.asarray(self.planar.pair, jnp.float32), jnp.asarray(fkernel.options(self.planar)))
+                jnp.asarray(self.planar.pair, jnp.float32), jnp.asarray(self.options()))

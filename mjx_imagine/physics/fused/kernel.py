@@ -24,13 +24,14 @@ import numpy as np
 import warp as wp
 
 from mjx_imagine.physics.fused import geometry as geo
-from mjx_imagine.physics.fused.model import BOX, CAPSULE, PLANE, SLIDE, SPHERE, Planar
+from mjx_imagine.physics.fused.model import BEYOND, BOX, CAPSULE, PLANE, SLIDE, SPHERE, Planar
 
 # Threads a block. A thread's second is a long serial chain, so at the populations of a planning
 # cycle the card is latency-bound: small blocks spread the robots over every multiprocessor instead
 # of filling a few (Warp's default of 256 puts p = 4,096 on 16 of an H100's 132).
 BLOCK_DIM = 32
 CONTACTS = 16  # contact slots per robot and step (4 pyramid rows each); a fuller step flags the robot
+NEAR = 16  # world geoms a step's pair tests visit by their list (more near the robot: all of them)
 MINVAL = 1e-15  # mujoco.mjMINVAL
 MINIMP, MAXIMP = 0.0001, 0.9999  # mujoco.mjMINIMP, mjMAXIMP
 EPS = float(np.finfo(np.float32).eps)
@@ -48,6 +49,7 @@ ROW_VECTORS = 4
 
 # The run-time options (opt array): timestep, gravity x and z, impratio, tolerance, ls_tolerance.
 OPTIONS = 6
+TOLERANCE = 4  # its index in opt
 
 _kernels: dict = {}
 
@@ -133,22 +135,22 @@ def options(planar: Planar) -> np.ndarray:
 
 
 def build(planar: Planar, contacts: int = CONTACTS, fast_math: bool = False, max_registers: int | None = None,
-          lanes: int = 1, cuda: bool = False):
+          lanes: int = 1, cuda: bool = False, near: int = NEAR):
     """The rollout kernel of planar's structure (cached per structure, slot count and options).
     fast_math: CUDA's fast division, square root and trigonometry; max_registers: a cap on the
     registers a thread may hold (CUDA spills the rest), both for benchmarks/fused_tuning.py.
     lanes: threads a robot (a power of two up to 32; see LANES below), talking through a CUDA warp's
     shuffles where cuda, else through Warp's tiles (a robot a block, as Warp's CPU device runs it);
-    launch it with launch() below.
+    launch it with launch() below. near: the world geoms a step's pair tests visit by their list.
 
-    Launch over p threads with: qpos0, qvel0, warm0 (nv,) the start; rates (p, nu); world (nw, 9);
+    Launch over p threads with: qpos0, qvel0, warm0 (nv,) the start; rates (p, nu); world (nw, 11);
     pair (ng, nw, PARAMS); opt (OPTIONS,); the steps per frame, frames, solver iterations and line
     search iterations, and record (1: write every frame's qpos); outputs qpos, qvel, qacc_warmstart
     (p, nv), code (p,) and frames (p, frames, nv) (one row when not recording), then the scratch of
     the constraint rows, J and R, of scratch_shapes(p, nv, contacts)."""
     if lanes not in (1, 2, 4, 8, 16, 32):
         raise ValueError(f"lanes = {lanes} must be a power of two from 1 to 32")
-    key = (planar.structure, contacts, fast_math, max_registers, lanes, cuda and lanes > 1, tuple(planar.body_pos.ravel()), tuple(planar.body_angle),
+    key = (planar.structure, contacts, fast_math, max_registers, lanes, cuda and lanes > 1, near, tuple(planar.body_pos.ravel()), tuple(planar.body_angle),
            tuple(planar.body_mass), tuple(planar.body_com.ravel()), tuple(planar.body_inertia),
            tuple(planar.body_invweight), tuple(planar.armature), tuple(planar.damping),
            tuple(planar.geom_pos.ravel()), tuple(planar.geom_angle), tuple(planar.geom_size.ravel()), tuple(planar.geom_rbound),
@@ -156,7 +158,7 @@ def build(planar: Planar, contacts: int = CONTACTS, fast_math: bool = False, max
            tuple(q for js in planar.joints for *_, q in js),
            tuple(float(v) for js in planar.joints for _, _, a, _, _ in js for v in a))
     if key not in _kernels:
-        _kernels[key] = _generate(planar, contacts, fast_math, max_registers, lanes, cuda and lanes > 1)
+        _kernels[key] = _generate(planar, contacts, fast_math, max_registers, lanes, cuda and lanes > 1, near)
     return _kernels[key]
 
 
@@ -173,11 +175,13 @@ def launch(kernel, lanes: int, p: int, device, inputs: list, outputs: list, bloc
         wp.launch(kernel, dim=(p, lanes), device=device, block_dim=block_dim, inputs=inputs, outputs=outputs)
 
 
-def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int | None, lanes: int, cuda: bool):
+def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int | None, lanes: int, cuda: bool,
+              NEAR: int):
     wp.config.max_unroll = max(wp.config.max_unroll, 64)  # the static loops below must all unroll
     NV, NB, NG, NU = planar.nv, planar.nb, planar.ng, planar.nu
     vec = wp.types.vector(length=NV, dtype=wp.float32)
     vec1 = wp.types.vector(length=NV + 1, dtype=wp.float32)
+    nearvec = wp.types.vector(length=NEAR, dtype=wp.int32)
     mat = wp.types.matrix(shape=(NV, NV), dtype=wp.float32)
     cmat = wp.types.matrix(shape=(contacts, 8), dtype=wp.float32)
     bvec = wp.types.vector(length=NB, dtype=wp.float32)
@@ -567,6 +571,27 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
         for j in range(wp.static(NV)):
             M[j, j] = M[j, j] + wp.static(armature[j])
         # ---- contacts and their pyramidal rows
+        # The world geoms near the robot this step: those whose x range (model.Planar.world) meets
+        # the robot geoms' bounding spheres. A course's obstacles lie along x and a robot spans a
+        # metre of it, so the pair tests below visit a few of them, not all (the same contacts: a
+        # pair left out cannot touch), in the world's order; past NEAR of them, all.
+        xlo = float(BEYOND)
+        xhi = float(-BEYOND)
+        for g in range(wp.static(NG)):
+            b = wp.static(gbody[g])
+            gx = ox[b] + bc[b] * wp.static(gpos[g][0]) + bs[b] * wp.static(gpos[g][2])
+            xlo = wp.min(xlo, gx - wp.static(grbound[g]))
+            xhi = wp.max(xhi, gx + wp.static(grbound[g]))
+        nearby = nearvec()
+        nnear = int(0)
+        for wi in range(nw):
+            if world[wi, 10] >= xlo and world[wi, 9] <= xhi:
+                if nnear < wp.static(NEAR):
+                    nearby[nnear] = wi
+                nnear += 1
+        nvisit = nnear
+        if nnear > wp.static(NEAR):
+            nvisit = nw
         ncon = int(0)
         deepest = float(0.0)
         for g in range(wp.static(NG)):
@@ -578,14 +603,17 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
             c3 = wp.vec3(gc[0], wp.static(gpos[g][1]), gc[1])
             s3 = wp.vec3(wp.static(gsize[g][0]), wp.static(gsize[g][1]), wp.static(gsize[g][2]))
             axis = wp.vec3(gsn, 0.0, gcs)  # the geom's local z in the world
-            for base in range(0, nw, wp.static(LANES)):
-                wi = base + lane  # this lane's world geom in this round
+            for base in range(0, nvisit, wp.static(LANES)):
+                vi = base + lane  # this lane's world geom in this round
+                wi = vi
+                if nnear <= wp.static(NEAR) and vi < nvisit:
+                    wi = nearby[vi]
                 A = wp.mat44()
                 B = wp.mat44()
                 ns = int(0)
                 robot_first = bool(False)  # the robot's geom is MuJoCo's geom 1 of the pair
                 margin = float(0.0)
-                if wi < nw:
+                if vi < nvisit:
                     bound = pair[g, wi, 10]
                     kind = int(world[wi, 0])
                     wc = wp.vec3(world[wi, 1], world[wi, 2], world[wi, 3])

@@ -38,9 +38,13 @@ _KIND = {int(mujoco.mjtGeom.mjGEOM_PLANE): PLANE, int(mujoco.mjtGeom.mjGEOM_SPHE
 KIND_NAMES = ("plane", "sphere", "capsule", "box")
 ROBOT_KINDS = (SPHERE, CAPSULE, BOX)
 WORLD_KINDS = (PLANE, SPHERE, BOX)
-# A pair parameter row (PARAMS floats): friction, solref (2), solimp (5), MJX's includemargin, margin, and the pair's bounding distance (the two bounding radii plus the margin;
-# negative for a pair that never collides).
+# A pair parameter row (PARAMS floats): friction, solref (2), solimp (5), MJX's includemargin, margin,
+# and the pair's bounding distance (the two bounding radii plus the margin; negative for a pair that
+# never collides).
 PARAMS = 11
+MARGIN = 9  # the margin's column
+WORLD_COLUMNS = 11  # a world geom's row (Planar.world)
+BEYOND = 1e30  # a plane's x range: every x (a float32 number)
 _TOL = 1e-6
 
 
@@ -73,7 +77,10 @@ class Planar:
     geom_angle: np.ndarray  # (ng,)
     geom_size: np.ndarray  # (ng, 3)
     geom_rbound: np.ndarray  # (ng,)
-    world: np.ndarray  # (nw, 9) world geoms: kind, x, y, z, cos and sin of the turn about y, size (3)
+    # (nw, 11) world geoms: kind, x, y, z, cos and sin of the turn about y, size (3), and the x range
+    # within which a robot geom's bounding sphere can reach it (its own bounding sphere widened by
+    # the largest margin of its pairs; all x for a plane)
+    world: np.ndarray
     world_rbound: np.ndarray  # (nw,) (inf for planes)
     pair: np.ndarray  # (ng, nw, PARAMS) each pair's contact parameters, see PARAMS
     actuator_dof: tuple  # (nu,)
@@ -228,10 +235,10 @@ def read(model: mujoco.MjModel, chassis: str | None = None) -> Planar:
         gangle[i] = _about_y(m.geom_quat[g], f"geom {_name(m, mujoco.mjtObj.mjOBJ_GEOM, g)}")
         gpos[i] = m.geom_pos[g]
         gpos[i, 1] += bodies_y[m.geom_bodyid[g]]
-    world = np.zeros((len(world_geoms), 9))
+    world = np.zeros((len(world_geoms), WORLD_COLUMNS))
     for i, g in enumerate(world_geoms):
         a = _about_y(m.geom_quat[g], f"geom {_name(m, mujoco.mjtObj.mjOBJ_GEOM, g)}")
-        world[i] = [_KIND[int(m.geom_type[g])], *m.geom_pos[g], np.cos(a), np.sin(a), *m.geom_size[g]]
+        world[i, :9] = [_KIND[int(m.geom_type[g])], *m.geom_pos[g], np.cos(a), np.sin(a), *m.geom_size[g]]
     world_rbound = np.where(world[:, 0] == PLANE, np.inf, m.geom_rbound[world_geoms])
     pair = np.zeros((len(robot), len(world_geoms), PARAMS))
     for i, g1 in enumerate(robot):
@@ -240,6 +247,9 @@ def read(model: mujoco.MjModel, chassis: str | None = None) -> Planar:
             collides = _collides(m, g1, g2)
             bound = m.geom_rbound[g1] + world_rbound[k] + mixed[-1] if collides else -np.inf
             pair[i, k] = np.r_[mixed, bound]
+    reach = world_rbound + (pair[:, :, MARGIN].max(0) if len(robot) else 0.0) + 1e-4  # (+ float32's rounding)
+    world[:, 9] = np.where(np.isinf(reach), -BEYOND, world[:, 1] - reach)
+    world[:, 10] = np.where(np.isinf(reach), BEYOND, world[:, 1] + reach)
     acts = []
     for a in range(m.nu):
         acts.append(int(m.jnt_dofadr[m.actuator_trnid[a, 0]]))
