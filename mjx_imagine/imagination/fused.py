@@ -24,13 +24,13 @@ from mjx_imagine.physics.fused import kernel as fkernel
 from mjx_imagine.physics.fused import model as fmodel
 
 CPU_SLICE_MIN = 16  # robots a CPU thread's launch takes at least: fewer cost more in the launch than they gain
-# Threads a robot on a GPU, by population: (up to p, lanes). Below the card's fill a robot's serial
-# chain of steps bounds a launch, and lanes sharing its pair tests and constraint rows shorten it;
-# past the fill every lane repeats the serial part and costs throughput. From an H100, 2026-12-22
-# (docs/fused.md): a second at p = 32 in 29 ms with one lane, 12 ms with 8; 102k ISPS at most with 4
-# lanes, 158k with 2, 345k with 1. (Warp's CPU device runs a block's lanes one after another: one
-# lane a robot there.)
-GPU_LANES = ((1024, 8), (2048, 4), (4096, 2))
+# Threads a robot on a GPU, by population: (up to p, lanes), else one. Below the card's fill a
+# robot's serial chain of steps bounds a launch, and lanes sharing its pair tests and constraint rows
+# shorten it; past the fill every lane repeats the serial part and costs throughput. On an H100,
+# 2026-12-22 (docs/fused.md): a second on rectangles in 9.0 ms at p = 32 with 8 lanes, 18.1 ms with
+# one; at most 92k ISPS with 8 lanes, 370k with one; at p = 4,096 one lane beat two (18.5 ms, 21.1).
+# (Warp's CPU device runs a block's lanes one after another: one lane a robot there.)
+GPU_LANES = ((1024, 8),)
 # The Newton solver's tolerance at least this: float32 resolves no smaller improvement (MuJoCo's 1e-8
 # is a float64 figure), and the iterations past it cost a fifth of a second's time on an H100 and
 # ranked the same (Spearman 0.999999 against the cpu backend on 1,024 rectangles candidates either
