@@ -36,7 +36,7 @@
 #   warp      the warp backend (MJX's Warp implementation) beside the mjx backend (warp_throughput.py),
 #             rectangles, p = 4,096 and 16,384, ranked against C MuJoCo on 4,096 candidates
 #             (no recompile); the planning cycle on both; warp's cost against course length
-#   fused     the fused backend (one Warp kernel per imagined second, a thread a robot): rollout
+#   fused     the fused backend (one Warp kernel per imagined second, its lanes by p): rollout
 #             throughput and the g = 4 cycle on rectangles at p = 32 to 16,384, throughput at 65,536
 #             and 262,144, beside mjx at p = 30 and 4,096 in the same call, the other four courses at
 #             4,096, and on each course the ranking of 1,024 candidates against the cpu backend

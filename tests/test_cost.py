@@ -42,8 +42,9 @@ def test_a_warm_cache_and_fewer_cores_favour_mjx_a_longer_run_too():
 
 
 @pytest.mark.parametrize("population, measured", [
-    # results/benchmarks/h200-2026-12-22/fused.log and fused_large.log: the fused backend on an H200
-    (32, 0.0283), (4096, 0.0283), (65536, 0.127), (262144, 0.493)])
+    # results/benchmarks/h100-2026-12-22-lanes/ (episodes/cycle.log, near/printed.txt): the fused
+    # backend on an H100
+    (30, 0.0125), (4096, 0.0182), (65536, 0.107), (262144, 0.420)])
 def test_the_fused_figures_come_back_and_it_wins_where_the_gpu_is_busy(population, measured):
     got = cost.seconds("fused", population, 1, 1, 16) - cost.FUSED_COMPILE
     assert got == pytest.approx(measured, rel=0.2)

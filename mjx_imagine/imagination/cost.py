@@ -11,7 +11,7 @@ is its compile plus that many one-second imaginations:
          + imagined_seconds x (MJX_CALL + p x MJX_ROBOT)
 
     fused (a CUDA GPU and warp-lang): FUSED_COMPILE (FUSED_COMPILE_CACHED)
-         + imagined_seconds x max(FUSED_CALL, p x FUSED_ROBOT)
+         + imagined_seconds x (FUSED_CALL + p x FUSED_ROBOT)
 
 and auto takes the cheapest. Without an accelerator (JAX on the CPU) mjx is never the cheaper
 (benchmarks/RESULTS.md: the cpu backend is several times faster on a CPU at every p), so auto is the
@@ -30,16 +30,17 @@ host cores, jax 0.11.2, mujoco 4.1.0, mujoco-mjx 4.1.0, 2026-12-21):
 - mjx's compile: the quick start's compile line read 30 s with nothing cached
   (plan_auto_default.log, p = 32), and 22 s then 6 s for two runs one after the other with the
   persistent compilation cache (README.md there, "Also seen").
-- the fused backend, one NVIDIA H200 (16 host cores, Python 3.12.3, jax 0.11.2, mujoco 4.1.0,
-  warp-lang 1.19.0, 2026-12-22; results/benchmarks/h200-2026-12-22/fused.log and fused_large.log,
-  `gpu_queue.sh fused`): 28.3 ms per one-second imagination at p = 32 and 4,096 alike (a thread's
-  200 serial steps), 127 ms at 65,536 and 493 ms at 262,144 (1.9e-6 s a robot once the card is
-  full). Its compile, Warp's kernel through NVRTC and the jitted cycle: 10 to 15 s the first time
-  (quickstart_fused.log; 14.5 s on an H100 the day before), 1.3 s once Warp's kernel cache holds it.
+- the fused backend, one NVIDIA H100 80GB HBM3 (16 host cores, Python 3.12.3, jax 0.11.2, mujoco
+  4.1.0, warp-lang 1.19.0, 2026-12-22; results/benchmarks/h100-2026-12-22-lanes/, its README gives
+  the commands): 12.0 to 13.0 ms per one-second imagination at p = 30 (8 lanes a robot), 18 ms at
+  4,096, 107 ms at 65,536 and 420 ms at 262,144 (1.6e-6 s a robot as the card fills). Its compile,
+  Warp's kernel through NVRTC and the jitted cycle: 24 s with nothing in Warp's kernel cache
+  (episodes/cycle.log, p = 30), 3.2 s once the cache holds the kernel (near/printed.txt, p = 30).
 Between those cards and core counts the rule scales the cpu backend by the cores it has and takes
 the H100's figures for any accelerator: a slower GPU moves the break-even up, not the ranking at the
 small and large ends. With the figures above on 16 cores and g = 4 over 15 moves (the quick start's
-run), mjx is the cheaper from p = 4,168 with nothing cached and from p = 1,335 with a warm cache.
+run), mjx is the cheaper from p = 4,168 with nothing cached and from p = 1,335 with a warm cache;
+with warp-lang the fused backend from p = 2,641 and 296, and mjx nowhere.
 """
 
 from __future__ import annotations
@@ -51,10 +52,10 @@ MJX_CALL = 0.11  # s an imagination at small p: 200 steps x 0.55 ms (profile_rec
 MJX_ROBOT = 8.2e-6  # s a robot (cycle_default.json: 0.146 s at p = 4,096, 0.247 s at 16,384)
 MJX_COMPILE = 30.0  # s with nothing cached (plan_auto_default.log, p = 32)
 MJX_COMPILE_CACHED = 6.0  # s with the programs in the persistent cache (the README there)
-FUSED_CALL = 0.028  # s an imagination while the card has room: 200 steps of one thread (H200, p <= 4,096)
-FUSED_ROBOT = 2.0e-6  # s a robot once the card is full (H200: 127 ms at p = 65,536, 493 ms at 262,144)
-FUSED_COMPILE = 15.0  # s: Warp's kernel through NVRTC and the cycle (10 s on the H200, 14.5 s on an H100)
-FUSED_COMPILE_CACHED = 1.5  # s with the kernel in Warp's cache and the cycle in JAX's (1.3 s on the H200)
+FUSED_CALL = 0.012  # s an imagination at small p: a robot's 200 serial steps (H100, p = 30, 8 lanes)
+FUSED_ROBOT = 1.55e-6  # s a robot (H100: 107 ms at p = 65,536, 420 ms at 262,144; 18 ms at 4,096)
+FUSED_COMPILE = 24.0  # s: Warp's kernel through NVRTC and the cycle, nothing cached (H100, p = 30)
+FUSED_COMPILE_CACHED = 3.2  # s with the kernel in Warp's cache (H100, p = 30)
 RUN_MOVES = 15  # planned moves of a typical run: the quick start's (plan_auto_default.log)
 
 
@@ -68,7 +69,7 @@ def seconds(backend: str, population: int, generations: int, moves: int, cores: 
     if backend == "mjx":
         return (MJX_COMPILE_CACHED if cached else MJX_COMPILE) + imagined * (MJX_CALL + population * MJX_ROBOT)
     if backend == "fused":
-        return (FUSED_COMPILE_CACHED if cached else FUSED_COMPILE) + imagined * max(FUSED_CALL, population * FUSED_ROBOT)
+        return (FUSED_COMPILE_CACHED if cached else FUSED_COMPILE) + imagined * (FUSED_CALL + population * FUSED_ROBOT)
     raise ValueError(f"no cost figures for the {backend!r} backend")
 
 

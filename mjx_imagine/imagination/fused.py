@@ -27,10 +27,10 @@ CPU_SLICE_MIN = 16  # robots a CPU thread's launch takes at least: fewer cost mo
 # Threads a robot on a GPU, by population: (up to p, lanes), else one. Below the card's fill a
 # robot's serial chain of steps bounds a launch, and lanes sharing its pair tests and constraint rows
 # shorten it; past the fill every lane repeats the serial part and costs throughput. On an H100,
-# 2026-12-22 (docs/fused.md): a second on rectangles in 9.0 ms at p = 32 with 8 lanes, 18.1 ms with
-# one; at most 92k ISPS with 8 lanes, 370k with one; at p = 4,096 one lane beat two (18.5 ms, 21.1).
+# 2026-12-22, a second on rectangles (docs/fused.md): at p = 32 9.0 ms with 8 lanes, 18.1 with one;
+# the fastest at p = 1,024 4 lanes (12.0 ms), at 2,048 2 (15.5 ms), at 4,096 one (18.6 ms).
 # (Warp's CPU device runs a block's lanes one after another: one lane a robot there.)
-GPU_LANES = ((1024, 8),)
+GPU_LANES = ((512, 8), (1024, 4), (2048, 2))
 # The Newton solver's tolerance at least this: float32 resolves no smaller improvement (MuJoCo's 1e-8
 # is a float64 figure), and the iterations past it cost a fifth of a second's time on an H100 and
 # ranked the same (Spearman 0.999999 against the cpu backend on 1,024 rectangles candidates either

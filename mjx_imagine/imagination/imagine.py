@@ -14,9 +14,9 @@ Three backends share that signature:
   speed): the full course and every contact, no window and no caps, since Warp has a real
   broadphase; it ranks candidates nearest to C MuJoCo (benchmarks/RESULTS.md);
 - cpu: the same population through mujoco.rollout's thread pool on the float64 C engine (cpu.py);
-- fused: the whole population's second as one Warp kernel, a thread a robot, MuJoCo's physics for
-  planar models written out (fused.py, physics/fused/): a CUDA GPU where Warp finds one, else Warp's
-  CPU device. The full course, every contact.
+- fused: the whole population's second as one Warp kernel, a few threads a robot at small p,
+  MuJoCo's physics for planar models written out (fused.py, physics/fused/): a CUDA GPU where Warp
+  finds one, else Warp's CPU device. The full course, every contact.
 """
 
 from __future__ import annotations

@@ -1,5 +1,6 @@
-"""The fused imagination: one Warp kernel runs a whole imagined second of each robot, one thread per
-robot, its state in the thread's registers and local memory from the first step to the last.
+"""The fused imagination: one Warp kernel runs a whole imagined second of each robot, on one thread
+or a few (its lanes, below), its state in their registers and local memory from the first step to
+the last.
 
 A step is MuJoCo's mj_step for the planar subset of model.py, in float32, in MuJoCo's order:
 kinematics, the mass matrix (composite rigid body: the bodies' masses and inertias seen through
@@ -226,12 +227,12 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
     ctrl_limited = [bool(v) for v in planar.actuator_limited[:, 0]]
     force_limited = [bool(v) for v in planar.actuator_limited[:, 1]]
 
-    # LANES threads share a robot (a block each). The serial parts of a step (kinematics, the mass
-    # matrix, the factors, the line search's scalars) run alike on every lane; the robot geoms' pair
-    # tests against the world's geoms are dealt round the lanes, and so are the contacts (contact c
-    # to lane c mod LANES) whose rows the solver's loops visit, their sums gathered by the block's
-    # collective reductions below (each one also a barrier, which orders the scratch rows one lane
-    # writes before another reads them). With one lane these are the plain serial loops.
+    # LANES threads share a robot. The serial parts of a step (kinematics, the mass matrix, the
+    # factors, the line search's scalars) run alike on every lane; the robot geoms' pair tests
+    # against the world's geoms are dealt round the lanes, and so are the contacts (contact c to
+    # lane c mod LANES) whose rows the solver's loops visit, their sums gathered by the collectives
+    # below (lowest() also orders the scratch rows one lane writes before another reads them). With
+    # one lane these are the plain serial loops, the same code bit for bit.
     LANES = lanes
 
     # On a GPU a robot's lanes are LANES neighbouring threads of a CUDA warp (32 / LANES robots a

@@ -1,4 +1,5 @@
 #!/usr/bin/env bash
+# (A record: .ab/ held the kernel.py of the commit before, git-ignored; run from the project root with OUT set.)
 # A/B on one warm GPU: the world list (this tree) against all world geoms a step (.ab/kernel_prewindow.py).
 set -u
 r=$OUT/r; mkdir -p $r
