@@ -136,18 +136,19 @@ class Fused:
         None), float64 numpy. On Warp's CPU device the population is cut into one slice a core, each
         launched from its own thread (a CPU launch runs on the calling thread, outside the GIL)."""
         rates = np.asarray(rates, np.float32)
+        kernels = self.kernels(len(rates))  # (built here, not in the slices' threads)
         # (Warp's CPU device keeps one shared-memory arena for the blocks of lanes: one launch at a time.)
-        if self.device.is_cuda or len(rates) < 2 * CPU_SLICE_MIN or self.lanes_for(len(rates)) > 1:
-            return self._launch(state, rates, record, steps_per_frame, iterations, ls_iterations)
+        if self.device.is_cuda or len(rates) < 2 * CPU_SLICE_MIN or kernels.lanes > 1:
+            return self._launch(kernels, state, rates, record, steps_per_frame, iterations, ls_iterations)
         n = min(self.threads, len(rates) // CPU_SLICE_MIN)
         parts = np.array_split(rates, n)
         with concurrent.futures.ThreadPoolExecutor(n) as pool:
-            outs = list(pool.map(lambda r: self._launch(state, r, record, steps_per_frame, iterations,
+            outs = list(pool.map(lambda r: self._launch(kernels, state, r, record, steps_per_frame, iterations,
                                                         ls_iterations), parts))
         joined = [np.concatenate([o[k] for o in outs]) for k in range(4)]
         return (*joined, np.concatenate([o[4] for o in outs]) if record else None)
 
-    def _launch(self, state, rates, record, steps_per_frame, iterations, ls_iterations):
+    def _launch(self, kernels, state, rates, record, steps_per_frame, iterations, ls_iterations):
         import warp as wp
 
         p, nv = len(rates), self.planar.nv
@@ -164,7 +165,6 @@ class Fused:
             if d.is_cuda:
                 self._scratch = {(p, nv): scratch}
         start = [wp.array(np.asarray(v, np.float32), device=d) for v in (state.qpos, state.qvel, state.qacc_warmstart)]
-        kernels = self.kernels(p)
         fkernel.launch(kernels.rollout, kernels.lanes, p, d, block_dim=self.block_dim, inputs=[
             *start, wp.array(rates, device=d), self.world, self.pair, self.opt,
             steps_per_frame, frames, iterations or self.planar.iterations,
@@ -176,8 +176,8 @@ class Fused:
     def end_state(self, state: world.State, rates, steps_per_frame: int = 1):
         """(qpos, qvel, qacc_warmstart) one imagined robot ends in after holding rates (nu,) for a
         second from state (planning while moving's prediction)."""
-        qpos, qvel, warm, _, _ = self._launch(state, np.asarray(rates, np.float32)[None], False, steps_per_frame,
-                                              None, None)
+        qpos, qvel, warm, _, _ = self._launch(self.kernels(1), state, np.asarray(rates, np.float32)[None], False,
+                                              steps_per_frame, None, None)
         return qpos[0], qvel[0], warm[0]
 
     def _jax_rollout(self, lanes: int):

@@ -19,6 +19,7 @@ once per structure (and caches the binary on disk): any course, gravity or frict
 """
 
 
+import threading
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -53,6 +54,7 @@ OPTIONS = 6
 TOLERANCE = 4  # its index in opt
 
 _kernels: dict = {}
+_building = threading.Lock()
 
 # The collectives of a robot's lanes on a GPU, through the shuffles of the CUDA warp that holds
 # them: `width` neighbouring threads, a segment of the warp aligned to it (Warp's CPU compiler
@@ -158,8 +160,9 @@ def build(planar: Planar, contacts: int = CONTACTS, fast_math: bool = False, max
            tuple(planar.actuator.ravel()), tuple(planar.actuator_limited.ravel()),
            tuple(q for js in planar.joints for *_, q in js),
            tuple(float(v) for js in planar.joints for _, _, a, _, _ in js for v in a))
-    if key not in _kernels:
-        _kernels[key] = _generate(planar, contacts, fast_math, max_registers, lanes, cuda and lanes > 1, near)
+    with _building:  # (Warp parses a kernel's source in Python: one generation at a time)
+        if key not in _kernels:
+            _kernels[key] = _generate(planar, contacts, fast_math, max_registers, lanes, cuda and lanes > 1, near)
     return _kernels[key]
 
 
