@@ -139,6 +139,19 @@ def test_lanes_sharing_a_robot_take_one_lanes_step(stages):
             assert _rel(four[key][i], one[key][i]) < 1e-4, (i, key)
 
 
+def test_the_gpu_lanes_compile_for_a_cuda_card(tmp_path):
+    """The lanes' GPU path (their warp shuffles, native CUDA) runs only on a GPU: Warp's NVRTC, which
+    its wheel carries, compiles it here for an H100 (sm_90), so that a broken collective fails on a
+    CPU machine too."""
+    import warp as wp
+
+    planar = fmodel.read(world.imagination_model(terrain.resolve("flat"), IMAGINED))
+    kernels = fkernel.build(planar, lanes=8, cuda=True, fast_math=True)
+    wp.compile_aot_module(kernels.rollout.module, arch=90, module_dir=str(tmp_path))
+    built = [f for f in tmp_path.rglob("*") if f.is_file() and f.suffix in (".cubin", ".ptx")]
+    assert built and all(f.stat().st_size > 0 for f in built)
+
+
 @pytest.mark.parametrize("kind", KINDS)
 def test_one_second_ranks_as_the_cpu_backend(kind):
     """The ranking protocol of benchmarks/warp_throughput.py --check: 128 candidates from the settled

@@ -262,6 +262,7 @@ def test_ctrl_c_mid_run_of_the_pipelined_loop(tmp_path):
     out = tmp_path / "run"
     status, stderr, _ = interrupted(out, "--realtime", "--latency", "0", after_moves=2)
     assert status == 130 and "Traceback" not in stderr, stderr
+    assert (out / "run.json").exists(), stderr
     record = json.loads((out / "run.json").read_text())
     assert record["interrupted"] is True and record["mode"] == "latency" and len(record["moves"]) >= 2
     assert all(h["before_move"] <= len(record["moves"]) for h in record["holds"])

@@ -59,6 +59,8 @@ The same checks in three forms:
 from __future__ import annotations
 
 import contextlib
+import signal
+import threading
 
 import jax.numpy as jnp
 import mujoco
@@ -315,8 +317,27 @@ def counted():
     divergence these announce (diverged(), the nonfinite check)."""
     seen = Warnings()
     previous = mujoco.get_mju_user_warning()
-    mujoco.set_mju_user_warning(seen)
+    _set_warning(seen)
     try:
         yield seen
     finally:
-        mujoco.set_mju_user_warning(previous)
+        _set_warning(previous)
+
+
+def _set_warning(callback) -> None:
+    """mujoco.set_mju_user_warning with the command's SIGINT and SIGTERM handlers held off until it
+    returns: a Ctrl-C's KeyboardInterrupt raised while pybind11 converts the callable comes out as
+    mujoco.UnexpectedError ("cannot find `callable`"), a traceback. A signal meanwhile is noted and
+    sent again once the handlers are back (whichever thread the system gave it to)."""
+    if threading.current_thread() is not threading.main_thread():
+        mujoco.set_mju_user_warning(callback)
+        return
+    noted = []
+    handlers = {s: signal.signal(s, lambda signum, frame: noted.append(signum)) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        mujoco.set_mju_user_warning(callback)
+    finally:
+        for s, handler in handlers.items():
+            signal.signal(s, signal.SIG_DFL if handler is None else handler)
+        for signum in noted[:1]:
+            signal.raise_signal(signum)

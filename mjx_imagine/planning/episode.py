@@ -240,12 +240,12 @@ class Episode:
                           f"real dx {dx:+.2f}  stuck events {self.stuck_events}")
         return move
 
-    def interrupt(self, recorded: int, state: world.State) -> None:
+    def interrupt(self, recorded: int, state: world.State | None) -> None:
         """Ends the run early; `recorded` moves had been recorded and the real world was in `state`
-        when the move under way began. A move stopped half-made is dropped: the real world goes back
-        to `state`."""
+        when the move under way began (None: stopped before it was taken, the world untouched). A
+        move stopped half-made is dropped: the real world goes back to `state`."""
         self.interrupted = True
-        if len(self.moves) == recorded:
+        if len(self.moves) == recorded and state is not None:
             world.restore(self.real_model, self.data, state)
             self.finished = False  # a crossing in the dropped move is not one
 
@@ -320,8 +320,9 @@ def run_episode(terrain: Terrain, config: PlanConfig = PlanConfig(),
         robot=config.robot, task=config.task)
     episode = Episode(terrain, config, imagination, progress, on_move, watch)
     while not episode.done:
-        recorded, state = len(episode.moves), world.capture(episode.data)
-        try:
+        recorded, state = len(episode.moves), None
+        try:  # (the capture inside: a Ctrl-C landing on it is the loop's like any other)
+            state = world.capture(episode.data)
             if stop is not None and stop():
                 raise KeyboardInterrupt
             if watch is not None:

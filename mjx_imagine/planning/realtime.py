@@ -194,8 +194,9 @@ def run_pipelined(terrain: Terrain, config: PlanConfig = PlanConfig(), clock: Cl
     last_rates = np.zeros(episode.robot.motor_count)  # standing still on the start line
     pending = None
     while not episode.done:
-        recorded, state, held = len(episode.moves), world.capture(episode.data), len(holds)
-        try:
+        recorded, state, held = len(episode.moves), None, len(holds)
+        try:  # (the capture inside: a Ctrl-C landing on it is the loop's like any other)
+            state = world.capture(episode.data)
             if stop is not None and stop():
                 raise KeyboardInterrupt
             if watch is not None:
