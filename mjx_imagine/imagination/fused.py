@@ -83,7 +83,8 @@ class Fused:
         self.threads = os.cpu_count() or 1  # Warp's CPU device: launches in parallel, a slice each
         self.kernel_options = {"fast_math": self.device.is_cuda} | kernel_options
         self.lanes = lanes
-        self._jax: dict = {}
+        self._built: dict = {}  # lanes -> fkernel.Kernels of this structure
+        self._jax: dict = {}  # lanes -> the rollout as a JAX function
         self._scratch: dict = {}
         self._put()
 
@@ -105,6 +106,7 @@ class Fused:
         """The run-time data again after the model's gravity, friction or geoms changed (no compile
         unless its structure changed)."""
         self.planar = fmodel.read(model)
+        self._built, self._jax = {}, {}  # (built again only if the structure changed: build's cache)
         self._put()
 
     @property
@@ -121,7 +123,11 @@ class Fused:
 
     def kernels(self, p: int) -> fkernel.Kernels:
         """The kernels a launch over p robots runs (built once per structure and lanes)."""
-        return fkernel.build(self.planar, lanes=self.lanes_for(p), cuda=self.device.is_cuda, **self.kernel_options)
+        lanes = self.lanes_for(p)
+        if lanes not in self._built:
+            self._built[lanes] = fkernel.build(self.planar, lanes=lanes, cuda=self.device.is_cuda,
+                                               **self.kernel_options)
+        return self._built[lanes]
 
     def imagine(self, state: world.State, rates: np.ndarray, record: bool = False,
                 steps_per_frame: int = 1, iterations: int | None = None, ls_iterations: int | None = None):
@@ -180,14 +186,14 @@ class Fused:
                                               steps_per_frame, None, None)
         return qpos[0], qvel[0], warm[0]
 
-    def _jax_rollout(self, lanes: int):
-        """The rollout kernel of `lanes` as a JAX function (one per kernel)."""
+    def _jax_rollout(self, p: int):
+        """The rollout kernel a launch over p robots runs, as a JAX function."""
         import warp as wp
 
-        kernels = fkernel.build(self.planar, lanes=lanes, cuda=self.device.is_cuda, **self.kernel_options)
-        if kernels.rollout not in self._jax:
-            self._jax[kernels.rollout] = wp.jax_kernel(kernels.rollout, num_outputs=7, block_dim=self.block_dim)
-        return self._jax[kernels.rollout]
+        lanes = self.lanes_for(p)
+        if lanes not in self._jax:
+            self._jax[lanes] = wp.jax_kernel(self.kernels(p).rollout, num_outputs=7, block_dim=self.block_dim)
+        return self._jax[lanes]
 
     def population(self, args, rates, steps_per_frame: int):
         """The launch as a JAX function, for jitted programs: args = self.arguments(state);
@@ -196,7 +202,7 @@ class Fused:
         p, nv = rates.shape[0], self.planar.nv
         j_shape, r_shape = fkernel.scratch_shapes(p, nv)
         lanes = self.lanes_for(p)
-        qpos, _, _, code, *_ = self._jax_rollout(lanes)(
+        qpos, _, _, code, *_ = self._jax_rollout(p)(
             qpos0, qvel0, warm0, rates, world_, pair, opt, steps_per_frame, 50, self.planar.iterations,
             self.planar.ls_iterations, 0, launch_dims=(p, lanes),
             output_dims={"qpos_out": (p, nv), "qvel_out": (p, nv), "warm_out": (p, nv), "code_out": p,

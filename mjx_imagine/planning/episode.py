@@ -319,14 +319,17 @@ def run_episode(terrain: Terrain, config: PlanConfig = PlanConfig(),
         config.backend, config.population, config.generations, config.max_seconds),
         robot=config.robot, task=config.task)
     episode = Episode(terrain, config, imagination, progress, on_move, watch)
-    while not episode.done:
-        recorded, state = len(episode.moves), None
-        try:  # (the capture inside: a Ctrl-C landing on it is the loop's like any other)
-            state = world.capture(episode.data)
+    # mark: (moves recorded, the real world's state) as the move under way began, each set in one
+    # store, so that a Ctrl-C anywhere in the loop, its head too, drops at most the move under way.
+    mark = (0, None)
+    try:
+        while not episode.done:
+            mark = (len(episode.moves), None)
+            mark = (mark[0], world.capture(episode.data))
             if stop is not None and stop():
                 raise KeyboardInterrupt
             if watch is not None:
-                watch.between(recorded)
+                watch.between(mark[0])
                 if stop is not None and stop():  # asked for while the watch held the planner
                     raise KeyboardInterrupt
             request = episode.begin()
@@ -336,11 +339,10 @@ def run_episode(terrain: Terrain, config: PlanConfig = PlanConfig(),
                 cycle = watched_cycle(imagination, request, config, watch, on_generation)
                 wall = time.perf_counter() - t0
             episode.finish(cycle, wall)
-        except KeyboardInterrupt:
-            if stop is None:
-                raise
-            episode.interrupt(recorded, state)
-            break
+    except KeyboardInterrupt:
+        if stop is None:
+            raise
+        episode.interrupt(*mark)
     record = episode.record(imagination.backend, imagination.device, imagination.devices)
     if watch is not None:
         watch.ended(record)

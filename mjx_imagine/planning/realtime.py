@@ -193,10 +193,14 @@ def run_pipelined(terrain: Terrain, config: PlanConfig = PlanConfig(), clock: Cl
     holds, discarded, discarded_wall = [], 0, 0.0
     last_rates = np.zeros(episode.robot.motor_count)  # standing still on the start line
     pending = None
-    while not episode.done:
-        recorded, state, held = len(episode.moves), None, len(holds)
-        try:  # (the capture inside: a Ctrl-C landing on it is the loop's like any other)
-            state = world.capture(episode.data)
+    # mark: (moves recorded, the real world's state, holds) as the move under way began, each set in
+    # one store, so that a Ctrl-C anywhere in the loop, its head too, drops at most the move under way.
+    mark = (0, None, 0)
+    try:
+        while not episode.done:
+            mark = (len(episode.moves), None, len(holds))
+            mark = (mark[0], world.capture(episode.data), mark[2])
+            recorded = mark[0]
             if stop is not None and stop():
                 raise KeyboardInterrupt
             if watch is not None:
@@ -236,13 +240,13 @@ def run_pipelined(terrain: Terrain, config: PlanConfig = PlanConfig(), clock: Cl
                     "start_error": start_error(pending.request.state, start)})
             last_rates = np.asarray(move["rates"], np.float64)
             pending = following
-        except KeyboardInterrupt:
-            if stop is None:
-                raise
-            episode.interrupt(recorded, state)
-            if len(episode.moves) == recorded:  # the dropped move's hold goes with it
-                del holds[held:]
-            break
+    except KeyboardInterrupt:
+        if stop is None:
+            raise
+        recorded, state, held = mark
+        episode.interrupt(recorded, state)
+        if len(episode.moves) == recorded:  # the dropped move's hold goes with it
+            del holds[held:]
     record = episode.record(imagination.backend, imagination.device, imagination.devices)
     real_seconds = record["real_seconds"]
     errors = [m["start_error"] for m in record["moves"] if "start_error" in m][1:]  # after the first
