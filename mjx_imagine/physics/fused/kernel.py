@@ -153,7 +153,8 @@ def build(planar: Planar, contacts: int = CONTACTS, fast_math: bool = False, max
     the constraint rows, J and R, of scratch_shapes(p, nv, contacts)."""
     if lanes not in (1, 2, 4, 8, 16, 32):
         raise ValueError(f"lanes = {lanes} must be a power of two from 1 to 32")
-    key = (planar.structure, contacts, fast_math, max_registers, lanes, cuda and lanes > 1, near, tuple(planar.body_pos.ravel()), tuple(planar.body_angle),
+    key = (planar.structure, contacts, fast_math, max_registers, lanes, cuda and lanes > 1, near,
+           tuple(planar.body_pos.ravel()), tuple(planar.body_angle),
            tuple(planar.body_mass), tuple(planar.body_com.ravel()), tuple(planar.body_inertia),
            tuple(planar.body_invweight), tuple(planar.armature), tuple(planar.damping),
            tuple(planar.geom_pos.ravel()), tuple(planar.geom_angle), tuple(planar.geom_size.ravel()), tuple(planar.geom_rbound),
@@ -341,8 +342,9 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
         return x
 
     # The constraint rows live in two per-thread scratch arrays, not in the thread's registers: J
-    # (NR, NV, p) and the row vectors R (ROW_VECTORS, NR, p), slots D, AREF, JAREF, JV. Warp passes values to functions by copy, and a row matrix copied into every call of
-    # the line search cost 5x the step's arithmetic (measured on an H100); an array is a reference.
+    # (NR, NV, p) and the row vectors R (ROW_VECTORS, NR, p), slots D, AREF, JAREF, JV. Warp passes
+    # values to functions by copy, and a row matrix copied into every call of the line search cost
+    # 5x the step's arithmetic (measured on an H100); an array is a reference.
     @wp.func
     def ls_point(alpha: float, R: wp.array3d(dtype=wp.float32), tid: int, lane: int, ncon: int, g0: float,
                  g1: float, g2: float):
