@@ -282,6 +282,17 @@ def test_ctrl_c_before_the_first_move_writes_nothing_and_keeps_the_earlier_run(t
     assert files(tmp_path) == ["run", *sorted(f"run/{n}" for n in before)]
 
 
+def test_the_start_up_imports_mujoco_without_its_opengl():
+    # `import mujoco` imports glfw unless MUJOCO_GL says otherwise, and glfw starts a Python child
+    # to read its library's version: a Ctrl-C at that moment left the child printing a
+    # BrokenPipeError traceback on the command's stderr after its one line.
+    r = subprocess.run([sys.executable, "-X", "importtime", "-m", "mjx_imagine.plan", "--terrain", "nosuch"],
+                       capture_output=True, text=True, timeout=120, cwd=ROOT,
+                       env={k: v for k, v in os.environ.items() if k != "MUJOCO_GL"})
+    imported = {line.rsplit("|", 1)[-1].strip() for line in r.stderr.splitlines() if line.startswith("import time:")}
+    assert r.returncode == 2 and "mujoco" in imported and "glfw" not in imported, r.stderr[-2000:]
+
+
 @pytest.mark.parametrize("delay", [0.15, 0.6, 1.2])
 def test_ctrl_c_during_the_imports_and_jax_start_up_is_one_line(tmp_path, delay):
     # Within the first second Python imports NumPy, JAX and MuJoCo; Ctrl-C there once printed a

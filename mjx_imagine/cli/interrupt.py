@@ -115,7 +115,14 @@ def _send_again(signum) -> None:
 
 def entry(prog: str, module: str, argv=None) -> int:
     """An entry point's main (python -m mjx_imagine.X): the handler installed first, then the
-    command's module imported (it loads JAX and MuJoCo) and its main(argv) run."""
+    command's module imported (it loads JAX and MuJoCo) and its main(argv) run.
+
+    MuJoCo's OpenGL is switched off unless the user chose one (MUJOCO_GL): our frames are drawn by
+    render/raster.py, and `import mujoco` would otherwise import glfw, which starts a Python child to
+    read its library's version; a Ctrl-C during that start-up left the child printing a
+    BrokenPipeError traceback on our stderr after our one line (or its own KeyboardInterrupt, a
+    terminal's Ctrl-C reaching the whole process group)."""
+    os.environ.setdefault("MUJOCO_GL", "disable")
     with handled(prog):
         return importlib.import_module(module).main(argv)
 
