@@ -58,7 +58,7 @@ def _probe(planar, kernels, states, iterations=50):
     outs += [wp.zeros(n, dtype=wp.int32, device="cpu"), wp.zeros((n, fkernel.CONTACTS, 8), dtype=wp.float32, device="cpu"),
              *(wp.zeros(shape, dtype=wp.float32, device="cpu") for shape in fkernel.scratch_shapes(n, nv))]
     fkernel.launch(kernels.probe, kernels.lanes, n, wp.get_device("cpu"), inputs=[
-        *(arr([s[i] for s in states]) for i in range(4)), arr(planar.world), arr(planar.pair),
+        *(arr([s[i] for s in states]) for i in range(4)), arr(planar.robot), arr(planar.world), arr(planar.pair),
         arr(fkernel.options(planar)), iterations, iterations], outputs=outs)
     return dict(zip(names + ("ncon", "contacts"), (o.numpy() for o in outs[:-2])))
 

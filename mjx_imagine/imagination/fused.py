@@ -92,6 +92,7 @@ class Fused:
         import warp as wp
 
         p = self.planar
+        self.robot = wp.array(p.robot.astype(np.float32), device=self.device)
         self.world = wp.array(p.world.astype(np.float32), device=self.device)
         self.pair = wp.array(p.pair.astype(np.float32), device=self.device)
         self.opt = wp.array(self.options(), device=self.device)
@@ -172,7 +173,7 @@ class Fused:
                 self._scratch = {(p, nv): scratch}
         start = [wp.array(np.asarray(v, np.float32), device=d) for v in (state.qpos, state.qvel, state.qacc_warmstart)]
         fkernel.launch(kernels.rollout, kernels.lanes, p, d, block_dim=self.block_dim, inputs=[
-            *start, wp.array(rates, device=d), self.world, self.pair, self.opt,
+            *start, wp.array(rates, device=d), self.robot, self.world, self.pair, self.opt,
             steps_per_frame, frames, iterations or self.planar.iterations,
             ls_iterations or self.planar.ls_iterations, int(record)],
             outputs=[*out, code, frames_out, *scratch])
@@ -198,12 +199,12 @@ class Fused:
     def population(self, args, rates, steps_per_frame: int):
         """The launch as a JAX function, for jitted programs: args = self.arguments(state);
         rates (p, nu) float32 -> (qpos (p, nv), code (p,) int32)."""
-        qpos0, qvel0, warm0, world_, pair, opt = args
+        qpos0, qvel0, warm0, robot, world_, pair, opt = args
         p, nv = rates.shape[0], self.planar.nv
         j_shape, r_shape = fkernel.scratch_shapes(p, nv)
         lanes = self.lanes_for(p)
         qpos, _, _, code, *_ = self._jax_rollout(p)(
-            qpos0, qvel0, warm0, rates, world_, pair, opt, steps_per_frame, 50, self.planar.iterations,
+            qpos0, qvel0, warm0, rates, robot, world_, pair, opt, steps_per_frame, 50, self.planar.iterations,
             self.planar.ls_iterations, 0, launch_dims=(p, lanes),
             output_dims={"qpos_out": (p, nv), "qvel_out": (p, nv), "warm_out": (p, nv), "code_out": p,
                          "frames_out": (1, 1, nv), "J": j_shape, "R": r_shape})
@@ -214,5 +215,6 @@ class Fused:
         import jax.numpy as jnp
 
         return (jnp.asarray(state.qpos, jnp.float32), jnp.asarray(state.qvel, jnp.float32),
-                jnp.asarray(state.qacc_warmstart, jnp.float32), jnp.asarray(self.planar.world, jnp.float32),
+                jnp.asarray(state.qacc_warmstart, jnp.float32), jnp.asarray(self.planar.robot, jnp.float32),
+                jnp.asarray(self.planar.world, jnp.float32),
                 jnp.asarray(self.planar.pair, jnp.float32), jnp.asarray(self.options()))

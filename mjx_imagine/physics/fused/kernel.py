@@ -13,8 +13,8 @@ and a contact set fuller than the kernel's slots counts as non-finite, as the wa
 buffers do.
 
 `build(planar)` generates the kernel from a model's structure (model.Planar.structure): its bodies,
-joints and robot geoms are unrolled at code generation (wp.static), while the world's geoms, the
-contact parameters, gravity and the solver's effort are arrays read at run time. Warp compiles it
+joints and actuators are unrolled at code generation (wp.static), while the robot's geoms, the
+world's, the contact parameters, gravity and the solver's effort are arrays read at run time. Warp compiles it
 once per structure (and caches the binary on disk): any course, gravity or friction runs on it.
 """
 
@@ -146,8 +146,8 @@ def build(planar: Planar, contacts: int = CONTACTS, fast_math: bool = False, max
     shuffles where cuda, else through Warp's tiles (a robot a block, as Warp's CPU device runs it);
     launch it with launch() below. near: the world geoms a step's pair tests visit by their list.
 
-    Launch over p threads with: qpos0, qvel0, warm0 (nv,) the start; rates (p, nu); world (nw, 11);
-    pair (ng, nw, PARAMS); opt (OPTIONS,); the steps per frame, frames, solver iterations and line
+    Launch over p threads with: qpos0, qvel0, warm0 (nv,) the start; rates (p, nu); robot (ng,
+    ROBOT_COLUMNS); world (nw, WORLD_COLUMNS); pair (ng, nw, PARAMS); opt (OPTIONS,); the steps per frame, frames, solver iterations and line
     search iterations, and record (1: write every frame's qpos); outputs qpos, qvel, qacc_warmstart
     (p, nv), code (p,) and frames (p, frames, nv) (one row when not recording), then the scratch of
     the constraint rows, J and R, of scratch_shapes(p, nv, contacts)."""
@@ -156,8 +156,7 @@ def build(planar: Planar, contacts: int = CONTACTS, fast_math: bool = False, max
     key = (planar.structure, contacts, fast_math, max_registers, lanes, cuda and lanes > 1, near,
            tuple(planar.body_pos.ravel()), tuple(planar.body_angle),
            tuple(planar.body_mass), tuple(planar.body_com.ravel()), tuple(planar.body_inertia),
-           tuple(planar.body_invweight), tuple(planar.armature), tuple(planar.damping),
-           tuple(planar.geom_pos.ravel()), tuple(planar.geom_angle), tuple(planar.geom_size.ravel()), tuple(planar.geom_rbound),
+           tuple(planar.armature), tuple(planar.damping),
            tuple(planar.actuator.ravel()), tuple(planar.actuator_limited.ravel()),
            tuple(q for js in planar.joints for *_, q in js),
            tuple(float(v) for js in planar.joints for _, _, a, _, _ in js for v in a))
@@ -183,7 +182,7 @@ def launch(kernel, lanes: int, p: int, device, inputs: list, outputs: list, bloc
 def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int | None, lanes: int, cuda: bool,
               NEAR: int):
     wp.config.max_unroll = max(wp.config.max_unroll, 64)  # the static loops below must all unroll
-    NV, NB, NG, NU = planar.nv, planar.nb, planar.ng, planar.nu
+    NV, NB, NU = planar.nv, planar.nb, planar.nu
     vec = wp.types.vector(length=NV, dtype=wp.float32)
     vec1 = wp.types.vector(length=NV + 1, dtype=wp.float32)
     nearvec = wp.types.vector(length=NEAR, dtype=wp.int32)
@@ -200,7 +199,6 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
     mass = [float(v) for v in planar.body_mass]
     com = [tuple(map(float, p)) for p in planar.body_com]
     inertia = [float(v) for v in planar.body_inertia]
-    invweight = [float(v) for v in planar.body_invweight]
     # Joints flattened in body order: (body, kind, dof, a0, a1, sign, qpos0).
     joints = [(b, k, d, float(a[0]), float(a[1]), float(s), float(q0))
               for b, js in enumerate(planar.joints) for k, d, a, s, q0 in js]
@@ -219,13 +217,6 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
     in_chain = [[d in planar.chain[b] for d in range(NV)] for b in range(NB)]
     armature = [float(v) for v in planar.armature]
     damping = [float(v) for v in planar.damping]
-    gbody = list(planar.geom_body)
-    gkind = list(planar.geom_kind)
-    gpos = [tuple(map(float, p)) for p in planar.geom_pos]
-    gcos = [float(np.cos(a)) for a in planar.geom_angle]
-    gsin = [float(np.sin(a)) for a in planar.geom_angle]
-    gsize = [tuple(map(float, s)) for s in planar.geom_size]
-    grbound = [float(v) for v in planar.geom_rbound]
     adof = list(planar.actuator_dof)
     act = [tuple(map(float, a)) for a in planar.actuator]
     ctrl_limited = [bool(v) for v in planar.actuator_limited[:, 0]]
@@ -469,8 +460,8 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
         return k, b, imp
 
     @wp.func
-    def step(qpos: vec, qvel: vec, warm: vec, ctrl: uvec, world: wp.array2d(dtype=wp.float32),
-             pair: wp.array3d(dtype=wp.float32), dt: float, grav: wp.vec2, impratio: float, tolerance: float,
+    def step(qpos: vec, qvel: vec, warm: vec, ctrl: uvec, robot: wp.array2d(dtype=wp.float32),
+             world: wp.array2d(dtype=wp.float32), pair: wp.array3d(dtype=wp.float32), dt: float, grav: wp.vec2, impratio: float, tolerance: float,
              ls_tolerance: float, iterations: int, ls_iterations: int, J: wp.array3d(dtype=wp.float32),
              Rw: wp.array3d(dtype=wp.float32), tid: int, lane: int):
         """One mj_step: (qpos, qvel, warm start, actuator forces, deepest contact, contact overflow,
@@ -581,13 +572,14 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
         # the robot geoms' bounding spheres. A course's obstacles lie along x and a robot spans a
         # metre of it, so the pair tests below visit a few of them, not all (the same contacts: a
         # pair left out cannot touch), in the world's order; past NEAR of them, all.
+        ng = robot.shape[0]
         xlo = float(BEYOND)
         xhi = float(-BEYOND)
-        for g in range(wp.static(NG)):
-            b = wp.static(gbody[g])
-            gx = ox[b] + bc[b] * wp.static(gpos[g][0]) + bs[b] * wp.static(gpos[g][2])
-            xlo = wp.min(xlo, gx - wp.static(grbound[g]))
-            xhi = wp.max(xhi, gx + wp.static(grbound[g]))
+        for g in range(ng):
+            b = int(robot[g, 1])
+            gx = ox[b] + bc[b] * robot[g, 2] + bs[b] * robot[g, 4]
+            xlo = wp.min(xlo, gx - robot[g, 10])
+            xhi = wp.max(xhi, gx + robot[g, 10])
         nearby = nearvec()
         nnear = int(0)
         for wi in range(nw):
@@ -600,14 +592,20 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
             nvisit = nw
         ncon = int(0)
         deepest = float(0.0)
-        for g in range(wp.static(NG)):
-            b = wp.static(gbody[g])
-            gc = wp.vec2(ox[b], oz[b]) + geo.rot(bc[b], bs[b], wp.vec2(wp.static(gpos[g][0]),
-                                                                       wp.static(gpos[g][2])))
-            gcs = bc[b] * wp.static(gcos[g]) - bs[b] * wp.static(gsin[g])
-            gsn = bs[b] * wp.static(gcos[g]) + bc[b] * wp.static(gsin[g])
-            c3 = wp.vec3(gc[0], wp.static(gpos[g][1]), gc[1])
-            s3 = wp.vec3(wp.static(gsize[g][0]), wp.static(gsize[g][1]), wp.static(gsize[g][2]))
+        # The robot geoms in a loop at run time, their rows read from `robot` (model.Planar.robot):
+        # unrolled, each geom's copy of the pair tests below made the CUDA compile 1.8x as long.
+        for g in range(ng):
+            gkind = int(robot[g, 0])
+            b = int(robot[g, 1])
+            gcos = robot[g, 5]
+            gsin = robot[g, 6]
+            grbound = robot[g, 10]
+            chain = int(robot[g, 12])
+            gc = wp.vec2(ox[b], oz[b]) + geo.rot(bc[b], bs[b], wp.vec2(robot[g, 2], robot[g, 4]))
+            gcs = bc[b] * gcos - bs[b] * gsin
+            gsn = bs[b] * gcos + bc[b] * gsin
+            c3 = wp.vec3(gc[0], robot[g, 3], gc[1])
+            s3 = wp.vec3(robot[g, 7], robot[g, 8], robot[g, 9])
             axis = wp.vec3(gsn, 0.0, gcs)  # the geom's local z in the world
             for base in range(0, nvisit, wp.static(LANES)):
                 vi = base + lane  # this lane's world geom in this round
@@ -640,12 +638,12 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
                         # margin, passes only a pair that can touch (the same contacts, fewer narrow
                         # phases: C MuJoCo's midphase does the same with bounding boxes).
                         lo = geo.unrot(wcos, wsin, wp.vec2(c3[0] - wc[0], c3[2] - wc[2]))
-                        reach = wp.static(grbound[g]) + margin
+                        reach = grbound + margin
                         if (wp.abs(lo[0]) > ws[0] + reach or wp.abs(lo[1]) > ws[2] + reach
                                 or wp.abs(c3[1] - wc[1]) > ws[1] + reach):
                             near = bool(False)
                     if near:
-                        if wp.static(gkind[g] == SPHERE):
+                        if gkind == wp.static(SPHERE):
                             if kind == wp.static(PLANE):
                                 A, B, ns = geo.plane_sphere(wc, pn, c3, s3[0])
                             elif kind == wp.static(SPHERE):
@@ -653,7 +651,7 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
                             else:
                                 A, B, ns = geo.sphere_box(c3, s3[0], wc, wcos, wsin, ws)
                                 robot_first = bool(True)
-                        elif wp.static(gkind[g] == CAPSULE):
+                        elif gkind == wp.static(CAPSULE):
                             if kind == wp.static(PLANE):
                                 A, B, ns = geo.plane_capsule(wc, pn, c3, axis, s3[0], s3[1])
                             elif kind == wp.static(SPHERE):
@@ -694,7 +692,7 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
                     jx = vec()
                     jz = vec()
                     for j in range(wp.static(NV)):
-                        if wp.static(in_chain[gbody[g]][j]):
+                        if (chain >> j) & 1:
                             if wp.static(dof_kind[j] == SLIDE):
                                 jx[j] = dpx[j]
                                 jz[j] = dpz[j]
@@ -705,7 +703,7 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
                     pos = dist - pair[g, wi, 8]
                     kk, bb, imp = kbi(pair[g, wi, 1], pair[g, wi, 2], pair[g, wi, 3], pair[g, wi, 4],
                                       pair[g, wi, 5], pair[g, wi, 6], pair[g, wi, 7], pos, dt)
-                    iw = wp.static(invweight[gbody[g]])
+                    iw = robot[g, 11]
                     iw = (iw + mu * mu * iw) * 2.0 * mu * mu / impratio
                     Rreg = wp.max(iw * (1.0 - imp) / imp, MINVAL)
                     for e in range(4):
@@ -928,7 +926,8 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
                cuda_max_registers=max_registers)
     def rollout(qpos0: wp.array(dtype=wp.float32), qvel0: wp.array(dtype=wp.float32),
                 warm0: wp.array(dtype=wp.float32), rates: wp.array2d(dtype=wp.float32),
-                world: wp.array2d(dtype=wp.float32), pair: wp.array3d(dtype=wp.float32),
+                robot: wp.array2d(dtype=wp.float32), world: wp.array2d(dtype=wp.float32),
+                pair: wp.array3d(dtype=wp.float32),
                 opt: wp.array(dtype=wp.float32), steps_per_frame: int, frames: int, iterations: int,
                 ls_iterations: int, record: int,
                 qpos_out: wp.array2d(dtype=wp.float32), qvel_out: wp.array2d(dtype=wp.float32),
@@ -959,7 +958,7 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
         for frame in range(frames):
             for sub in range(steps_per_frame):
                 qpos, qvel, warm, force, deepest, overflow, bad, M, bias, qfrc_smooth, qfrc_c, qacc, ncon, cons = step(
-                    qpos, qvel, warm, ctrl, world, pair, dt, grav, impratio, tolerance, ls_tolerance, iterations,
+                    qpos, qvel, warm, ctrl, robot, world, pair, dt, grav, impratio, tolerance, ls_tolerance, iterations,
                     ls_iterations, J, R, tid, lane)
                 # ---- the guards, in their order
                 if code == OK:
@@ -1002,7 +1001,8 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
     @wp.kernel(module="unique", enable_backward=False)
     def probe(qpos0: wp.array2d(dtype=wp.float32), qvel0: wp.array2d(dtype=wp.float32),
               warm0: wp.array2d(dtype=wp.float32), ctrl0: wp.array2d(dtype=wp.float32),
-              world: wp.array2d(dtype=wp.float32), pair: wp.array3d(dtype=wp.float32),
+              robot: wp.array2d(dtype=wp.float32), world: wp.array2d(dtype=wp.float32),
+              pair: wp.array3d(dtype=wp.float32),
               opt: wp.array(dtype=wp.float32), iterations: int, ls_iterations: int,
               m_out: wp.array3d(dtype=wp.float32), bias_out: wp.array2d(dtype=wp.float32),
               smooth_out: wp.array2d(dtype=wp.float32), constraint_out: wp.array2d(dtype=wp.float32),
@@ -1023,7 +1023,7 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
         for a in range(wp.static(NU)):
             ctrl[a] = ctrl0[tid, a]
         qpos, qvel, warm, force, deepest, overflow, bad, M, bias, qfrc_smooth, qfrc_c, qacc, ncon, cons = step(
-            qpos, qvel, warm, ctrl, world, pair, opt[0], wp.vec2(opt[1], opt[2]), opt[3], opt[4], opt[5],
+            qpos, qvel, warm, ctrl, robot, world, pair, opt[0], wp.vec2(opt[1], opt[2]), opt[3], opt[4], opt[5],
             iterations, ls_iterations, J, R, tid, lane)
         for i in range(wp.static(NV)):
             for k in range(wp.static(NV)):

@@ -44,6 +44,11 @@ WORLD_KINDS = (PLANE, SPHERE, BOX)
 PARAMS = 11
 MARGIN = 9  # the margin's column
 WORLD_COLUMNS = 11  # a world geom's row (Planar.world)
+# A robot geom's row (Planar.robot): kind, body, x, y, z in the body's frame, cos and sin of its turn
+# about y, size (3), bounding radius, the body's invweight, and the dofs that move it (bit d for dof
+# d: a float32 holds MAX_DOFS bits exactly).
+ROBOT_COLUMNS = 13
+MAX_DOFS = 24
 BEYOND = 1e30  # a plane's x range: every x (a float32 number)
 _TOL = 1e-6
 
@@ -106,6 +111,16 @@ class Planar:
     @property
     def nu(self) -> int:
         return len(self.actuator_dof)
+
+    @property
+    def robot(self) -> np.ndarray:
+        """(ng, ROBOT_COLUMNS) the robot geoms, as the kernel reads them at run time."""
+        rows = np.zeros((self.ng, ROBOT_COLUMNS))
+        for g, b in enumerate(self.geom_body):
+            rows[g] = [self.geom_kind[g], b, *self.geom_pos[g], np.cos(self.geom_angle[g]),
+                       np.sin(self.geom_angle[g]), *self.geom_size[g], self.geom_rbound[g],
+                       self.body_invweight[b], sum(1 << d for d in self.chain[b])]
+        return rows
 
     @property
     def structure(self) -> tuple:
@@ -186,6 +201,8 @@ def read(model: mujoco.MjModel, chassis: str | None = None) -> Planar:
     problem = structure_problem(m)
     if problem is not None:
         raise NotPlanar(problem)
+    if m.nv > MAX_DOFS:
+        raise NotPlanar(f"the model has {m.nv} dofs: the fused kernel takes {MAX_DOFS} at most")
     nb = m.nbody - 1
     parent, pos, angle, joints, chain = [], np.zeros((nb, 2)), np.zeros(nb), [], []
     for b in range(1, m.nbody):
