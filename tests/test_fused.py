@@ -237,7 +237,17 @@ def _spec_model(xml_edit):
     return spec.compile()
 
 
+def _tail(spec, links: int = 19):
+    """A tail of `links` hinged links on the chassis: 26 dofs with the tumblebot's 7."""
+    body = spec.body("chassis")
+    for i in range(links):
+        body = body.add_body(name=f"tail{i}", pos=[-0.05, 0, 0])
+        body.add_joint(name=f"tail{i}", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 1, 0])
+        body.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.01, 0, 0], contype=0, conaffinity=0)
+
+
 @pytest.mark.parametrize("edit, words", [
+    (_tail, "26 dofs: the fused kernel takes 24 at most"),
     (lambda s: setattr(s.option, "cone", mujoco.mjtCone.mjCONE_ELLIPTIC), "pyramidal friction cone only"),
     (lambda s: setattr(s.option, "integrator", mujoco.mjtIntegrator.mjINT_RK4), "Euler only"),
     (lambda s: setattr(s.option, "viscosity", 0.5), "fluid forces"),
