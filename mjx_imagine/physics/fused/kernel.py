@@ -561,12 +561,14 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
             for i in range(wp.static(NV)):
                 if wp.static(in_chain[b][i]):
                     bias[i] = bias[i] + wp.static(mass[b]) * (jx[i] * ac[0] + jz[i] * ac[1])
-                    for k in range(wp.static(NV)):
+                    for k in range(wp.static(i + 1)):  # the lower triangle, mirrored below
                         if wp.static(in_chain[b][k]):
                             M[i, k] = M[i, k] + wp.static(mass[b]) * (jx[i] * jx[k] + jz[i] * jz[k]) \
                                 + wp.static(inertia[b]) * jr[i] * jr[k]
-        for j in range(wp.static(NV)):
-            M[j, j] = M[j, j] + wp.static(armature[j])
+        for i in range(wp.static(NV)):
+            M[i, i] = M[i, i] + wp.static(armature[i])
+            for k in range(wp.static(i)):
+                M[k, i] = M[i, k]
         # ---- contacts and their pyramidal rows
         # The world geoms near the robot this step: those whose x range (model.Planar.world) meets
         # the robot geoms' bounding spheres. A course's obstacles lie along x and a robot spans a
@@ -769,7 +771,6 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
         qfrc_c, cost, gauss = constraint(J, Rw, tid, lane, ncon, ma, qfrc_smooth, qacc, qacc_smooth)
         prev_cost = float(1e30)
         grad = ma - qfrc_smooth - qfrc_c
-        search = -newton_dir(M, J, Rw, tid, lane, ncon, grad)
         it = int(0)
         while it < iterations:
             if iterations > 1:
@@ -777,6 +778,9 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
                 gnorm = wp.length(grad) / trace
                 if improvement < tolerance or gnorm < tolerance:
                     break
+            # The direction here, once in the code (MJX finds it at the end of an iteration, for the
+            # next: the same direction, and none for an iteration that ends the solve).
+            search = -newton_dir(M, J, Rw, tid, lane, ncon, grad)
             # line search (MJX's _linesearch)
             smag = wp.length(search) * trace
             gtol = tolerance * ls_tolerance * smag
@@ -905,8 +909,6 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
             prev_cost = cost
             qfrc_c, cost, gauss = constraint(J, Rw, tid, lane, ncon, ma, qfrc_smooth, qacc, qacc_smooth)
             grad = ma - qfrc_smooth - qfrc_c
-            if it + 1 < iterations:  # the last direction would go unused: MJX's result without it
-                search = -newton_dir(M, J, Rw, tid, lane, ncon, grad)
             it += 1
         # ---- Euler, damping implicit: (M + h B) qacc' = qfrc_smooth + qfrc_constraint
         Mh = M
