@@ -304,7 +304,8 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
 
     @wp.func
     def cholesky_solve(a: mat, b: vec):
-        """x with a x = b, a symmetric positive definite (a Cholesky factor, written out)."""
+        """x with a x = b, a symmetric positive definite (a Cholesky factor, written out; it reads a's
+        lower triangle only)."""
         L = mat()
         for j in range(wp.static(NV)):
             s = a[j, j]
@@ -390,7 +391,8 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
     @wp.func
     def newton_dir(M: mat, J: wp.array3d(dtype=wp.float32), R: wp.array3d(dtype=wp.float32), tid: int,
                    lane: int, ncon: int, grad: vec):
-        """H^-1 grad with H = M + J' diag(D active) J (MJX's _update_gradient for Newton)."""
+        """H^-1 grad with H = M + J' diag(D active) J (MJX's _update_gradient for Newton); of H's rows
+        only the lower triangle, all that cholesky_solve reads."""
         H = mat()
         if lane == 0:
             H = M
@@ -401,7 +403,7 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
                     d = R[DIAG, r, tid]
                     for i in range(wp.static(NV)):
                         w = d * J[r, i, tid]
-                        for k in range(wp.static(NV)):
+                        for k in range(wp.static(i + 1)):
                             H[i, k] = H[i, k] + w * J[r, k, tid]
         return cholesky_solve(summ(H), grad)
 
