@@ -597,7 +597,7 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
         ncon = int(0)
         deepest = float(0.0)
         # The robot geoms in a loop at run time, their rows read from `robot` (model.Planar.robot):
-        # unrolled, each geom's copy of the pair tests below made the CUDA compile 1.8x as long.
+        # unrolled, each geom's copy of the pair tests below made the CUDA compile 1.4x as long.
         for g in range(ng):
             gkind = int(robot[g, 0])
             b = int(robot[g, 1])
