@@ -133,15 +133,22 @@ def touching(course, physics, qpos, qvel):
                    for j in range(dist.shape[1]) if dist[i, j] < TOUCHING) for i in range(len(dist))]
 
 
-def test_pair_caps_keep_every_touching_contact(course, states):
-    uncapped = dataclasses.replace(PLAIN, max_geom_pairs=-1)
-    capped = dataclasses.replace(PLAIN, pair_caps=CAPS)
-    reference = touching(course, uncapped, *states)
-    assert sum(map(len, reference)) > len(reference)  # the robots do touch the boxes, often
-    assert touching(course, capped, *states) == reference
+@pytest.fixture(scope="module")
+def reference(course, states):
+    """Every touching contact of the states, no cap."""
+    found = touching(course, dataclasses.replace(PLAIN, max_geom_pairs=-1), *states)
+    assert sum(map(len, found)) > len(found)  # the robots do touch the boxes, often
+    return found
+
+
+def test_pair_caps_keep_every_touching_contact(course, states, reference):
+    assert touching(course, dataclasses.replace(PLAIN, pair_caps=CAPS), *states) == reference
+
+
+@pytest.mark.slow  # a third program of the contacts (30 s on 2 cores), for why the caps exist
+def test_mjx_own_cull_at_the_same_cap_loses_contacts(course, states, reference):
     # MJX's own cull at the same cap, ranked by bounding spheres, loses contacts on the same states.
-    spheres = dataclasses.replace(PLAIN, max_geom_pairs=4)
-    assert touching(course, spheres, *states) != reference
+    assert touching(course, dataclasses.replace(PLAIN, max_geom_pairs=4), *states) != reference
 
 
 def test_pair_caps_are_checked_and_recorded():
