@@ -145,7 +145,13 @@ def test_the_gpu_lanes_compile_for_a_cuda_card(tmp_path):
     CPU machine too."""
     import warp as wp
 
-    planar = fmodel.read(world.imagination_model(terrain.resolve("flat"), IMAGINED))
+    # The tumblebot without its rear leg: five dofs, every collective, half the compile.
+    spec = world.build_spec(terrain.resolve("flat"), IMAGINED)
+    spec.delete(spec.body("rear_L1"))
+    for a in [a for a in spec.actuators if a.name.startswith("rear")]:
+        spec.delete(a)
+    planar = fmodel.read(spec.compile())
+    assert planar.nv == 5
     kernels = fkernel.build(planar, lanes=8, cuda=True, fast_math=True)
     wp.compile_aot_module(kernels.rollout.module, arch=90, module_dir=str(tmp_path))
     built = [f for f in tmp_path.rglob("*") if f.is_file() and f.suffix in (".cubin", ".ptx")]
