@@ -20,6 +20,19 @@ FAST_FLAGS = "--xla_cpu_use_fusion_emitters=false --xla_backend_optimization_lev
 if os.environ.get("MJX_IMAGINE_TEST_COMPILE", "fast") != "default":
     os.environ["XLA_FLAGS"] = f"{FAST_FLAGS} {os.environ.get('XLA_FLAGS', '')}".strip()
 
+# Warp's CPU kernels (the fused backend on Warp's CPU device, the warp backend's) compile at clang's
+# first optimisation level rather than its second: the fused kernel compiles in 14 s instead of 19
+# and runs a fifth slower, with the same results bit for bit (three courses, 256 candidates, on the
+# 2-core CPU, 2026-12-22). This process only: the commands the tests start compile as the library
+# ships. (A CUDA compile, which the same setting would slow, names its own level: test_fused.py.)
+if os.environ.get("MJX_IMAGINE_TEST_COMPILE", "fast") != "default":
+    try:
+        import warp
+    except ImportError:
+        pass
+    else:
+        warp.config.optimization_level = 1
+
 # One persistent compilation cache for the session, shared with the commands the tests start: they
 # compile programs that this process (or an earlier command) has compiled. A cache the user set is
 # used as it is; ours starts empty and goes at exit, so that every run of the suite starts cold.

@@ -153,6 +153,7 @@ def test_the_gpu_lanes_compile_for_a_cuda_card(tmp_path):
     planar = fmodel.read(spec.compile())
     assert planar.nv == 5
     kernels = fkernel.build(planar, lanes=8, cuda=True, fast_math=True)
+    kernels.rollout.module.options["optimization_level"] = 3  # NVRTC's default (conftest sets Warp's CPU one)
     wp.compile_aot_module(kernels.rollout.module, arch=90, module_dir=str(tmp_path))
     built = [f for f in tmp_path.rglob("*") if f.is_file() and f.suffix in (".cubin", ".ptx")]
     assert built and all(f.stat().st_size > 0 for f in built)

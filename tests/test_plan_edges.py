@@ -289,7 +289,8 @@ def test_the_start_up_imports_mujoco_without_its_opengl():
     r = subprocess.run([sys.executable, "-X", "importtime", "-m", "mjx_imagine.plan", "--terrain", "nosuch"],
                        capture_output=True, text=True, timeout=120, cwd=ROOT,
                        env={k: v for k, v in os.environ.items() if k != "MUJOCO_GL"})
-    imported = {line.rsplit("|", 1)[-1].strip() for line in r.stderr.splitlines() if line.startswith("import time:")}
+    imported = {line.rsplit("|", 1)[-1].strip() for line in r.stderr.splitlines()
+                if line.startswith("import time:")}
     assert r.returncode == 2 and "mujoco" in imported and "glfw" not in imported, r.stderr[-2000:]
 
 

@@ -14,8 +14,9 @@ buffers do.
 
 `build(planar)` generates the kernel from a model's structure (model.Planar.structure): its bodies,
 joints and actuators are unrolled at code generation (wp.static), while the robot's geoms, the
-world's, the contact parameters, gravity and the solver's effort are arrays read at run time. Warp compiles it
-once per structure (and caches the binary on disk): any course, gravity or friction runs on it.
+world's, the contact parameters, gravity and the solver's effort are arrays read at run time. Warp
+compiles it once per structure (and caches the binary on disk): any course, gravity or friction runs
+on it.
 """
 
 
@@ -147,8 +148,8 @@ def build(planar: Planar, contacts: int = CONTACTS, fast_math: bool = False, max
     launch it with launch() below. near: the world geoms a step's pair tests visit by their list.
 
     Launch over p threads with: qpos0, qvel0, warm0 (nv,) the start; rates (p, nu); robot (ng,
-    ROBOT_COLUMNS); world (nw, WORLD_COLUMNS); pair (ng, nw, PARAMS); opt (OPTIONS,); the steps per frame, frames, solver iterations and line
-    search iterations, and record (1: write every frame's qpos); outputs qpos, qvel, qacc_warmstart
+    ROBOT_COLUMNS); world (nw, WORLD_COLUMNS); pair (ng, nw, PARAMS); opt (OPTIONS,); the steps per
+    frame, frames, solver iterations and line search iterations, and record (1: write every frame's qpos); outputs qpos, qvel, qacc_warmstart
     (p, nv), code (p,) and frames (p, frames, nv) (one row when not recording), then the scratch of
     the constraint rows, J and R, of scratch_shapes(p, nv, contacts)."""
     if lanes not in (1, 2, 4, 8, 16, 32):
@@ -463,9 +464,10 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
 
     @wp.func
     def step(qpos: vec, qvel: vec, warm: vec, ctrl: uvec, robot: wp.array2d(dtype=wp.float32),
-             world: wp.array2d(dtype=wp.float32), pair: wp.array3d(dtype=wp.float32), dt: float, grav: wp.vec2, impratio: float, tolerance: float,
-             ls_tolerance: float, iterations: int, ls_iterations: int, J: wp.array3d(dtype=wp.float32),
-             Rw: wp.array3d(dtype=wp.float32), tid: int, lane: int):
+             world: wp.array2d(dtype=wp.float32), pair: wp.array3d(dtype=wp.float32), dt: float,
+             grav: wp.vec2, impratio: float, tolerance: float, ls_tolerance: float, iterations: int,
+             ls_iterations: int, J: wp.array3d(dtype=wp.float32), Rw: wp.array3d(dtype=wp.float32),
+             tid: int, lane: int):
         """One mj_step: (qpos, qvel, warm start, actuator forces, deepest contact, contact overflow,
         qacc past MuJoCo's limit, then the stages: M, bias, qfrc_smooth, qfrc_constraint, qacc, the
         contact count and the contacts (dist, x, y, z, normal x, y, z, 0 per row))."""
