@@ -96,8 +96,7 @@ def test_mass_matrix_and_bias_forces_are_c_mujocos(stages):
         assert _rel(out["smooth"][i], d.qfrc_smooth) < SMOOTH_RTOL
 
 
-def test_contacts_are_c_mujocos(stages):
-    model, states, out = stages
+def _contacts_are_c_mujocos(model, states, out):
     touching = 0
     for i, s in enumerate(states):
         d = _c(model, s)
@@ -108,6 +107,27 @@ def test_contacts_are_c_mujocos(stages):
             np.testing.assert_allclose(got, want, atol=CONTACT_ATOL)
         touching += len(want) > 0
     assert touching > len(states) // 2  # the poses do touch the obstacles and the floor
+
+
+def test_contacts_are_c_mujocos(stages):
+    _contacts_are_c_mujocos(*stages)
+
+
+def test_robot_geoms_are_read_at_run_time(rectangles, stages):
+    """A robot with fatter shins (their bodies' inertia kept) shares the kernel, its geoms being
+    rows it reads rather than code, and finds C MuJoCo's contacts with them."""
+    spec = world.build_spec(rectangles, IMAGINED)
+    before = spec.compile()
+    for name in ("front_L2", "rear_L2"):
+        body, i = spec.body(name), before.body(name).id
+        body.explicitinertial = True
+        body.mass, body.ipos, body.iquat = before.body_mass[i], before.body_ipos[i], before.body_iquat[i]
+        body.inertia = before.body_inertia[i]
+        spec.geom(name).size = spec.geom(name).size * [2, 1, 1]
+    model = spec.compile()
+    planar, states = fmodel.read(model), _poses(model, rectangles, 16, seed=1)
+    assert fkernel.build(planar) is fkernel.build(fmodel.read(stages[0]))
+    _contacts_are_c_mujocos(model, states, _probe(planar, fkernel.build(planar), states))
 
 
 def test_constraint_forces_and_one_step_are_c_mujocos(stages):

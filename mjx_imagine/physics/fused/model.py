@@ -124,9 +124,10 @@ class Planar:
 
     @property
     def structure(self) -> tuple:
-        """What the compiled kernel depends on (two models alike here share one kernel)."""
+        """What the compiled kernel depends on (two models alike here share one kernel); not the
+        robot geoms, which it reads at run time (Planar.robot)."""
         joints = tuple(tuple((k, d, s) for k, d, _, s, _ in js) for js in self.joints)
-        return (self.nv, self.parent, joints, self.geom_body, self.geom_kind, self.actuator_dof)
+        return (self.nv, self.parent, joints, self.actuator_dof)
 
 
 def _about_y(quat, what: str) -> float:
