@@ -463,6 +463,51 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
         return k, b, imp
 
     @wp.func
+    def row(m: wp.mat44, i: int):
+        """Row i of m, chosen among its rows in registers (a matrix indexed at run time lives in
+        local memory)."""
+        r = wp.vec4(m[0, 0], m[0, 1], m[0, 2], m[0, 3])
+        for k in range(1, 4):
+            if i == k:
+                r = wp.vec4(m[k, 0], m[k, 1], m[k, 2], m[k, 3])
+        return r
+
+    @wp.func
+    def collide(gkind: int, kind: int, c3: wp.vec3, axis: wp.vec3, gcs: float, gsn: float, s3: wp.vec3,
+                wc: wp.vec3, wcos: float, wsin: float, ws: wp.vec3, pn: wp.vec3):
+        """The contacts of a robot geom of kind gkind at c3 (its axis, turn and size) and a world geom of
+        kind `kind` at wc: geometry.py's (A, B, slots), and whether the robot's geom is MuJoCo's geom 1
+        of the pair. Each branch returns: assigned to the same names instead, Warp's code selected
+        among every branch's matrices after the branches, all of them live at once (registers
+        spilled to local memory, and the pair tests were half a step's time on an H200)."""
+        if gkind == wp.static(SPHERE):
+            if kind == wp.static(PLANE):
+                A, B, ns = geo.plane_sphere(wc, pn, c3, s3[0])
+                return A, B, ns, False
+            if kind == wp.static(SPHERE):
+                A, B, ns = geo.sphere_sphere4(wc, ws[0], c3, s3[0])
+                return A, B, ns, False
+            A, B, ns = geo.sphere_box(c3, s3[0], wc, wcos, wsin, ws)
+            return A, B, ns, True
+        if gkind == wp.static(CAPSULE):
+            if kind == wp.static(PLANE):
+                A, B, ns = geo.plane_capsule(wc, pn, c3, axis, s3[0], s3[1])
+                return A, B, ns, False
+            if kind == wp.static(SPHERE):
+                A, B, ns = geo.sphere_capsule(wc, ws[0], c3, axis, s3[0], s3[1])
+                return A, B, ns, False
+            A, B, ns = geo.capsule_box(c3, gcs, gsn, s3[0], s3[1], wc, wcos, wsin, ws)
+            return A, B, ns, True
+        if kind == wp.static(PLANE):
+            A, B, ns = geo.plane_box(wc, pn, c3, gcs, gsn, s3)
+            return A, B, ns, False
+        if kind == wp.static(SPHERE):
+            A, B, ns = geo.sphere_box(wc, ws[0], c3, gcs, gsn, s3)
+            return A, B, ns, False
+        A, B, ns = geo.box_box(wc, wcos, wsin, ws, c3, gcs, gsn, s3)
+        return A, B, ns, False
+
+    @wp.func
     def step(qpos: vec, qvel: vec, warm: vec, ctrl: uvec, robot: wp.array2d(dtype=wp.float32),
              world: wp.array2d(dtype=wp.float32), pair: wp.array3d(dtype=wp.float32), dt: float,
              grav: wp.vec2, impratio: float, tolerance: float, ls_tolerance: float, iterations: int,
@@ -649,52 +694,32 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
                                 or wp.abs(c3[1] - wc[1]) > ws[1] + reach):
                             near = bool(False)
                     if near:
-                        if gkind == wp.static(SPHERE):
-                            if kind == wp.static(PLANE):
-                                A, B, ns = geo.plane_sphere(wc, pn, c3, s3[0])
-                            elif kind == wp.static(SPHERE):
-                                A, B, ns = geo.sphere_sphere4(wc, ws[0], c3, s3[0])
-                            else:
-                                A, B, ns = geo.sphere_box(c3, s3[0], wc, wcos, wsin, ws)
-                                robot_first = bool(True)
-                        elif gkind == wp.static(CAPSULE):
-                            if kind == wp.static(PLANE):
-                                A, B, ns = geo.plane_capsule(wc, pn, c3, axis, s3[0], s3[1])
-                            elif kind == wp.static(SPHERE):
-                                A, B, ns = geo.sphere_capsule(wc, ws[0], c3, axis, s3[0], s3[1])
-                            else:
-                                A, B, ns = geo.capsule_box(c3, gcs, gsn, s3[0], s3[1], wc, wcos, wsin, ws)
-                                robot_first = bool(True)
-                        else:
-                            if kind == wp.static(PLANE):
-                                A, B, ns = geo.plane_box(wc, pn, c3, gcs, gsn, s3)
-                            elif kind == wp.static(SPHERE):
-                                A, B, ns = geo.sphere_box(wc, ws[0], c3, gcs, gsn, s3)
-                            else:
-                                A, B, ns = geo.box_box(wc, wcos, wsin, ws, c3, gcs, gsn, s3)
+                        A, B, ns, robot_first = collide(gkind, kind, c3, axis, gcs, gsn, s3, wc, wcos, wsin, ws, pn)
                 sgn = float(1.0)
                 if robot_first:
                     sgn = -1.0
                 count = int(0)
-                for slot in range(ns):
-                    if A[slot, 0] <= margin:
+                for slot in range(4):  # (unrolled: A's entries in registers)
+                    if slot < ns and A[slot, 0] <= margin:
                         count += 1
                         deepest = wp.min(deepest, A[slot, 0])
                 dealt = deal(count, lane)
                 k = ncon + dealt[0]  # this lane's first contact slot: the contacts in pair order
                 for slot in range(ns):
-                    dist = A[slot, 0]
+                    a = row(A, slot)
+                    dist = a[0]
                     if dist > margin or k >= wp.static(contacts):
                         continue
-                    n = wp.vec3(B[slot, 0], B[slot, 1], B[slot, 2])
+                    nb = row(B, slot)
+                    n = wp.vec3(nb[0], nb[1], nb[2])
                     # The contact frame as MJX's math.make_frame builds it.
                     t1 = wp.vec3(0.0, 1.0, 0.0)
                     if not (n[1] > -0.5 and n[1] < 0.5):
                         t1 = wp.vec3(0.0, 0.0, 1.0)
                     t1 = wp.normalize(t1 - n * wp.dot(n, t1))
                     t2 = wp.cross(n, t1)
-                    px = A[slot, 1]
-                    pz = A[slot, 3]
+                    px = a[1]
+                    pz = a[3]
                     jx = vec()
                     jz = vec()
                     for j in range(wp.static(NV)):
@@ -730,9 +755,9 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
                         Rw[DIAG, ri, tid] = 1.0 / Rreg
                         Rw[AREF, ri, tid] = -bb * jvel - kk * imp * pos
                     cons[k, 0] = dist
-                    cons[k, 1] = A[slot, 1]
-                    cons[k, 2] = A[slot, 2]
-                    cons[k, 3] = A[slot, 3]
+                    cons[k, 1] = a[1]
+                    cons[k, 2] = a[2]
+                    cons[k, 3] = a[3]
                     cons[k, 4] = n[0]
                     cons[k, 5] = n[1]
                     cons[k, 6] = n[2]
@@ -762,17 +787,25 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
         for j in range(wp.static(NV)):
             trace += M[j, j]
         trace = wp.max(trace, MINVAL)
+        # The warm start where its cost is the lower (MJX's rule). The smooth acceleration's rows
+        # first, then the warm start's, which the rows keep where it wins (most steps): its cost
+        # and forces are then those of the solve's start, not found a second time.
         qacc = qacc_smooth
+        jmul(J, Rw, tid, lane, ncon, qacc_smooth, JAREF, 1.0)
+        ma = mul(M, qacc_smooth)
+        qfrc_c, cost, gauss = constraint(J, Rw, tid, lane, ncon, ma, qfrc_smooth, qacc_smooth, qacc_smooth)
         if ncon > 0:
             jmul(J, Rw, tid, lane, ncon, warm, JAREF, 1.0)
-            qw, cw, gw = constraint(J, Rw, tid, lane, ncon, mul(M, warm), qfrc_smooth, warm, qacc_smooth)
-            jmul(J, Rw, tid, lane, ncon, qacc_smooth, JAREF, 1.0)
-            qs, cs, gs = constraint(J, Rw, tid, lane, ncon, mul(M, qacc_smooth), qfrc_smooth, qacc_smooth, qacc_smooth)
-            if cw < cs:
+            mw = mul(M, warm)
+            qw, cw, gw = constraint(J, Rw, tid, lane, ncon, mw, qfrc_smooth, warm, qacc_smooth)
+            if cw < cost:
                 qacc = warm
-        jmul(J, Rw, tid, lane, ncon, qacc, JAREF, 1.0)
-        ma = mul(M, qacc)
-        qfrc_c, cost, gauss = constraint(J, Rw, tid, lane, ncon, ma, qfrc_smooth, qacc, qacc_smooth)
+                ma = mw
+                qfrc_c = qw
+                cost = cw
+                gauss = gw
+            else:
+                jmul(J, Rw, tid, lane, ncon, qacc_smooth, JAREF, 1.0)
         prev_cost = float(1e30)
         grad = ma - qfrc_smooth - qfrc_c
         it = int(0)
