@@ -659,42 +659,43 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
             s3 = wp.vec3(robot[g, 7], robot[g, 8], robot[g, 9])
             axis = wp.vec3(gsn, 0.0, gcs)  # the geom's local z in the world
             for base in range(0, nvisit, wp.static(LANES)):
-                vi = base + lane  # this lane's world geom in this round
-                wi = vi
+                vi = base + lane  # this lane's world geom in this round (none past the list)
+                wi = wp.min(vi, nw - 1)
                 if nnear <= wp.static(NEAR) and vi < nvisit:
                     wi = nearby[vi]
+                # The pair's data read on every lane, whether or not it has a geom this round: the
+                # pair tests below at the loop's own level, not in a branch whose results (the
+                # contact matrices) are merged with the ones before.
+                bound = pair[g, wi, 10]
+                kind = int(world[wi, 0])
+                wc = wp.vec3(world[wi, 1], world[wi, 2], world[wi, 3])
+                wcos = world[wi, 4]
+                wsin = world[wi, 5]
+                ws = wp.vec3(world[wi, 6], world[wi, 7], world[wi, 8])
+                pn = wp.vec3(wsin, 0.0, wcos)  # a plane's normal, its local z
+                margin = pair[g, wi, 9]
+                near = vi < nvisit and bound >= 0.0
+                if kind == wp.static(PLANE):
+                    if wp.dot(c3 - wc, pn) > bound:
+                        near = bool(False)
+                elif wp.length(c3 - wc) > bound:
+                    near = bool(False)
+                if near and kind == wp.static(BOX):
+                    # The bounding spheres of a long, flat obstacle pass most robot geoms near it;
+                    # the box's own frame, widened by the robot geom's bounding radius and the
+                    # margin, passes only a pair that can touch (the same contacts, fewer narrow
+                    # phases: C MuJoCo's midphase does the same with bounding boxes).
+                    lo = geo.unrot(wcos, wsin, wp.vec2(c3[0] - wc[0], c3[2] - wc[2]))
+                    reach = grbound + margin
+                    if (wp.abs(lo[0]) > ws[0] + reach or wp.abs(lo[1]) > ws[2] + reach
+                            or wp.abs(c3[1] - wc[1]) > ws[1] + reach):
+                        near = bool(False)
                 A = wp.mat44()
                 B = wp.mat44()
                 ns = int(0)
                 robot_first = bool(False)  # the robot's geom is MuJoCo's geom 1 of the pair
-                margin = float(0.0)
-                if vi < nvisit:
-                    bound = pair[g, wi, 10]
-                    kind = int(world[wi, 0])
-                    wc = wp.vec3(world[wi, 1], world[wi, 2], world[wi, 3])
-                    wcos = world[wi, 4]
-                    wsin = world[wi, 5]
-                    ws = wp.vec3(world[wi, 6], world[wi, 7], world[wi, 8])
-                    pn = wp.vec3(wsin, 0.0, wcos)  # a plane's normal, its local z
-                    margin = pair[g, wi, 9]
-                    near = bound >= 0.0
-                    if kind == wp.static(PLANE):
-                        if wp.dot(c3 - wc, pn) > bound:
-                            near = bool(False)
-                    elif wp.length(c3 - wc) > bound:
-                        near = bool(False)
-                    if near and kind == wp.static(BOX):
-                        # The bounding spheres of a long, flat obstacle pass most robot geoms near it;
-                        # the box's own frame, widened by the robot geom's bounding radius and the
-                        # margin, passes only a pair that can touch (the same contacts, fewer narrow
-                        # phases: C MuJoCo's midphase does the same with bounding boxes).
-                        lo = geo.unrot(wcos, wsin, wp.vec2(c3[0] - wc[0], c3[2] - wc[2]))
-                        reach = grbound + margin
-                        if (wp.abs(lo[0]) > ws[0] + reach or wp.abs(lo[1]) > ws[2] + reach
-                                or wp.abs(c3[1] - wc[1]) > ws[1] + reach):
-                            near = bool(False)
-                    if near:
-                        A, B, ns, robot_first = collide(gkind, kind, c3, axis, gcs, gsn, s3, wc, wcos, wsin, ws, pn)
+                if near:
+                    A, B, ns, robot_first = collide(gkind, kind, c3, axis, gcs, gsn, s3, wc, wcos, wsin, ws, pn)
                 sgn = float(1.0)
                 if robot_first:
                     sgn = -1.0
