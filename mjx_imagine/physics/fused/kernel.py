@@ -366,28 +366,66 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
     def in_bracket(x: float, y: float):
         return (x < y and y < 0.0) or (x > y and y > 0.0)
 
+    # MJX's _update_constraint for the pyramidal cone, in the pass over the rows that sets their
+    # JAREF (constraint_at: J v - aref; constraint_on: moved alpha along the search): a row's J is
+    # read once a pass, not once to set JAREF and again for the force (on a card each read of the
+    # scratch rows is a round trip to L2, where the thread's own stores went). Both give
+    # (qfrc_constraint, cost, gauss); a row is active where its JAREF < 0 (newton_dir reads it so).
     @wp.func
-    def constraint(J: wp.array3d(dtype=wp.float32), R: wp.array3d(dtype=wp.float32), tid: int, lane: int,
-                   ncon: int, ma: vec, qfrc_smooth: vec, qacc: vec, qacc_smooth: vec):
-        """MJX's _update_constraint, pyramidal, from R's JAREF: (qfrc_constraint, cost, gauss). A row
-        is active where its JAREF < 0 (newton_dir reads it so)."""
-        qc = vec1()  # qfrc_constraint, then the rows' cost
-        for c in range(lane, ncon, wp.static(LANES)):
-            for e in range(4):
-                r = 4 * c + e
-                jaref = R[JAREF, r, tid]
-                if jaref < 0.0:
-                    d = R[DIAG, r, tid]
-                    f = -d * jaref
-                    qc[NV] += 0.5 * d * jaref * jaref
-                    for j in range(wp.static(NV)):
-                        qc[j] += J[r, j, tid] * f
+    def row_force(qc: vec1, jr: vec, d: float, jaref: float):
+        """qc (the constraint force, then the rows' cost) with an active row's share added."""
+        out = qc
+        f = -d * jaref
+        out[NV] += 0.5 * d * jaref * jaref
+        for j in range(wp.static(NV)):
+            out[j] += jr[j] * f
+        return out
+
+    @wp.func
+    def gathered(qc: vec1, ma: vec, qfrc_smooth: vec, qacc: vec, qacc_smooth: vec):
+        """(qfrc_constraint, cost, gauss) from the lanes' shares qc."""
         qc = sum1(qc)
         qfrc = vec()
         for j in range(wp.static(NV)):
             qfrc[j] = qc[j]
         gauss = 0.5 * wp.dot(ma - qfrc_smooth, qacc - qacc_smooth)
         return qfrc, qc[NV] + gauss, gauss
+
+    @wp.func
+    def constraint_at(J: wp.array3d(dtype=wp.float32), R: wp.array3d(dtype=wp.float32), tid: int, lane: int,
+                      ncon: int, ma: vec, qfrc_smooth: vec, qacc: vec, qacc_smooth: vec):
+        """The rows' JAREF = J qacc - aref, and the constraint at qacc."""
+        qc = vec1()
+        for c in range(lane, ncon, wp.static(LANES)):
+            for e in range(4):
+                r = 4 * c + e
+                jr = vec()
+                s = float(0.0)
+                for k in range(wp.static(NV)):
+                    jr[k] = J[r, k, tid]
+                    s += jr[k] * qacc[k]
+                jaref = s - R[AREF, r, tid]
+                R[JAREF, r, tid] = jaref
+                if jaref < 0.0:
+                    qc = row_force(qc, jr, R[DIAG, r, tid], jaref)
+        return gathered(qc, ma, qfrc_smooth, qacc, qacc_smooth)
+
+    @wp.func
+    def constraint_on(J: wp.array3d(dtype=wp.float32), R: wp.array3d(dtype=wp.float32), tid: int, lane: int,
+                      ncon: int, alpha: float, ma: vec, qfrc_smooth: vec, qacc: vec, qacc_smooth: vec):
+        """The rows' JAREF moved alpha along the search (+ alpha JV), and the constraint at qacc there."""
+        qc = vec1()
+        for c in range(lane, ncon, wp.static(LANES)):
+            for e in range(4):
+                r = 4 * c + e
+                jaref = R[JAREF, r, tid] + R[JV, r, tid] * alpha
+                R[JAREF, r, tid] = jaref
+                if jaref < 0.0:
+                    jr = vec()
+                    for k in range(wp.static(NV)):
+                        jr[k] = J[r, k, tid]
+                    qc = row_force(qc, jr, R[DIAG, r, tid], jaref)
+        return gathered(qc, ma, qfrc_smooth, qacc, qacc_smooth)
 
     @wp.func
     def newton_dir(M: mat, J: wp.array3d(dtype=wp.float32), R: wp.array3d(dtype=wp.float32), tid: int,
@@ -400,7 +438,7 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
         for c in range(lane, ncon, wp.static(LANES)):
             for e in range(4):
                 r = 4 * c + e
-                if R[JAREF, r, tid] < 0.0:  # active, as the constraint() before left the rows
+                if R[JAREF, r, tid] < 0.0:  # active, as constraint_at or _on left the rows
                     d = R[DIAG, r, tid]
                     for i in range(wp.static(NV)):
                         w = d * J[r, i, tid]
@@ -792,13 +830,11 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
         # first, then the warm start's, which the rows keep where it wins (most steps): its cost
         # and forces are then those of the solve's start, not found a second time.
         qacc = qacc_smooth
-        jmul(J, Rw, tid, lane, ncon, qacc_smooth, JAREF, 1.0)
         ma = mul(M, qacc_smooth)
-        qfrc_c, cost, gauss = constraint(J, Rw, tid, lane, ncon, ma, qfrc_smooth, qacc_smooth, qacc_smooth)
+        qfrc_c, cost, gauss = constraint_at(J, Rw, tid, lane, ncon, ma, qfrc_smooth, qacc_smooth, qacc_smooth)
         if ncon > 0:
-            jmul(J, Rw, tid, lane, ncon, warm, JAREF, 1.0)
             mw = mul(M, warm)
-            qw, cw, gw = constraint(J, Rw, tid, lane, ncon, mw, qfrc_smooth, warm, qacc_smooth)
+            qw, cw, gw = constraint_at(J, Rw, tid, lane, ncon, mw, qfrc_smooth, warm, qacc_smooth)
             if cw < cost:
                 qacc = warm
                 ma = mw
@@ -934,18 +970,14 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
                     hd1 = bd1
                     swap = bool(False)
                 lsit += 1
-            if lc < p0c or hc < p0c:
+            prev_cost = cost
+            if lc < p0c or hc < p0c:  # (else the same point, and its constraint as it was)
                 alpha = ha
                 if lc < hc:
                     alpha = la
                 qacc = qacc + search * alpha
                 ma = ma + mv * alpha
-                for c in range(lane, ncon, wp.static(LANES)):
-                    for e in range(4):
-                        r = 4 * c + e
-                        Rw[JAREF, r, tid] = Rw[JAREF, r, tid] + Rw[JV, r, tid] * alpha
-            prev_cost = cost
-            qfrc_c, cost, gauss = constraint(J, Rw, tid, lane, ncon, ma, qfrc_smooth, qacc, qacc_smooth)
+                qfrc_c, cost, gauss = constraint_on(J, Rw, tid, lane, ncon, alpha, ma, qfrc_smooth, qacc, qacc_smooth)
             grad = ma - qfrc_smooth - qfrc_c
             it += 1
         # ---- Euler, damping implicit: (M + h B) qacc' = qfrc_smooth + qfrc_constraint
