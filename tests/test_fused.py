@@ -56,11 +56,12 @@ def _probe(planar, kernels, states, iterations=50):
     names = ("m", "bias", "smooth", "constraint", "qacc", "qpos", "qvel")
     outs = [wp.zeros((n, nv, nv) if k == "m" else (n, nv), dtype=wp.float32, device="cpu") for k in names]
     outs += [wp.zeros(n, dtype=wp.int32, device="cpu"), wp.zeros((n, fkernel.CONTACTS, 8), dtype=wp.float32, device="cpu"),
-             *(wp.zeros(shape, dtype=wp.float32, device="cpu") for shape in fkernel.scratch_shapes(n, nv))]
+             *(wp.zeros(shape, dtype=wp.float32, device="cpu") for shape in fkernel.scratch_shapes(n, nv)),
+             wp.zeros((1, len(fkernel.CLOCKS)), dtype=wp.int64, device="cpu")]
     fkernel.launch(kernels.probe, kernels.lanes, n, wp.get_device("cpu"), inputs=[
         *(arr([s[i] for s in states]) for i in range(4)), arr(planar.robot), arr(planar.world), arr(planar.pair),
         arr(fkernel.options(planar)), iterations, iterations], outputs=outs)
-    return dict(zip(names + ("ncon", "contacts"), (o.numpy() for o in outs[:-2])))
+    return dict(zip(names + ("ncon", "contacts"), (o.numpy() for o in outs[:-3])))
 
 
 @pytest.fixture(scope="module")
@@ -159,24 +160,53 @@ def test_lanes_sharing_a_robot_take_one_lanes_step(stages):
             assert _rel(four[key][i], one[key][i]) < 1e-4, (i, key)
 
 
+def _front_leg_only():
+    """The tumblebot on flat without its rear leg: five dofs, every stage of the kernel, half the
+    compile."""
+    spec = world.build_spec(terrain.resolve("flat"), IMAGINED)
+    spec.delete(spec.body("rear_L1"))
+    for a in [a for a in spec.actuators if a.name.startswith("rear")]:
+        spec.delete(a)
+    return spec.compile()
+
+
 def test_the_gpu_lanes_compile_for_a_cuda_card(tmp_path):
     """The lanes' GPU path (their warp shuffles, native CUDA) runs only on a GPU: Warp's NVRTC, which
     its wheel carries, compiles it here for an H100 (sm_90), so that a broken collective fails on a
     CPU machine too."""
     import warp as wp
 
-    # The tumblebot without its rear leg: five dofs, every collective, half the compile.
-    spec = world.build_spec(terrain.resolve("flat"), IMAGINED)
-    spec.delete(spec.body("rear_L1"))
-    for a in [a for a in spec.actuators if a.name.startswith("rear")]:
-        spec.delete(a)
-    planar = fmodel.read(spec.compile())
+    planar = fmodel.read(_front_leg_only())
     assert planar.nv == 5
     kernels = fkernel.build(planar, lanes=8, cuda=True, fast_math=True)
     kernels.rollout.module.options["optimization_level"] = 3  # NVRTC's default (conftest sets Warp's CPU one)
     wp.compile_aot_module(kernels.rollout.module, arch=90, module_dir=str(tmp_path))
     built = [f for f in tmp_path.rglob("*") if f.is_file() and f.suffix in (".cubin", ".ptx")]
     assert built and all(f.stat().st_size > 0 for f in built)
+
+
+def test_the_clocks_build_changes_no_result_and_counts_a_seconds_work():
+    """Fused.profile runs the clocks build of the kernel (benchmarks/fused_profile.py): the same
+    second bit for bit, and its counts: each robot's 200 steps, the pair tests it visits (its geoms
+    against the floor, flat's one world geom), no more narrow phases than visits, the contacts and
+    the Newton iterations of its steps on the floor. Warp's CPU device has no cycle counter: the
+    stages' cycles are zero here (a card's are the benchmark's)."""
+    from mjx_imagine.imagination.fused import Fused
+
+    model = _front_leg_only()
+    fused = Fused(model)
+    t = terrain.resolve("flat")
+    state = world.capture(world.start(model, x=0.0, lift=world.drop_lift(t, 0.0)))
+    rates = np.random.default_rng(2).uniform(-6, 6, (6, model.nu))
+    qpos, *_ = fused.run(state, rates, steps_per_frame=4)
+    clocked, clocks = fused.profile(state, rates, steps_per_frame=4)
+    np.testing.assert_array_equal(clocked, qpos)
+    count = dict(zip(fkernel.CLOCKS, clocks.T))
+    assert (count["steps"] == 200).all()
+    assert (count["pair visits"] == 200 * len(fused.planar.robot)).all()
+    assert (count["narrow phase calls"] <= count["pair visits"]).all()
+    assert (count["contacts"] > 200).all() and (count["newton iterations"] > 100).all()
+    assert (count["step"] == 0).all()
 
 
 @pytest.mark.parametrize("kind", KINDS)

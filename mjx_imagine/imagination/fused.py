@@ -155,7 +155,21 @@ class Fused:
         joined = [np.concatenate([o[k] for o in outs]) for k in range(4)]
         return (*joined, np.concatenate([o[4] for o in outs]) if record else None)
 
-    def _launch(self, kernels, state, rates, record, steps_per_frame, iterations, ls_iterations):
+    def profile(self, state: world.State, rates: np.ndarray, steps_per_frame: int = 1):
+        """One launch of the clocks build of this launch's kernel: (qpos (p, nq), the plain build's
+        bit for bit; clocks (p, len(fkernel.CLOCKS)) int64, each robot's cycles a stage and counts
+        over its second (benchmarks/fused_profile.py; the cycles are zero on Warp's CPU device))."""
+        import warp as wp
+
+        rates = np.asarray(rates, np.float32)
+        p = len(rates)
+        lanes = self.lanes_for(p)
+        kernels = fkernel.build(self.planar, lanes=lanes, cuda=self.device.is_cuda, clocks=True, **self.kernel_options)
+        clocks = wp.zeros((p, len(fkernel.CLOCKS)), dtype=wp.int64, device=self.device)
+        qpos, *_ = self._launch(kernels, state, rates, False, steps_per_frame, None, None, clocks)
+        return qpos, clocks.numpy()
+
+    def _launch(self, kernels, state, rates, record, steps_per_frame, iterations, ls_iterations, clocks=None):
         import warp as wp
 
         p, nv = len(rates), self.planar.nv
@@ -172,11 +186,13 @@ class Fused:
             if d.is_cuda:
                 self._scratch = {(p, nv): scratch}
         start = [wp.array(np.asarray(v, np.float32), device=d) for v in (state.qpos, state.qvel, state.qacc_warmstart)]
+        if clocks is None:  # (a plain build leaves it untouched)
+            clocks = wp.empty((1, len(fkernel.CLOCKS)), dtype=wp.int64, device=d)
         fkernel.launch(kernels.rollout, kernels.lanes, p, d, block_dim=self.block_dim, inputs=[
             *start, wp.array(rates, device=d), self.robot, self.world, self.pair, self.opt,
             steps_per_frame, frames, iterations or self.planar.iterations,
             ls_iterations or self.planar.ls_iterations, int(record)],
-            outputs=[*out, code, frames_out, *scratch])
+            outputs=[*out, code, frames_out, *scratch, clocks])
         qpos, qvel, warm = (o.numpy().astype(np.float64) for o in out)
         return qpos, qvel, warm, code.numpy(), frames_out.numpy().astype(np.float64) if record else None
 
@@ -193,7 +209,7 @@ class Fused:
 
         lanes = self.lanes_for(p)
         if lanes not in self._jax:
-            self._jax[lanes] = wp.jax_kernel(self.kernels(p).rollout, num_outputs=7, block_dim=self.block_dim)
+            self._jax[lanes] = wp.jax_kernel(self.kernels(p).rollout, num_outputs=8, block_dim=self.block_dim)
         return self._jax[lanes]
 
     def population(self, args, rates, steps_per_frame: int):
@@ -207,7 +223,8 @@ class Fused:
             qpos0, qvel0, warm0, rates, robot, world_, pair, opt, steps_per_frame, 50, self.planar.iterations,
             self.planar.ls_iterations, 0, launch_dims=(p, lanes),
             output_dims={"qpos_out": (p, nv), "qvel_out": (p, nv), "warm_out": (p, nv), "code_out": p,
-                         "frames_out": (1, 1, nv), "J": j_shape, "R": r_shape})
+                         "frames_out": (1, 1, nv), "J": j_shape, "R": r_shape,
+                         "clocks": (1, len(fkernel.CLOCKS))})
         return qpos, code
 
     def arguments(self, state: world.State):

@@ -50,6 +50,15 @@ OK, NONFINITE, SPEED, PENETRATED, SATURATED = 0, 1, 2, 3, 4  # guards.REASONS
 DIAG, AREF, JAREF, JV = range(4)
 ROW_VECTORS = 4
 
+# What a clocks build (build(clocks=True); Fused.profile, benchmarks/fused_profile.py) sums for each
+# robot over its launch: the GPU clock cycles of each stage of a step (zero on Warp's CPU device),
+# then counts. The pair tests' cycles include the narrow phases' and the contact rows'.
+CLOCKS = ("kinematics", "near list", "pair tests", "narrow phases", "contact rows", "smooth and start",
+          "newton direction", "line search start", "line search", "constraint", "euler", "step",
+          "steps", "pair visits", "narrow phase calls", "contacts", "newton iterations",
+          "line search iterations")
+_C = {name: i for i, name in enumerate(CLOCKS)}
+
 # The run-time options (opt array): timestep, gravity x and z, impratio, tolerance, ls_tolerance.
 OPTIONS = 6
 TOLERANCE = 4  # its index in opt
@@ -109,6 +118,18 @@ LANE_DEAL = """
 """
 
 
+@wp.func_native("""
+#if defined(__CUDA_ARCH__)
+return (wp::int64)clock64();
+#else
+return 0;
+#endif
+""")
+def clock() -> wp.int64:
+    """The multiprocessor's cycle counter on a GPU (0 on Warp's CPU device)."""
+    ...
+
+
 @wp.func_native("WP_TILE_SYNC();")
 def block_sync():
     """A barrier of the block's threads (the fibers' barrier on Warp's CPU device)."""
@@ -139,22 +160,24 @@ def options(planar: Planar) -> np.ndarray:
 
 
 def build(planar: Planar, contacts: int = CONTACTS, fast_math: bool = False, max_registers: int | None = None,
-          lanes: int = 1, cuda: bool = False, near: int = NEAR):
+          lanes: int = 1, cuda: bool = False, near: int = NEAR, clocks: bool = False):
     """The rollout kernel of planar's structure (cached per structure, slot count and options).
     fast_math: CUDA's fast division, square root and trigonometry; max_registers: a cap on the
     registers a thread may hold (CUDA spills the rest), both for benchmarks/fused_tuning.py.
     lanes: threads a robot (a power of two up to 32; see LANES below), talking through a CUDA warp's
     shuffles where cuda, else through Warp's tiles (a robot a block, as Warp's CPU device runs it);
     launch it with launch() below. near: the world geoms a step's pair tests visit by their list.
+    clocks: sum CLOCKS into the last output (else it is left untouched; the same results either way).
 
     Launch over p threads with: qpos0, qvel0, warm0 (nv,) the start; rates (p, nu); robot (ng,
     ROBOT_COLUMNS); world (nw, WORLD_COLUMNS); pair (ng, nw, PARAMS); opt (OPTIONS,); the steps per
     frame, frames, solver iterations and line search iterations, and record (1: write every frame's qpos); outputs qpos, qvel, qacc_warmstart
     (p, nv), code (p,) and frames (p, frames, nv) (one row when not recording), then the scratch of
-    the constraint rows, J and R, of scratch_shapes(p, nv, contacts)."""
+    the constraint rows, J and R, of scratch_shapes(p, nv, contacts), then clocks (p, len(CLOCKS))
+    int64, zeros (one row when not a clocks build)."""
     if lanes not in (1, 2, 4, 8, 16, 32):
         raise ValueError(f"lanes = {lanes} must be a power of two from 1 to 32")
-    key = (planar.structure, contacts, fast_math, max_registers, lanes, cuda and lanes > 1, near,
+    key = (planar.structure, contacts, fast_math, max_registers, lanes, cuda and lanes > 1, near, clocks,
            tuple(planar.body_pos.ravel()), tuple(planar.body_angle),
            tuple(planar.body_mass), tuple(planar.body_com.ravel()), tuple(planar.body_inertia),
            tuple(planar.armature), tuple(planar.damping),
@@ -163,7 +186,8 @@ def build(planar: Planar, contacts: int = CONTACTS, fast_math: bool = False, max
            tuple(float(v) for js in planar.joints for _, _, a, _, _ in js for v in a))
     with _building:  # (Warp parses a kernel's source in Python: one generation at a time)
         if key not in _kernels:
-            _kernels[key] = _generate(planar, contacts, fast_math, max_registers, lanes, cuda and lanes > 1, near)
+            _kernels[key] = _generate(planar, contacts, fast_math, max_registers, lanes, cuda and lanes > 1, near,
+                                      clocks)
     return _kernels[key]
 
 
@@ -181,7 +205,7 @@ def launch(kernel, lanes: int, p: int, device, inputs: list, outputs: list, bloc
 
 
 def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int | None, lanes: int, cuda: bool,
-              NEAR: int):
+              NEAR: int, CLOCKED: bool):
     wp.config.max_unroll = max(wp.config.max_unroll, 64)  # the static loops below must all unroll
     NV, NB, NU = planar.nv, planar.nb, planar.nu
     vec = wp.types.vector(length=NV, dtype=wp.float32)
@@ -501,6 +525,12 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
         return k, b, imp
 
     @wp.func
+    def tick(clocks: wp.array2d(dtype=wp.int64), tid: int, lane: int, name: int, n: wp.int64):
+        """Adds n to the robot's CLOCKS entry `name` (from its first lane)."""
+        if lane == 0:
+            clocks[tid, name] = clocks[tid, name] + n
+
+    @wp.func
     def row(m: wp.mat44, i: int):
         """Row i of m, chosen among its rows in registers (a matrix indexed at run time lives in
         local memory)."""
@@ -550,11 +580,13 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
              world: wp.array2d(dtype=wp.float32), pair: wp.array3d(dtype=wp.float32), dt: float,
              grav: wp.vec2, impratio: float, tolerance: float, ls_tolerance: float, iterations: int,
              ls_iterations: int, J: wp.array3d(dtype=wp.float32), Rw: wp.array3d(dtype=wp.float32),
-             tid: int, lane: int):
+             tid: int, lane: int, clocks: wp.array2d(dtype=wp.int64)):
         """One mj_step: (qpos, qvel, warm start, actuator forces, deepest contact, contact overflow,
         qacc past MuJoCo's limit, then the stages: M, bias, qfrc_smooth, qfrc_constraint, qacc, the
         contact count and the contacts (dist, x, y, z, normal x, y, z, 0 per row))."""
         nw = world.shape[0]
+        if wp.static(CLOCKED):
+            c_step = clock()
         cons = cmat()
         # ---- kinematics: each body's origin, turn, angular rate, origin velocity and the
         # origin's acceleration at zero qacc; each dof's world axis (slide) or anchor (hinge)
@@ -656,6 +688,9 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
             M[i, i] = M[i, i] + wp.static(armature[i])
             for k in range(wp.static(i)):
                 M[k, i] = M[i, k]
+        if wp.static(CLOCKED):
+            c_near = clock()
+            tick(clocks, tid, lane, wp.static(_C["kinematics"]), c_near - c_step)
         # ---- contacts and their pyramidal rows
         # The world geoms near the robot this step: those whose x range (model.Planar.world) meets
         # the robot geoms' bounding spheres. A course's obstacles lie along x and a robot spans a
@@ -679,6 +714,13 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
         nvisit = nnear
         if nnear > wp.static(NEAR):
             nvisit = nw
+        if wp.static(CLOCKED):
+            c_pairs = clock()
+            tick(clocks, tid, lane, wp.static(_C["near list"]), c_pairs - c_near)
+            tick(clocks, tid, lane, wp.static(_C["pair visits"]), wp.int64(ng * nvisit))
+            c_narrow = wp.int64(0)
+            c_rows = wp.int64(0)
+            n_narrow = wp.int64(0)
         ncon = int(0)
         deepest = float(0.0)
         # The robot geoms in a loop at run time, their rows read from `robot` (model.Planar.robot):
@@ -732,8 +774,15 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
                 B = wp.mat44()
                 ns = int(0)
                 robot_first = bool(False)  # the robot's geom is MuJoCo's geom 1 of the pair
+                if wp.static(CLOCKED):
+                    c_in = clock()
                 if near:
                     A, B, ns, robot_first = collide(gkind, kind, c3, axis, gcs, gsn, s3, wc, wcos, wsin, ws, pn)
+                if wp.static(CLOCKED):
+                    c_out = clock()
+                    c_narrow += c_out - c_in
+                    if near:
+                        n_narrow += wp.int64(1)
                 sgn = float(1.0)
                 if robot_first:
                     sgn = -1.0
@@ -803,8 +852,17 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
                     cons[k, 7] = 1.0  # this lane's (the probe writes each contact from its lane)
                     k += 1
                 ncon += dealt[1]
+                if wp.static(CLOCKED):
+                    c_rows += clock() - c_out
         overflow = ncon > wp.static(contacts)  # a contact set fuller than the slots flags the robot
         ncon = wp.min(ncon, wp.static(contacts))
+        if wp.static(CLOCKED):
+            c_smooth = clock()
+            tick(clocks, tid, lane, wp.static(_C["pair tests"]), c_smooth - c_pairs)
+            tick(clocks, tid, lane, wp.static(_C["narrow phases"]), c_narrow)
+            tick(clocks, tid, lane, wp.static(_C["contact rows"]), c_rows)
+            wp.atomic_add(clocks, tid, wp.static(_C["narrow phase calls"]), n_narrow)  # (every lane's)
+            tick(clocks, tid, lane, wp.static(_C["contacts"]), wp.int64(ncon))
         deepest = lowest(deepest)  # (also the barrier before the lanes read each other's rows)
         # ---- actuators, passive damping: the smooth force
         qfrc_smooth = vec()
@@ -843,6 +901,9 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
                 gauss = gw
             else:
                 jmul(J, Rw, tid, lane, ncon, qacc_smooth, JAREF, 1.0)
+        if wp.static(CLOCKED):
+            c_iteration = clock()
+            tick(clocks, tid, lane, wp.static(_C["smooth and start"]), c_iteration - c_smooth)
         prev_cost = float(1e30)
         grad = ma - qfrc_smooth - qfrc_c
         it = int(0)
@@ -854,7 +915,13 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
                     break
             # The direction here, once in the code (MJX finds it at the end of an iteration, for the
             # next: the same direction, and none for an iteration that ends the solve).
+            if wp.static(CLOCKED):
+                c_newton = clock()
             search = -newton_dir(M, J, Rw, tid, lane, ncon, grad)
+            if wp.static(CLOCKED):
+                c_ls = clock()
+                tick(clocks, tid, lane, wp.static(_C["newton direction"]), c_ls - c_newton)
+                tick(clocks, tid, lane, wp.static(_C["newton iterations"]), wp.int64(1))
             # line search (MJX's _linesearch)
             smag = wp.length(search) * trace
             gtol = tolerance * ls_tolerance * smag
@@ -883,6 +950,9 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
                 lc = p0c
                 ld0 = p0d0
                 ld1 = p0d1
+            if wp.static(CLOCKED):
+                c_search = clock()
+                tick(clocks, tid, lane, wp.static(_C["line search start"]), c_search - c_ls)
             swap = bool(True)
             lsit = int(0)
             while lsit < ls_iterations and swap:
@@ -970,6 +1040,10 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
                     hd1 = bd1
                     swap = bool(False)
                 lsit += 1
+            if wp.static(CLOCKED):
+                c_update = clock()
+                tick(clocks, tid, lane, wp.static(_C["line search"]), c_update - c_search)
+                tick(clocks, tid, lane, wp.static(_C["line search iterations"]), wp.int64(lsit))
             prev_cost = cost
             if lc < p0c or hc < p0c:  # (else the same point, and its constraint as it was)
                 alpha = ha
@@ -980,6 +1054,10 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
                 qfrc_c, cost, gauss = constraint_on(J, Rw, tid, lane, ncon, alpha, ma, qfrc_smooth, qacc, qacc_smooth)
             grad = ma - qfrc_smooth - qfrc_c
             it += 1
+            if wp.static(CLOCKED):
+                tick(clocks, tid, lane, wp.static(_C["constraint"]), clock() - c_update)
+        if wp.static(CLOCKED):
+            c_euler = clock()
         # ---- Euler, damping implicit: (M + h B) qacc' = qfrc_smooth + qfrc_constraint
         Mh = M
         for j in range(wp.static(NV)):
@@ -992,6 +1070,11 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
         qvel = qvel + qacc_e * dt
         qpos = qpos + qvel * dt
         warm = qacc
+        if wp.static(CLOCKED):
+            c_end = clock()
+            tick(clocks, tid, lane, wp.static(_C["euler"]), c_end - c_euler)
+            tick(clocks, tid, lane, wp.static(_C["step"]), c_end - c_step)
+            tick(clocks, tid, lane, wp.static(_C["steps"]), wp.int64(1))
         return qpos, qvel, warm, force, deepest, overflow, bad, M, bias, qfrc_smooth, qfrc_c, qacc, ncon, cons
 
     @wp.kernel(module="unique", enable_backward=False, module_options={"fast_math": fast_math},
@@ -1005,7 +1088,7 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
                 qpos_out: wp.array2d(dtype=wp.float32), qvel_out: wp.array2d(dtype=wp.float32),
                 warm_out: wp.array2d(dtype=wp.float32), code_out: wp.array(dtype=wp.int32),
                 frames_out: wp.array3d(dtype=wp.float32), J: wp.array3d(dtype=wp.float32),
-                R: wp.array3d(dtype=wp.float32)):
+                R: wp.array3d(dtype=wp.float32), clocks: wp.array2d(dtype=wp.int64)):
         tid, lane = wp.tid()
         dt = opt[0]
         grav = wp.vec2(opt[1], opt[2])
@@ -1031,7 +1114,7 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
             for sub in range(steps_per_frame):
                 qpos, qvel, warm, force, deepest, overflow, bad, M, bias, qfrc_smooth, qfrc_c, qacc, ncon, cons = step(
                     qpos, qvel, warm, ctrl, robot, world, pair, dt, grav, impratio, tolerance, ls_tolerance, iterations,
-                    ls_iterations, J, R, tid, lane)
+                    ls_iterations, J, R, tid, lane, clocks)
                 # ---- the guards, in their order
                 if code == OK:
                     speed = float(0.0)
@@ -1081,7 +1164,7 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
               qacc_out: wp.array2d(dtype=wp.float32), qpos_out: wp.array2d(dtype=wp.float32),
               qvel_out: wp.array2d(dtype=wp.float32), ncon_out: wp.array(dtype=wp.int32),
               contact_out: wp.array3d(dtype=wp.float32), J: wp.array3d(dtype=wp.float32),
-              R: wp.array3d(dtype=wp.float32)):
+              R: wp.array3d(dtype=wp.float32), clocks: wp.array2d(dtype=wp.int64)):
         """One step of each of n states (one a thread), every stage written out, for the tests."""
         tid, lane = wp.tid()
         qpos = vec()
@@ -1096,7 +1179,7 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
             ctrl[a] = ctrl0[tid, a]
         qpos, qvel, warm, force, deepest, overflow, bad, M, bias, qfrc_smooth, qfrc_c, qacc, ncon, cons = step(
             qpos, qvel, warm, ctrl, robot, world, pair, opt[0], wp.vec2(opt[1], opt[2]), opt[3], opt[4], opt[5],
-            iterations, ls_iterations, J, R, tid, lane)
+            iterations, ls_iterations, J, R, tid, lane, clocks)
         for i in range(wp.static(NV)):
             for k in range(wp.static(NV)):
                 m_out[tid, i, k] = M[i, k]
