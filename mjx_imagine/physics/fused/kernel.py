@@ -363,20 +363,17 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
     # values to functions by copy, and a row matrix copied into every call of the line search cost
     # 5x the step's arithmetic (measured on an H100); an array is a reference.
     @wp.func
-    def ls_point(alpha: float, R: wp.array3d(dtype=wp.float32), tid: int, lane: int, ncon: int, g0: float,
-                 g1: float, g2: float):
-        """MJX's _LSPoint.create for the pyramidal cone: (cost, first and second derivative) at alpha."""
-        t = wp.vec3(0.0, 0.0, 0.0)
-        if lane == 0:  # the smooth part first, as the serial sum adds it (one lane: MJX's order)
-            t = wp.vec3(g0, g1, g2)
-        for c in range(lane, ncon, wp.static(LANES)):
-            for e in range(4):
-                r = 4 * c + e
-                row_j = R[JAREF, r, tid]
-                row_v = R[JV, r, tid]
-                if row_j + alpha * row_v < 0.0:
-                    row_d = R[DIAG, r, tid]
-                    t = t + wp.vec3(0.5 * row_j * row_j * row_d, row_v * row_j * row_d, 0.5 * row_v * row_v * row_d)
+    def ls_add(t: wp.vec3, alpha: float, R: wp.array3d(dtype=wp.float32), tid: int, r: int, row_j: float,
+               row_v: float):
+        """t with row r's share of the line search's quadratic added where the row is active at alpha."""
+        if row_j + alpha * row_v < 0.0:
+            row_d = R[DIAG, r, tid]
+            return t + wp.vec3(0.5 * row_j * row_j * row_d, row_v * row_j * row_d, 0.5 * row_v * row_v * row_d)
+        return t
+
+    @wp.func
+    def ls_value(t: wp.vec3, alpha: float):
+        """(cost, first and second derivative) at alpha from the lanes' shares t of the quadratic."""
         t = sum3(t)
         t0 = t[0]
         t1 = t[1]
@@ -385,6 +382,41 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
         if t2 == 0.0:
             d1 += MINVAL
         return alpha * alpha * t2 + alpha * t1 + t0, 2.0 * alpha * t2 + t1, d1
+
+    @wp.func
+    def ls_start(lane: int, g0: float, g1: float, g2: float):
+        """The smooth part of the quadratic, on the first lane (as the serial sum adds it first: one
+        lane is MJX's order)."""
+        t = wp.vec3(0.0, 0.0, 0.0)
+        if lane == 0:
+            t = wp.vec3(g0, g1, g2)
+        return t
+
+    @wp.func
+    def ls_point(alpha: float, R: wp.array3d(dtype=wp.float32), tid: int, lane: int, ncon: int, g0: float,
+                 g1: float, g2: float):
+        """MJX's _LSPoint.create for the pyramidal cone: (cost, first and second derivative) at alpha."""
+        t = ls_start(lane, g0, g1, g2)
+        for c in range(lane, ncon, wp.static(LANES)):
+            for e in range(4):
+                r = 4 * c + e
+                t = ls_add(t, alpha, R, tid, r, R[JAREF, r, tid], R[JV, r, tid])
+        return ls_value(t, alpha)
+
+    @wp.func
+    def ls_origin(J: wp.array3d(dtype=wp.float32), R: wp.array3d(dtype=wp.float32), tid: int, lane: int,
+                  ncon: int, search: vec, g0: float, g1: float, g2: float):
+        """The rows' JV = J search, and in the same pass over them the line search's point at 0."""
+        t = ls_start(lane, g0, g1, g2)
+        for c in range(lane, ncon, wp.static(LANES)):
+            for e in range(4):
+                r = 4 * c + e
+                jv = float(0.0)
+                for k in range(wp.static(NV)):
+                    jv += J[r, k, tid] * search[k]
+                R[JV, r, tid] = jv
+                t = ls_add(t, 0.0, R, tid, r, R[JAREF, r, tid], jv)
+        return ls_value(t, 0.0)
 
     @wp.func
     def in_bracket(x: float, y: float):
@@ -481,16 +513,16 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
         return out
 
     @wp.func
-    def jmul(J: wp.array3d(dtype=wp.float32), R: wp.array3d(dtype=wp.float32), tid: int, lane: int, ncon: int,
-             v: vec, slot: int, minus_aref: float):
-        """R[slot] = J v (- aref where minus_aref is 1), on this lane's rows."""
+    def jaref_at(J: wp.array3d(dtype=wp.float32), R: wp.array3d(dtype=wp.float32), tid: int, lane: int, ncon: int,
+                 qacc: vec):
+        """The rows' JAREF = J qacc - aref, on this lane's rows."""
         for c in range(lane, ncon, wp.static(LANES)):
             for e in range(4):
                 r = 4 * c + e
                 s = float(0.0)
                 for k in range(wp.static(NV)):
-                    s += J[r, k, tid] * v[k]
-                R[slot, r, tid] = s - minus_aref * R[AREF, r, tid]
+                    s += J[r, k, tid] * qacc[k]
+                R[JAREF, r, tid] = s - R[AREF, r, tid]
 
     @wp.func
     def kbi(tc: float, dr: float, i0: float, i1: float, i2: float, i3: float, i4: float, pos: float,
@@ -900,7 +932,7 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
                 cost = cw
                 gauss = gw
             else:
-                jmul(J, Rw, tid, lane, ncon, qacc_smooth, JAREF, 1.0)
+                jaref_at(J, Rw, tid, lane, ncon, qacc_smooth)
         if wp.static(CLOCKED):
             c_iteration = clock()
             tick(clocks, tid, lane, wp.static(_C["smooth and start"]), c_iteration - c_smooth)
@@ -926,11 +958,10 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
             smag = wp.length(search) * trace
             gtol = tolerance * ls_tolerance * smag
             mv = mul(M, search)
-            jmul(J, Rw, tid, lane, ncon, search, JV, 0.0)
             g0 = gauss
             g1 = wp.dot(search, ma) - wp.dot(search, qfrc_smooth)
             g2 = 0.5 * wp.dot(search, mv)
-            p0c, p0d0, p0d1 = ls_point(0.0, Rw, tid, lane, ncon, g0, g1, g2)
+            p0c, p0d0, p0d1 = ls_origin(J, Rw, tid, lane, ncon, search, g0, g1, g2)
             rows0 = wp.max(p0c - g0, 0.0)
             rows2 = wp.max(0.5 * p0d1 - g2, 0.0)
             dmag = 2.0 * wp.sqrt(rows0 * rows2) + wp.abs(g1)
