@@ -363,6 +363,14 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
     # values to functions by copy, and a row matrix copied into every call of the line search cost
     # 5x the step's arithmetic (measured on an H100); an array is a reference.
     @wp.func
+    def jdot(J: wp.array3d(dtype=wp.float32), tid: int, r: int, v: vec):
+        """Row r of J times v."""
+        s = float(0.0)
+        for k in range(wp.static(NV)):
+            s += J[r, k, tid] * v[k]
+        return s
+
+    @wp.func
     def ls_add(t: wp.vec3, alpha: float, R: wp.array3d(dtype=wp.float32), tid: int, r: int, row_j: float,
                row_v: float):
         """t with row r's share of the line search's quadratic added where the row is active at alpha."""
@@ -411,9 +419,7 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
         for c in range(lane, ncon, wp.static(LANES)):
             for e in range(4):
                 r = 4 * c + e
-                jv = float(0.0)
-                for k in range(wp.static(NV)):
-                    jv += J[r, k, tid] * search[k]
+                jv = jdot(J, tid, r, search)
                 R[JV, r, tid] = jv
                 t = ls_add(t, 0.0, R, tid, r, R[JAREF, r, tid], jv)
         return ls_value(t, 0.0)
@@ -519,10 +525,7 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
         for c in range(lane, ncon, wp.static(LANES)):
             for e in range(4):
                 r = 4 * c + e
-                s = float(0.0)
-                for k in range(wp.static(NV)):
-                    s += J[r, k, tid] * qacc[k]
-                R[JAREF, r, tid] = s - R[AREF, r, tid]
+                R[JAREF, r, tid] = jdot(J, tid, r, qacc) - R[AREF, r, tid]
 
     @wp.func
     def kbi(tc: float, dr: float, i0: float, i1: float, i2: float, i3: float, i4: float, pos: float,
