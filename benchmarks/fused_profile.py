@@ -24,21 +24,21 @@ from mjx_imagine.world import drop_lift
 COUNTS = ("pair visits", "narrow phase calls", "contacts", "newton iterations", "line search iterations")
 
 
-def lanes_arg(text: str):
-    return None if text == "default" else int(text)
-
-
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--terrains", type=csv(str), default=["flat", "rectangles"])
     ap.add_argument("--populations", type=csv(int), default=[32, 4096])
-    ap.add_argument("--lanes", type=csv(lanes_arg), default=[None],
+    ap.add_argument("--lanes", type=csv(str), default=["default"],
                     help="threads a robot, default (the backend's rule for p) or 1 to 32, e.g. default,8")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
-    if any(n is not None and n not in (1, 2, 4, 8, 16, 32) for n in args.lanes):
+    powers = [str(2 ** k) for k in range(6)]
+    if not all(n == "default" or n in powers for n in args.lanes):
         ap.exit(2, "fused_profile: --lanes takes default or a power of two from 1 to 32\n")
+    if min(args.populations, default=0) < 1 or args.repeats < 1:
+        ap.exit(2, "fused_profile: --populations and --repeats must be positive\n")
+    lanes_list = [None if n == "default" else int(n) for n in args.lanes]
     try:
         courses = {name: course(name) for name in args.terrains}
     except ValueError as e:
@@ -52,7 +52,7 @@ def main(argv=None):
     for name, t in courses.items():
         im = mi.Imagination(t, backend="fused")
         state = mi.capture(mi.start(im.model, x=2.5, lift=drop_lift(t, 2.5)))
-        for lanes in args.lanes:
+        for lanes in lanes_list:
             fused = Fused(im.model, lanes=lanes)
             for p in args.populations:
                 rates = random_rates(p)

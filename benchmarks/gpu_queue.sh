@@ -40,8 +40,9 @@
 #             throughput and the g = 4 cycle on rectangles at p = 32 to 16,384, throughput at 65,536
 #             and 262,144, beside mjx at p = 30 and 4,096 in the same call, the other four courses at
 #             4,096, and on each course the ranking of 1,024 candidates against the cpu backend
-#             (fused_tuning.py --check) at 4/4 and 3/1 solver effort, and the kernel's cold CUDA compile
-#             with 1 and 8 lanes (fused_compile.py; needs warp-lang, as warp)
+#             (fused_tuning.py --check) at 4/4 and 3/1 solver effort, the kernel's cold CUDA compile
+#             with 1 and 8 lanes (fused_compile.py), and where a step's cycles go (fused_profile.py:
+#             the kernel's clocks build on flat and rectangles) (needs warp-lang, as warp)
 #   lanes     the fused kernel with 1 to 32 threads a robot (its pair tests and constraint rows dealt
 #             round them) on rectangles and flat at p = 32 to 65,536, the ranking of 1,024 candidates
 #             at 1, 4 and 8 lanes against the cpu backend, and the g = 4 cycle with the default lanes
@@ -190,6 +191,8 @@ case "$part" in
     run fused_terrains 150 "XLA_FLAGS=$xla" -- "$here/rollout_throughput.py" --backends fused \
       --terrains flat,spheres,staircase,alternator --populations "${p_cycle%%,*}" --cycle 4 --repeats "$repeats"
     run fused_compile 150 -- "$here/fused_compile.py" --lanes 1,8 --targets sm90
+    run fused_profile 100 -- "$here/fused_profile.py" --terrains flat,rectangles --populations 32,4096,16384 \
+      --lanes default,1
     for t in flat rectangles spheres staircase alternator; do
       run "fused_check_$t" 60 "XLA_FLAGS=$xla" -- "$here/fused_tuning.py" --terrain "$t" \
         --populations "${p_cycle%%,*}" --blocks 32 --efforts 4/4,3/1 --check 1024 --repeats "$repeats"

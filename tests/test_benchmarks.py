@@ -349,6 +349,18 @@ def test_setting_strings_are_refused_in_one_line(capsys, tmp_path):
     assert not any(tmp_path.iterdir())  # refused before anything was written
 
 
+@pytest.mark.parametrize("argv, words", [(["--lanes", "3"], "a power of two"), (["--lanes", "eight"], "a power of two"),
+                                         (["--populations", "0"], "must be positive"),
+                                         (["--terrains", "moon"], "unknown terrain 'moon'")])
+def test_fused_profile_refuses_bad_input(argv, words, capsys):
+    import fused_profile
+
+    with pytest.raises(SystemExit) as e:
+        fused_profile.main(argv)
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and words in err and err.count("\n") == 1, err
+
+
 @pytest.mark.parametrize("argv", [["--terrains", "nowhere"], ["--populations", "0"]])
 def test_startup_refuses_bad_input(argv, capsys):
     import startup
