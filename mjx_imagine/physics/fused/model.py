@@ -83,7 +83,7 @@ class Planar:
     geom_size: np.ndarray  # (ng, 3)
     geom_rbound: np.ndarray  # (ng,)
     # (nw, 11) world geoms: kind, x, y, z, cos and sin of the turn about y, size (3), and the x range
-    # within which a robot geom's bounding sphere can reach it (its own bounding sphere widened by
+    # within which a robot geom's bounding sphere can reach it (its own extent along x widened by
     # the largest margin of its pairs; all x for a plane)
     world: np.ndarray
     world_rbound: np.ndarray  # (nw,) (inf for planes)
@@ -265,7 +265,13 @@ def read(model: mujoco.MjModel, chassis: str | None = None) -> Planar:
             collides = _collides(m, g1, g2)
             bound = m.geom_rbound[g1] + world_rbound[k] + mixed[-1] if collides else -np.inf
             pair[i, k] = np.r_[mixed, bound]
-    reach = world_rbound + (pair[:, :, MARGIN].max(0) if len(robot) else 0.0) + 1e-4  # (+ float32's rounding)
+    # A world geom's x range: its own half-width along x (a box's turned extent, a sphere's radius,
+    # not the bounding sphere, which a long flat obstacle makes wide), widened by its pairs' largest
+    # margin: a robot geom whose bounding circle stays outside it cannot touch the geom.
+    half_x = np.where(world[:, 0] == BOX, np.abs(world[:, 4]) * world[:, 6] + np.abs(world[:, 5]) * world[:, 8],
+                      world[:, 6])
+    half_x = np.where(world[:, 0] == PLANE, np.inf, half_x)
+    reach = half_x + (pair[:, :, MARGIN].max(0) if len(robot) else 0.0) + 1e-4  # (+ float32's rounding)
     world[:, 9] = np.where(np.isinf(reach), -BEYOND, world[:, 1] - reach)
     world[:, 10] = np.where(np.isinf(reach), BEYOND, world[:, 1] + reach)
     acts = []
