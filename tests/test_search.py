@@ -128,6 +128,26 @@ def test_de_trial_is_r1_plus_rounded_difference_or_kept_or_random():
     assert trials >= 1 and changed - trials >= 1
 
 
+@pytest.mark.parametrize("p", [4, 7, 64, 65_536])
+def test_de_partners_are_three_distinct_others(p):
+    r = np.asarray(search._partners(jax.random.key(p), p))
+    i = np.arange(p)[:, None]
+    assert r.shape == (p, 3) and r.min() >= 0 and r.max() < p
+    assert (r != i).all() and (r[:, 0] != r[:, 1]).all() and (r[:, 0] != r[:, 2]).all() and (r[:, 1] != r[:, 2]).all()
+
+
+def test_de_partners_take_every_ordered_triple_alike():
+    """At p = 5 a robot has 4 others, so 24 ordered triples of partners: over 2,000 draws each comes
+    about 83 times (a chi-square test, 23 degrees of freedom, passes above the 0.1% point's 49.7)."""
+    from scipy.stats import chisquare
+
+    draws = jax.jit(jax.vmap(lambda k: search._partners(k, 5)))(jax.random.split(jax.random.key(0), 400))
+    offsets = (np.asarray(draws).reshape(-1, 3) - np.tile(np.arange(5), 400)[:, None]) % 5
+    _, counts = np.unique(offsets @ np.array([25, 5, 1]), return_counts=True)
+    assert len(counts) == 24
+    assert chisquare(counts).statistic < 49.7
+
+
 def test_pso_velocities_stay_clamped():
     s = search.jitted(search.particle_swarm(max_velocity=2.0))
     _, trace = run_loop(s, jax.random.key(3), generations=20)

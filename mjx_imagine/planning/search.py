@@ -98,15 +98,25 @@ class DEState(NamedTuple):
 def _partners(key, population: int):
     """(p, 3) indices of three distinct robots other than robot i, for every i.
 
-    Drawn as offsets 1..p-1 from i without replacement, so none equals i; with p < 4 there are not
-    three others and partners repeat (a degenerate population the paper never uses)."""
+    Three offsets from i among 1..p-1, drawn one after another without replacement (the second among
+    the p - 2 the first left, skipping it; the third likewise past both): every ordered triple of
+    distinct offsets alike, in O(p) work and memory (a permutation a robot, as jax.random.choice
+    without replacement draws one, is p x p: 6.9 s a generation at p = 4,096 on a 2-core CPU, 112 GiB
+    at 65,536). With p < 4 there are not three others and partners repeat (a degenerate population
+    the paper never uses)."""
     p = population
-    keys = jax.random.split(key, p)
-    if p >= 4:
-        offsets = jax.vmap(lambda k: jax.random.choice(k, p - 1, (3,), replace=False))(keys) + 1
-    else:
-        offsets = jax.vmap(lambda k: jax.random.randint(k, (3,), 1, max(p, 2)))(keys)
-    return (jnp.arange(p)[:, None] + offsets) % p
+    k1, k2, k3 = jax.random.split(key, 3)
+    if p < 4:
+        offsets = jnp.stack([jax.random.randint(k, (p,), 1, max(p, 2)) for k in (k1, k2, k3)], axis=1)
+        return (jnp.arange(p)[:, None] + offsets) % p
+    a = jax.random.randint(k1, (p,), 0, p - 1)
+    b = jax.random.randint(k2, (p,), 0, p - 2)
+    b = b + (b >= a)
+    c = jax.random.randint(k3, (p,), 0, p - 3)
+    lo, hi = jnp.minimum(a, b), jnp.maximum(a, b)
+    c = c + (c >= lo)
+    c = c + (c >= hi)
+    return (jnp.arange(p)[:, None] + 1 + jnp.stack([a, b, c], axis=1)) % p
 
 
 def differential_evolution(bounds: Bounds = TUMBLEBOT, rr: float = RR, cr: float = 0.3, beta: float = 2.0,
