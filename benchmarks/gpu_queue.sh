@@ -37,7 +37,7 @@
 #             rectangles, p = 4,096 and 16,384, ranked against C MuJoCo on 4,096 candidates
 #             (no recompile); the planning cycle on both; warp's cost against course length
 #   fused     the fused backend (one Warp kernel per imagined second, its lanes by p): rollout
-#             throughput and the g = 4 cycle on rectangles at p = 32 to 16,384, throughput at 65,536
+#             throughput and the g = 4 cycle on rectangles at p = 32 to 16,384, and at 65,536
 #             and 262,144, beside mjx at p = 30 and 4,096 in the same call, the other four courses at
 #             4,096, and on each course the ranking of 1,024 candidates against the cpu backend
 #             (fused_tuning.py --check) at 4/4 and 3/1 solver effort, the kernel's cold CUDA compile
@@ -183,9 +183,9 @@ case "$part" in
   fused)
     run fused 200 "XLA_FLAGS=$xla" -- "$here/rollout_throughput.py" --backends fused \
       --terrains rectangles --populations "$p_fused" --cycle 4 --repeats "$repeats"
-    # No cycle past 16,384: DE's draw of three partners a robot holds p x p arrays (112 GiB at 65,536).
+    # (The cycle past 16,384 too: DE draws its partners in O(p) since 5597e45, p x p before.)
     run fused_large 120 "XLA_FLAGS=$xla" -- "$here/rollout_throughput.py" --backends fused \
-      --terrains rectangles --populations "$p_fused_large" --repeats "$repeats"
+      --terrains rectangles --populations "$p_fused_large" --cycle 4 --repeats "$repeats"
     run fused_small 120 "XLA_FLAGS=$xla" -- "$here/rollout_throughput.py" --backends fused,mjx \
       --terrains rectangles --populations "$p_small,${p_cycle%%,*}" --cycle 4 --repeats "$repeats"
     run fused_terrains 150 "XLA_FLAGS=$xla" -- "$here/rollout_throughput.py" --backends fused \
