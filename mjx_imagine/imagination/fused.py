@@ -29,7 +29,8 @@ CPU_SLICE_MIN = 16  # robots a CPU thread's launch takes at least: fewer cost mo
 # shorten it; past the fill every lane repeats the serial part and costs throughput. On an H100,
 # 2026-12-22, a second on rectangles (docs/fused.md): at p = 32 9.0 ms with 8 lanes, 18.1 with one;
 # the fastest at p = 1,024 4 lanes (12.0 ms), at 2,048 2 (15.5 ms), at 4,096 one (18.6 ms). An H200
-# with a later kernel, 2026-12-25, the same tiers (results/benchmarks/h200-2026-12-25/check/lanes.log).
+# with a later kernel, 2026-12-25: 8 at 32, 4 at 1,024, at 4,096 two 6 % ahead of one, one at 16,384
+# (results/benchmarks/h200-2026-12-25/check/lanes.log).
 # (Warp's CPU device runs a block's lanes one after another: one lane a robot there.)
 GPU_LANES = ((512, 8), (1024, 4), (2048, 2))
 # The Newton solver's tolerance at least this: float32 resolves no smaller improvement (MuJoCo's 1e-8
