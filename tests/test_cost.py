@@ -50,15 +50,34 @@ def test_the_fused_figures_come_back_and_it_wins_where_the_gpu_is_busy(populatio
     assert got == pytest.approx(measured, rel=0.2)
     pick = cost.choose(population, 4, platform="gpu", cores=16, fused=True)
     assert pick == ("cpu" if population <= 1024 else "fused")
-    # Never on a machine without CUDA, and never when it cannot run.
-    assert cost.choose(population, 4, platform="cpu", cores=16, fused=True) == "cpu"
+    # Never when it cannot run.
     assert cost.choose(population, 4, platform="gpu", cores=16, fused=False) != "fused"
 
 
-@pytest.mark.parametrize("population", [1, 32, 4096, 65536])
-def test_without_an_accelerator_auto_is_always_the_cpu_backend(population):
-    assert cost.choose(population, 4, platform="cpu", cores=1, cached=True) == "cpu"
-    assert resolve_backend("auto", population, platform="cpu", cores=2) == "cpu"
+def test_the_fused_backends_cpu_figures_are_the_cpu_backends_over_its_speedup():
+    # results/benchmarks/cpu_fused_throughput.*: 3.0x to 3.7x the cpu backend on the same cores.
+    for p, cores in ((256, 2), (4096, 16)):
+        cpu = cost.seconds("cpu", p, 1, 1, cores) - cost.CPU_COMPILE - cost.CPU_CALL
+        fused = cost.seconds("fused", p, 1, 1, cores, platform="cpu") - cost.FUSED_CPU_COMPILE - cost.CPU_CALL
+        assert fused == pytest.approx(cpu / cost.FUSED_CPU_SPEEDUP)
+    # A warm cache does not lower its compile: the rule cannot see Warp's kernel cache.
+    assert cost.seconds("fused", 32, 4, 15, 2, cached=True, platform="cpu") == \
+        cost.seconds("fused", 32, 4, 15, 2, cached=False, platform="cpu")
+
+
+@pytest.mark.parametrize("population, cores, pick", [
+    (1, 2, "cpu"), (32, 2, "cpu"), (256, 2, "cpu"), (1024, 2, "fused"), (65536, 2, "fused"),
+    (1024, 16, "cpu"), (4096, 16, "fused")])
+def test_without_an_accelerator_auto_is_the_cpu_backend_or_fused_where_it_pays(population, cores, pick):
+    # Without warp-lang the cpu backend, whatever the cache holds; with it the fused backend on
+    # Warp's CPU device once its kernel's 3x pays for its compile over the run (p = 398 on 2 cores,
+    # 3,180 on 16), never mjx.
+    assert cost.choose(population, 4, platform="cpu", cores=cores, cached=True) == "cpu"
+    assert cost.choose(population, 4, platform="cpu", cores=cores, fused=True) == pick
+    import importlib.util
+
+    installed = importlib.util.find_spec("warp") is not None
+    assert resolve_backend("auto", population, platform="cpu", cores=cores) == (pick if installed else "cpu")
 
 
 def test_resolve_backend_applies_the_rule_only_to_auto():

@@ -12,10 +12,14 @@ is its compile plus that many one-second imaginations:
 
     fused (a CUDA GPU and warp-lang): FUSED_COMPILE (FUSED_COMPILE_CACHED)
          + imagined_seconds x (FUSED_CALL + p x FUSED_ROBOT)
+    fused on Warp's CPU device (no accelerator, warp-lang): FUSED_CPU_COMPILE
+         + imagined_seconds x (CPU_CALL + p x CPU_CORE_SECONDS / FUSED_CPU_SPEEDUP / cores)
 
 and auto takes the cheapest. Without an accelerator (JAX on the CPU) mjx is never the cheaper
-(benchmarks/RESULTS.md: the cpu backend is several times faster on a CPU at every p), so auto is the
-cpu backend there, as before.
+(benchmarks/RESULTS.md: the cpu backend is several times faster on a CPU at every p): auto is the
+cpu backend there, or with warp-lang the fused backend where its kernel's speed pays for its
+compile. The rule takes that compile cold whatever the caches hold: it cannot know Warp's kernel
+cache, and a run that found the kernel compiled is only quicker than it expected.
 
 The figures, all from ../shared/measurements/h100-2026-12-21/ (one NVIDIA H100 80GB HBM3 with 16
 host cores, jax 0.11.2, mujoco 4.1.0, mujoco-mjx 4.1.0, 2026-12-21):
@@ -36,11 +40,20 @@ host cores, jax 0.11.2, mujoco 4.1.0, mujoco-mjx 4.1.0, 2026-12-21):
   4,096, 107 ms at 65,536 and 420 ms at 262,144 (1.6e-6 s a robot as the card fills). Its compile,
   Warp's kernel through NVRTC and the jitted cycle: 24 s with nothing in Warp's kernel cache
   (episodes/cycle.log, p = 30), 3.2 s once the cache holds the kernel (near/printed.txt, p = 30).
+- the fused backend on Warp's CPU device (results/benchmarks/cpu_fused_throughput.*, the 2-core AMD
+  EPYC development CPU, 2026-12-22, commit 8471958's kernel, one run beside the cpu backend on the
+  same cores): 3.0x to 3.7x the cpu backend's robot-seconds a second on rectangles and spheres at
+  p = 256 and 1,024 (the rule takes the least, 3.0x; the kernel since is 1.08x to 1.22x faster,
+  results/benchmarks/cpu-fused-passes/). Its cold compile on that CPU (fused_compile.py --targets
+  cpu): 18.7 s on 2026-12-22 and 9.5 s on 2026-12-25 (the machine's speed moves from hour to hour;
+  the rule takes the slower) plus the search's jitted functions.
 Between those cards and core counts the rule scales the cpu backend by the cores it has and takes
 the H100's figures for any accelerator: a slower GPU moves the break-even up, not the ranking at the
 small and large ends. With the figures above on 16 cores and g = 4 over 15 moves (the quick start's
 run), mjx is the cheaper from p = 4,168 with nothing cached and from p = 1,335 with a warm cache;
-with warp-lang the fused backend from p = 2,641 and 296, and mjx nowhere.
+with warp-lang the fused backend from p = 2,641 and 296, and mjx nowhere. Without an accelerator,
+with warp-lang, the fused backend on Warp's CPU device is the cheaper from p = 3,180 on 16 cores and
+from p = 398 on 2.
 """
 
 from __future__ import annotations
@@ -56,16 +69,21 @@ FUSED_CALL = 0.012  # s an imagination at small p: a robot's 200 serial steps (H
 FUSED_ROBOT = 1.55e-6  # s a robot (H100: 107 ms at p = 65,536, 420 ms at 262,144; 18 ms at 4,096)
 FUSED_COMPILE = 24.0  # s: Warp's kernel through NVRTC and the cycle, nothing cached (H100, p = 30)
 FUSED_COMPILE_CACHED = 3.2  # s with the kernel in Warp's cache (H100, p = 30)
+FUSED_CPU_SPEEDUP = 3.0  # the fused kernel on Warp's CPU device against the cpu backend, same cores
+FUSED_CPU_COMPILE = 20.0  # s: Warp's CPU compile of the kernel, cold (18.7 s), and the search's (1 s)
 RUN_MOVES = 15  # planned moves of a typical run: the quick start's (plan_auto_default.log)
 
 
 def seconds(backend: str, population: int, generations: int, moves: int, cores: int,
-            cached: bool = False) -> float:
-    """The estimated wall seconds of a run's imagination on `backend` ("cpu", or "mjx" or "fused"
-    on an accelerator), compile included."""
+            cached: bool = False, platform: str = "gpu") -> float:
+    """The estimated wall seconds of a run's imagination on `backend` ("cpu", "mjx" or "fused"),
+    compile included; the fused backend's on `platform` (its CPU figures for "cpu")."""
     imagined = generations * moves
     if backend == "cpu":
         return CPU_COMPILE + imagined * (CPU_CALL + population * CPU_CORE_SECONDS / max(cores, 1))
+    if backend == "fused" and platform == "cpu":
+        return FUSED_CPU_COMPILE + imagined * (
+            CPU_CALL + population * CPU_CORE_SECONDS / FUSED_CPU_SPEEDUP / max(cores, 1))
     if backend == "mjx":
         return (MJX_COMPILE_CACHED if cached else MJX_COMPILE) + imagined * (MJX_CALL + population * MJX_ROBOT)
     if backend == "fused":
@@ -78,8 +96,10 @@ def choose(population: int, generations: int = 4, moves: int = RUN_MOVES, platfo
     """"cpu", "mjx" or "fused": the cheapest for this run on this machine. platform: JAX's default
     backend ("cpu", "gpu", "tpu"); cores: the cpu backend's threads; cached: whether the persistent
     compilation cache holds programs (a compile then costs MJX_COMPILE_CACHED); fused: whether the
-    fused backend can run here (warp-lang and a CUDA GPU)."""
+    fused backend can run here (warp-lang: on a CUDA GPU, or without an accelerator on Warp's CPU
+    device)."""
     if platform == "cpu":
-        return "cpu"
-    candidates = ["cpu", "mjx"] + (["fused"] if fused and platform == "gpu" else [])
-    return min(candidates, key=lambda b: seconds(b, population, generations, moves, cores, cached))
+        candidates = ["cpu"] + (["fused"] if fused else [])
+    else:
+        candidates = ["cpu", "mjx"] + (["fused"] if fused and platform == "gpu" else [])
+    return min(candidates, key=lambda b: seconds(b, population, generations, moves, cores, cached, platform))

@@ -65,8 +65,8 @@ class Imagined(NamedTuple):
 def resolve_backend(backend: str, population: int | None = None, generations: int = 4,
                     moves: int = cost.RUN_MOVES, cached: bool = False, platform: str | None = None,
                     cores: int | None = None) -> str:
-    """The backend to run: `backend`, or for "auto" the cheapest of cpu, mjx and (with warp-lang on a
-    GPU) fused for a run of
+    """The backend to run: `backend`, or for "auto" the cheapest of cpu, mjx (on an accelerator) and
+    fused (with warp-lang: on a GPU, or on Warp's CPU device without an accelerator) for a run of
     `moves` planned moves of g = generations and p = population on this machine (cost.py: its
     rule and the figures it rests on); cached: the persistent compilation cache holds programs.
     Without a population (the library's Imagination(backend="auto")), an accelerator means mjx.
