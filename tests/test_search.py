@@ -128,7 +128,7 @@ def test_de_trial_is_r1_plus_rounded_difference_or_kept_or_random():
     assert trials >= 1 and changed - trials >= 1
 
 
-@pytest.mark.parametrize("p", [4, 7, 64, 65_536])
+@pytest.mark.parametrize("p", [4, 7, 64, search.PERMUTATION_DRAW_MAX + 1, 65_536])
 def test_de_partners_are_three_distinct_others(p):
     r = np.asarray(search._partners(jax.random.key(p), p))
     i = np.arange(p)[:, None]
@@ -136,12 +136,16 @@ def test_de_partners_are_three_distinct_others(p):
     assert (r != i).all() and (r[:, 0] != r[:, 1]).all() and (r[:, 0] != r[:, 2]).all() and (r[:, 1] != r[:, 2]).all()
 
 
-def test_de_partners_take_every_ordered_triple_alike():
+@pytest.mark.parametrize("above", [False, True])
+def test_de_partners_take_every_ordered_triple_alike(above, monkeypatch):
     """At p = 5 a robot has 4 others, so 24 ordered triples of partners: over 2,000 draws each comes
-    about 83 times (a chi-square test, 23 degrees of freedom, passes above the 0.1% point's 49.7)."""
+    about 83 times (a chi-square test, 23 degrees of freedom, passes below the 0.1% point's 49.7),
+    by the permutation draw and by the O(p) one that populations past PERMUTATION_DRAW_MAX take."""
     from scipy.stats import chisquare
 
-    draws = jax.jit(jax.vmap(lambda k: search._partners(k, 5)))(jax.random.split(jax.random.key(0), 400))
+    if above:
+        monkeypatch.setattr(search, "PERMUTATION_DRAW_MAX", 4)
+    draws = jax.vmap(lambda k: search._partners(k, 5))(jax.random.split(jax.random.key(0), 400))
     offsets = (np.asarray(draws).reshape(-1, 3) - np.tile(np.arange(5), 400)[:, None]) % 5
     _, counts = np.unique(offsets @ np.array([25, 5, 1]), return_counts=True)
     assert len(counts) == 24

@@ -95,20 +95,28 @@ class DEState(NamedTuple):
     generation: jax.Array
 
 
-def _partners(key, population: int):
-    """(p, 3) indices of three distinct robots other than robot i, for every i.
+# Populations up to this draw DE's partners as the paper's runs and the reference runs were drawn (a
+# permutation a robot, jax.random.choice without replacement: p x p, 0.22 s a generation at
+# p = 1,024 on a 2-core CPU, 6.9 s at 4,096, 112 GiB at 65,536); larger ones in O(p). Both draw
+# every ordered triple of distinct partners alike; only the random stream differs.
+PERMUTATION_DRAW_MAX = 256
 
-    Three offsets from i among 1..p-1, drawn one after another without replacement (the second among
-    the p - 2 the first left, skipping it; the third likewise past both): every ordered triple of
-    distinct offsets alike, in O(p) work and memory (a permutation a robot, as jax.random.choice
-    without replacement draws one, is p x p: 6.9 s a generation at p = 4,096 on a 2-core CPU, 112 GiB
-    at 65,536). With p < 4 there are not three others and partners repeat (a degenerate population
-    the paper never uses)."""
+
+def _partners(key, population: int):
+    """(p, 3) indices of three distinct robots other than robot i, for every i: offsets from i among
+    1..p-1 without replacement, so none equals i. With p < 4 there are not three others and partners
+    repeat (a degenerate population the paper never uses)."""
     p = population
-    k1, k2, k3 = jax.random.split(key, 3)
-    if p < 4:
-        offsets = jnp.stack([jax.random.randint(k, (p,), 1, max(p, 2)) for k in (k1, k2, k3)], axis=1)
+    if p <= PERMUTATION_DRAW_MAX:
+        keys = jax.random.split(key, p)
+        if p >= 4:
+            offsets = jax.vmap(lambda k: jax.random.choice(k, p - 1, (3,), replace=False))(keys) + 1
+        else:
+            offsets = jax.vmap(lambda k: jax.random.randint(k, (3,), 1, max(p, 2)))(keys)
         return (jnp.arange(p)[:, None] + offsets) % p
+    # One after another: the second among the p - 2 offsets the first left (skipping it), the third
+    # among the p - 3 past both.
+    k1, k2, k3 = jax.random.split(key, 3)
     a = jax.random.randint(k1, (p,), 0, p - 1)
     b = jax.random.randint(k2, (p,), 0, p - 2)
     b = b + (b >= a)
