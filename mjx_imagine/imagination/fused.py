@@ -98,6 +98,7 @@ class Fused:
         self.world = wp.array(p.world.astype(np.float32), device=self.device)
         self.pair = wp.array(p.pair.astype(np.float32), device=self.device)
         self.opt = wp.array(self.options(), device=self.device)
+        self.no_clocks = wp.empty((1, len(fkernel.CLOCKS)), dtype=wp.int64, device=self.device)  # (a plain build's)
 
     def options(self) -> np.ndarray:
         """The kernel's run-time options for this model, the solver's tolerance floored for float32."""
@@ -188,13 +189,11 @@ class Fused:
             if d.is_cuda:
                 self._scratch = {(p, nv): scratch}
         start = [wp.array(np.asarray(v, np.float32), device=d) for v in (state.qpos, state.qvel, state.qacc_warmstart)]
-        if clocks is None:  # (a plain build leaves it untouched)
-            clocks = wp.empty((1, len(fkernel.CLOCKS)), dtype=wp.int64, device=d)
         fkernel.launch(kernels.rollout, kernels.lanes, p, d, block_dim=self.block_dim, inputs=[
             *start, wp.array(rates, device=d), self.robot, self.world, self.pair, self.opt,
             steps_per_frame, frames, iterations or self.planar.iterations,
             ls_iterations or self.planar.ls_iterations, int(record)],
-            outputs=[*out, code, frames_out, *scratch, clocks])
+            outputs=[*out, code, frames_out, *scratch, self.no_clocks if clocks is None else clocks])
         qpos, qvel, warm = (o.numpy().astype(np.float64) for o in out)
         return qpos, qvel, warm, code.numpy(), frames_out.numpy().astype(np.float64) if record else None
 
