@@ -173,8 +173,8 @@ def build(planar: Planar, contacts: int = CONTACTS, fast_math: bool = False, max
     ROBOT_COLUMNS); world (nw, WORLD_COLUMNS); pair (ng, nw, PARAMS); opt (OPTIONS,); the steps per
     frame, frames, solver iterations and line search iterations, and record (1: write every frame's qpos); outputs qpos, qvel, qacc_warmstart
     (p, nv), code (p,) and frames (p, frames, nv) (one row when not recording), then the scratch of
-    the constraint rows, J and R, of scratch_shapes(p, nv, contacts), then clocks (p, len(CLOCKS))
-    int64, zeros (one row when not a clocks build)."""
+    the constraint rows, J and R, of scratch_shapes(p, nv, contacts), then clocks: (p, len(CLOCKS))
+    int64 zeros that a clocks build adds to (any one row of it for a plain build)."""
     if lanes not in (1, 2, 4, 8, 16, 32):
         raise ValueError(f"lanes = {lanes} must be a power of two from 1 to 32")
     key = (planar.structure, contacts, fast_math, max_registers, lanes, cuda and lanes > 1, near, clocks,
