@@ -47,7 +47,7 @@ def main(argv=None):
     from mjx_imagine.imagination.fused import Fused
     from mjx_imagine.physics.fused import kernel as fkernel
 
-    stages = [c for c in fkernel.CLOCKS[:fkernel.CLOCKS.index("step")]]
+    stages = fkernel.CLOCKS[:fkernel.CLOCKS.index("step")]
     rows = []
     for name, t in courses.items():
         im = mi.Imagination(t, backend="fused")
