@@ -7,7 +7,8 @@ backend's (Spearman, the largest |dx| difference, the regret of its pick).
 
 A variant joins kernel.build's options with '+': default (the backend's: fast_math on a GPU, and
 its threads a robot by population), plain (no fast_math), fast_math, regs=N (a register cap),
-lanes=N (N threads a robot at every population), tol=X (the Newton solver's tolerance; the
+lanes=N (N threads a robot at every population), shared or global (the constraint rows in a
+block's shared memory, for blocks whose rows fit it, or in global memory as by default), tol=X (the Newton solver's tolerance; the
 backend floors the model's 1e-8 to imagination/fused.py's FLOAT32_TOLERANCE). Prints the versions
 and device first, one JSON row per setting as it goes, a table last.
 """
@@ -32,6 +33,8 @@ def variant_options(text: str) -> dict:
             options["fast_math"] = False
         elif part == "fast_math":
             options["fast_math"] = True
+        elif part in ("shared", "global"):
+            options["shared"] = part == "shared"
         elif part.startswith("regs=") and part[5:].isdigit() and int(part[5:]) >= 16:
             options["max_registers"] = int(part[5:])
         elif part.startswith("lanes=") and part[6:] in ("1", "2", "4", "8", "16", "32"):
@@ -39,7 +42,7 @@ def variant_options(text: str) -> dict:
         elif part.startswith("tol="):
             options["tolerance"] = float(part[4:])  # ValueError for a bad number
         else:
-            raise ValueError(f"unknown variant part {part!r} (default, plain, fast_math, regs=N with N >= 16, "
+            raise ValueError(f"unknown variant part {part!r} (default, plain, fast_math, shared, global, regs=N with N >= 16, "
                              "lanes=N with N a power of two up to 32, tol=X)")
     return options
 

@@ -185,6 +185,18 @@ def test_the_gpu_lanes_compile_for_a_cuda_card(tmp_path):
     assert built and all(f.stat().st_size > 0 for f in built)
 
 
+def test_a_shared_build_refuses_blocks_whose_rows_overfill_shared_memory():
+    """A shared build keeps a block's robots' rows in its shared memory: a block of one-lane robots
+    too many for SHARED_BYTES is refused before any code is generated; on Warp's CPU device (no
+    shared memory) the option is the plain build."""
+    planar = fmodel.read(_front_leg_only())
+    per_robot = fkernel.shared_bytes(planar.nv, 1)
+    too_many = fkernel.SHARED_BYTES // per_robot + 1
+    with pytest.raises(ValueError, match="shared memory"):
+        fkernel.build(planar, lanes=1, cuda=True, shared=True, block_dim=too_many)
+    assert fkernel.build(planar, shared=True, block_dim=too_many) is fkernel.build(planar)
+
+
 def test_the_clocks_build_changes_no_result_and_counts_a_seconds_work():
     """Fused.profile runs the clocks build of the kernel (benchmarks/fused_profile.py): the same
     second bit for bit, and its counts: each robot's 200 steps, the pair tests it visits (its geoms

@@ -85,8 +85,8 @@ class Fused:
         self.threads = os.cpu_count() or 1  # Warp's CPU device: launches in parallel, a slice each
         self.kernel_options = {"fast_math": self.device.is_cuda} | kernel_options
         self.lanes = lanes
-        self._built: dict = {}  # lanes -> fkernel.Kernels of this structure
-        self._jax: dict = {}  # lanes -> the rollout as a JAX function
+        self._built: dict = {}  # (lanes, block_dim) -> fkernel.Kernels of this structure
+        self._jax: dict = {}  # (lanes, block_dim) -> the rollout as a JAX function
         self._scratch: dict = {}
         self._put()
 
@@ -127,11 +127,11 @@ class Fused:
 
     def kernels(self, p: int) -> fkernel.Kernels:
         """The kernels a launch over p robots runs (built once per structure and lanes)."""
-        lanes = self.lanes_for(p)
-        if lanes not in self._built:
-            self._built[lanes] = fkernel.build(self.planar, lanes=lanes, cuda=self.device.is_cuda,
-                                               **self.kernel_options)
-        return self._built[lanes]
+        key = self.lanes_for(p), self.block_dim  # (a shared build is built for its blocks)
+        if key not in self._built:
+            self._built[key] = fkernel.build(self.planar, lanes=key[0], cuda=self.device.is_cuda,
+                                             block_dim=self.block_dim, **self.kernel_options)
+        return self._built[key]
 
     def imagine(self, state: world.State, rates: np.ndarray, record: bool = False,
                 steps_per_frame: int = 1, iterations: int | None = None, ls_iterations: int | None = None):
@@ -167,7 +167,8 @@ class Fused:
         rates = np.asarray(rates, np.float32)
         p = len(rates)
         lanes = self.lanes_for(p)
-        kernels = fkernel.build(self.planar, lanes=lanes, cuda=self.device.is_cuda, clocks=True, **self.kernel_options)
+        kernels = fkernel.build(self.planar, lanes=lanes, cuda=self.device.is_cuda, clocks=True,
+                                block_dim=self.block_dim, **self.kernel_options)
         clocks = wp.zeros((p, len(fkernel.CLOCKS)), dtype=wp.int64, device=self.device)
         qpos, *_ = self._launch(kernels, state, rates, False, steps_per_frame, None, None, clocks)
         return qpos, clocks.numpy()
@@ -208,10 +209,10 @@ class Fused:
         """The rollout kernel a launch over p robots runs, as a JAX function."""
         import warp as wp
 
-        lanes = self.lanes_for(p)
-        if lanes not in self._jax:
-            self._jax[lanes] = wp.jax_kernel(self.kernels(p).rollout, num_outputs=8, block_dim=self.block_dim)
-        return self._jax[lanes]
+        key = self.lanes_for(p), self.block_dim
+        if key not in self._jax:
+            self._jax[key] = wp.jax_kernel(self.kernels(p).rollout, num_outputs=8, block_dim=self.block_dim)
+        return self._jax[key]
 
     def population(self, args, rates, steps_per_frame: int):
         """The launch as a JAX function, for jitted programs: args = self.arguments(state);

@@ -34,6 +34,7 @@ from mjx_imagine.physics.fused.model import BEYOND, BOX, CAPSULE, PLANE, SLIDE, 
 # of filling a few (Warp's default of 256 puts p = 4,096 on 16 of an H100's 132).
 BLOCK_DIM = 32
 CONTACTS = 16  # contact slots per robot and step (4 pyramid rows each); a fuller step flags the robot
+SHARED_BYTES = 48 * 1024  # the static shared memory a CUDA block may declare
 NEAR = 16  # world geoms a step's pair tests visit by their list (more near the robot: all of them)
 MINVAL = 1e-15  # mujoco.mjMINVAL
 MINIMP, MAXIMP = 0.0001, 0.9999  # mujoco.mjMINIMP, mjMAXIMP
@@ -103,6 +104,14 @@ LANE_LOWEST = """
     return x;
 #endif
 """
+SHARED_ROWS = """
+#if defined(__CUDA_ARCH__)
+    __shared__ float rows_[WORDS];
+    return (wp::uint64)rows_;
+#else
+    return 0;
+#endif
+"""
 LANE_DEAL = """
 #if defined(__CUDA_ARCH__)
 """ + _SEGMENT + """
@@ -154,13 +163,19 @@ def scratch_shapes(p: int, nv: int, contacts: int = CONTACTS) -> tuple:
     return (rows(contacts), nv, p), (ROW_VECTORS, rows(contacts), p)
 
 
+def shared_bytes(nv: int, robots: int, contacts: int = CONTACTS) -> int:
+    """The shared memory a block's rows take in a shared build: J and R of `robots` robots."""
+    return 4 * robots * (rows(contacts) * nv + ROW_VECTORS * rows(contacts))
+
+
 def options(planar: Planar) -> np.ndarray:
     return np.array([planar.timestep, *planar.gravity, planar.impratio, planar.tolerance,
                      planar.ls_tolerance], np.float32)
 
 
 def build(planar: Planar, contacts: int = CONTACTS, fast_math: bool = False, max_registers: int | None = None,
-          lanes: int = 1, cuda: bool = False, near: int = NEAR, clocks: bool = False):
+          lanes: int = 1, cuda: bool = False, near: int = NEAR, clocks: bool = False, shared: bool = False,
+          block_dim: int = BLOCK_DIM):
     """The rollout kernel of planar's structure (cached per structure, slot count and options).
     fast_math: CUDA's fast division, square root and trigonometry; max_registers: a cap on the
     registers a thread may hold (CUDA spills the rest), both for benchmarks/fused_tuning.py.
@@ -168,6 +183,8 @@ def build(planar: Planar, contacts: int = CONTACTS, fast_math: bool = False, max
     shuffles where cuda, else through Warp's tiles (a robot a block, as Warp's CPU device runs it);
     launch it with launch() below. near: the world geoms a step's pair tests visit by their list.
     clocks: sum CLOCKS into the last output (else it is left untouched; the same results either way).
+    shared (on a GPU: cuda): the constraint rows in the block's shared memory, not the J and R
+    passed, for launches in blocks of block_dim threads (its rows must fit SHARED_BYTES).
 
     Launch over p threads with: qpos0, qvel0, warm0 (nv,) the start; rates (p, nu); robot (ng,
     ROBOT_COLUMNS); world (nw, WORLD_COLUMNS); pair (ng, nw, PARAMS); opt (OPTIONS,); the steps per
@@ -177,7 +194,13 @@ def build(planar: Planar, contacts: int = CONTACTS, fast_math: bool = False, max
     int64 zeros that a clocks build adds to (any one row of it for a plain build)."""
     if lanes not in (1, 2, 4, 8, 16, 32):
         raise ValueError(f"lanes = {lanes} must be a power of two from 1 to 32")
-    key = (planar.structure, contacts, fast_math, max_registers, lanes, cuda and lanes > 1, near, clocks,
+    shared = shared and cuda
+    if shared and shared_bytes(planar.nv, block_dim // lanes, contacts) > SHARED_BYTES:
+        raise ValueError(f"the rows of {block_dim // lanes} robots a block need "
+                         f"{shared_bytes(planar.nv, block_dim // lanes, contacts)} bytes of shared memory, "
+                         f"more than {SHARED_BYTES}")
+    block_dim = block_dim if shared else 0
+    key = (planar.structure, contacts, fast_math, max_registers, lanes, cuda and lanes > 1, near, clocks, block_dim,
            tuple(planar.body_pos.ravel()), tuple(planar.body_angle),
            tuple(planar.body_mass), tuple(planar.body_com.ravel()), tuple(planar.body_inertia),
            tuple(planar.armature), tuple(planar.damping),
@@ -187,7 +210,7 @@ def build(planar: Planar, contacts: int = CONTACTS, fast_math: bool = False, max
     with _building:  # (Warp parses a kernel's source in Python: one generation at a time)
         if key not in _kernels:
             _kernels[key] = _generate(planar, contacts, fast_math, max_registers, lanes, cuda and lanes > 1, near,
-                                      clocks)
+                                      clocks, block_dim)
     return _kernels[key]
 
 
@@ -205,7 +228,7 @@ def launch(kernel, lanes: int, p: int, device, inputs: list, outputs: list, bloc
 
 
 def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int | None, lanes: int, cuda: bool,
-              NEAR: int, CLOCKED: bool):
+              NEAR: int, CLOCKED: bool, block_dim: int):
     wp.config.max_unroll = max(wp.config.max_unroll, 64)  # the static loops below must all unroll
     NV, NB, NU = planar.nv, planar.nb, planar.nu
     vec = wp.types.vector(length=NV, dtype=wp.float32)
@@ -327,6 +350,15 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
     lowest = shuffle_lowest if cuda else tile_lowest
     deal = shuffle_deal if cuda else tile_deal
 
+    # A shared build's scratch rows: the block's ROBOTS robots' J and R in the block's shared memory
+    # (a thread's reads of its own stores there are a few cycles, where global memory's go to L2).
+    SHARED = block_dim > 0
+    NR = rows(contacts)
+    ROBOTS = max(block_dim // LANES, 1)
+
+    @wp.func_native(SHARED_ROWS.replace("WORDS", str((NR * NV + ROW_VECTORS * NR) * ROBOTS)))
+    def shared_rows() -> wp.uint64: ...
+
     @wp.func
     def cholesky_solve(a: mat, b: vec):
         """x with a x = b, a symmetric positive definite (a Cholesky factor, written out; it reads a's
@@ -363,19 +395,19 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
     # values to functions by copy, and a row matrix copied into every call of the line search cost
     # 5x the step's arithmetic (measured on an H100); an array is a reference.
     @wp.func
-    def jdot(J: wp.array3d(dtype=wp.float32), tid: int, r: int, v: vec):
+    def jdot(J: wp.array3d(dtype=wp.float32), col: int, r: int, v: vec):
         """Row r of J times v."""
         s = float(0.0)
         for k in range(wp.static(NV)):
-            s += J[r, k, tid] * v[k]
+            s += J[r, k, col] * v[k]
         return s
 
     @wp.func
-    def ls_add(t: wp.vec3, alpha: float, R: wp.array3d(dtype=wp.float32), tid: int, r: int, row_j: float,
+    def ls_add(t: wp.vec3, alpha: float, R: wp.array3d(dtype=wp.float32), col: int, r: int, row_j: float,
                row_v: float):
         """t with row r's share of the line search's quadratic added where the row is active at alpha."""
         if row_j + alpha * row_v < 0.0:
-            row_d = R[DIAG, r, tid]
+            row_d = R[DIAG, r, col]
             return t + wp.vec3(0.5 * row_j * row_j * row_d, row_v * row_j * row_d, 0.5 * row_v * row_v * row_d)
         return t
 
@@ -401,27 +433,27 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
         return t
 
     @wp.func
-    def ls_point(alpha: float, R: wp.array3d(dtype=wp.float32), tid: int, lane: int, ncon: int, g0: float,
+    def ls_point(alpha: float, R: wp.array3d(dtype=wp.float32), col: int, lane: int, ncon: int, g0: float,
                  g1: float, g2: float):
         """MJX's _LSPoint.create for the pyramidal cone: (cost, first and second derivative) at alpha."""
         t = ls_start(lane, g0, g1, g2)
         for c in range(lane, ncon, wp.static(LANES)):
             for e in range(4):
                 r = 4 * c + e
-                t = ls_add(t, alpha, R, tid, r, R[JAREF, r, tid], R[JV, r, tid])
+                t = ls_add(t, alpha, R, col, r, R[JAREF, r, col], R[JV, r, col])
         return ls_value(t, alpha)
 
     @wp.func
-    def ls_origin(J: wp.array3d(dtype=wp.float32), R: wp.array3d(dtype=wp.float32), tid: int, lane: int,
+    def ls_origin(J: wp.array3d(dtype=wp.float32), R: wp.array3d(dtype=wp.float32), col: int, lane: int,
                   ncon: int, search: vec, g0: float, g1: float, g2: float):
         """The rows' JV = J search, and in the same pass over them the line search's point at 0."""
         t = ls_start(lane, g0, g1, g2)
         for c in range(lane, ncon, wp.static(LANES)):
             for e in range(4):
                 r = 4 * c + e
-                jv = jdot(J, tid, r, search)
-                R[JV, r, tid] = jv
-                t = ls_add(t, 0.0, R, tid, r, R[JAREF, r, tid], jv)
+                jv = jdot(J, col, r, search)
+                R[JV, r, col] = jv
+                t = ls_add(t, 0.0, R, col, r, R[JAREF, r, col], jv)
         return ls_value(t, 0.0)
 
     @wp.func
@@ -454,7 +486,7 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
         return qfrc, qc[NV] + gauss, gauss
 
     @wp.func
-    def constraint_at(J: wp.array3d(dtype=wp.float32), R: wp.array3d(dtype=wp.float32), tid: int, lane: int,
+    def constraint_at(J: wp.array3d(dtype=wp.float32), R: wp.array3d(dtype=wp.float32), col: int, lane: int,
                       ncon: int, ma: vec, qfrc_smooth: vec, qacc: vec, qacc_smooth: vec):
         """The rows' JAREF = J qacc - aref, and the constraint at qacc."""
         qc = vec1()
@@ -464,33 +496,33 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
                 jr = vec()
                 s = float(0.0)
                 for k in range(wp.static(NV)):
-                    jr[k] = J[r, k, tid]
+                    jr[k] = J[r, k, col]
                     s += jr[k] * qacc[k]
-                jaref = s - R[AREF, r, tid]
-                R[JAREF, r, tid] = jaref
+                jaref = s - R[AREF, r, col]
+                R[JAREF, r, col] = jaref
                 if jaref < 0.0:
-                    qc = row_force(qc, jr, R[DIAG, r, tid], jaref)
+                    qc = row_force(qc, jr, R[DIAG, r, col], jaref)
         return gathered(qc, ma, qfrc_smooth, qacc, qacc_smooth)
 
     @wp.func
-    def constraint_on(J: wp.array3d(dtype=wp.float32), R: wp.array3d(dtype=wp.float32), tid: int, lane: int,
+    def constraint_on(J: wp.array3d(dtype=wp.float32), R: wp.array3d(dtype=wp.float32), col: int, lane: int,
                       ncon: int, alpha: float, ma: vec, qfrc_smooth: vec, qacc: vec, qacc_smooth: vec):
         """The rows' JAREF moved alpha along the search (+ alpha JV), and the constraint at qacc there."""
         qc = vec1()
         for c in range(lane, ncon, wp.static(LANES)):
             for e in range(4):
                 r = 4 * c + e
-                jaref = R[JAREF, r, tid] + R[JV, r, tid] * alpha
-                R[JAREF, r, tid] = jaref
+                jaref = R[JAREF, r, col] + R[JV, r, col] * alpha
+                R[JAREF, r, col] = jaref
                 if jaref < 0.0:
                     jr = vec()
                     for k in range(wp.static(NV)):
-                        jr[k] = J[r, k, tid]
-                    qc = row_force(qc, jr, R[DIAG, r, tid], jaref)
+                        jr[k] = J[r, k, col]
+                    qc = row_force(qc, jr, R[DIAG, r, col], jaref)
         return gathered(qc, ma, qfrc_smooth, qacc, qacc_smooth)
 
     @wp.func
-    def newton_dir(M: mat, J: wp.array3d(dtype=wp.float32), R: wp.array3d(dtype=wp.float32), tid: int,
+    def newton_dir(M: mat, J: wp.array3d(dtype=wp.float32), R: wp.array3d(dtype=wp.float32), col: int,
                    lane: int, ncon: int, grad: vec):
         """H^-1 grad with H = M + J' diag(D active) J (MJX's _update_gradient for Newton); of H's rows
         only the lower triangle, all that cholesky_solve reads."""
@@ -500,12 +532,12 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
         for c in range(lane, ncon, wp.static(LANES)):
             for e in range(4):
                 r = 4 * c + e
-                if R[JAREF, r, tid] < 0.0:  # active, as constraint_at or _on left the rows
-                    d = R[DIAG, r, tid]
+                if R[JAREF, r, col] < 0.0:  # active, as constraint_at or _on left the rows
+                    d = R[DIAG, r, col]
                     for i in range(wp.static(NV)):
-                        w = d * J[r, i, tid]
+                        w = d * J[r, i, col]
                         for k in range(wp.static(i + 1)):
-                            H[i, k] = H[i, k] + w * J[r, k, tid]
+                            H[i, k] = H[i, k] + w * J[r, k, col]
         return cholesky_solve(summ(H), grad)
 
     @wp.func
@@ -519,13 +551,13 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
         return out
 
     @wp.func
-    def jaref_at(J: wp.array3d(dtype=wp.float32), R: wp.array3d(dtype=wp.float32), tid: int, lane: int, ncon: int,
+    def jaref_at(J: wp.array3d(dtype=wp.float32), R: wp.array3d(dtype=wp.float32), col: int, lane: int, ncon: int,
                  qacc: vec):
         """The rows' JAREF = J qacc - aref, on this lane's rows."""
         for c in range(lane, ncon, wp.static(LANES)):
             for e in range(4):
                 r = 4 * c + e
-                R[JAREF, r, tid] = jdot(J, tid, r, qacc) - R[AREF, r, tid]
+                R[JAREF, r, col] = jdot(J, col, r, qacc) - R[AREF, r, col]
 
     @wp.func
     def kbi(tc: float, dr: float, i0: float, i1: float, i2: float, i3: float, i4: float, pos: float,
@@ -615,8 +647,9 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
              world: wp.array2d(dtype=wp.float32), pair: wp.array3d(dtype=wp.float32), dt: float,
              grav: wp.vec2, impratio: float, tolerance: float, ls_tolerance: float, iterations: int,
              ls_iterations: int, J: wp.array3d(dtype=wp.float32), Rw: wp.array3d(dtype=wp.float32),
-             tid: int, lane: int, clocks: wp.array2d(dtype=wp.int64)):
-        """One mj_step: (qpos, qvel, warm start, actuator forces, deepest contact, contact overflow,
+             col: int, tid: int, lane: int, clocks: wp.array2d(dtype=wp.int64)):
+        """One mj_step of robot tid, its constraint rows in column col of J and Rw: (qpos, qvel, warm
+        start, actuator forces, deepest contact, contact overflow,
         qacc past MuJoCo's limit, then the stages: M, bias, qfrc_smooth, qfrc_constraint, qacc, the
         contact count and the contacts (dist, x, y, z, normal x, y, z, 0 per row))."""
         nw = world.shape[0]
@@ -758,9 +791,16 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
             n_narrow = wp.int64(0)
         ncon = int(0)
         deepest = float(0.0)
-        # The robot geoms in a loop at run time, their rows read from `robot` (model.Planar.robot):
-        # unrolled, each geom's copy of the pair tests below made the CUDA compile 1.4x as long.
-        for g in range(ng):
+        # The pairs, (robot geom g, the world geom at vi in the list), in one loop at run time in the
+        # order of g then vi, dealt round the lanes: a robot geom's few near world geoms in rounds of
+        # their own would leave most lanes idle. The robot geoms' rows are read from `robot`
+        # (model.Planar.robot): unrolled, each geom's copy of the pair tests made the CUDA compile 1.4x
+        # as long.
+        npair = ng * nvisit
+        for base in range(0, npair, wp.static(LANES)):
+            pi = base + lane  # this lane's pair in this round (none past the last)
+            g = wp.min(pi, npair - 1) // nvisit
+            vi = pi - g * nvisit  # (past the list for a lane without a pair)
             gkind = int(robot[g, 0])
             b = int(robot[g, 1])
             gcos = robot[g, 5]
@@ -773,122 +813,120 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
             c3 = wp.vec3(gc[0], robot[g, 3], gc[1])
             s3 = wp.vec3(robot[g, 7], robot[g, 8], robot[g, 9])
             axis = wp.vec3(gsn, 0.0, gcs)  # the geom's local z in the world
-            for base in range(0, nvisit, wp.static(LANES)):
-                vi = base + lane  # this lane's world geom in this round (none past the list)
-                wi = wp.min(vi, nw - 1)
-                if nnear <= wp.static(NEAR) and vi < nvisit:
-                    wi = nearby[vi]
-                # The pair's data read on every lane, whether or not it has a geom this round: the
-                # pair tests below at the loop's own level, not in a branch whose results (the
-                # contact matrices) are merged with the ones before.
-                bound = pair[g, wi, 10]
-                kind = int(world[wi, 0])
-                wc = wp.vec3(world[wi, 1], world[wi, 2], world[wi, 3])
-                wcos = world[wi, 4]
-                wsin = world[wi, 5]
-                ws = wp.vec3(world[wi, 6], world[wi, 7], world[wi, 8])
-                pn = wp.vec3(wsin, 0.0, wcos)  # a plane's normal, its local z
-                margin = pair[g, wi, 9]
-                near = vi < nvisit and bound >= 0.0
-                if kind == wp.static(PLANE):
-                    if wp.dot(c3 - wc, pn) > bound:
-                        near = bool(False)
-                elif wp.length(c3 - wc) > bound:
+            wi = wp.min(vi, nw - 1)
+            if nnear <= wp.static(NEAR) and vi < nvisit:
+                wi = nearby[vi]
+            # The pair's data read on every lane, whether or not it has a geom this round: the
+            # pair tests below at the loop's own level, not in a branch whose results (the
+            # contact matrices) are merged with the ones before.
+            bound = pair[g, wi, 10]
+            kind = int(world[wi, 0])
+            wc = wp.vec3(world[wi, 1], world[wi, 2], world[wi, 3])
+            wcos = world[wi, 4]
+            wsin = world[wi, 5]
+            ws = wp.vec3(world[wi, 6], world[wi, 7], world[wi, 8])
+            pn = wp.vec3(wsin, 0.0, wcos)  # a plane's normal, its local z
+            margin = pair[g, wi, 9]
+            near = vi < nvisit and bound >= 0.0
+            if kind == wp.static(PLANE):
+                if wp.dot(c3 - wc, pn) > bound:
                     near = bool(False)
-                if near and kind == wp.static(BOX):
-                    # The bounding spheres of a long, flat obstacle pass most robot geoms near it;
-                    # the box's own frame, widened by the robot geom's bounding radius and the
-                    # margin, passes only a pair that can touch (the same contacts, fewer narrow
-                    # phases: C MuJoCo's midphase does the same with bounding boxes).
-                    lo = geo.unrot(wcos, wsin, wp.vec2(c3[0] - wc[0], c3[2] - wc[2]))
-                    reach = grbound + margin
-                    if (wp.abs(lo[0]) > ws[0] + reach or wp.abs(lo[1]) > ws[2] + reach
-                            or wp.abs(c3[1] - wc[1]) > ws[1] + reach):
-                        near = bool(False)
-                A = wp.mat44()
-                B = wp.mat44()
-                ns = int(0)
-                robot_first = bool(False)  # the robot's geom is MuJoCo's geom 1 of the pair
-                if wp.static(CLOCKED):
-                    c_in = clock()
+            elif wp.length(c3 - wc) > bound:
+                near = bool(False)
+            if near and kind == wp.static(BOX):
+                # The bounding spheres of a long, flat obstacle pass most robot geoms near it;
+                # the box's own frame, widened by the robot geom's bounding radius and the
+                # margin, passes only a pair that can touch (the same contacts, fewer narrow
+                # phases: C MuJoCo's midphase does the same with bounding boxes).
+                lo = geo.unrot(wcos, wsin, wp.vec2(c3[0] - wc[0], c3[2] - wc[2]))
+                reach = grbound + margin
+                if (wp.abs(lo[0]) > ws[0] + reach or wp.abs(lo[1]) > ws[2] + reach
+                        or wp.abs(c3[1] - wc[1]) > ws[1] + reach):
+                    near = bool(False)
+            A = wp.mat44()
+            B = wp.mat44()
+            ns = int(0)
+            robot_first = bool(False)  # the robot's geom is MuJoCo's geom 1 of the pair
+            if wp.static(CLOCKED):
+                c_in = clock()
+            if near:
+                A, B, ns, robot_first = collide(gkind, kind, c3, axis, gcs, gsn, s3, wc, wcos, wsin, ws, pn)
+            if wp.static(CLOCKED):
+                c_out = clock()
+                c_narrow += c_out - c_in
                 if near:
-                    A, B, ns, robot_first = collide(gkind, kind, c3, axis, gcs, gsn, s3, wc, wcos, wsin, ws, pn)
-                if wp.static(CLOCKED):
-                    c_out = clock()
-                    c_narrow += c_out - c_in
-                    if near:
-                        n_narrow += wp.int64(1)
-                sgn = float(1.0)
-                if robot_first:
-                    sgn = -1.0
-                count = int(0)
-                for slot in range(4):  # (unrolled: A's entries in registers)
-                    if slot < ns and A[slot, 0] <= margin:
-                        count += 1
-                        deepest = wp.min(deepest, A[slot, 0])
-                dealt = deal(count, lane)
-                k = ncon + dealt[0]  # this lane's first contact slot: the contacts in pair order
-                for slot in range(ns):
-                    a = row(A, slot)
-                    dist = a[0]
-                    if dist > margin or k >= wp.static(contacts):
-                        continue
-                    nb = row(B, slot)
-                    n = wp.vec3(nb[0], nb[1], nb[2])
-                    # The contact frame as MJX's math.make_frame builds it.
-                    t1 = wp.vec3(0.0, 1.0, 0.0)
-                    if not (n[1] > -0.5 and n[1] < 0.5):
-                        t1 = wp.vec3(0.0, 0.0, 1.0)
-                    t1 = wp.normalize(t1 - n * wp.dot(n, t1))
-                    t2 = wp.cross(n, t1)
-                    px = a[1]
-                    pz = a[3]
-                    jx = vec()
-                    jz = vec()
+                    n_narrow += wp.int64(1)
+            sgn = float(1.0)
+            if robot_first:
+                sgn = -1.0
+            count = int(0)
+            for slot in range(4):  # (unrolled: A's entries in registers)
+                if slot < ns and A[slot, 0] <= margin:
+                    count += 1
+                    deepest = wp.min(deepest, A[slot, 0])
+            dealt = deal(count, lane)
+            k = ncon + dealt[0]  # this lane's first contact slot: the contacts in pair order
+            for slot in range(ns):
+                a = row(A, slot)
+                dist = a[0]
+                if dist > margin or k >= wp.static(contacts):
+                    continue
+                nb = row(B, slot)
+                n = wp.vec3(nb[0], nb[1], nb[2])
+                # The contact frame as MJX's math.make_frame builds it.
+                t1 = wp.vec3(0.0, 1.0, 0.0)
+                if not (n[1] > -0.5 and n[1] < 0.5):
+                    t1 = wp.vec3(0.0, 0.0, 1.0)
+                t1 = wp.normalize(t1 - n * wp.dot(n, t1))
+                t2 = wp.cross(n, t1)
+                px = a[1]
+                pz = a[3]
+                jx = vec()
+                jz = vec()
+                for j in range(wp.static(NV)):
+                    if (chain >> j) & 1:
+                        if wp.static(dof_kind[j] == SLIDE):
+                            jx[j] = dpx[j]
+                            jz[j] = dpz[j]
+                        else:
+                            jx[j] = wp.static(dof_sign[j]) * (pz - dpz[j])
+                            jz[j] = -wp.static(dof_sign[j]) * (px - dpx[j])
+                mu = pair[g, wi, 0]
+                pos = dist - pair[g, wi, 8]
+                kk, bb, imp = kbi(pair[g, wi, 1], pair[g, wi, 2], pair[g, wi, 3], pair[g, wi, 4],
+                                  pair[g, wi, 5], pair[g, wi, 6], pair[g, wi, 7], pos, dt)
+                iw = robot[g, 11]
+                iw = (iw + mu * mu * iw) * 2.0 * mu * mu / impratio
+                Rreg = wp.max(iw * (1.0 - imp) / imp, MINVAL)
+                for e in range(4):
+                    tv = t1
+                    if e >= 2:
+                        tv = t2
+                    f = mu
+                    if e % 2 == 1:
+                        f = -mu
+                    dirx = n[0] + f * tv[0]
+                    dirz = n[2] + f * tv[2]
+                    ri = 4 * k + e
+                    jvel = float(0.0)
                     for j in range(wp.static(NV)):
-                        if (chain >> j) & 1:
-                            if wp.static(dof_kind[j] == SLIDE):
-                                jx[j] = dpx[j]
-                                jz[j] = dpz[j]
-                            else:
-                                jx[j] = wp.static(dof_sign[j]) * (pz - dpz[j])
-                                jz[j] = -wp.static(dof_sign[j]) * (px - dpx[j])
-                    mu = pair[g, wi, 0]
-                    pos = dist - pair[g, wi, 8]
-                    kk, bb, imp = kbi(pair[g, wi, 1], pair[g, wi, 2], pair[g, wi, 3], pair[g, wi, 4],
-                                      pair[g, wi, 5], pair[g, wi, 6], pair[g, wi, 7], pos, dt)
-                    iw = robot[g, 11]
-                    iw = (iw + mu * mu * iw) * 2.0 * mu * mu / impratio
-                    Rreg = wp.max(iw * (1.0 - imp) / imp, MINVAL)
-                    for e in range(4):
-                        tv = t1
-                        if e >= 2:
-                            tv = t2
-                        f = mu
-                        if e % 2 == 1:
-                            f = -mu
-                        dirx = n[0] + f * tv[0]
-                        dirz = n[2] + f * tv[2]
-                        ri = 4 * k + e
-                        jvel = float(0.0)
-                        for j in range(wp.static(NV)):
-                            val = sgn * (dirx * jx[j] + dirz * jz[j])
-                            J[ri, j, tid] = val
-                            jvel += val * qvel[j]
-                        Rw[DIAG, ri, tid] = 1.0 / Rreg
-                        Rw[AREF, ri, tid] = -bb * jvel - kk * imp * pos
-                    cons[k, 0] = dist
-                    cons[k, 1] = a[1]
-                    cons[k, 2] = a[2]
-                    cons[k, 3] = a[3]
-                    cons[k, 4] = n[0]
-                    cons[k, 5] = n[1]
-                    cons[k, 6] = n[2]
-                    cons[k, 7] = 1.0  # this lane's (the probe writes each contact from its lane)
-                    k += 1
-                ncon += dealt[1]
-                if wp.static(CLOCKED):
-                    c_rows += clock() - c_out
+                        val = sgn * (dirx * jx[j] + dirz * jz[j])
+                        J[ri, j, col] = val
+                        jvel += val * qvel[j]
+                    Rw[DIAG, ri, col] = 1.0 / Rreg
+                    Rw[AREF, ri, col] = -bb * jvel - kk * imp * pos
+                cons[k, 0] = dist
+                cons[k, 1] = a[1]
+                cons[k, 2] = a[2]
+                cons[k, 3] = a[3]
+                cons[k, 4] = n[0]
+                cons[k, 5] = n[1]
+                cons[k, 6] = n[2]
+                cons[k, 7] = 1.0  # this lane's (the probe writes each contact from its lane)
+                k += 1
+            ncon += dealt[1]
+            if wp.static(CLOCKED):
+                c_rows += clock() - c_out
         overflow = ncon > wp.static(contacts)  # a contact set fuller than the slots flags the robot
         ncon = wp.min(ncon, wp.static(contacts))
         if wp.static(CLOCKED):
@@ -924,10 +962,10 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
         # and forces are then those of the solve's start, not found a second time.
         qacc = qacc_smooth
         ma = mul(M, qacc_smooth)
-        qfrc_c, cost, gauss = constraint_at(J, Rw, tid, lane, ncon, ma, qfrc_smooth, qacc_smooth, qacc_smooth)
+        qfrc_c, cost, gauss = constraint_at(J, Rw, col, lane, ncon, ma, qfrc_smooth, qacc_smooth, qacc_smooth)
         if ncon > 0:
             mw = mul(M, warm)
-            qw, cw, gw = constraint_at(J, Rw, tid, lane, ncon, mw, qfrc_smooth, warm, qacc_smooth)
+            qw, cw, gw = constraint_at(J, Rw, col, lane, ncon, mw, qfrc_smooth, warm, qacc_smooth)
             if cw < cost:
                 qacc = warm
                 ma = mw
@@ -935,7 +973,7 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
                 cost = cw
                 gauss = gw
             else:
-                jaref_at(J, Rw, tid, lane, ncon, qacc_smooth)
+                jaref_at(J, Rw, col, lane, ncon, qacc_smooth)
         if wp.static(CLOCKED):
             c_iteration = clock()
             tick(clocks, tid, lane, wp.static(_C["smooth and start"]), c_iteration - c_smooth)
@@ -952,7 +990,7 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
             # next: the same direction, and none for an iteration that ends the solve).
             if wp.static(CLOCKED):
                 c_newton = clock()
-            search = -newton_dir(M, J, Rw, tid, lane, ncon, grad)
+            search = -newton_dir(M, J, Rw, col, lane, ncon, grad)
             if wp.static(CLOCKED):
                 c_ls = clock()
                 tick(clocks, tid, lane, wp.static(_C["newton direction"]), c_ls - c_newton)
@@ -964,13 +1002,13 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
             g0 = gauss
             g1 = wp.dot(search, ma) - wp.dot(search, qfrc_smooth)
             g2 = 0.5 * wp.dot(search, mv)
-            p0c, p0d0, p0d1 = ls_origin(J, Rw, tid, lane, ncon, search, g0, g1, g2)
+            p0c, p0d0, p0d1 = ls_origin(J, Rw, col, lane, ncon, search, g0, g1, g2)
             rows0 = wp.max(p0c - g0, 0.0)
             rows2 = wp.max(0.5 * p0d1 - g2, 0.0)
             dmag = 2.0 * wp.sqrt(rows0 * rows2) + wp.abs(g1)
             gacc = wp.max(gtol, 8.0 * EPS * dmag)
             la = 0.0 - p0d0 / p0d1
-            lc, ld0, ld1 = ls_point(la, Rw, tid, lane, ncon, g0, g1, g2)
+            lc, ld0, ld1 = ls_point(la, Rw, col, lane, ncon, g0, g1, g2)
             ha = float(0.0)
             hc = p0c
             hd0 = p0d0
@@ -993,11 +1031,11 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
                 if (wp.abs(ld0) < gacc and lc < p0c) or (wp.abs(hd0) < gacc and hc < p0c):
                     break
                 a1 = la - ld0 / ld1
-                c1, e1, f1 = ls_point(a1, Rw, tid, lane, ncon, g0, g1, g2)
+                c1, e1, f1 = ls_point(a1, Rw, col, lane, ncon, g0, g1, g2)
                 a2 = ha - hd0 / hd1
-                c2, e2, f2 = ls_point(a2, Rw, tid, lane, ncon, g0, g1, g2)
+                c2, e2, f2 = ls_point(a2, Rw, col, lane, ncon, g0, g1, g2)
                 a3 = 0.5 * (la + ha)
-                c3_, e3, f3 = ls_point(a3, Rw, tid, lane, ncon, g0, g1, g2)
+                c3_, e3, f3 = ls_point(a3, Rw, col, lane, ncon, g0, g1, g2)
                 sw1 = in_bracket(ld0, e1)
                 if sw1:
                     la = a1
@@ -1085,7 +1123,7 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
                     alpha = la
                 qacc = qacc + search * alpha
                 ma = ma + mv * alpha
-                qfrc_c, cost, gauss = constraint_on(J, Rw, tid, lane, ncon, alpha, ma, qfrc_smooth, qacc, qacc_smooth)
+                qfrc_c, cost, gauss = constraint_on(J, Rw, col, lane, ncon, alpha, ma, qfrc_smooth, qacc, qacc_smooth)
             grad = ma - qfrc_smooth - qfrc_c
             it += 1
             if wp.static(CLOCKED):
@@ -1124,6 +1162,14 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
                 frames_out: wp.array3d(dtype=wp.float32), J: wp.array3d(dtype=wp.float32),
                 R: wp.array3d(dtype=wp.float32), clocks: wp.array2d(dtype=wp.int64)):
         tid, lane = wp.tid()
+        if wp.static(SHARED):  # the block's robots' rows in its shared memory: J and R passed are not read
+            base = shared_rows()
+            J = wp.array(ptr=base, shape=(wp.static(NR), wp.static(NV), wp.static(ROBOTS)), dtype=wp.float32)
+            R = wp.array(ptr=base + wp.uint64(wp.static(4 * NR * NV * ROBOTS)),
+                         shape=(wp.static(ROW_VECTORS), wp.static(NR), wp.static(ROBOTS)), dtype=wp.float32)
+            col = tid % wp.static(ROBOTS)
+        else:
+            col = tid
         dt = opt[0]
         grav = wp.vec2(opt[1], opt[2])
         impratio = opt[3]
@@ -1148,7 +1194,7 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
             for sub in range(steps_per_frame):
                 qpos, qvel, warm, force, deepest, overflow, bad, M, bias, qfrc_smooth, qfrc_c, qacc, ncon, cons = step(
                     qpos, qvel, warm, ctrl, robot, world, pair, dt, grav, impratio, tolerance, ls_tolerance, iterations,
-                    ls_iterations, J, R, tid, lane, clocks)
+                    ls_iterations, J, R, col, tid, lane, clocks)
                 # ---- the guards, in their order
                 if code == OK:
                     speed = float(0.0)
@@ -1213,7 +1259,7 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
             ctrl[a] = ctrl0[tid, a]
         qpos, qvel, warm, force, deepest, overflow, bad, M, bias, qfrc_smooth, qfrc_c, qacc, ncon, cons = step(
             qpos, qvel, warm, ctrl, robot, world, pair, opt[0], wp.vec2(opt[1], opt[2]), opt[3], opt[4], opt[5],
-            iterations, ls_iterations, J, R, tid, lane, clocks)
+            iterations, ls_iterations, J, R, tid, tid, lane, clocks)
         for i in range(wp.static(NV)):
             for k in range(wp.static(NV)):
                 m_out[tid, i, k] = M[i, k]
