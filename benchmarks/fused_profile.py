@@ -1,5 +1,6 @@
 """Where a step of the fused kernel spends its time: the clocks build of the kernel (the same
-results, with the multiprocessor's cycle counter read around each stage) on a GPU.
+results, with a cycle counter read around each stage: the multiprocessor's on a GPU, the core's
+time-stamp counter on Warp's CPU device).
 
     python benchmarks/fused_profile.py --terrains flat,rectangles --populations 32,4096 --lanes default,8
 
@@ -7,8 +8,8 @@ For each course, population and lanes (default: the backend's rule for p): the w
 launch (median of --repeats, from the host), then per step and robot the mean cycles of each stage
 of kernel.CLOCKS and its share of the step, and the counts (pair visits, narrow phases, contacts,
 Newton and line-search iterations). The stages' clock reads cost a little of their own; their sum
-is below the step's, the rest being the code between them. On Warp's CPU device the counts come
-out but not the cycles. Prints the versions first, a table last.
+is below the step's, the rest being the code between them. Prints the versions first, a table
+last.
 """
 
 from __future__ import annotations

@@ -201,8 +201,9 @@ def test_the_clocks_build_changes_no_result_and_counts_a_seconds_work():
     """Fused.profile runs the clocks build of the kernel (benchmarks/fused_profile.py): the same
     second bit for bit, and its counts: each robot's 200 steps, the pair tests it visits (its geoms
     against the floor, flat's one world geom), no more narrow phases than visits, the contacts and
-    the Newton iterations of its steps on the floor. Warp's CPU device has no cycle counter: the
-    stages' cycles are zero here (a card's are the benchmark's)."""
+    the Newton iterations of its steps on the floor; and the cycles (here the CPU's time-stamp
+    counter): the stages' within the step's, the narrow phases' and contact rows' within the pair
+    tests'."""
     from mjx_imagine.imagination.fused import Fused
 
     model = _front_leg_only()
@@ -218,7 +219,11 @@ def test_the_clocks_build_changes_no_result_and_counts_a_seconds_work():
     assert (count["pair visits"] == 200 * len(fused.planar.robot)).all()
     assert (count["narrow phase calls"] <= count["pair visits"]).all()
     assert (count["contacts"] > 200).all() and (count["newton iterations"] > 100).all()
-    assert (count["step"] == 0).all()
+    stages = ("kinematics", "near list", "pair tests", "smooth and start", "newton direction",
+              "line search start", "line search", "constraint", "euler")
+    assert (count["step"] > 0).all()
+    assert (sum(count[s] for s in stages) <= count["step"]).all()
+    assert (count["narrow phases"] + count["contact rows"] <= count["pair tests"]).all()
 
 
 @pytest.mark.parametrize("kind", KINDS)

@@ -161,7 +161,7 @@ class Fused:
     def profile(self, state: world.State, rates: np.ndarray, steps_per_frame: int = 1):
         """One launch of the clocks build of this launch's kernel: (qpos (p, nq), the plain build's
         bit for bit; clocks (p, len(fkernel.CLOCKS)) int64, each robot's cycles a stage and counts
-        over its second (benchmarks/fused_profile.py; the cycles are zero on Warp's CPU device))."""
+        over its second (benchmarks/fused_profile.py; on Warp's CPU device, of its time-stamp counter))."""
         import warp as wp
 
         rates = np.asarray(rates, np.float32)

@@ -52,8 +52,7 @@ DIAG, AREF, JAREF, JV = range(4)
 ROW_VECTORS = 4
 
 # What a clocks build (build(clocks=True); Fused.profile, benchmarks/fused_profile.py) sums for each
-# robot over its launch: the GPU clock cycles of each stage of a step (zero on Warp's CPU device),
-# then counts. The pair tests' cycles include the narrow phases' and the contact rows'.
+# robot over its launch: the clock cycles of each stage of a step (clock() below), then counts. The pair tests' cycles include the narrow phases' and the contact rows'.
 CLOCKS = ("kinematics", "near list", "pair tests", "narrow phases", "contact rows", "smooth and start",
           "newton direction", "line search start", "line search", "constraint", "euler", "step",
           "steps", "pair visits", "narrow phase calls", "contacts", "newton iterations",
@@ -131,11 +130,12 @@ LANE_DEAL = """
 #if defined(__CUDA_ARCH__)
 return (wp::int64)clock64();
 #else
-return 0;
+return (wp::int64)__builtin_readcyclecounter();
 #endif
 """)
 def clock() -> wp.int64:
-    """The multiprocessor's cycle counter on a GPU (0 on Warp's CPU device)."""
+    """The multiprocessor's cycle counter on a GPU, the core's time-stamp counter on Warp's CPU device
+    (clang's, which Warp compiles CPU kernels with)."""
     ...
 
 
