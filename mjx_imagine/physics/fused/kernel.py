@@ -129,13 +129,17 @@ LANE_DEAL = """
 @wp.func_native("""
 #if defined(__CUDA_ARCH__)
 return (wp::int64)clock64();
+#elif defined(__aarch64__)
+wp::int64 t;
+asm volatile("mrs %0, cntvct_el0" : "=r"(t));
+return t;
 #else
 return (wp::int64)__builtin_readcyclecounter();
 #endif
 """)
 def clock() -> wp.int64:
-    """The multiprocessor's cycle counter on a GPU, the core's time-stamp counter on Warp's CPU device
-    (clang's, which Warp compiles CPU kernels with)."""
+    """The multiprocessor's cycle counter on a GPU; on Warp's CPU device the core's time-stamp
+    counter (x86), or the generic timer's count (arm64: its cycle counter traps in user code)."""
     ...
 
 
