@@ -45,7 +45,8 @@
 #             the kernel's clocks build on flat and rectangles) (needs warp-lang, as warp)
 #   lanes     the fused kernel with 1 to 32 threads a robot (its pair tests and constraint rows dealt
 #             round them) on rectangles and flat at p = 32 to 65,536, the ranking of 1,024 candidates
-#             at 1, 4 and 8 lanes against the cpu backend, and the g = 4 cycle with the default lanes
+#             at 1, 4 and 8 lanes against the cpu backend, the constraint rows in shared memory
+#             against global (the shared build), and the g = 4 cycle with the default lanes
 #             (needs warp-lang, as warp)
 #   episodes  whole episodes on the fused backend against mjx: one trials grid on each (backend_grid.py:
 #             4x5 and 2x30, four courses, random and PSO, 4 trials), finished counts and a two-sided
@@ -208,6 +209,14 @@ case "$part" in
       run "lanes_check_$t" 90 "XLA_FLAGS=$xla" -- "$here/fused_tuning.py" --terrain "$t" \
         --populations 4096 --blocks 32 --variants lanes=1,lanes=4,lanes=8 --efforts 4/4 --check 1024 --repeats 1
     done
+    # The constraint rows in a block's shared memory (kernel.build's shared) against global memory:
+    # lanes that share a block, and one lane in blocks of 16 (a block of 32 one-lane robots' rows
+    # overfills the 48 kB a block may declare).
+    run lanes_shared 150 "XLA_FLAGS=$xla" -- "$here/fused_tuning.py" --terrain rectangles \
+      --populations "32,1024" --blocks 32 --variants lanes=8,lanes=8+shared,lanes=16,lanes=32,lanes=32+shared \
+      --efforts 4/4 --repeats "$repeats"
+    run lanes_shared_one 90 "XLA_FLAGS=$xla" -- "$here/fused_tuning.py" --terrain rectangles \
+      --populations "4096,16384" --blocks 16 --variants lanes=1,lanes=1+shared --efforts 4/4 --repeats "$repeats"
     run lanes_cycle 120 "XLA_FLAGS=$xla" -- "$here/rollout_throughput.py" --backends fused \
       --terrains rectangles --populations "$p_small,4096,16384" --cycle 4 --repeats "$repeats"
     ;;
