@@ -8,9 +8,10 @@ backend's (Spearman, the largest |dx| difference, the regret of its pick).
 A variant joins kernel.build's options with '+': default (the backend's: fast_math on a GPU, and
 its threads a robot by population), plain (no fast_math), fast_math, regs=N (a register cap),
 lanes=N (N threads a robot at every population), shared or global (the constraint rows in a
-block's shared memory, for blocks whose rows fit it, or in global memory as by default), tol=X (the Newton solver's tolerance; the
-backend floors the model's 1e-8 to imagination/fused.py's FLOAT32_TOLERANCE). Prints the versions
-and device first, one JSON row per setting as it goes, a table last.
+block's shared memory, for blocks whose rows fit it, or in global memory as by default), tol=X
+(the Newton solver's tolerance; the backend floors the model's 1e-8 to imagination/fused.py's
+FLOAT32_TOLERANCE). Prints the versions and device first, one JSON row per setting as it goes, a
+table last.
 """
 
 from __future__ import annotations

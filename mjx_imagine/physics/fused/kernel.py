@@ -52,7 +52,8 @@ DIAG, AREF, JAREF, JV = range(4)
 ROW_VECTORS = 4
 
 # What a clocks build (build(clocks=True); Fused.profile, benchmarks/fused_profile.py) sums for each
-# robot over its launch: the clock cycles of each stage of a step (clock() below), then counts. The pair tests' cycles include the narrow phases' and the contact rows'.
+# robot over its launch: the clock cycles of each stage of a step (clock() below), then counts.
+# The pair tests' cycles include the narrow phases' and the contact rows'.
 CLOCKS = ("kinematics", "near list", "pair tests", "narrow phases", "contact rows", "smooth and start",
           "newton direction", "line search start", "line search", "constraint", "euler", "step",
           "steps", "pair visits", "narrow phase calls", "contacts", "newton iterations",
