@@ -200,9 +200,8 @@ def build(planar: Planar, contacts: int = CONTACTS, fast_math: bool = False, max
     if lanes not in (1, 2, 4, 8, 16, 32):
         raise ValueError(f"lanes = {lanes} must be a power of two from 1 to 32")
     shared = shared and cuda
-    if shared and shared_bytes(planar.nv, block_dim // lanes, contacts) > SHARED_BYTES:
-        raise ValueError(f"the rows of {block_dim // lanes} robots a block need "
-                         f"{shared_bytes(planar.nv, block_dim // lanes, contacts)} bytes of shared memory, "
+    if shared and (need := shared_bytes(planar.nv, block_dim // lanes, contacts)) > SHARED_BYTES:
+        raise ValueError(f"the rows of {block_dim // lanes} robots a block need {need} bytes of shared memory, "
                          f"more than {SHARED_BYTES}")
     block_dim = block_dim if shared else 0
     key = (planar.structure, contacts, fast_math, max_registers, lanes, cuda and lanes > 1, near, clocks, block_dim,
@@ -361,7 +360,7 @@ def _generate(planar: Planar, contacts: int, fast_math: bool, max_registers: int
     NR = rows(contacts)
     ROBOTS = max(block_dim // LANES, 1)
 
-    @wp.func_native(SHARED_ROWS.replace("WORDS", str((NR * NV + ROW_VECTORS * NR) * ROBOTS)))
+    @wp.func_native(SHARED_ROWS.replace("WORDS", str(shared_bytes(NV, ROBOTS, contacts) // 4)))
     def shared_rows() -> wp.uint64: ...
 
     @wp.func
