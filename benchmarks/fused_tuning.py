@@ -43,8 +43,8 @@ def variant_options(text: str) -> dict:
         elif part.startswith("tol="):
             options["tolerance"] = float(part[4:])  # ValueError for a bad number
         else:
-            raise ValueError(f"unknown variant part {part!r} (default, plain, fast_math, shared, global, regs=N with N >= 16, "
-                             "lanes=N with N a power of two up to 32, tol=X)")
+            raise ValueError(f"unknown variant part {part!r} (default, plain, fast_math, shared, global, "
+                             "regs=N with N >= 16, lanes=N with N a power of two up to 32, tol=X)")
     return options
 
 

@@ -201,10 +201,11 @@ def build(planar: Planar, contacts: int = CONTACTS, fast_math: bool = False, max
         raise ValueError(f"lanes = {lanes} must be a power of two from 1 to 32")
     shared = shared and cuda
     if shared and (need := shared_bytes(planar.nv, block_dim // lanes, contacts)) > SHARED_BYTES:
-        raise ValueError(f"the rows of {block_dim // lanes} robots a block need {need} bytes of shared memory, "
-                         f"more than {SHARED_BYTES}")
-    block_dim = block_dim if shared else 0
-    key = (planar.structure, contacts, fast_math, max_registers, lanes, cuda and lanes > 1, near, clocks, block_dim,
+        raise ValueError(f"the rows of {block_dim // lanes} robots a block need {need} bytes of shared "
+                         f"memory, more than {SHARED_BYTES}")
+    block_dim = block_dim if shared else 0  # (a plain build runs in blocks of any size: one build)
+    key = (planar.structure, contacts, fast_math, max_registers, lanes, cuda and lanes > 1, near, clocks,
+           block_dim,
            tuple(planar.body_pos.ravel()), tuple(planar.body_angle),
            tuple(planar.body_mass), tuple(planar.body_com.ravel()), tuple(planar.body_inertia),
            tuple(planar.armature), tuple(planar.damping),
